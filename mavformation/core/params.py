@@ -1,0 +1,172 @@
+"""Frozen, validated parameters of the paper's controller and formation (units in names).
+
+Loaded from TOML only in ``mavformation/config.py``; defaults are the paper's (Section IV).
+Each ``__post_init__`` raises ``ValueError("<field>: <rule broken>")`` so the loader can name the key.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+Triple = tuple[float, float, float]
+
+
+def _finite(name: str, *values: float) -> None:
+    for v in values:
+        if not math.isfinite(v):
+            raise ValueError(f"{name}: must be finite, got {v!r}")
+
+
+@dataclass(frozen=True)
+class MpcConfig:
+    """Problem 1 and 2 settings; defaults from Section IV of the paper."""
+
+    ts_s: float = 0.02  # sample time Ts (19)
+    horizon_n: int = 80  # prediction horizon N (27)
+    control_horizon_m: int = 5  # control horizon M (27)
+    eta: float = 1.0  # output weight, Q = eta I (35)
+    rho: float = 0.01  # input-increment weight, R = rho I (35)
+    mass_kg: float = 1.0  # m (13), the controller's model of the vehicle
+    g_m_s2: float = 9.81
+    phi_max_deg: float = 10.0  # tilt limit (2), Problem 1
+    f_min_n: float = 2.0  # thrust magnitude limits, Problem 1
+    f_max_n: float = 20.0
+    pyramid_faces: int = 8  # faces of the pyramid inscribed in the thrust cone
+    r_min_enu_m: Triple = (-1000.0, -1000.0, 0.0)  # position box, Problem 1
+    r_max_enu_m: Triple = (1000.0, 1000.0, 1000.0)
+    # Soft safety rows (position box + collision): exact L-inf penalty, cost per metre of violation.
+    slack_weight_per_m: float = 1.0e5
+    # Axes with d_a = 0: "ignore" (default, no constraint) or "order" (paper's literal rule (4)-(12):
+    # keeps the current ordering along that axis, i.e. forbids overtaking).
+    zero_axis_rule: Literal["ignore", "order"] = "ignore"
+    reference_preview: bool = True  # [r_d]_N of (35) from the structure's future (False: hold r_d(k))
+    heading_enu_rad: float = 0.0  # chosen heading for (38); 0 = the paper's zero heading (body x East)
+    osqp_eps_abs: float = 1.0e-5
+    osqp_eps_rel: float = 1.0e-5
+    osqp_max_iter: int = 4000
+
+    def __post_init__(self) -> None:
+        _finite("ts_s", self.ts_s)
+        if self.ts_s <= 0:
+            raise ValueError(f"ts_s: must be > 0, got {self.ts_s}")
+        if self.control_horizon_m < 1:
+            raise ValueError(f"control_horizon_m: must be >= 1, got {self.control_horizon_m}")
+        if self.horizon_n < self.control_horizon_m:
+            raise ValueError(
+                f"horizon_n: must be >= control_horizon_m (N >= M), got N={self.horizon_n}, "
+                f"M={self.control_horizon_m}"
+            )
+        for name in ("eta", "mass_kg", "g_m_s2", "slack_weight_per_m"):
+            v = getattr(self, name)
+            _finite(name, v)
+            if v <= 0:
+                raise ValueError(f"{name}: must be > 0, got {v}")
+        _finite("rho", self.rho)
+        if self.rho < 0:
+            raise ValueError(f"rho: must be >= 0, got {self.rho}")
+        _finite("phi_max_deg", self.phi_max_deg)
+        if not 0.0 < self.phi_max_deg < 90.0:
+            raise ValueError(f"phi_max_deg: must be in (0, 90) deg, got {self.phi_max_deg}")
+        _finite("f_min_n", self.f_min_n, self.f_max_n)
+        if self.f_min_n < 0:
+            raise ValueError(f"f_min_n: must be >= 0, got {self.f_min_n}")
+        if self.f_min_n >= self.f_max_n:
+            raise ValueError(f"f_min_n: must be < f_max_n, got {self.f_min_n} >= {self.f_max_n}")
+        if self.f_max_n * math.cos(math.radians(self.phi_max_deg)) <= self.mass_kg * self.g_m_s2:
+            raise ValueError(
+                "f_max_n: f_max cos(phi_max) must exceed m g, or the vehicle cannot hover "
+                f"(f_max={self.f_max_n} N, m g={self.mass_kg * self.g_m_s2:.3f} N)"
+            )
+        if self.f_min_n >= self.mass_kg * self.g_m_s2:
+            raise ValueError(f"f_min_n: must be below m g to allow hover, got {self.f_min_n}")
+        if self.pyramid_faces < 3:
+            raise ValueError(f"pyramid_faces: must be >= 3, got {self.pyramid_faces}")
+        for name in ("r_min_enu_m", "r_max_enu_m"):
+            v = getattr(self, name)
+            if len(v) != 3:
+                raise ValueError(f"{name}: must have 3 components (x, y, z), got {len(v)}")
+            _finite(name, *v)
+        for a in range(3):
+            if self.r_min_enu_m[a] >= self.r_max_enu_m[a]:
+                raise ValueError(f"r_min_enu_m: component {a} must be < r_max_enu_m's")
+        if self.zero_axis_rule not in ("ignore", "order"):
+            raise ValueError(f"zero_axis_rule: must be 'ignore' or 'order', got {self.zero_axis_rule!r}")
+        _finite("heading_enu_rad", self.heading_enu_rad)
+        for name in ("osqp_eps_abs", "osqp_eps_rel"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name}: must be > 0")
+        if self.osqp_max_iter < 1:
+            raise ValueError("osqp_max_iter: must be >= 1")
+
+
+@dataclass(frozen=True)
+class CollisionRule:
+    """Collision constraint (4)-(12), (30)-(34) of one vehicle against one neighbour."""
+
+    neighbour_id: int
+    d_m: Triple  # D = [dx dy dz] (30), per axis, metres
+    enabled: bool = True
+    active_from_s: float = 0.0  # the rows enter the QP from this time on (scenario clock)
+
+    def __post_init__(self) -> None:
+        if self.neighbour_id < 1:
+            raise ValueError(f"neighbour_id: must be >= 1, got {self.neighbour_id}")
+        if len(self.d_m) != 3:
+            raise ValueError(f"d_m: must have 3 components, got {len(self.d_m)}")
+        _finite("d_m", *self.d_m)
+        if any(d < 0 for d in self.d_m):
+            raise ValueError(f"d_m: every component must be >= 0, got {self.d_m}")
+        _finite("active_from_s", self.active_from_s)
+
+
+@dataclass(frozen=True)
+class StructureTrajectory:
+    """Virtual structure of eq (39), generalised by a constant turn rate.
+
+    r_d(t) = origin + integral of speed * [cos psi(t), sin psi(t), 0] + climb, with
+    psi(t) = heading0 + yaw_rate * t. With yaw_rate = 0 and heading0 = 0 this is (39):
+    r_d(t) = [lambda t, r_y1, h].
+    """
+
+    origin_enu_m: Triple = (0.0, 2.0, 2.0)  # r_d(0) = [0, r_y1, h]
+    speed_m_s: float = 0.5  # lambda
+    heading0_enu_rad: float = 0.0  # direction of travel at t = 0 (0 = East = +x)
+    yaw_rate_rad_s: float = 0.0  # 0 = straight line
+    climb_rate_m_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if len(self.origin_enu_m) != 3:
+            raise ValueError("origin_enu_m: must have 3 components")
+        _finite("origin_enu_m", *self.origin_enu_m)
+        for name in ("speed_m_s", "heading0_enu_rad", "yaw_rate_rad_s", "climb_rate_m_s"):
+            _finite(name, getattr(self, name))
+        if self.speed_m_s < 0:
+            raise ValueError(f"speed_m_s: must be >= 0, got {self.speed_m_s}")
+
+
+@dataclass(frozen=True)
+class FormationSlot:
+    """One vehicle's offset rho_d of (40)-(42), in the structure's frame (x along travel, y left)."""
+
+    vehicle_id: int
+    offset_m: Triple
+
+    def __post_init__(self) -> None:
+        if self.vehicle_id < 1:
+            raise ValueError(f"vehicle_id: must be >= 1, got {self.vehicle_id}")
+        if len(self.offset_m) != 3:
+            raise ValueError("offset_m: must have 3 components")
+        _finite("offset_m", *self.offset_m)
+
+
+@dataclass(frozen=True)
+class Formation:
+    trajectory: StructureTrajectory = field(default_factory=StructureTrajectory)
+    slots: tuple[FormationSlot, ...] = ()
+
+    def __post_init__(self) -> None:
+        ids = [s.vehicle_id for s in self.slots]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"slots: duplicate vehicle ids {sorted(ids)}")

@@ -1,0 +1,1 @@
+"""Simulated multirotor autopilots that speak MAVLink. Imports nothing from mavformation."""
