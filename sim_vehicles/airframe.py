@@ -1,0 +1,232 @@
+"""One simulated multirotor with its closed inner loop: the plant the autopilot drives.
+
+Each ``step`` runs, at every physics substep: attitude PD (or body-rate P) law -> mixer ->
+first-order motor lag -> RK4 of the rigid body. Frames: world NED, body FRD; see dynamics.
+
+Ground: a horizontal plane at ``z_ned = ground_z_ned_m`` (``None`` = no ground). The vehicle
+cannot sink below it: when a substep ends at or below the plane the vehicle is put on it,
+level (yaw kept), with zero velocity and body rate (a perfectly inelastic touchdown). While
+resting it does not move or slide; it lifts off in the first substep where thrust plus the
+vertical disturbance exceed its weight. Resting specific force is (0, 0, -g) (the ground carries
+the weight), as an accelerometer would read.
+
+Deterministic: no randomness and no clock; the same inputs give bitwise-identical outputs.
+Pure: imports only numpy and the standard library.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from sim_vehicles.attitude_control import (
+    AttitudeThrustCmd,
+    Command,
+    RatesThrustCmd,
+    _attitude_torque,
+    _mix,
+    _rate_torque,
+    control_consts,
+)
+from sim_vehicles.dynamics import RigidBodyState, _inputs, _rk4, _rotor_ft, plant_consts
+from sim_vehicles.params import VehicleParams
+
+
+def _vec3(name: str, value: ArrayLike) -> tuple[float, float, float]:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: must be 3 finite numbers, got {value!r}")
+    return float(arr[0]), float(arr[1]), float(arr[2])
+
+
+def _readonly(values: list[float]) -> NDArray[np.float64]:
+    arr = np.array(values, dtype=np.float64)
+    arr.flags.writeable = False
+    return arr
+
+
+class Airframe:
+    """Rigid body + rotors + inner attitude loop of one vehicle (see module docstring)."""
+
+    params: VehicleParams
+    t_s: float
+    """Simulated time since construction [s]; ``reset`` does not rewind it."""
+    ground_z_ned_m: float | None
+    """Height of the ground plane, NED z [m] (z down: the vehicle flies at z < ground_z)."""
+    _s: list[float]  # 13-state, see dynamics
+    _w: list[float]  # actual rotor speeds [rad/s]
+    _on_ground: bool
+    _accel: tuple[float, float, float]
+    _state: RigidBodyState | None
+
+    def __init__(
+        self,
+        params: VehicleParams,
+        pos_ned_m: ArrayLike = (0.0, 0.0, 0.0),
+        yaw_rad: float = 0.0,
+        vel_ned_m_s: ArrayLike = (0.0, 0.0, 0.0),
+        *,
+        ground_z_ned_m: float | None = 0.0,
+    ) -> None:
+        """Start level with heading ``yaw_rad`` [rad] and rotors at hover speed, at t_s = 0.
+
+        A vehicle above the ground hovers; one placed exactly on it rests there (its velocity
+        must then be zero). Positions below the ground are refused.
+        """
+        if ground_z_ned_m is not None and not math.isfinite(ground_z_ned_m):
+            raise ValueError(f"ground_z_ned_m: must be finite or None, got {ground_z_ned_m!r}")
+        self.params = params
+        self.ground_z_ned_m = ground_z_ned_m
+        self.t_s = 0.0
+        self._pc = plant_consts(params)
+        self._cc = control_consts(params)
+        h = params.physics_dt_s
+        self._alpha = self._lag_factor(h)
+        self._place(pos_ned_m, yaw_rad, vel_ned_m_s, params.hover_rotor_speed_rad_s)
+        if self._on_ground and any(v != 0.0 for v in self._s[3:6]):
+            raise ValueError(
+                "vel_ned_m_s: must be zero for a vehicle starting on the ground, "
+                f"got {vel_ned_m_s!r}"
+            )
+
+    # ------------------------------------------------------------------ state access
+    @property
+    def state(self) -> RigidBodyState:
+        """Current state (read-only arrays; a new snapshot after each step)."""
+        if self._state is None:
+            s = self._s
+            self._state = RigidBodyState(
+                pos_ned_m=_readonly(s[0:3]),
+                vel_ned_m_s=_readonly(s[3:6]),
+                q_ned_frd=_readonly(s[6:10]),
+                omega_frd_rad_s=_readonly(s[10:13]),
+                rotor_speed_rad_s=_readonly(self._w),
+            )
+        return self._state
+
+    @property
+    def accel_ned_m_s2(self) -> NDArray[np.float64]:
+        """Specific force (acceleration minus gravity) at the end of the last step, world NED
+        [m/s^2], shape (3,): (0, 0, -g) in hover or at rest; what an accelerometer measures."""
+        return _readonly(list(self._accel))
+
+    @property
+    def on_ground(self) -> bool:
+        """True while resting on the ground plane."""
+        return self._on_ground
+
+    # ------------------------------------------------------------------ setup
+    def _lag_factor(self, h: float) -> float:
+        tau = self.params.motor_time_constant_s
+        return 1.0 if tau == 0.0 else -math.expm1(-h / tau)
+
+    def _place(
+        self, pos_ned_m: ArrayLike, yaw_rad: float, vel_ned_m_s: ArrayLike, rotor_rad_s: float
+    ) -> None:
+        px, py, pz = _vec3("pos_ned_m", pos_ned_m)
+        vx, vy, vz = _vec3("vel_ned_m_s", vel_ned_m_s)
+        if not math.isfinite(yaw_rad):
+            raise ValueError(f"yaw_rad: must be finite, got {yaw_rad!r}")
+        gz = self.ground_z_ned_m
+        if gz is not None and pz > gz:
+            raise ValueError(f"pos_ned_m: z = {pz!r} is below the ground plane z = {gz!r} (NED)")
+        c, s = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
+        self._s = [px, py, pz, vx, vy, vz, c, 0.0, 0.0, s, 0.0, 0.0, 0.0]
+        self._w = [rotor_rad_s] * 4
+        self._on_ground = gz is not None and pz == gz
+        self._accel = (0.0, 0.0, -self.params.g_m_s2)
+        self._state = None
+
+    def reset(self, pos_ned_m: ArrayLike, yaw_rad: float = 0.0, on_ground: bool = False) -> None:
+        """Put the vehicle at ``pos_ned_m`` [m, NED], level, heading ``yaw_rad``, at rest.
+
+        ``on_ground=False``: hovering, rotors at hover speed (z must not be below the ground).
+        ``on_ground=True``: resting on the ground plane below (x, y), rotors at minimum speed;
+        the z of ``pos_ned_m`` is replaced by ``ground_z_ned_m``. ``t_s`` keeps running.
+        """
+        if on_ground:
+            gz = self.ground_z_ned_m
+            if gz is None:
+                raise ValueError(
+                    "on_ground: this Airframe has no ground plane (ground_z_ned_m=None)"
+                )
+            px, py, _ = _vec3("pos_ned_m", pos_ned_m)
+            self._place((px, py, gz), yaw_rad, (0.0, 0.0, 0.0), self.params.rotor_speed_min_rad_s)
+        else:
+            hover = self.params.hover_rotor_speed_rad_s
+            self._place(pos_ned_m, yaw_rad, (0.0, 0.0, 0.0), hover)
+
+    # ------------------------------------------------------------------ simulation
+    def step(
+        self, cmd: Command, dt_s: float, force_dist_ned_n: ArrayLike = (0.0, 0.0, 0.0)
+    ) -> None:
+        """Advance by ``dt_s`` [s] under ``cmd`` and an external force [N, NED] held over the step.
+
+        Uses substeps of ``params.physics_dt_s``, the last one shortened to end exactly at
+        ``dt_s``; ``dt_s = 0`` does nothing.
+        """
+        if not (math.isfinite(dt_s) and dt_s >= 0.0):
+            raise ValueError(f"dt_s: must be finite and >= 0, got {dt_s!r}")
+        if dt_s == 0.0:
+            return
+        fd = _vec3("force_dist_ned_n", force_dist_ned_n)
+        ref: Sequence[float]
+        if isinstance(cmd, AttitudeThrustCmd):
+            attitude, ref = True, cmd.q_ned_frd
+        elif isinstance(cmd, RatesThrustCmd):
+            attitude, ref = False, cmd.rates_frd_rad_s
+        else:
+            raise TypeError(f"cmd: expected AttitudeThrustCmd or RatesThrustCmd, got {cmd!r}")
+        pc, cc = self._pc, self._cc
+        thrust_cmd_n = cmd.thrust_norm * cc.max_thrust_n
+        h = self.params.physics_dt_s
+        n = max(1, math.ceil(dt_s / h - 1e-9))
+        gz = self.ground_z_ned_m
+        weight_accel = pc.g + fd[2] * pc.inv_m  # NED z acceleration without thrust
+        s, w = self._s, self._w
+        u = _inputs(pc, _rotor_ft(pc, w), fd)
+        for i in range(n):
+            hi = h if i < n - 1 else dt_s - (n - 1) * h
+            alpha = self._alpha if hi == h else self._lag_factor(hi)
+            if attitude:
+                tx, ty, tz = _attitude_torque(cc, s, ref)
+            else:
+                tx, ty, tz = _rate_torque(cc, s, ref)
+            wc = _mix(cc, thrust_cmd_n, tx, ty, tz)
+            w = [a + alpha * (b - a) for a, b in zip(w, wc, strict=True)]
+            u = _inputs(pc, _rotor_ft(pc, w), fd)
+            if self._on_ground:
+                if weight_accel - u[0] >= 0.0:
+                    continue  # thrust cannot lift it: stays put, level
+                self._on_ground = False
+            s = _rk4(pc, s, u, hi)
+            if gz is not None and s[2] >= gz:
+                s = self._touchdown(s, gz)
+                self._on_ground = True
+        self._s, self._w = s, w
+        self.t_s += dt_s
+        self._state = None
+        self._accel = self._specific_force(s, u)
+
+    @staticmethod
+    def _touchdown(s: list[float], gz: float) -> list[float]:
+        qw, qx, qy, qz = s[6], s[7], s[8], s[9]
+        yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        c, sn = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+        return [s[0], s[1], gz, 0.0, 0.0, 0.0, c, 0.0, 0.0, sn, 0.0, 0.0, 0.0]
+
+    def _specific_force(
+        self, s: list[float], u: tuple[float, float, float, float, float, float, float]
+    ) -> tuple[float, float, float]:
+        if self._on_ground:
+            return (0.0, 0.0, -self.params.g_m_s2)
+        qw, qx, qy, qz = s[6], s[7], s[8], s[9]
+        a_t, dm, g = u[0], self._pc.drag_over_m, self._pc.g
+        return (
+            -a_t * 2.0 * (qx * qz + qw * qy) + u[4] - dm * s[3],
+            -a_t * 2.0 * (qy * qz - qw * qx) + u[5] - dm * s[4],
+            -a_t * (1.0 - 2.0 * (qx * qx + qy * qy)) + (u[6] - g) - dm * s[5],
+        )
