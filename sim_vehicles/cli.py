@@ -1,10 +1,217 @@
-"""`sim-vehicles` command line (placeholder until the MAVLink endpoint lands)."""
+"""`sim-vehicles`: run N simulated MAVLink multirotors (PX4 multi-vehicle SITL port layout).
+
+Instance i (system id base+i, component 1):
+  API/offboard link: sends to API_HOST:API_PORT_BASE+i from local port API_LOCAL_BASE+i
+  GCS link:          sends to GCS_HOST:GCS_PORT       from local port GCS_LOCAL_BASE+i
+Both links take commands. Defaults are PX4's: 14540+i / 14580+i and 14550 / 18570+i.
+"""
 
 from __future__ import annotations
 
+import argparse
+import json
+import logging
+import signal
 import sys
+from types import FrameType
+
+from sim_vehicles.geo import GeoPoint
+from sim_vehicles.runner import Runner
+from sim_vehicles.vehicle import MAV_AUTOPILOT_PX4, SimVehicle, VehicleConfig
+
+MAV_AUTOPILOT_GENERIC = 0
+Vec3 = tuple[float, float, float]
+
+
+class UsageError(ValueError):
+    """A bad command line, explained."""
+
+
+def parse_positions(text: str) -> list[Vec3]:
+    """'x,y,z;x,y,z' or a JSON list of [x, y, z] -> NED metres."""
+    text = text.strip()
+    try:
+        raw = (
+            json.loads(text)
+            if text.startswith("[")
+            else [[float(c) for c in item.split(",")] for item in text.split(";") if item.strip()]
+        )
+    except ValueError as exc:
+        raise UsageError(f"--start-positions: cannot parse {text!r}: {exc}") from exc
+    out: list[Vec3] = []
+    for i, p in enumerate(raw):
+        if not isinstance(p, list) or len(p) != 3:
+            raise UsageError(f"--start-positions: entry {i} must be x,y,z, got {p!r}")
+        x, y, z = (float(c) for c in p)
+        if z > 0:
+            raise UsageError(f"--start-positions: entry {i} has z = {z} > 0 (below ground, NED)")
+        out.append((x, y, z))
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="sim-vehicles",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--count", type=int, default=None, help="number of vehicles (default 1)")
+    p.add_argument(
+        "--start-positions",
+        default=None,
+        help="NED metres from the world reference: 'x,y,z;x,y,z' or JSON [[x,y,z],...]; "
+        "default vehicle i at (0, 2i, 0)",
+    )
+    p.add_argument(
+        "--sysids", default=None, help="explicit comma-separated system ids (else base+i)"
+    )
+    p.add_argument("--base-sysid", type=int, default=1, help="system id of instance 0 (default 1)")
+    p.add_argument(
+        "--in-air",
+        action="store_true",
+        help="start armed, hovering in HOLD (start z, or --in-air-height if z = 0)",
+    )
+    p.add_argument("--in-air-height", type=float, default=2.0, help="hover height [m] for --in-air")
+    p.add_argument("--lockstep", action="store_true", help="advance only on answering setpoints")
+    p.add_argument("--lockstep-timeout", type=float, default=1.0, help="wall seconds (default 1.0)")
+    p.add_argument("--step-ms", type=int, default=20, help="control step [ms] (default 20)")
+    p.add_argument(
+        "--home-lat", type=float, default=47.397742, help="world reference latitude [deg]"
+    )
+    p.add_argument(
+        "--home-lon", type=float, default=8.545594, help="world reference longitude [deg]"
+    )
+    p.add_argument(
+        "--home-alt", type=float, default=488.0, help="world reference altitude AMSL [m]"
+    )
+    p.add_argument(
+        "--common-origin",
+        action="store_true",
+        help="all vehicles use the world reference as local origin",
+    )
+    p.add_argument(
+        "--autopilot",
+        choices=("px4", "generic"),
+        default="px4",
+        help="HEARTBEAT autopilot field (default px4: PX4-aware tools decode custom_mode)",
+    )
+    p.add_argument("--bind-host", default="127.0.0.1", help="local address of every socket")
+    p.add_argument("--api-host", default="127.0.0.1")
+    p.add_argument("--api-port-base", type=int, default=14540)
+    p.add_argument("--api-local-base", type=int, default=14580)
+    p.add_argument("--gcs-host", default="127.0.0.1")
+    p.add_argument("--gcs-port", type=int, default=14550)
+    p.add_argument("--gcs-local-base", type=int, default=18570)
+    p.add_argument("--tlog", default=None, metavar="DIR", help="record vehicle_<sysid>.tlog files")
+    p.add_argument(
+        "--duration", type=float, default=None, help="wall seconds to run (default: forever)"
+    )
+    p.add_argument("--log-level", default="WARNING")
+    return p
+
+
+def build_configs(a: argparse.Namespace) -> list[VehicleConfig]:
+    """Validated per-vehicle configs from parsed options (raises UsageError)."""
+    positions = parse_positions(a.start_positions) if a.start_positions else None
+    count = a.count if a.count is not None else (len(positions) if positions else 1)
+    if count < 1:
+        raise UsageError(f"--count must be >= 1, got {count}")
+    if positions is None:
+        positions = [(0.0, 2.0 * i, 0.0) for i in range(count)]
+    if len(positions) != count:
+        raise UsageError(f"--start-positions has {len(positions)} entries for --count {count}")
+    if a.sysids:
+        sysids = [int(s) for s in a.sysids.split(",")]
+        if len(sysids) != count:
+            raise UsageError(f"--sysids has {len(sysids)} ids for {count} vehicles")
+    else:
+        sysids = [a.base_sysid + i for i in range(count)]
+    dup = sorted({s for s in sysids if sysids.count(s) > 1})
+    if dup:
+        raise UsageError(f"duplicate system ids {dup}: a GCS tells vehicles apart only by sysid")
+    bad = [s for s in sysids if not 1 <= s <= 254]
+    if bad:
+        raise UsageError(f"system ids must be in 1..254 (255 is the GCS), got {bad}")
+    if not 1 <= a.step_ms <= 1000 or a.lockstep_timeout <= 0:
+        raise UsageError("--step-ms must be in 1..1000 and --lockstep-timeout > 0")
+    try:
+        ref = GeoPoint(a.home_lat, a.home_lon, a.home_alt)
+    except ValueError as exc:
+        raise UsageError(f"--home-*: {exc}") from exc
+    configs = []
+    for i, (sysid, pos) in enumerate(zip(sysids, positions, strict=True)):
+        if a.in_air and pos[2] == 0.0:
+            pos = (pos[0], pos[1], -a.in_air_height)
+        configs.append(
+            VehicleConfig(
+                sysid=sysid,
+                start_world_ned_m=pos,
+                world_ref=ref,
+                api_local=(a.bind_host, a.api_local_base + i),
+                api_remote=(a.api_host, a.api_port_base + i),
+                gcs_local=(a.bind_host, a.gcs_local_base + i),
+                gcs_remote=(a.gcs_host, a.gcs_port),
+                in_air=a.in_air,
+                common_origin=a.common_origin,
+                lockstep=a.lockstep,
+                step_s=a.step_ms / 1000.0,
+                lockstep_timeout_s=a.lockstep_timeout,
+                autopilot_type=MAV_AUTOPILOT_PX4 if a.autopilot == "px4" else MAV_AUTOPILOT_GENERIC,
+                tlog_dir=a.tlog,
+            )
+        )
+    return configs
 
 
 def main(argv: list[str] | None = None) -> int:
-    print("sim-vehicles: not implemented yet", file=sys.stderr)
-    return 2
+    a = build_parser().parse_args(argv)
+    logging.basicConfig(level=a.log_level.upper(), format="%(asctime)s %(name)s %(message)s")
+    try:
+        configs = build_configs(a)
+    except UsageError as exc:
+        print(f"sim-vehicles: {exc}", file=sys.stderr)
+        return 2
+    import time
+
+    vehicles: list[SimVehicle] = []
+    try:
+        for c in configs:
+            vehicles.append(SimVehicle(c, time.monotonic()))
+    except (OSError, ValueError) as exc:
+        for v in vehicles:
+            v.close()
+        print(f"sim-vehicles: {exc}", file=sys.stderr)
+        return 2
+    runner = Runner(vehicles, a.lockstep, a.step_ms / 1000.0)
+
+    def _stop(signum: int, frame: FrameType | None) -> None:
+        runner.stop()
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    for c in configs:
+        print(
+            f"vehicle sysid {c.sysid}: api {c.api_local[1]} -> "
+            f"{c.api_remote[0]}:{c.api_remote[1]}, "
+            f"gcs {c.gcs_local[1]} -> {c.gcs_remote[0]}:{c.gcs_remote[1]}"
+            f"{', lockstep' if c.lockstep else ''}{', in air' if c.in_air else ''}",
+            flush=True,
+        )
+    print("READY", flush=True)
+    try:
+        stats = runner.run(a.duration)
+    finally:
+        runner.close()
+    summary = {
+        "ticks": stats.ticks,
+        "overruns": stats.overruns,
+        "cpu_s": round(stats.cpu_s, 3),
+        "wall_s": round(stats.wall_s, 3),
+        "vehicles": {v.sysid: {"steps": v.k, **v.counters.counts} for v in vehicles},
+    }
+    print("SUMMARY " + json.dumps(summary), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,101 @@
+"""The event loop hosting many vehicles in one thread: one selector over all their sockets.
+
+Real time: every vehicle advances one control step per wall tick (``step_s``); ticks missed by
+more than ``MAX_LAG_STEPS`` are dropped and counted (``overruns``). Lockstep: vehicles advance
+only from their own input (see docs/lockstep.md); the loop sleeps until the next deadline.
+"""
+
+from __future__ import annotations
+
+import selectors
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from sim_vehicles.mavlink_endpoint import MavLink
+from sim_vehicles.vehicle import SimVehicle
+
+MAX_LAG_STEPS = 5
+MAX_SLEEP_S = 0.1
+
+
+@dataclass
+class RunStats:
+    """Loop statistics for benchmarks and the exit summary."""
+
+    ticks: int = 0
+    overruns: int = 0
+    cpu_s: float = 0.0
+    wall_s: float = 0.0
+
+
+class Runner:
+    """Run ``vehicles`` until ``stop()`` or ``duration_s`` of wall time."""
+
+    def __init__(
+        self,
+        vehicles: list[SimVehicle],
+        lockstep: bool,
+        step_s: float,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.vehicles = vehicles
+        self.lockstep = lockstep
+        self.step_s = step_s
+        self.clock = clock
+        self.stats = RunStats()
+        self._stop = threading.Event()
+        self._sel = selectors.DefaultSelector()
+        for v in vehicles:
+            for link in v.links:
+                self._sel.register(link.sock, selectors.EVENT_READ, (v, link))
+
+    def stop(self) -> None:
+        """Ask the loop to return (thread-safe; effective within MAX_SLEEP_S)."""
+        self._stop.set()
+
+    def run(self, duration_s: float | None = None) -> RunStats:
+        t0 = self.clock()
+        cpu0 = time.process_time()
+        end = t0 + duration_s if duration_s is not None else float("inf")
+        next_tick = t0 + self.step_s
+        load_t, load_cpu = t0, cpu0
+        try:
+            while not self._stop.is_set():
+                now = self.clock()
+                if now >= end:
+                    break
+                if not self.lockstep and now >= next_tick:
+                    for v in self.vehicles:
+                        v.advance()
+                    self.stats.ticks += 1
+                    next_tick += self.step_s
+                    if now - next_tick > MAX_LAG_STEPS * self.step_s:
+                        self.stats.overruns += 1
+                        next_tick = now + self.step_s
+                    continue
+                deadline = min(v.poll(now) for v in self.vehicles)
+                if not self.lockstep:
+                    deadline = min(deadline, next_tick)
+                timeout = max(0.0, min(deadline - self.clock(), MAX_SLEEP_S))
+                for key, _ in self._sel.select(timeout):
+                    vehicle, link = key.data
+                    assert isinstance(link, MavLink)
+                    vehicle.on_readable(link, self.clock())
+                if now - load_t >= 1.0:
+                    cpu = time.process_time()
+                    permille = round(1000 * (cpu - load_cpu) / (now - load_t))
+                    for v in self.vehicles:
+                        v.load_permille = min(1000, permille)
+                    load_t, load_cpu = now, cpu
+        finally:
+            self.stats.cpu_s = time.process_time() - cpu0
+            self.stats.wall_s = self.clock() - t0
+        return self.stats
+
+    def close(self) -> None:
+        """Close every vehicle's sockets and logs."""
+        self._sel.close()
+        for v in self.vehicles:
+            v.close()

@@ -1,0 +1,393 @@
+"""One simulated vehicle: Airframe + Autopilot + two MAVLink links + clock (real time or
+lockstep). Driven by the runner: ``on_readable`` when a socket has data, ``advance`` for one
+control step (real time), ``poll`` for wall-clock duties (heartbeats, lockstep waits)."""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from dataclasses import dataclass
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from sim_vehicles import commands, params_protocol, telemetry
+from sim_vehicles.airframe import Airframe
+from sim_vehicles.attitude_control import AttitudeThrustCmd
+from sim_vehicles.autopilot import Autopilot, Kinematics
+from sim_vehicles.disturbance import Disturbance, force_at
+from sim_vehicles.geo import GeoPoint, offset
+from sim_vehicles.mavlink_endpoint import Address, Counters, MavLink, TlogWriter
+from sim_vehicles.params import VehicleParams
+from sim_vehicles.px4_modes import encode_custom_mode
+from sim_vehicles.setpoints import RATES_IGNORE, SetpointRejected, validate_attitude_target
+from sim_vehicles.vehicle_params_table import ParamTable, default_param_specs
+
+log = logging.getLogger("sim_vehicles")
+
+MAV_AUTOPILOT_PX4 = 12
+LOCKSTEP_RESEND_S = 0.1
+STATUSTEXT_MIN_INTERVAL_S = 1.0
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """Start-up configuration of one vehicle (positions in metres, NED)."""
+
+    sysid: int
+    start_world_ned_m: tuple[float, float, float]
+    world_ref: GeoPoint
+    api_local: Address
+    api_remote: Address
+    gcs_local: Address
+    gcs_remote: Address
+    compid: int = 1
+    yaw_rad: float = 0.0
+    in_air: bool = False
+    common_origin: bool = False
+    lockstep: bool = False
+    step_s: float = 0.02
+    lockstep_timeout_s: float = 1.0
+    autopilot_type: int = MAV_AUTOPILOT_PX4
+    tlog_dir: str | None = None
+
+
+class SimVehicle:
+    """See module docstring. Vehicle time ``t_s = k * step_s``."""
+
+    def __init__(
+        self, cfg: VehicleConfig, wall_now_s: float, vparams: VehicleParams | None = None
+    ) -> None:
+        self.cfg = cfg
+        self.vp = vparams or VehicleParams()
+        n, e, d = cfg.start_world_ned_m
+        if not cfg.in_air:
+            d = 0.0
+        if cfg.common_origin:
+            self.origin = cfg.world_ref
+            start = (n, e, d)
+        else:  # own origin: on the ground below the start point, like an EKF origin
+            self.origin = offset(cfg.world_ref, n, e, 0.0)
+            start = (0.0, 0.0, d)
+        self.home_ned_m = (start[0], start[1], 0.0)
+        self.airframe = Airframe(self.vp, start, cfg.yaw_rad)
+        self.counters = Counters(name=f"vehicle {cfg.sysid}")
+        self.table = ParamTable(
+            default_param_specs(
+                cfg.sysid,
+                self.vp.hover_thrust_norm,
+                self.origin.lat_deg,
+                self.origin.lon_deg,
+                self.origin.alt_m,
+            )
+        )
+        self.table.set("SIM_LOCKSTEP", 1 if cfg.lockstep else 0, internal=True)
+        self.table.set("SIM_STEP_MS", round(cfg.step_s * 1000), internal=True)
+        self.table.on_change("MPC_THR_HOVER", lambda v: self._alias("MOT_THST_HOVER", v))
+        self.table.on_change("MOT_THST_HOVER", lambda v: self._alias("MPC_THR_HOVER", v))
+        for name in ("SIM_HOME_LAT", "SIM_HOME_LON", "SIM_HOME_ALT"):
+            self.table.on_change(name, lambda _v: self._origin_from_params())
+        for name in ("SIM_RATE_LPOS", "SIM_RATE_ATT", "SIM_RATE_GPOS", "SIM_RATE_GCS"):
+            self.table.on_change(name, lambda _v: self._rates_from_params())
+        self.kin = self._kinematics()
+        self.autopilot = Autopilot(self.vp, self.table, self.kin, cfg.in_air)
+        self.disturbances: list[Disturbance] = []
+        self.dist_until_s = math.inf
+        tlog = None
+        if cfg.tlog_dir is not None:
+            os.makedirs(cfg.tlog_dir, exist_ok=True)
+            tlog = TlogWriter(os.path.join(cfg.tlog_dir, f"vehicle_{cfg.sysid}.tlog"))
+        self.tlog = tlog
+        self.api = MavLink(
+            "api", cfg.sysid, cfg.compid, cfg.api_local, cfg.api_remote, self.counters, tlog
+        )
+        try:
+            self.gcs = MavLink(
+                "gcs", cfg.sysid, cfg.compid, cfg.gcs_local, cfg.gcs_remote, self.counters, tlog
+            )
+        except OSError:
+            self.api.close()
+            raise
+        self.links = (self.api, self.gcs)
+        self.schedules: dict[str, telemetry.StreamSchedule] = {}
+        self._rates_from_params()
+        self.k = 0
+        self.load_permille = 0
+        self.lockstep_started = False
+        self.lockstep_misses = 0
+        self._wait_since_wall_s = wall_now_s
+        self._last_resend_wall_s = wall_now_s
+        self._last_paused_streams_wall_s = -math.inf
+        self._next_heartbeat_wall_s = wall_now_s
+        self.heartbeat_interval_s = 1.0
+        self._statustext_last: dict[str, float] = {}
+        self._statustext_id = 0
+        self.wall_now_s = wall_now_s
+        self.gcs_heartbeats = 0
+        self._publish_step()
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def sysid(self) -> int:
+        return self.cfg.sysid
+
+    @property
+    def t_s(self) -> float:
+        """Vehicle time [s]."""
+        return self.k * self.cfg.step_s
+
+    @property
+    def time_boot_ms(self) -> int:
+        return round(self.k * self.cfg.step_s * 1000.0)
+
+    def _alias(self, name: str, value: float) -> None:
+        if self.table.get(name) != value:
+            self.table.set(name, value)
+            params_protocol.broadcast_param(self, name)
+
+    def _origin_from_params(self) -> None:
+        t = self.table
+        self.origin = GeoPoint(
+            t.get("SIM_HOME_LAT") * 1e-7, t.get("SIM_HOME_LON") * 1e-7, t.get("SIM_HOME_ALT")
+        )
+        for link in self.links:
+            self.send_stream(link, telemetry.MSG_GPS_GLOBAL_ORIGIN)
+            self.send_stream(link, telemetry.MSG_HOME_POSITION)
+
+    def _rates_from_params(self) -> None:
+        t = self.table
+        rates = [
+            t.get(n) for n in ("SIM_RATE_LPOS", "SIM_RATE_ATT", "SIM_RATE_GPOS", "SIM_RATE_GCS")
+        ]
+        self.schedules = {
+            "api": telemetry.StreamSchedule(telemetry.default_rates_hz(True, *rates)),
+            "gcs": telemetry.StreamSchedule(telemetry.default_rates_hz(False, *rates)),
+        }
+
+    def _kinematics(self) -> Kinematics:
+        s = self.airframe.state
+        p, v, q = s.pos_ned_m, s.vel_ned_m_s, s.q_ned_frd
+        return Kinematics(
+            (float(p[0]), float(p[1]), float(p[2])),
+            (float(v[0]), float(v[1]), float(v[2])),
+            (float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+            self.airframe.on_ground,
+        )
+
+    def snapshot(self) -> telemetry.Snapshot:
+        """Telemetry view of the current step."""
+        s = self.airframe.state
+        w = s.omega_frd_rad_s
+        cmd = self.autopilot.last_cmd
+        if isinstance(cmd, AttitudeThrustCmd):
+            tq, tr, mask = cmd.q_ned_frd, (0.0, 0.0, 0.0), RATES_IGNORE
+        else:
+            tq, tr, mask = (1.0, 0.0, 0.0, 0.0), cmd.rates_frd_rad_s, 128
+        return telemetry.Snapshot(
+            self.time_boot_ms,
+            self.kin.pos_ned_m,
+            self.kin.vel_ned_m_s,
+            self.kin.q_ned_frd,
+            (float(w[0]), float(w[1]), float(w[2])),
+            self.autopilot.armed,
+            encode_custom_mode(self.autopilot.mode),
+            self.autopilot.landed_state(self.kin),
+            self.origin,
+            self.home_ned_m,
+            tq,
+            tr,
+            cmd.thrust_norm,
+            mask,
+            self.load_permille,
+        )
+
+    # ------------------------------------------------------------------ output
+    def send_stream(
+        self, link: MavLink, msg_id: int, snap: telemetry.Snapshot | None = None
+    ) -> None:
+        link.send(telemetry.BUILDERS[msg_id](snap or self.snapshot()))
+
+    def send_heartbeat(self, link: MavLink) -> None:
+        link.send(telemetry.heartbeat(self.snapshot(), self.cfg.autopilot_type))
+
+    def statustext(
+        self, severity: int, text: str, link: MavLink | None = None, kind: str = ""
+    ) -> None:
+        """STATUSTEXT (chunked past 50 chars) on ``link`` or both; at most 1/s per ``kind``."""
+        if kind:
+            last = self._statustext_last.get(kind, -math.inf)
+            if self.wall_now_s - last < STATUSTEXT_MIN_INTERVAL_S:
+                return
+            self._statustext_last[kind] = self.wall_now_s
+        raw = text.encode("ascii", "replace")
+        chunks = [raw[i : i + 50] for i in range(0, len(raw), 50)] or [b""]
+        self._statustext_id = self._statustext_id % 65535 + 1
+        sid = self._statustext_id if len(chunks) > 1 else 0
+        for link_ in (link,) if link is not None else self.links:
+            for seq, chunk in enumerate(chunks):
+                link_.send(mavlink.MAVLink_statustext_message(severity, chunk, sid, seq))
+
+    def reject(self, link: MavLink, kind: str, text: str, severity: int = 4) -> None:
+        """Count a bad input, log it once, and tell the sender (rate-limited STATUSTEXT)."""
+        self.counters.bump(kind, text)
+        self.statustext(severity, text, link, kind=kind)
+
+    def _flush_autopilot_messages(self) -> None:
+        for sev, text in self.autopilot.messages:
+            log.info("vehicle %d: %s", self.sysid, text)
+            self.statustext(sev, text)
+        self.autopilot.messages.clear()
+
+    def _publish_step(self) -> None:
+        """Telemetry of the current step; in lockstep LOCAL_POSITION_NED goes on the API link
+        every step (it is the state the agent must answer)."""
+        snap = self.snapshot()
+        t = self.t_s
+        for link in self.links:
+            for msg_id in self.schedules[link.name].due(t):
+                if not (
+                    self.cfg.lockstep
+                    and link is self.api
+                    and msg_id == telemetry.MSG_LOCAL_POSITION_NED
+                ):
+                    self.send_stream(link, msg_id, snap)
+        if self.cfg.lockstep:
+            self.send_stream(self.api, telemetry.MSG_LOCAL_POSITION_NED, snap)
+        if self.tlog is not None and self.k % 50 == 0:
+            self.tlog.flush()
+
+    # ------------------------------------------------------------------ stepping
+    def advance(self) -> None:
+        """One control step: autopilot -> airframe -> k += 1 -> telemetry."""
+        dt = self.cfg.step_s
+        cmd = self.autopilot.update(self.t_s, dt, self.kin)
+        self._flush_autopilot_messages()
+        if self.t_s >= self.dist_until_s:
+            for name in ("SIM_DIST_FX", "SIM_DIST_FY", "SIM_DIST_FZ"):
+                self.table.set(name, 0.0)
+                params_protocol.broadcast_param(self, name)
+            self.dist_until_s = math.inf
+        f = (
+            self.table.get("SIM_DIST_FX"),
+            self.table.get("SIM_DIST_FY"),
+            self.table.get("SIM_DIST_FZ"),
+        )
+        if self.disturbances:
+            fs = force_at(self.disturbances, self.t_s)
+            f = (f[0] + float(fs[0]), f[1] + float(fs[1]), f[2] + float(fs[2]))
+        self.airframe.step(cmd, dt, f)
+        self.k += 1
+        self.kin = self._kinematics()
+        self._publish_step()
+
+    def poll(self, wall_now_s: float) -> float:
+        """Wall-clock duties; returns the wall time of the next one."""
+        self.wall_now_s = wall_now_s
+        if wall_now_s >= self._next_heartbeat_wall_s:
+            for link in self.links:
+                self.send_heartbeat(link)
+            self._next_heartbeat_wall_s = max(
+                self._next_heartbeat_wall_s + self.heartbeat_interval_s, wall_now_s
+            )
+        nxt = self._next_heartbeat_wall_s
+        if self.cfg.lockstep:
+            if not self.lockstep_started:
+                if wall_now_s - self._last_resend_wall_s >= LOCKSTEP_RESEND_S:
+                    self._last_resend_wall_s = wall_now_s
+                    self.send_stream(self.api, telemetry.MSG_LOCAL_POSITION_NED)
+                if wall_now_s - self._last_paused_streams_wall_s >= 1.0:
+                    self._last_paused_streams_wall_s = wall_now_s
+                    snap = self.snapshot()
+                    for link in self.links:
+                        for msg_id, iv in self.schedules[link.name].interval_s.items():
+                            if iv > 0.0:
+                                self.send_stream(link, msg_id, snap)
+                nxt = min(nxt, self._last_resend_wall_s + LOCKSTEP_RESEND_S)
+            else:
+                deadline = self._wait_since_wall_s + self.cfg.lockstep_timeout_s
+                if wall_now_s >= deadline:
+                    self.lockstep_misses += 1
+                    self.counters.counts["lockstep_miss"] = self.lockstep_misses
+                    self.statustext(
+                        4,
+                        f"Lockstep: no setpoint for t={self.time_boot_ms} ms, "
+                        f"miss {self.lockstep_misses}",
+                        kind="lockstep_miss",
+                    )
+                    self._release(wall_now_s)
+                    deadline = wall_now_s + self.cfg.lockstep_timeout_s
+                nxt = min(nxt, deadline)
+        return nxt
+
+    def _release(self, wall_now_s: float) -> None:
+        self.lockstep_started = True
+        self.advance()
+        self._wait_since_wall_s = wall_now_s
+
+    # ------------------------------------------------------------------ input
+    def on_readable(self, link: MavLink, wall_now_s: float) -> None:
+        """Read and handle everything queued on ``link``."""
+        self.wall_now_s = wall_now_s
+        for msg, _addr in link.receive(
+            lambda kind, detail: self.reject(link, kind, f"bad frame: {kind}")
+        ):
+            try:
+                self._dispatch(link, msg, wall_now_s)
+            except Exception as exc:  # a handler bug must not take the vehicle down
+                log.exception("vehicle %d: error handling %s", self.sysid, msg.get_type())
+                self.reject(link, "handler_error", f"{msg.get_type()}: internal error {exc}")
+
+    def _for_us(self, link: MavLink, msg: Any) -> bool:
+        ts = getattr(msg, "target_system", 0)
+        tc = getattr(msg, "target_component", 0)
+        if ts not in (0, self.sysid) or tc not in (0, self.cfg.compid):
+            self.counters.bump("wrong_target", f"{msg.get_type()} for {ts}/{tc}")
+            return False
+        return True
+
+    def _dispatch(self, link: MavLink, msg: Any, wall_now_s: float) -> None:
+        mtype = msg.get_type()
+        if mtype == "HEARTBEAT":
+            if msg.type == mavlink.MAV_TYPE_GCS:
+                self.gcs_heartbeats += 1
+            return
+        if mtype == "SET_ATTITUDE_TARGET":
+            if self._for_us(link, msg):
+                self._on_setpoint(link, msg, wall_now_s)
+            return
+        handler = _HANDLERS.get(mtype)
+        if handler is None:
+            self.counters.counts["ignored_" + mtype] = (
+                self.counters.counts.get("ignored_" + mtype, 0) + 1
+            )
+            return
+        if mtype != "TIMESYNC" and not self._for_us(link, msg):
+            return
+        handler(self, link, msg)
+
+    def _on_setpoint(self, link: MavLink, msg: Any, wall_now_s: float) -> None:
+        answers = self.cfg.lockstep and msg.time_boot_ms == self.time_boot_ms
+        try:
+            sp = validate_attitude_target(
+                msg.time_boot_ms,
+                msg.type_mask,
+                msg.q,
+                (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate),
+                msg.thrust,
+            )
+        except SetpointRejected as exc:
+            self.reject(link, exc.kind, str(exc))
+        else:
+            self.autopilot.submit_setpoint(sp, self.t_s)
+        if answers:
+            self._release(wall_now_s)
+
+    def close(self) -> None:
+        for link in self.links:
+            link.close()
+        if self.tlog is not None:
+            self.tlog.close()
+
+
+_HANDLERS = {**commands.HANDLERS, **params_protocol.HANDLERS}
