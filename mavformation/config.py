@@ -1,0 +1,294 @@
+"""Scenario files: TOML -> frozen, validated dataclasses. The only place TOML is read.
+
+A TOML key is a dataclass field name; every table is checked for unknown and missing keys and
+every value for its type before the dataclass validates the rest. All errors are ``ConfigError``
+with the message ``"<file>: <key path>: <rule broken>"``, e.g.
+``"fig9b.toml: vehicles[1].collision[0].d_m: every component must be >= 0, got (0.0, -1.0, 0.0)"``.
+Format: ``docs/scenarios.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+import tomllib
+import types
+import typing
+from collections.abc import Callable, Mapping
+from datetime import date, datetime, time
+from pathlib import Path
+from typing import Any, Literal, TypeVar
+
+from mavformation.config_schema import (
+    DisturbanceSpec,
+    Scenario,
+    VehicleSpec,
+    WorldReference,
+)
+from sim_vehicles.params import VehicleParams
+
+__all__ = [
+    "ConfigError",
+    "DisturbanceSpec",
+    "Scenario",
+    "VehicleSpec",
+    "WorldReference",
+    "load_scenario",
+    "loads_scenario",
+]
+
+_VEHICLE_DEFAULTS = "vehicle_defaults"  # the one top-level key that is not a Scenario field
+_NOT_IN_FILE = frozenset({"source"})  # Scenario fields the loader fills in itself
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A scenario file broke a rule; ``str(err)`` is ``"<file>: <key path>: <rule>"``."""
+
+    def __init__(self, source: str, key: str, rule: str) -> None:
+        super().__init__(f"{source}: {key}: {rule}")
+        self.source = source
+        self.key = key
+        self.rule = rule
+
+
+class _Refusal(Exception):
+    """Internal: a rule broken at a key path; ``loads_scenario`` adds the file name."""
+
+    def __init__(self, key: str, rule: str) -> None:
+        super().__init__(key, rule)
+        self.key = key
+        self.rule = rule
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate the scenario file at ``path``."""
+    source = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigError(source, "<file>", f"cannot read: {err}") from None
+    return loads_scenario(text, source)
+
+
+def loads_scenario(text: str, source: str) -> Scenario:
+    """Validate scenario TOML ``text``; ``source`` names it in messages (usually the path)."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        msg = str(err)
+        m = re.search(r"\s*\(at (line \d+, column \d+|end of document)\)$", msg)
+        where = m.group(1) if m else "<toml>"
+        rule = msg[: m.start()] if m else msg
+        raise ConfigError(source, where, f"invalid TOML: {rule}") from None
+    try:
+        return _scenario(doc, source)
+    except _Refusal as err:
+        raise ConfigError(source, err.key, err.rule) from None
+
+
+def _scenario(doc: dict[str, Any], source: str) -> Scenario:
+    table = dict(doc)
+    extra = frozenset({_VEHICLE_DEFAULTS})
+    _check_keys(Scenario, table, "", extra=extra, skip=_NOT_IN_FILE)
+    defaults = _vehicle_defaults(table.pop(_VEHICLE_DEFAULTS, {}))
+    vehicles = table.pop("vehicles")
+    if not isinstance(vehicles, list) or not all(isinstance(v, dict) for v in vehicles):
+        raise _Refusal(
+            "vehicles", f"must be an array of tables ([[vehicles]]), got {_kind(vehicles)}"
+        )
+    built = tuple(_vehicle(v, f"vehicles[{i}]", defaults) for i, v in enumerate(vehicles))
+    return _build(Scenario, table, "", prebuilt={"source": source, "vehicles": built})
+
+
+def _vehicle_defaults(value: object) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise _Refusal(_VEHICLE_DEFAULTS, f"must be a table, got {_kind(value)}")
+    return _convert_fields(VehicleParams, value, _VEHICLE_DEFAULTS)
+
+
+def _vehicle(table: dict[str, Any], path: str, defaults: dict[str, Any]) -> VehicleSpec:
+    """One [[vehicles]] entry; its ``params`` table is merged over [vehicle_defaults]."""
+    _check_keys(VehicleSpec, table, path)
+    table = dict(table)
+    own = table.pop("params", {})
+    if not isinstance(own, dict):
+        raise _Refusal(f"{path}.params", f"must be a table, got {_kind(own)}")
+    own_values = _convert_fields(VehicleParams, own, f"{path}.params")
+    merged = {**defaults, **own_values}
+
+    def where(name: str) -> str:
+        if name in own_values or name not in defaults:
+            return f"{path}.params.{name}"
+        return f"{_VEHICLE_DEFAULTS}.{name} (merged into {path}.params)"
+
+    params = _construct(VehicleParams, merged, f"{path}.params", where)
+    return _build(VehicleSpec, table, path, prebuilt={"params": params})
+
+
+# --- generic dataclass builder -------------------------------------------------------------------
+
+
+_HINTS: dict[type, dict[str, Any]] = {}
+
+
+def _hints(cls: type) -> dict[str, Any]:
+    """Resolved field types of dataclass ``cls`` (cached)."""
+    if cls not in _HINTS:
+        _HINTS[cls] = typing.get_type_hints(cls)
+    return _HINTS[cls]
+
+
+def _field_map(cls: type) -> dict[str, dataclasses.Field[Any]]:
+    return {f.name: f for f in dataclasses.fields(cls) if f.init}
+
+
+def _required(f: dataclasses.Field[Any]) -> bool:
+    return f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+
+
+def _check_keys(
+    cls: type,
+    table: Mapping[str, object],
+    path: str,
+    *,
+    extra: frozenset[str] = frozenset(),
+    skip: frozenset[str] = frozenset(),
+    partial: bool = False,
+) -> None:
+    """Unknown keys, then (unless ``partial``) missing required keys, against ``cls``'s fields."""
+    fmap = _field_map(cls)
+    allowed = (set(fmap) - skip) | extra
+    for key in table:
+        if key not in allowed:
+            names = ", ".join(sorted(allowed))
+            raise _Refusal(_join(path, key), f"unknown key (allowed here: {names})")
+    for name, f in fmap.items():
+        if not partial and _required(f) and name not in skip and name not in table:
+            raise _Refusal(_join(path, name), "missing required key")
+
+
+def _convert_fields(cls: type, table: Mapping[str, object], path: str) -> dict[str, Any]:
+    """Type-check and convert every key of ``table`` to ``cls``'s field types (no construction)."""
+    _check_keys(cls, table, path, partial=True)
+    hints = _hints(cls)
+    return {k: _convert(v, hints[k], _join(path, k)) for k, v in table.items()}
+
+
+def _build(
+    cls: type[T],
+    table: Mapping[str, object],
+    path: str,
+    prebuilt: Mapping[str, Any] | None = None,
+) -> T:
+    """Check keys, convert values and construct ``cls``; ``prebuilt`` fields are passed as is."""
+    prebuilt = prebuilt or {}
+    skip = frozenset(prebuilt)
+    _check_keys(cls, table, path, skip=skip)
+    hints = _hints(cls)
+    kwargs = {k: _convert(v, hints[k], _join(path, k)) for k, v in table.items() if k not in skip}
+    kwargs.update(prebuilt)
+    return _construct(cls, kwargs, path, lambda name: _join(path, name))
+
+
+def _construct(cls: type[T], kwargs: dict[str, Any], path: str, where: Callable[[str], str]) -> T:
+    """``cls(**kwargs)``, turning its ``"<field>: <rule>"`` ValueError into a keyed error."""
+    try:
+        return cls(**kwargs)
+    except (ValueError, ArithmeticError) as err:
+        msg = str(err)
+        head, sep, rule = msg.partition(": ")
+        first = re.split(r"[.\[]", head, maxsplit=1)[0]
+        if sep and first in _field_map(cls):
+            raise _Refusal(where(first) + head[len(first) :], rule) from None
+        raise _Refusal(path or "<top level>", msg) from None
+
+
+def _convert(value: object, tp: Any, path: str) -> Any:
+    """Check ``value`` (as parsed by tomllib) against type ``tp`` and convert it."""
+    origin = typing.get_origin(tp)
+    if origin in (types.UnionType, typing.Union):  # X | None: TOML has no null, so it is X
+        (inner,) = [a for a in typing.get_args(tp) if a is not type(None)]
+        return _convert(value, inner, path)
+    if origin is Literal:
+        allowed = typing.get_args(tp)
+        if not isinstance(value, str) or value not in allowed:
+            choices = ", ".join(repr(a) for a in allowed)
+            raise _Refusal(path, f"must be one of {choices}, got {_show(value)}")
+        return value
+    if origin is tuple:
+        return _convert_tuple(value, typing.get_args(tp), path)
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise _Refusal(path, f"must be a table, got {_kind(value)}")
+        return _build(tp, value, path)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise _Refusal(path, f"must be a boolean (true/false), got {_kind(value)}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise _Refusal(path, f"must be an integer, got {_kind(value)}")
+        return value
+    if tp is float:
+        return _float(value, path)
+    if tp is str:
+        if not isinstance(value, str):
+            raise _Refusal(path, f"must be a string, got {_kind(value)}")
+        return value
+    raise TypeError(f"{path}: no TOML conversion for field type {tp!r}")  # a bug, not bad input
+
+
+def _convert_tuple(value: object, args: tuple[Any, ...], path: str) -> tuple[Any, ...]:
+    if len(args) == 2 and args[1] is Ellipsis:  # tuple[X, ...]: an array (of tables)
+        if not isinstance(value, list):
+            raise _Refusal(path, f"must be an array, got {_kind(value)}")
+        return tuple(_convert(v, args[0], f"{path}[{i}]") for i, v in enumerate(value))
+    if not isinstance(value, list) or len(value) != len(args):
+        what = f"{len(value)} items" if isinstance(value, list) else _kind(value)
+        raise _Refusal(path, f"must be an array of {len(args)} numbers, got {what}")
+    return tuple(
+        _convert(v, a, f"{path}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True))
+    )
+
+
+def _float(value: object, path: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise _Refusal(path, f"must be a number, got {_kind(value)}")
+    try:
+        out = float(value)
+    except OverflowError:
+        raise _Refusal(path, "must be finite, the integer is too large for a float") from None
+    if not math.isfinite(out):
+        raise _Refusal(path, f"must be finite, got {value!r}")
+    return out
+
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+def _kind(value: object) -> str:
+    """TOML's name for the type of a parsed value, with the value when short."""
+    names: list[tuple[type, str]] = [
+        (bool, "boolean"),
+        (int, "integer"),
+        (float, "float"),
+        (str, "string"),
+        (list, "array"),
+        (dict, "table"),
+        (datetime, "datetime"),
+        (date, "date"),
+        (time, "time"),
+    ]
+    for t, name in names:
+        if isinstance(value, t):
+            return name if isinstance(value, list | dict) else f"{name} {_show(value)}"
+    return type(value).__name__
+
+
+def _show(value: object) -> str:
+    text = repr(value) if not isinstance(value, bool) else str(value).lower()
+    return text if len(text) <= 40 else text[:37] + "..."
