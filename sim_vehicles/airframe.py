@@ -36,6 +36,14 @@ from sim_vehicles.params import VehicleParams
 
 
 def _vec3(name: str, value: ArrayLike) -> tuple[float, float, float]:
+    if isinstance(value, tuple | list) and len(value) == 3:  # fast path, no numpy
+        try:
+            x, y, z = float(value[0]), float(value[1]), float(value[2])
+        except (TypeError, ValueError):
+            raise ValueError(f"{name}: must be 3 finite numbers, got {value!r}") from None
+        if math.isfinite(x) and math.isfinite(y) and math.isfinite(z):
+            return x, y, z
+        raise ValueError(f"{name}: must be 3 finite numbers, got {value!r}")
     arr = np.asarray(value, dtype=np.float64)
     if arr.shape != (3,) or not np.all(np.isfinite(arr)):
         raise ValueError(f"{name}: must be 3 finite numbers, got {value!r}")
@@ -143,7 +151,8 @@ class Airframe:
     def reset(self, pos_ned_m: ArrayLike, yaw_rad: float = 0.0, on_ground: bool = False) -> None:
         """Put the vehicle at ``pos_ned_m`` [m, NED], level, heading ``yaw_rad``, at rest.
 
-        ``on_ground=False``: hovering, rotors at hover speed (z must not be below the ground).
+        ``on_ground=False``: hovering, rotors at hover speed (z must not be below the ground;
+        exactly on it, the vehicle rests there).
         ``on_ground=True``: resting on the ground plane below (x, y), rotors at minimum speed;
         the z of ``pos_ned_m`` is replaced by ``ground_z_ned_m``. ``t_s`` keeps running.
         """
@@ -183,20 +192,29 @@ class Airframe:
         pc, cc = self._pc, self._cc
         thrust_cmd_n = cmd.thrust_norm * cc.max_thrust_n
         h = self.params.physics_dt_s
-        n = max(1, math.ceil(dt_s / h - 1e-9))
+        n = max(1, round(dt_s / h))
+        last = h
+        if abs(dt_s - n * h) > 1e-9 * h:  # not a multiple of h: shorten the last substep
+            n = math.ceil(dt_s / h)
+            last = dt_s - (n - 1) * h
         gz = self.ground_z_ned_m
         weight_accel = pc.g + fd[2] * pc.inv_m  # NED z acceleration without thrust
         s, w = self._s, self._w
         u = _inputs(pc, _rotor_ft(pc, w), fd)
         for i in range(n):
-            hi = h if i < n - 1 else dt_s - (n - 1) * h
+            hi = h if i < n - 1 else last
             alpha = self._alpha if hi == h else self._lag_factor(hi)
             if attitude:
                 tx, ty, tz = _attitude_torque(cc, s, ref)
             else:
                 tx, ty, tz = _rate_torque(cc, s, ref)
             wc = _mix(cc, thrust_cmd_n, tx, ty, tz)
-            w = [a + alpha * (b - a) for a, b in zip(w, wc, strict=True)]
+            w = [
+                w[0] + alpha * (wc[0] - w[0]),
+                w[1] + alpha * (wc[1] - w[1]),
+                w[2] + alpha * (wc[2] - w[2]),
+                w[3] + alpha * (wc[3] - w[3]),
+            ]
             u = _inputs(pc, _rotor_ft(pc, w), fd)
             if self._on_ground:
                 if weight_accel - u[0] >= 0.0:

@@ -166,31 +166,46 @@ def _rate_torque(c: ControlConsts, s: Sequence[float], rd: Sequence[float]) -> V
 def _mix(c: ControlConsts, thrust_n: float, tx: float, ty: float, tz: float) -> list[float]:
     """Rotor speed commands [rad/s] for thrust [N] and torque [N m, FRD], within [min, max].
 
-    Priority when saturated: roll/pitch torque first, then collective thrust, then yaw.
-    1. w^2 from (T, tau_x, tau_y); if out of range but its spread fits, shift all four by the
-       same amount (changes T only: roll/pitch/yaw rows sum to zero).
-    2. Add the largest fraction s in [0, 1] of the yaw part that keeps every w^2 in range.
-    3. Clip (only binds when roll/pitch alone exceed the range).
+    Saturation follows PX4's mixer with airmode off: roll/pitch first, but thrust may only be
+    reduced (never raised) to make room for them; yaw last. With w^2 = C + k R + s Y (collective
+    C = T / (4 kf) clamped to range, R the roll/pitch part, Y the yaw part; R and Y sum to zero
+    over the rotors, so shifting C changes thrust only):
+    1. the largest k in [0, 1] and C' <= C with every C' + k R_i in range;
+    2. the largest s in [0, 1] with every C' + k R_i + s Y_i in range;
+    3. a final clip against rounding.
+    At idle thrust (C at minimum) roll/pitch authority is therefore zero, as on a real vehicle.
     """
     lo, hi = c.w2_min, c.w2_max
-    it, ix, iy, iz = c.inv_t, c.inv_x, c.inv_y, c.inv_z
-    b = [it[i] * thrust_n + ix[i] * tx + iy[i] * ty for i in range(4)]
-    bmin, bmax = min(b), max(b)
-    if bmax - bmin <= hi - lo:
-        shift = lo - bmin if bmin < lo else (hi - bmax if bmax > hi else 0.0)
-        if shift != 0.0:
-            b = [v + shift for v in b]
+    ix, iy, iz = c.inv_x, c.inv_y, c.inv_z
+    col = c.inv_t[0] * thrust_n  # inv_t has four equal entries 1 / (4 kf)
+    col = lo if col < lo else (hi if col > hi else col)
+    r0 = ix[0] * tx + iy[0] * ty
+    r1 = ix[1] * tx + iy[1] * ty
+    r2 = ix[2] * tx + iy[2] * ty
+    r3 = ix[3] * tx + iy[3] * ty
+    rmin, rmax = min(r0, r1, r2, r3), max(r0, r1, r2, r3)
+    k = 1.0
+    if rmax - rmin > hi - lo:
+        k = (hi - lo) / (rmax - rmin)
+    if rmin < 0.0 and col - lo < -k * rmin:
+        k = (col - lo) / -rmin
+    if col > hi - k * rmax:
+        col = hi - k * rmax
+    b0, b1, b2, b3 = col + k * r0, col + k * r1, col + k * r2, col + k * r3
+    y0, y1, y2, y3 = iz[0] * tz, iz[1] * tz, iz[2] * tz, iz[3] * tz
+    v0, v1, v2, v3 = b0 + y0, b1 + y1, b2 + y2, b3 + y3
+    if lo <= min(v0, v1, v2, v3) and max(v0, v1, v2, v3) <= hi:  # usual case: nothing saturates
+        return [math.sqrt(v0), math.sqrt(v1), math.sqrt(v2), math.sqrt(v3)]
     s = 1.0
-    for i in range(4):
-        y = iz[i] * tz
-        v = b[i] + y
-        if y > 0.0 and v > hi:
-            s = min(s, max(0.0, (hi - b[i]) / y))
-        elif y < 0.0 and v < lo:
-            s = min(s, max(0.0, (lo - b[i]) / y))
+    for bi, yi in ((b0, y0), (b1, y1), (b2, y2), (b3, y3)):
+        v = bi + yi
+        if yi > 0.0 and v > hi:
+            s = min(s, max(0.0, (hi - bi) / yi))
+        elif yi < 0.0 and v < lo:
+            s = min(s, max(0.0, (lo - bi) / yi))
     out = []
-    for i in range(4):
-        v = b[i] + s * iz[i] * tz
+    for bi, yi in ((b0, y0), (b1, y1), (b2, y2), (b3, y3)):
+        v = bi + s * yi
         out.append(math.sqrt(lo if v < lo else (hi if v > hi else v)))
     return out
 

@@ -5,8 +5,9 @@ The rigid-body state vector (13,) is ``[pos_ned_m(3), vel_ned_m_s(3), q_ned_frd(
 omega_frd_rad_s(3)]``. Rotor speeds are inputs held constant over one integration step.
 
 The public functions take and return numpy arrays; each is a thin wrapper over a plain-float
-kernel (``_rk4``, ``_rotor_ft``) that ``Airframe`` calls directly, because numpy's per-call
-overhead dominates for 3-vectors. There is one implementation of the physics.
+kernel (``_deriv``, ``_rk4``, ``_rotor_ft``) that ``Airframe`` calls directly, because numpy's
+per-call overhead dominates for 3-vectors. ``_rk4`` writes the equations of ``_deriv`` out per
+stage for speed; a test holds it equal (to rounding) to textbook RK4 of ``_deriv``.
 Pure: imports only numpy and the standard library.
 """
 
@@ -172,21 +173,98 @@ def _rk4(
     u: tuple[float, float, float, float, float, float, float],
     h: float,
 ) -> list[float]:
-    """One classical RK4 step of length ``h`` [s], inputs ``u`` held; quaternion renormalised."""
+    """One classical RK4 step of length ``h`` [s], inputs ``u`` held; quaternion renormalised.
+
+    Same equations as ``_deriv``, written out per stage on local floats for speed (positions
+    do not enter the derivative, so they are integrated from the stage velocities at the end).
+    """
+    px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = s
+    a_t, tx, ty, tz, adx, ady, adz = u
+    dm = c.drag_over_m
+    ixx, iyy, izz = c.ixx, c.iyy, c.izz
+    ttx, tty, ttz = tx / ixx, ty / iyy, tz / izz
+    gx, gy, gz = (izz - iyy) / ixx, (ixx - izz) / iyy, (iyy - ixx) / izz
+    a2 = 2.0 * a_t
     h2 = 0.5 * h
-    k1 = _deriv(c, s, u)
-    k2 = _deriv(c, [a + h2 * b for a, b in zip(s, k1, strict=True)], u)
-    k3 = _deriv(c, [a + h2 * b for a, b in zip(s, k2, strict=True)], u)
-    k4 = _deriv(c, [a + h * b for a, b in zip(s, k3, strict=True)], u)
+
+    # Stage 1 at s
+    k1vx = -a2 * (qx * qz + qw * qy) + adx - dm * vx
+    k1vy = -a2 * (qy * qz - qw * qx) + ady - dm * vy
+    k1vz = -a_t * (1.0 - 2.0 * (qx * qx + qy * qy)) + adz - dm * vz
+    k1qw = -0.5 * (qx * wx + qy * wy + qz * wz)
+    k1qx = 0.5 * (qw * wx + qy * wz - qz * wy)
+    k1qy = 0.5 * (qw * wy + qz * wx - qx * wz)
+    k1qz = 0.5 * (qw * wz + qx * wy - qy * wx)
+    k1wx = ttx - gx * wy * wz
+    k1wy = tty - gy * wz * wx
+    k1wz = ttz - gz * wx * wy
+
+    # Stage 2 at s + h/2 k1
+    v2x, v2y, v2z = vx + h2 * k1vx, vy + h2 * k1vy, vz + h2 * k1vz
+    q2w, q2x, q2y, q2z = qw + h2 * k1qw, qx + h2 * k1qx, qy + h2 * k1qy, qz + h2 * k1qz
+    w2x, w2y, w2z = wx + h2 * k1wx, wy + h2 * k1wy, wz + h2 * k1wz
+    k2vx = -a2 * (q2x * q2z + q2w * q2y) + adx - dm * v2x
+    k2vy = -a2 * (q2y * q2z - q2w * q2x) + ady - dm * v2y
+    k2vz = -a_t * (1.0 - 2.0 * (q2x * q2x + q2y * q2y)) + adz - dm * v2z
+    k2qw = -0.5 * (q2x * w2x + q2y * w2y + q2z * w2z)
+    k2qx = 0.5 * (q2w * w2x + q2y * w2z - q2z * w2y)
+    k2qy = 0.5 * (q2w * w2y + q2z * w2x - q2x * w2z)
+    k2qz = 0.5 * (q2w * w2z + q2x * w2y - q2y * w2x)
+    k2wx = ttx - gx * w2y * w2z
+    k2wy = tty - gy * w2z * w2x
+    k2wz = ttz - gz * w2x * w2y
+
+    # Stage 3 at s + h/2 k2
+    v3x, v3y, v3z = vx + h2 * k2vx, vy + h2 * k2vy, vz + h2 * k2vz
+    q3w, q3x, q3y, q3z = qw + h2 * k2qw, qx + h2 * k2qx, qy + h2 * k2qy, qz + h2 * k2qz
+    w3x, w3y, w3z = wx + h2 * k2wx, wy + h2 * k2wy, wz + h2 * k2wz
+    k3vx = -a2 * (q3x * q3z + q3w * q3y) + adx - dm * v3x
+    k3vy = -a2 * (q3y * q3z - q3w * q3x) + ady - dm * v3y
+    k3vz = -a_t * (1.0 - 2.0 * (q3x * q3x + q3y * q3y)) + adz - dm * v3z
+    k3qw = -0.5 * (q3x * w3x + q3y * w3y + q3z * w3z)
+    k3qx = 0.5 * (q3w * w3x + q3y * w3z - q3z * w3y)
+    k3qy = 0.5 * (q3w * w3y + q3z * w3x - q3x * w3z)
+    k3qz = 0.5 * (q3w * w3z + q3x * w3y - q3y * w3x)
+    k3wx = ttx - gx * w3y * w3z
+    k3wy = tty - gy * w3z * w3x
+    k3wz = ttz - gz * w3x * w3y
+
+    # Stage 4 at s + h k3
+    v4x, v4y, v4z = vx + h * k3vx, vy + h * k3vy, vz + h * k3vz
+    q4w, q4x, q4y, q4z = qw + h * k3qw, qx + h * k3qx, qy + h * k3qy, qz + h * k3qz
+    w4x, w4y, w4z = wx + h * k3wx, wy + h * k3wy, wz + h * k3wz
+    k4vx = -a2 * (q4x * q4z + q4w * q4y) + adx - dm * v4x
+    k4vy = -a2 * (q4y * q4z - q4w * q4x) + ady - dm * v4y
+    k4vz = -a_t * (1.0 - 2.0 * (q4x * q4x + q4y * q4y)) + adz - dm * v4z
+    k4qw = -0.5 * (q4x * w4x + q4y * w4y + q4z * w4z)
+    k4qx = 0.5 * (q4w * w4x + q4y * w4z - q4z * w4y)
+    k4qy = 0.5 * (q4w * w4y + q4z * w4x - q4x * w4z)
+    k4qz = 0.5 * (q4w * w4z + q4x * w4y - q4y * w4x)
+    k4wx = ttx - gx * w4y * w4z
+    k4wy = tty - gy * w4z * w4x
+    k4wz = ttz - gz * w4x * w4y
+
     h6 = h / 6.0
-    out = [
-        a + h6 * (b1 + 2.0 * (b2 + b3) + b4)
-        for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4, strict=True)
+    nw = qw + h6 * (k1qw + 2.0 * (k2qw + k3qw) + k4qw)
+    nx = qx + h6 * (k1qx + 2.0 * (k2qx + k3qx) + k4qx)
+    ny = qy + h6 * (k1qy + 2.0 * (k2qy + k3qy) + k4qy)
+    nz = qz + h6 * (k1qz + 2.0 * (k2qz + k3qz) + k4qz)
+    n = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    return [
+        px + h6 * (vx + 2.0 * (v2x + v3x) + v4x),
+        py + h6 * (vy + 2.0 * (v2y + v3y) + v4y),
+        pz + h6 * (vz + 2.0 * (v2z + v3z) + v4z),
+        vx + h6 * (k1vx + 2.0 * (k2vx + k3vx) + k4vx),
+        vy + h6 * (k1vy + 2.0 * (k2vy + k3vy) + k4vy),
+        vz + h6 * (k1vz + 2.0 * (k2vz + k3vz) + k4vz),
+        nw * n,
+        nx * n,
+        ny * n,
+        nz * n,
+        wx + h6 * (k1wx + 2.0 * (k2wx + k3wx) + k4wx),
+        wy + h6 * (k1wy + 2.0 * (k2wy + k3wy) + k4wy),
+        wz + h6 * (k1wz + 2.0 * (k2wz + k3wz) + k4wz),
     ]
-    qw, qx, qy, qz = out[6], out[7], out[8], out[9]
-    n = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-    out[6], out[7], out[8], out[9] = qw * n, qx * n, qy * n, qz * n
-    return out
 
 
 def _as_vec(name: str, value: ArrayLike, size: int) -> list[float]:
