@@ -36,6 +36,8 @@ from sim_vehicles.params import VehicleParams
 
 
 def _vec3(name: str, value: ArrayLike) -> tuple[float, float, float]:
+    if isinstance(value, np.ndarray) and value.shape == (3,):
+        value = value.tolist()
     if isinstance(value, tuple | list) and len(value) == 3:  # fast path, no numpy
         try:
             x, y, z = float(value[0]), float(value[1]), float(value[2])
