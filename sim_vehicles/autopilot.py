@@ -77,6 +77,8 @@ class Autopilot:
         self.last_setpoint_t_s = -math.inf
         self.last_cmd: Command = AttitudeThrustCmd(state.q_ned_frd, 0.0)
         self.failsafe_count = 0
+        self.failsafe_events: list[tuple[float, float]] = []
+        """(vehicle time of the failsafe, time of the last setpoint) [s], one per failsafe."""
         self._landed_since_s: float | None = None
         self._hold_pos_ned_m: Vec3 = state.pos_ned_m
         self._hold_yaw_rad = quat_to_euler_rad(state.q_ned_frd)[2]
@@ -183,6 +185,7 @@ class Autopilot:
 
     def _offboard_failsafe(self, lost_s: float, state: Kinematics) -> None:
         self.failsafe_count += 1
+        self.failsafe_events.append((self.last_setpoint_t_s + lost_s, self.last_setpoint_t_s))
         action = int(self._table.get("COM_OBL_ACT"))
         if action == OBL_ACT_LAND:
             self._enter(FlightMode.LAND, state)
