@@ -63,30 +63,30 @@ def validate_attitude_target(
     """Typed setpoint from SET_ATTITUDE_TARGET fields, or raise SetpointRejected."""
     values = [*q, *body_rates_frd_rad_s, thrust]
     if not all(math.isfinite(v) for v in values):
-        raise SetpointRejected("setpoint_nonfinite", "SET_ATTITUDE_TARGET rejected: NaN/inf field")
+        raise SetpointRejected("setpoint_nonfinite", "Setpoint rejected: NaN/inf field")
     if type_mask & ~KNOWN_BITS:
         raise SetpointRejected(
             "setpoint_type_mask_unsupported",
-            f"SET_ATTITUDE_TARGET rejected: type_mask bits 0x{type_mask & ~KNOWN_BITS:x} unknown",
+            f"Setpoint rejected: type_mask bits 0x{type_mask & ~KNOWN_BITS:x} unknown",
         )
     if type_mask & THROTTLE_IGNORE:
         raise SetpointRejected(
-            "setpoint_throttle_ignored", "SET_ATTITUDE_TARGET rejected: throttle ignored"
+            "setpoint_throttle_ignored", "Setpoint rejected: throttle ignored"
         )
     if type_mask & THRUST_BODY_SET:
         raise SetpointRejected(
             "setpoint_type_mask_unsupported",
-            "SET_ATTITUDE_TARGET rejected: thrust_body unsupported",
+            "Setpoint rejected: thrust_body unsupported",
         )
     if not 0.0 <= thrust <= 1.0:
         raise SetpointRejected(
-            "setpoint_thrust_range", f"SET_ATTITUDE_TARGET rejected: thrust {thrust:g} not in 0..1"
+            "setpoint_thrust_range", f"Setpoint rejected: thrust {thrust:g} not in 0..1"
         )
     if type_mask & ATTITUDE_IGNORE:
         if type_mask & RATES_IGNORE:
             raise SetpointRejected(
                 "setpoint_type_mask_contradictory",
-                "SET_ATTITUDE_TARGET rejected: attitude ignored without all three body rates",
+                "Setpoint rejected: attitude ignored without all three body rates",
             )
         r = body_rates_frd_rad_s
         return RatesSetpoint((float(r[0]), float(r[1]), float(r[2])), float(thrust), time_boot_ms)
@@ -94,6 +94,6 @@ def validate_attitude_target(
     n = quat_norm(qt)
     if abs(n - 1.0) > QUAT_NORM_TOL:
         raise SetpointRejected(
-            "setpoint_quat_norm", f"SET_ATTITUDE_TARGET rejected: |q| = {n:.6g}, not unit"
+            "setpoint_quat_norm", f"Setpoint rejected: |q| = {n:.6g}, not unit"
         )
     return AttitudeSetpoint(quat_normalized(qt), float(thrust), time_boot_ms)
