@@ -4,7 +4,6 @@ failsafe within COM_OF_LOSS_T + one step, re-entry. Real UDP, pymavlink on both 
 from __future__ import annotations
 
 import time
-
 from typing import Any
 
 OFFBOARD = 6
@@ -51,7 +50,15 @@ class PD:
 def _send_sp(c: Any, sysid: int, lp: object, ctl: PD) -> None:
     q, thrust = ctl(lp)
     c.mav.set_attitude_target_send(
-        lp.time_boot_ms, sysid, 1, MASK_ATTITUDE_THRUST, q, 0.0, 0.0, 0.0, thrust  # type: ignore[attr-defined]
+        lp.time_boot_ms,
+        sysid,
+        1,
+        MASK_ATTITUDE_THRUST,
+        q,
+        0.0,
+        0.0,
+        0.0,
+        thrust,  # type: ignore[attr-defined]
     )
 
 
@@ -92,7 +99,10 @@ def test_heartbeat_and_local_position_rate(ports: Any, mh: Any) -> None:
 
 
 def test_offboard_climb_to_2m_and_hold(ports: Any, mh: Any) -> None:
-    with mh.run_inprocess([mh.make_config(0, ports)]) as vehicles, mh.client(ports.api_port_base) as c:
+    with (
+        mh.run_inprocess([mh.make_config(0, ports)]) as vehicles,
+        mh.client(ports.api_port_base) as c,
+    ):
         c.wait_heartbeat()
         hover = c.get_param(1, "MPC_THR_HOVER").param_value
         assert 0.1 < hover < 0.9
