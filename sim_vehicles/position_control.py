@@ -20,7 +20,7 @@ class PositionControlGains:
     pos_p_xy_1_s: float = 1.0
     pos_p_z_1_s: float = 1.2
     vel_p_xy_1_s: float = 2.5
-    vel_i_xy_1_s2: float = 0.8
+    vel_i_xy_1_s2: float = 1.5
     vel_p_z_1_s: float = 5.0
     vel_i_z_1_s2: float = 2.5
     vel_max_xy_m_s: float = 2.0

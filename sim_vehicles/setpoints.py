@@ -70,9 +70,7 @@ def validate_attitude_target(
             f"Setpoint rejected: type_mask bits 0x{type_mask & ~KNOWN_BITS:x} unknown",
         )
     if type_mask & THROTTLE_IGNORE:
-        raise SetpointRejected(
-            "setpoint_throttle_ignored", "Setpoint rejected: throttle ignored"
-        )
+        raise SetpointRejected("setpoint_throttle_ignored", "Setpoint rejected: throttle ignored")
     if type_mask & THRUST_BODY_SET:
         raise SetpointRejected(
             "setpoint_type_mask_unsupported",
@@ -93,7 +91,5 @@ def validate_attitude_target(
     qt = (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
     n = quat_norm(qt)
     if abs(n - 1.0) > QUAT_NORM_TOL:
-        raise SetpointRejected(
-            "setpoint_quat_norm", f"Setpoint rejected: |q| = {n:.6g}, not unit"
-        )
+        raise SetpointRejected("setpoint_quat_norm", f"Setpoint rejected: |q| = {n:.6g}, not unit")
     return AttitudeSetpoint(quat_normalized(qt), float(thrust), time_boot_ms)

@@ -216,7 +216,9 @@ def test_bad_param_set(name: str, value: float, word: str, ports: Any, mh: Any) 
             if pv.param_type == mavlink.MAV_PARAM_TYPE_INT32:  # PX4 bytewise encoding
                 got = struct.unpack("<i", struct.pack("<f", got))[0]
             assert got == v.table.get(name) != value
-        assert v.counters.counts.get("param_set_rejected", 0) + v.counters.counts.get(
-            "param_unknown", 0
-        ) == 1
+        assert (
+            v.counters.counts.get("param_set_rejected", 0)
+            + v.counters.counts.get("param_unknown", 0)
+            == 1
+        )
         still_answering(v, c)
