@@ -5,7 +5,6 @@ thread started here is stopped in a ``finally`` (bounded wait, then kill)."""
 from __future__ import annotations
 
 import contextlib
-import math
 import os
 import random
 import socket
@@ -189,24 +188,6 @@ def client(port: int, **kw: Any) -> Iterator[Client]:
         c.close()
 
 
-def q_from_accel_ned(
-    acc_ned_m_s2: tuple[float, float, float], g: float = 9.81
-) -> tuple[tuple[float, float, float, float], float]:
-    """Test-side attitude + specific-thrust for a wanted acceleration (yaw 0):
-    returns (q_ned_frd, |a - g e_z| / g), i.e. thrust in units of hover thrust."""
-    fx, fy, fz = acc_ned_m_s2[0], acc_ned_m_s2[1], acc_ned_m_s2[2] - g
-    mag = math.sqrt(fx * fx + fy * fy + fz * fz)
-    roll = math.asin(max(-1.0, min(1.0, fy / mag)))
-    pitch = math.atan2(-fx, -fz)
-    cr, sr, cp, sp = (
-        math.cos(roll / 2),
-        math.sin(roll / 2),
-        math.cos(pitch / 2),
-        math.sin(pitch / 2),
-    )
-    return (cr * cp, sr * cp, cr * sp, -sr * sp), mag / g
-
-
 @pytest.fixture
 def mh() -> Any:
     """The helpers of this conftest as a namespace (test modules cannot import conftest)."""
@@ -218,7 +199,6 @@ def mh() -> Any:
         make_config=make_config,
         run_inprocess=run_inprocess,
         run_subprocess=run_subprocess,
-        q_from_accel_ned=q_from_accel_ned,
         allocate_ports=allocate_ports,
         REPO=REPO,
     )

@@ -159,7 +159,6 @@ def test_offboard_loss_actions(action: int, mode: FlightMode, armed: bool) -> No
 def test_thrust_semantics() -> None:
     # PX4 normalized with MPC_THR_HOVER rescaling: hover param doubled -> same raw thrust halves
     sim = Sim(in_air=True)
-    sim.ap.request_mode
     hold = AttitudeSetpoint((1.0, 0.0, 0.0, 0.0), VP.hover_thrust_norm, 0)
     sim.run(0.1, hold)
     sim.ap.request_mode(FlightMode.OFFBOARD, sim.t, sim.kin())
