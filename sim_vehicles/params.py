@@ -43,10 +43,13 @@ class VehicleParams:
     """Idle rotor speed [rad/s], >= 0 and < rotor_speed_max_rad_s (rotors never stop in flight)."""
     rotor_speed_max_rad_s: float = 450.0
     """Maximum rotor speed [rad/s]; max collective thrust 4 kf w_max^2 (~25.4 N) must exceed m g."""
-    motor_time_constant_s: float = 0.02
-    """First-order rotor-speed lag [s], >= 0 and <= 1; 0 means rotors follow commands instantly."""
-    att_natural_freq_rad_s: float = 25.0
-    """Roll/pitch PD loop natural frequency [rad/s], > 0; well above the ~1 rad/s position loop."""
+    motor_time_constant_s: float = 0.01
+    """First-order rotor-speed lag [s], >= 0 and <= 1; 0 means rotors follow commands instantly.
+    10 ms: a small brushless motor with light props. The paper's MPC weights tolerate only ~30 ms
+    of lag between command and acceleration (docs/inner_loop.md), so the inner loop is fast."""
+    att_natural_freq_rad_s: float = 60.0
+    """Roll/pitch PD loop natural frequency [rad/s], > 0; well above the MPC's position loop
+    (paper, Sec IV: "bandwidth significantly larger than the bandwidth of the position control")."""
     att_damping: float = 0.9
     """Roll/pitch PD loop damping ratio [-], > 0 and <= 5."""
     yaw_natural_freq_rad_s: float = 8.0

@@ -1,7 +1,7 @@
 """Frozen, validated parameters of the paper's controller and formation (units in names).
 
 Loaded from TOML only in ``mavformation/config.py``; defaults are the paper's (Section IV).
-Each ``__post_init__`` raises ``ValueError("<field>: <rule broken>")`` so the loader can name the key.
+Each ``__post_init__`` raises ``ValueError("<field>: <rule>")`` so the loader can name the key.
 """
 
 from __future__ import annotations
@@ -36,16 +36,26 @@ class MpcConfig:
     pyramid_faces: int = 8  # faces of the pyramid inscribed in the thrust cone
     r_min_enu_m: Triple = (-1000.0, -1000.0, 0.0)  # position box, Problem 1
     r_max_enu_m: Triple = (1000.0, 1000.0, 1000.0)
-    # Soft safety rows (position box + collision): exact L-inf penalty, cost per metre of violation.
-    slack_weight_per_m: float = 1.0e5
-    # Axes with d_a = 0: "ignore" (default, no constraint) or "order" (paper's literal rule (4)-(12):
+    # Soft safety rows (position box + collision): exact L-inf penalty, cost per metre of violation
+    # per axis. It must exceed the rows' multipliers (about 2 eta N |y - r|, ~160 for a 1 m push at
+    # the paper's settings) to be exact; far larger values slow OSQP down (see docs/mpc.md).
+    slack_weight_per_m: float = 1.0e3
+    # Axes with d_a = 0: "ignore" (default, no constraint) or "order" (the literal rule (4)-(12):
     # keeps the current ordering along that axis, i.e. forbids overtaking).
     zero_axis_rule: Literal["ignore", "order"] = "ignore"
-    reference_preview: bool = True  # [r_d]_N of (35) from the structure's future (False: hold r_d(k))
-    heading_enu_rad: float = 0.0  # chosen heading for (38); 0 = the paper's zero heading (body x East)
-    osqp_eps_abs: float = 1.0e-5
-    osqp_eps_rel: float = 1.0e-5
-    osqp_max_iter: int = 4000
+    # Bound on each input increment |Delta u_a| per step (m/s^2), hard rows on Delta U; 0 = off,
+    # the paper's literal problem. Our one departure from it: the paper's high-gain weights drive
+    # a limit cycle through the torque-limited attitude loop without it (docs/inner_loop.md).
+    delta_u_max_m_s2: float = 0.2
+    reference_preview: bool = (
+        True  # [r_d]_N of (35) from the structure's future (False: hold r_d(k))
+    )
+    heading_enu_rad: float = (
+        0.0  # chosen heading for (38); 0 = the paper's zero heading (body x East)
+    )
+    osqp_eps_abs: float = 1.0e-4
+    osqp_eps_rel: float = 1.0e-4
+    osqp_max_iter: int = 1000  # ~7 ms worst case here: inside the 20 ms step
 
     def __post_init__(self) -> None:
         _finite("ts_s", self.ts_s)
@@ -92,8 +102,15 @@ class MpcConfig:
             if self.r_min_enu_m[a] >= self.r_max_enu_m[a]:
                 raise ValueError(f"r_min_enu_m: component {a} must be < r_max_enu_m's")
         if self.zero_axis_rule not in ("ignore", "order"):
-            raise ValueError(f"zero_axis_rule: must be 'ignore' or 'order', got {self.zero_axis_rule!r}")
+            raise ValueError(
+                f"zero_axis_rule: must be 'ignore' or 'order', got {self.zero_axis_rule!r}"
+            )
         _finite("heading_enu_rad", self.heading_enu_rad)
+        _finite("delta_u_max_m_s2", self.delta_u_max_m_s2)
+        if self.delta_u_max_m_s2 < 0:
+            raise ValueError(
+                f"delta_u_max_m_s2: must be >= 0 (0 = off), got {self.delta_u_max_m_s2}"
+            )
         for name in ("osqp_eps_abs", "osqp_eps_rel"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name}: must be > 0")
@@ -148,7 +165,7 @@ class StructureTrajectory:
 
 @dataclass(frozen=True)
 class FormationSlot:
-    """One vehicle's offset rho_d of (40)-(42), in the structure's frame (x along travel, y left)."""
+    """A vehicle's offset rho_d of (40)-(42), in the structure's frame (x along travel, y left)."""
 
     vehicle_id: int
     offset_m: Triple

@@ -3,7 +3,10 @@
 Linear model per axis (small angles): the PD law gives torque = I (wn^2 e - 2 zeta wn omega) and
 the rotor speed lags its command with time constant tau; linearising thrust kf w^2 about hover,
 the torque lags the same way, so angle / command = wn^2 / (tau s^3 + s^2 + 2 zeta wn s + wn^2).
-With the defaults (wn 25 rad/s, zeta 0.9, tau 20 ms) its poles are -18.8 and -15.6 +- 37.7j.
+The comparisons use LINEAR_CHECK (wn 25 rad/s, zeta 0.9, tau 20 ms; poles -18.8 and
+-15.6 +- 37.7j), a loop that stays inside the rotors' torque limits for a 10 deg step. The faster
+project defaults (wn 60 rad/s, tau 10 ms) saturate the mixer on a 10 deg step, so for them the
+small-signal bandwidth is measured with a 1 deg input and their large steps only bounded.
 Run with -s to see the measured figures.
 """
 
@@ -19,6 +22,9 @@ from scipy import signal
 from sim_vehicles.airframe import Airframe
 from sim_vehicles.attitude_control import AttitudeThrustCmd
 from sim_vehicles.params import VehicleParams
+
+
+LINEAR_CHECK = {"att_natural_freq_rad_s": 25.0, "att_damping": 0.9, "motor_time_constant_s": 0.02}
 
 
 def _roll(q: NDArray[np.float64]) -> float:
@@ -59,7 +65,7 @@ def test_step_response_matches_linearised_loop(axis: str, deg: float) -> None:
     """10 deg step from hover: 95 % reached within 10 % of the linear model's time (roll:
     0.120 s; yaw: 0.49 s; an ideal 2nd order without motor lag gives 0.161 s / 0.50 s,
     i.e. ~3.9 / wn), settled within 5 % from then on, overshoot below 2 %."""
-    p = VehicleParams()
+    p = VehicleParams(**LINEAR_CHECK)
     a = Airframe(p, pos_ned_m=(0.0, 0.0, -100.0), ground_z_ned_m=None)
     target = math.radians(deg)
     cmd = AttitudeThrustCmd(_q_axis(axis, target), p.hover_thrust_norm)
@@ -120,16 +126,23 @@ def _bandwidth(gain: object, lo: float, hi: float) -> float:
     return math.sqrt(lo * hi)
 
 
-def test_roll_bandwidth_matches_linearised_loop() -> None:
-    """Measured -3 dB roll bandwidth within 10 % of the linear model's (~32 rad/s, 5.1 Hz) and
-    far above the ~1 rad/s position loop (paper Sec IV: inner loop much faster)."""
-    p = VehicleParams()
+@pytest.mark.parametrize(
+    ("label", "overrides", "rel_tol", "bw_min"),
+    [("linear-check", LINEAR_CHECK, 0.1, 10.0), ("defaults", {}, 0.2, 40.0)],
+)
+def test_roll_bandwidth_matches_linearised_loop(
+    label: str, overrides: dict[str, float], rel_tol: float, bw_min: float
+) -> None:
+    """Measured -3 dB roll bandwidth near the linear model's (LINEAR_CHECK: ~32 rad/s within
+    10 %; defaults: ~90 rad/s, within 20 % since 1 deg at that frequency already meets the
+    torque limit) and far above the MPC's position loop (paper Sec IV: inner loop much faster)."""
+    p = VehicleParams(**overrides)
     sys_lin = _linear_model(p, "roll")
     bw_lin = _bandwidth(lambda w: abs(signal.freqresp(sys_lin, [w])[1][0]), 1.0, 300.0)
-    bw = _bandwidth(lambda w: _gain_at(p, w), 5.0, 100.0)
+    bw = _bandwidth(lambda w: _gain_at(p, w), 5.0, 200.0)
     print(
-        f"roll attitude bandwidth (-3 dB): {bw:.1f} rad/s = {bw / (2 * math.pi):.2f} Hz "
+        f"{label}: roll attitude bandwidth (-3 dB): {bw:.1f} rad/s = {bw / (2 * math.pi):.2f} Hz "
         f"(linear model {bw_lin:.1f} rad/s; wn = {p.att_natural_freq_rad_s} rad/s)"
     )
-    assert abs(bw - bw_lin) <= 0.1 * bw_lin
-    assert bw > 10.0
+    assert abs(bw - bw_lin) <= rel_tol * bw_lin
+    assert bw > bw_min

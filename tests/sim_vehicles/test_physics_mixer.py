@@ -95,7 +95,7 @@ def test_attitude_pd_small_angle_is_inertia_times_pd() -> None:
     tau = attitude_pd_torque(
         p, _state((1, 0, 0, 0), (0, 0, 0)), (math.cos(a / 2), math.sin(a / 2), 0, 0)
     )
-    assert tau[0] == pytest.approx(1.71e-2 * 25.0**2 * a, rel=1e-6)
+    assert tau[0] == pytest.approx(1.71e-2 * p.att_natural_freq_rad_s**2 * a, rel=1e-6)
     assert tau[1] == pytest.approx(0.0, abs=1e-15) and tau[2] == pytest.approx(0.0, abs=1e-15)
     # Yaw uses its own gains; rates add damping plus the gyroscopic feed-forward.
     tau = attitude_pd_torque(
@@ -105,7 +105,8 @@ def test_attitude_pd_small_angle_is_inertia_times_pd() -> None:
     assert tau[2] == pytest.approx(
         izz * (64.0 * a - 2 * 0.9 * 8.0 * 0.3) + (iyy - ixx) * 0.02, rel=1e-6
     )
-    assert tau[0] == pytest.approx(ixx * (-2 * 0.9 * 25 * 0.1) + (izz - iyy) * 0.06, rel=1e-6)
+    wn, zeta = p.att_natural_freq_rad_s, p.att_damping
+    assert tau[0] == pytest.approx(ixx * (-2 * zeta * wn * 0.1) + (izz - iyy) * 0.06, rel=1e-6)
 
 
 def test_attitude_error_takes_the_short_way() -> None:

@@ -1,0 +1,206 @@
+"""One vehicle's formation controller, written against ports (see ports.py).
+
+``FormationAgent.step`` is the control law: measured own state + neighbours' states -> MPC ->
+attitude/thrust setpoint. ``AgentLoop`` wires it to a VehicleLink and a NeighbourBus; the offline
+runner, the lockstep SIL and the real-time SIL all run this same code.
+
+Neighbour policy (conservative): a neighbour that has been heard from is avoided at its last known
+position for as long as the agent runs, however old that state (it may still be near); staleness
+is reported, never a reason to drop the constraint. A neighbour never heard from is not avoided
+(nothing is known about it) and is reported as missing.
+
+Solver failure policy: if the QP's status is not usable, or its increments break the hard thrust
+rows by more than ``HARD_TOL_N``, the agent applies the previous plan's next input (u(k-1) plus the
+next planned increment), or holds u(k-1) when no plan is left; the command is then saturated into
+the true thrust cone. No NaN is ever sent.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mavformation.core.constraints import ActiveCollision, collision_bounds
+from mavformation.core.formation import VirtualStructure
+from mavformation.core.model import incremental_state
+from mavformation.core.mpc import FormationMpc, MpcStep, SolveStatus
+from mavformation.core.params import CollisionRule, MpcConfig
+from mavformation.core.thrust import attitude_from_input, saturate_input
+from mavformation.ports import (
+    AttitudeThrustSetpoint,
+    NeighbourBus,
+    NeighbourState,
+    OwnState,
+    VehicleLink,
+)
+
+F64 = NDArray[np.float64]
+HARD_TOL_N = 1e-2  # tolerated thrust-row violation of a solution, N
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    vehicle_id: int
+    mpc: MpcConfig
+    collision: tuple[CollisionRule, ...] = ()
+    neighbour_stale_after_s: float = 0.5  # older states are flagged stale (still avoided)
+
+
+@dataclass(frozen=True)
+class StepReport:
+    t_s: float
+    pos_enu_m: F64
+    vel_enu_m_s: F64
+    ref_enu_m: F64
+    u_enu_m_s2: F64
+    thrust_n: float
+    tilt_deg: float
+    status: SolveStatus
+    iterations: int
+    solve_time_us: float
+    max_violation_m: float
+    fallback: bool  # the command is the failure policy's, not this step's solution
+    saturated: bool  # the last-line saturation changed the command
+    constrained_by: tuple[int, ...]  # neighbours whose rows were in this step's QP
+    stale: tuple[int, ...]
+    missing: tuple[int, ...]
+
+
+class FormationAgent:
+    def __init__(self, cfg: AgentConfig, structure: VirtualStructure) -> None:
+        self.cfg = cfg
+        self.structure = structure
+        self.mpc = FormationMpc(cfg.mpc)
+        n = cfg.mpc.horizon_n
+        self._preview = cfg.mpc.ts_s * np.arange(1, n + 1, dtype=np.float64)
+        self._u_prev = np.zeros(3)  # u*(k-1): hover (f = m g e3) before the first step
+        self._prev: OwnState | None = None
+        self._plan: list[F64] = []  # remaining planned increments Delta u(k+1..k+M-1)
+        self.failures = 0
+
+    def reference_horizon(self, t_s: float) -> F64:
+        """[r_d]_N of (35): (N, 3) references for k+1..k+N (or r_d(k) held, without preview)."""
+        vid = self.cfg.vehicle_id
+        if self.cfg.mpc.reference_preview:
+            return self.structure.reference_enu_m(vid, t_s + self._preview)
+        r = self.structure.reference_enu_m(vid, np.array([t_s]))
+        return np.repeat(r, self.cfg.mpc.horizon_n, axis=0)
+
+    def _collision_rows(
+        self, own: OwnState, neighbours: Mapping[int, NeighbourState]
+    ) -> tuple[F64, F64, tuple[int, ...], tuple[int, ...], tuple[int, ...]]:
+        active: list[ActiveCollision] = []
+        stale: list[int] = []
+        missing: list[int] = []
+        for rule in self.cfg.collision:
+            if not rule.enabled or own.t_s < rule.active_from_s:
+                continue
+            nb = neighbours.get(rule.neighbour_id)
+            if nb is None:
+                missing.append(rule.neighbour_id)
+                continue
+            if own.t_s - nb.t_s > self.cfg.neighbour_stale_after_s:
+                stale.append(rule.neighbour_id)
+            active.append(
+                ActiveCollision(rule.neighbour_id, nb.pos_enu_m, np.asarray(rule.d_m, dtype=float))
+            )
+        lo, hi = collision_bounds(own.pos_enu_m, active, self.cfg.mpc.zero_axis_rule)
+        ids = tuple(a.neighbour_id for a in active)
+        return lo, hi, ids, tuple(stale), tuple(missing)
+
+    def step(
+        self, own: OwnState, neighbours: Mapping[int, NeighbourState]
+    ) -> tuple[AttitudeThrustSetpoint, StepReport]:
+        cfg = self.cfg.mpc
+        prev = self._prev
+        if prev is None:  # first step: x(k-1) from the velocity, as if it had been steady
+            prev_pos = own.pos_enu_m - own.vel_enu_m_s * cfg.ts_s
+            prev_vel = own.vel_enu_m_s
+        else:
+            prev_pos, prev_vel = prev.pos_enu_m, prev.vel_enu_m_s
+        xi = incremental_state(own.pos_enu_m, own.vel_enu_m_s, prev_pos, prev_vel)  # (23)
+        ref = self.reference_horizon(own.t_s)
+        lo, hi, ids, stale, missing = self._collision_rows(own, neighbours)
+        res: MpcStep = self.mpc.solve(xi, self._u_prev, ref, lo, hi)
+        # A MAX_ITER / TIME_LIMIT iterate is used when it keeps the hard thrust rows: ADMM's
+        # iterate is then close to optimal (soft rows are reported, and bounded by the slack).
+        acceptable = res.status.usable or res.status in (
+            SolveStatus.MAX_ITER,
+            SolveStatus.TIME_LIMIT,
+        )
+        ok = (
+            acceptable
+            and res.hard_violation_n <= HARD_TOL_N
+            and bool(np.all(np.isfinite(res.delta_u)))
+        )
+        if ok:
+            u = res.u_enu_m_s2
+            self._plan = [res.delta_u[3 * j : 3 * j + 3] for j in range(1, cfg.control_horizon_m)]
+        else:
+            self.failures += 1
+            u = self._u_prev + (self._plan.pop(0) if self._plan else np.zeros(3))
+        u, saturated = saturate_input(
+            u, cfg.mass_kg, cfg.g_m_s2, math.radians(cfg.phi_max_deg), cfg.f_min_n, cfg.f_max_n
+        )
+        att = attitude_from_input(u, cfg.mass_kg, cfg.g_m_s2, cfg.heading_enu_rad)  # (36)-(38)
+        self._u_prev = u  # u*(k) = u*(k-1) + Delta u*(k)
+        self._prev = own
+        sp = AttitudeThrustSetpoint(own.t_s, att.thrust_n, att.q_enu_flu, own.seq)
+        report = StepReport(
+            t_s=own.t_s,
+            pos_enu_m=own.pos_enu_m,
+            vel_enu_m_s=own.vel_enu_m_s,
+            ref_enu_m=ref[0]
+            if not cfg.reference_preview
+            else self.structure.reference_enu_m(self.cfg.vehicle_id, np.array([own.t_s]))[0],
+            u_enu_m_s2=u,
+            thrust_n=att.thrust_n,
+            tilt_deg=math.degrees(att.tilt_rad),
+            status=res.status,
+            iterations=res.iterations,
+            solve_time_us=res.solve_time_us,
+            max_violation_m=res.max_violation_m,
+            fallback=not ok,
+            saturated=saturated,
+            constrained_by=ids,
+            stale=stale,
+            missing=missing,
+        )
+        return sp, report
+
+
+class AgentLoop:
+    """The agent on its ports: ``sense`` reads and shares the own state, ``act`` solves and sends.
+
+    Split in two so that lockstep can wait for every neighbour's state of the same step between
+    them (see docs/lockstep.md).
+    """
+
+    def __init__(self, agent: FormationAgent, link: VehicleLink, bus: NeighbourBus) -> None:
+        self.agent = agent
+        self.link = link
+        self.bus = bus
+        self._own: OwnState | None = None
+
+    def sense(self) -> OwnState | None:
+        own = self.link.latest_state()
+        if own is not None:
+            self._own = own
+            self.bus.publish(
+                NeighbourState(
+                    self.agent.cfg.vehicle_id, own.t_s, own.pos_enu_m, own.vel_enu_m_s, own.seq
+                )
+            )
+        return own
+
+    def act(self) -> StepReport | None:
+        own, self._own = self._own, None
+        if own is None:
+            return None
+        sp, report = self.agent.step(own, self.bus.neighbours())
+        self.link.send_setpoint(sp)
+        return report

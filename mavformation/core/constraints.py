@@ -1,0 +1,137 @@
+"""Constraints of Problems 1 and 2 in terms of Delta U (the MPC's decision variable).
+
+- Thrust cone phi <= phi_max (2) replaced by an inscribed n-faced pyramid, and the magnitude
+  f_min <= |f| <= f_max implied by f_min <= fz <= f_max cos(phi_max) inside it (hard rows).
+- Position box r_min <= y <= r_max and collision avoidance (4)-(12), (30)-(34) (soft rows): every
+  neighbour's rows act on the same predicted output coordinates y_a(k+s) = G_row Delta U + F_row,
+  so they merge into one lower and one upper bound per axis (l = max, u = min) and the QP size does
+  not depend on the number of neighbours.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+F64 = NDArray[np.float64]
+
+
+def pyramid_faces(n_faces: int, phi_max_rad: float) -> F64:
+    """Rows a_i with a_i . f <= 0: cos(th_i) fx + sin(th_i) fy - tan(phi_max) cos(pi/n) fz <= 0.
+
+    The regular n-gon inscribed in the cone's circle of radius fz tan(phi_max) has apothem
+    fz tan(phi_max) cos(pi/n), so every f satisfying all rows has tilt <= phi_max.
+    """
+    th = 2.0 * np.pi * np.arange(n_faces) / n_faces
+    k = math.tan(phi_max_rad) * math.cos(math.pi / n_faces)
+    return np.column_stack([np.cos(th), np.sin(th), -k * np.ones(n_faces)])
+
+
+def cumulative_input_matrix(control_horizon_m: int) -> F64:
+    """S (3M x 3M): block row t sums Delta u_0..Delta u_t, so u(k+t) = u(k-1) + S_t Delta U."""
+    m = control_horizon_m
+    return np.asarray(np.kron(np.tril(np.ones((m, m))), np.eye(3)), dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class ThrustRows:
+    """Hard rows  lo(u_prev) <= A_thrust Delta U <= hi(u_prev)  for the M control steps."""
+
+    A: F64  # (M (n + 1)) x 3M
+    faces: F64  # n x 3
+    mass_kg: float
+    g_m_s2: float
+    fz_min_n: float
+    fz_max_n: float
+    control_horizon_m: int
+
+    def bounds(self, u_prev_enu_m_s2: F64) -> tuple[F64, F64]:
+        """Row bounds given u(k-1); a row is m a^T (u_prev + S_t dU + g e3)."""
+        f_prev = self.mass_kg * (u_prev_enu_m_s2 + np.array([0.0, 0.0, self.g_m_s2]))
+        n = self.faces.shape[0]
+        face_hi = -(self.faces @ f_prev)  # a_i^T m S_t dU <= -a_i^T f_prev
+        fz_lo = self.fz_min_n - f_prev[2]
+        fz_hi = self.fz_max_n - f_prev[2]
+        lo_step = np.concatenate([np.full(n, -np.inf), [fz_lo]])
+        hi_step = np.concatenate([face_hi, [fz_hi]])
+        return np.tile(lo_step, self.control_horizon_m), np.tile(hi_step, self.control_horizon_m)
+
+
+def thrust_rows(
+    control_horizon_m: int,
+    n_faces: int,
+    phi_max_rad: float,
+    f_min_n: float,
+    f_max_n: float,
+    mass_kg: float,
+    g_m_s2: float,
+) -> ThrustRows:
+    faces = pyramid_faces(n_faces, phi_max_rad)
+    per_step = mass_kg * np.vstack([faces, [[0.0, 0.0, 1.0]]])  # (n + 1) x 3, acting on f / m
+    S = cumulative_input_matrix(control_horizon_m)
+    m = control_horizon_m
+    A = np.vstack([per_step @ S[3 * t : 3 * t + 3, :] for t in range(m)])
+    return ThrustRows(
+        A=A,
+        faces=faces,
+        mass_kg=mass_kg,
+        g_m_s2=g_m_s2,
+        fz_min_n=f_min_n,
+        fz_max_n=f_max_n * math.cos(phi_max_rad),
+        control_horizon_m=m,
+    )
+
+
+@dataclass(frozen=True)
+class ActiveCollision:
+    """One neighbour's measured position and safety distance D, for this step."""
+
+    neighbour_id: int
+    pos_enu_m: F64
+    d_m: F64
+
+
+def collision_bounds(
+    own_pos_enu_m: F64,
+    neighbours: Sequence[ActiveCollision],
+    zero_axis_rule: str = "ignore",
+) -> tuple[F64, F64]:
+    """Merged per-axis bounds on the predicted output, from (4)-(12) with measured positions.
+
+    For neighbour j and axis a: if r_i,a - r_j,a > 0 then y_i,a >= r_j,a + d_a, otherwise
+    y_i,a <= r_j,a - d_a, over the whole horizon (the neighbour held at its measured position).
+    Axes with d_a = 0 are skipped under "ignore"; "order" keeps the literal rule (no overtaking).
+    Returns (lo, hi), each (3,), -inf/+inf where unconstrained.
+    """
+    lo = np.full(3, -np.inf)
+    hi = np.full(3, np.inf)
+    for nb in neighbours:
+        for a in range(3):
+            d = float(nb.d_m[a])
+            if d == 0.0 and zero_axis_rule == "ignore":
+                continue
+            if own_pos_enu_m[a] - nb.pos_enu_m[a] > 0.0:
+                lo[a] = max(lo[a], nb.pos_enu_m[a] + d)
+            else:
+                hi[a] = min(hi[a], nb.pos_enu_m[a] - d)
+    return lo, hi
+
+
+def per_neighbour_rows(
+    own_pos_enu_m: F64, nb: ActiveCollision, zero_axis_rule: str = "ignore"
+) -> list[tuple[int, float, float]]:
+    """The unmerged rows (axis, lo, hi) of one neighbour, for tests of the merge."""
+    out = []
+    for a in range(3):
+        d = float(nb.d_m[a])
+        if d == 0.0 and zero_axis_rule == "ignore":
+            continue
+        if own_pos_enu_m[a] - nb.pos_enu_m[a] > 0.0:
+            out.append((a, float(nb.pos_enu_m[a] + d), math.inf))
+        else:
+            out.append((a, -math.inf, float(nb.pos_enu_m[a] - d)))
+    return out

@@ -1,0 +1,204 @@
+"""The paper's incremental-input MPC (27)-(35) as one OSQP problem, built once per flight.
+
+Decision variable z = [Delta U (3M); s (3)]: the input increments of (27) and one slack per axis
+for the soft rows (position box + collision avoidance), penalised linearly (an exact L-inf
+penalty: with a weight above the rows' multipliers the soft optimum equals the hard one whenever
+the hard problem is feasible, and a command always comes out when it is not). Thrust rows stay
+hard. Only q, l and u change from step to step; the sparsity of P and A never does.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from mavformation.core.constraints import ThrustRows, thrust_rows
+from mavformation.core.model import prediction_matrices
+from mavformation.core.params import MpcConfig
+
+F64 = NDArray[np.float64]
+
+_SLACK_QUAD_WEIGHT = 1.0  # small quadratic term on the slacks keeps the QP strictly convex
+
+
+class SolveStatus(enum.Enum):
+    """Our own vocabulary for the solver's outcome; the agent decides what to do with it."""
+
+    SOLVED = "solved"
+    INACCURATE = "inaccurate"  # solved to reduced accuracy: usable
+    MAX_ITER = "max_iter"
+    TIME_LIMIT = "time_limit"
+    INFEASIBLE = "infeasible"  # only hard thrust rows can make it so
+    FAILED = "failed"
+
+    @property
+    def usable(self) -> bool:
+        return self in (SolveStatus.SOLVED, SolveStatus.INACCURATE)
+
+
+_STATUS = {
+    1: SolveStatus.SOLVED,
+    2: SolveStatus.INACCURATE,
+    3: SolveStatus.INFEASIBLE,
+    4: SolveStatus.INFEASIBLE,
+    5: SolveStatus.FAILED,
+    6: SolveStatus.FAILED,
+    7: SolveStatus.MAX_ITER,
+    8: SolveStatus.TIME_LIMIT,
+}
+
+
+@dataclass(frozen=True)
+class MpcStep:
+    """One solve. u is u*(k) = u*(k-1) + Delta u*(k) (m/s^2, ENU)."""
+
+    u_enu_m_s2: F64
+    delta_u: F64  # (3M,) Delta U*
+    status: SolveStatus
+    iterations: int
+    solve_time_us: float  # OSQP's own solve timer
+    max_violation_m: float  # largest predicted violation of the soft rows, m
+    hard_violation_n: float  # largest violation of the thrust rows by this Delta U, N
+    predicted_y_enu_m: F64  # (N, 3) Y_N of (27)
+
+
+class FormationMpc:
+    """One vehicle's controller; thread-unsafe, one instance per vehicle."""
+
+    def __init__(self, cfg: MpcConfig) -> None:
+        self.cfg = cfg
+        n, m = cfg.horizon_n, cfg.control_horizon_m
+        self._n, self._m = n, m
+        G, Phi = prediction_matrices(cfg.ts_s, n, m)
+        self.G, self.Phi = G, Phi
+        phi_max = math.radians(cfg.phi_max_deg)
+        self.thrust: ThrustRows = thrust_rows(
+            m, cfg.pyramid_faces, phi_max, cfg.f_min_n, cfg.f_max_n, cfg.mass_kg, cfg.g_m_s2
+        )
+        nu = 3 * m
+        # Cost (35) with Q = eta I, R = rho I, as 1/2 z'Pz + q'z.
+        self._GtG2 = 2.0 * cfg.eta * (G.T @ G)
+        P_u = self._GtG2 + 2.0 * cfg.rho * np.eye(nu)
+        # Whitened variables w = L^T Delta U (P_u = L L^T): the same QP with an identity Hessian,
+        # which ADMM converges on in far fewer iterations than on the ill-conditioned G^T G.
+        L = np.linalg.cholesky(P_u)
+        W = np.linalg.inv(L.T)  # Delta U = W w
+        W[np.abs(W) < 1e-14] = 0.0
+        self._W = W
+        P = sp.block_diag([sp.eye(nu), _SLACK_QUAD_WEIGHT * sp.eye(3)], format="csc")
+        self._Gt2eta = W.T @ (2.0 * cfg.eta * G.T)
+        self._GtPhi2eta = self._Gt2eta @ Phi
+        # Rows: output lower (3N), output upper (3N), thrust (M (faces + 1)), slack >= 0 (3),
+        # increment bounds |Delta u| <= delta_u_max (3M; +-inf when off).
+        E = np.tile(np.eye(3), (n, 1))  # row r of the outputs -> slack of its axis
+        zeros_t = np.zeros((self.thrust.A.shape[0], 3))
+        A = np.block(
+            [
+                [G @ W, E],
+                [G @ W, -E],
+                [self.thrust.A @ W, zeros_t],
+                [np.zeros((3, nu)), np.eye(3)],
+                [W, np.zeros((nu, 3))],
+            ]
+        )
+        self._A = sp.csc_matrix(A)
+        # The slack weight enters q only on axes with a finite soft bound (see solve()), so that an
+        # idle slack does not carry a huge multiplier that slows ADMM down.
+        self._q = np.zeros(nu + 3)
+        n_rows = A.shape[0]
+        self._l = np.full(n_rows, -np.inf)
+        self._u = np.full(n_rows, np.inf)
+        du_max = cfg.delta_u_max_m_s2 if cfg.delta_u_max_m_s2 > 0 else np.inf
+        self._l[-nu - 3 : -nu] = 0.0
+        self._l[-nu:] = -du_max
+        self._u[-nu:] = du_max
+        self._rows_out = 3 * n
+        self._rows_thr = self.thrust.A.shape[0]
+        self._box_lo = np.tile(np.asarray(cfg.r_min_enu_m, dtype=np.float64), n)
+        self._box_hi = np.tile(np.asarray(cfg.r_max_enu_m, dtype=np.float64), n)
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            P,
+            self._q,
+            self._A,
+            self._l,
+            self._u,
+            verbose=False,
+            eps_abs=cfg.osqp_eps_abs,
+            eps_rel=cfg.osqp_eps_rel,
+            max_iter=cfg.osqp_max_iter,
+            warm_starting=True,
+            polishing=False,
+            check_termination=5,
+            # A fixed interval: OSQP's default (0) times its own setup, which makes the iterates,
+            # and so the offline runs, depend on the machine's load.
+            adaptive_rho_interval=25,
+        )
+
+    @property
+    def n_variables(self) -> int:
+        return int(self._A.shape[1])
+
+    @property
+    def n_rows(self) -> int:
+        return int(self._A.shape[0])
+
+    def solve(
+        self,
+        xi: F64,
+        u_prev_enu_m_s2: F64,
+        ref_enu_m: F64,
+        safe_lo_enu_m: F64,
+        safe_hi_enu_m: F64,
+    ) -> MpcStep:
+        """Solve (35) s.t. (32) and Problem 1's rows.
+
+        xi: incremental state (9,) of (23); ref_enu_m: (N, 3) references [r_d]_N for k+1..k+N;
+        safe_lo/hi: merged collision bounds per axis (3,) from ``collision_bounds``.
+        """
+        n = self._n
+        F = self.Phi @ xi  # (29)
+        r = ref_enu_m.reshape(3 * n)
+        self._q[: 3 * self._m] = self._GtPhi2eta @ xi - self._Gt2eta @ r
+        lo = np.maximum(self._box_lo, np.tile(safe_lo_enu_m, n))
+        hi = np.minimum(self._box_hi, np.tile(safe_hi_enu_m, n))
+        finite_axis = np.isfinite(lo.reshape(n, 3)).any(axis=0) | np.isfinite(hi.reshape(n, 3)).any(
+            axis=0
+        )
+        self._q[3 * self._m :] = np.where(finite_axis, self.cfg.slack_weight_per_m, 0.0)
+        no, nt = self._rows_out, self._rows_thr
+        self._l[:no] = lo - F  # -G dU <= F - lo (32)-(34), softened by the slack
+        self._u[no : 2 * no] = hi - F
+        t_lo, t_hi = self.thrust.bounds(u_prev_enu_m_s2)
+        self._l[2 * no : 2 * no + nt] = t_lo
+        self._u[2 * no : 2 * no + nt] = t_hi
+        self._solver.update(q=self._q, l=self._l, u=self._u)
+        res = self._solver.solve(raise_error=False)
+        status = _STATUS.get(int(res.info.status_val), SolveStatus.FAILED)
+        x = res.x
+        nu = 3 * self._m
+        if x is None or not np.all(np.isfinite(x[:nu])):
+            status = SolveStatus.FAILED if status.usable else status
+            du = np.zeros(nu)
+        else:
+            du = self._W @ np.asarray(x[:nu], dtype=np.float64)
+        y = self.G @ du + F
+        t_rows = self.thrust.A @ du
+        hard_viol = float(np.max(np.concatenate([t_lo - t_rows, t_rows - t_hi, [0.0]])))
+        viol = float(np.max(np.concatenate([lo - y, y - hi, [0.0]])))
+        return MpcStep(
+            u_enu_m_s2=u_prev_enu_m_s2 + du[:3],
+            delta_u=du,
+            status=status,
+            iterations=int(res.info.iter),
+            solve_time_us=float(res.info.solve_time) * 1e6,
+            max_violation_m=viol,
+            hard_violation_n=hard_viol,
+            predicted_y_enu_m=y.reshape(n, 3),
+        )

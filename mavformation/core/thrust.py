@@ -1,0 +1,90 @@
+"""Thrust magnitude and attitude commands from the MPC's input, eqs (36)-(38).
+
+u (m/s^2, ENU) -> f = m [ux, uy, uz + g] (36) -> |f| (37), tilt phi (2), Euler axis e (38)
+-> DCM R_enu_flu (principal rotation (phi, e), then the chosen heading) -> q_enu_flu (w, x, y, z).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from mavformation.core.frames import dcm_to_quat, quat_to_dcm
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ThrustAttitude:
+    thrust_n: float  # |f| (37)
+    tilt_rad: float  # phi (2)
+    axis_enu: F64  # e (38), unit; x-axis by convention when f is vertical (phi = 0)
+    R_enu_flu: F64  # 3x3, body FLU -> world ENU; its third column is f / |f|
+    q_enu_flu: F64  # (w, x, y, z)
+
+
+def thrust_vector_n(u_enu_m_s2: ArrayLike, mass_kg: float, g_m_s2: float) -> F64:
+    """f = m [ux, uy, uz + g] (36)."""
+    u = np.asarray(u_enu_m_s2, dtype=np.float64)
+    return mass_kg * np.array([u[0], u[1], u[2] + g_m_s2])
+
+
+def axis_angle_dcm(axis: F64, angle_rad: float) -> F64:
+    """DCM of the principal rotation (angle, axis) (Rodrigues): v_world = R v_body."""
+    ex, ey, ez = axis
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    K = np.array([[0.0, -ez, ey], [ez, 0.0, -ex], [-ey, ex, 0.0]])
+    return np.eye(3) * c + (1.0 - c) * np.outer(axis, axis) + s * K
+
+
+def attitude_from_input(
+    u_enu_m_s2: ArrayLike, mass_kg: float, g_m_s2: float, heading_enu_rad: float = 0.0
+) -> ThrustAttitude:
+    """Eqs (36)-(38); heading 0 is the paper's zero-heading choice (body x East when level)."""
+    f = thrust_vector_n(u_enu_m_s2, mass_kg, g_m_s2)
+    thrust = float(np.linalg.norm(f))
+    if thrust <= 0.0:
+        raise ValueError("thrust vector is zero: no attitude defined")
+    tilt = math.acos(max(-1.0, min(1.0, f[2] / thrust)))  # (2)
+    fxy = math.hypot(f[0], f[1])
+    # e = Z x f_xy / |Z x f_xy| (38); Z x [fx, fy, 0] = [-fy, fx, 0]
+    axis = np.array([-f[1] / fxy, f[0] / fxy, 0.0]) if fxy > 0.0 else np.array([1.0, 0.0, 0.0])
+    R = axis_angle_dcm(axis, tilt)
+    if heading_enu_rad != 0.0:
+        R = R @ axis_angle_dcm(np.array([0.0, 0.0, 1.0]), heading_enu_rad)
+    return ThrustAttitude(thrust, tilt, axis, R, dcm_to_quat(R))
+
+
+def input_from_attitude(
+    thrust_n: float, q_enu_flu: ArrayLike, mass_kg: float, g_m_s2: float
+) -> F64:
+    """Inverse of (36)-(38): the acceleration input u that a thrust along body z produces."""
+    f = thrust_n * quat_to_dcm(q_enu_flu)[:, 2]
+    return np.asarray(f / mass_kg - np.array([0.0, 0.0, g_m_s2]), dtype=np.float64)
+
+
+def saturate_input(
+    u_enu_m_s2: ArrayLike,
+    mass_kg: float,
+    g_m_s2: float,
+    phi_max_rad: float,
+    f_min_n: float,
+    f_max_n: float,
+) -> tuple[F64, bool]:
+    """Last line of defence: the nearest-in-spirit u inside the true cone and magnitude limits.
+
+    fz is clipped to [f_min, f_max cos(phi_max)], then f_xy shortened to fz tan(phi_max).
+    Returns (u, whether anything was changed). The QP's hard rows already keep u inside the
+    inscribed pyramid, so this acts only on solver tolerance or on a fallback command.
+    """
+    f = thrust_vector_n(u_enu_m_s2, mass_kg, g_m_s2)
+    fz = min(max(float(f[2]), f_min_n), f_max_n * math.cos(phi_max_rad))
+    fxy = math.hypot(float(f[0]), float(f[1]))
+    fxy_max = fz * math.tan(phi_max_rad)
+    scale = fxy_max / fxy if fxy > fxy_max else 1.0
+    out = np.array([f[0] * scale, f[1] * scale, fz]) / mass_kg - np.array([0.0, 0.0, g_m_s2])
+    changed = bool(scale < 1.0 or fz != f[2])
+    return out, changed

@@ -1,0 +1,174 @@
+"""Offline runner: the same agent code per vehicle against simulated airframes, in memory.
+
+No sockets and a simulated clock: a scenario file always gives the same trajectories (and, with
+``record_timing=False``, the same bytes). Each control step k (t = k Ts):
+  1. every vehicle's state at t is published (ENU, seq = k) — what LOCAL_POSITION_NED carries;
+  2. every agent solves with the neighbours' states of step k and sends its setpoint;
+  3. each setpoint is converted to MAVLink's form (q_ned_frd, normalized thrust) and the airframe
+     advances one step with its disturbance force.
+The lockstep SIL performs exactly these steps across processes (docs/lockstep.md).
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mavformation.agent import AgentConfig, AgentLoop, FormationAgent, StepReport
+from mavformation.config_schema import DisturbanceSpec, Scenario, VehicleSpec
+from mavformation.core.formation import VirtualStructure
+from mavformation.core.frames import (
+    enu_to_ned,
+    max_thrust_from_hover,
+    ned_to_enu,
+    normalized_thrust,
+    q_ned_frd_from_q_enu_flu,
+)
+from mavformation.ports import AttitudeThrustSetpoint, InMemoryBus, NeighbourState, OwnState
+from mavformation.report import build_report
+from mavformation.telemetry import TelemetryWriter
+from sim_vehicles.airframe import Airframe
+from sim_vehicles.attitude_control import AttitudeThrustCmd
+from sim_vehicles.disturbance import Disturbance, GustForce, RampForce, StepForce, force_at
+
+
+def to_plant_disturbance(d: DisturbanceSpec) -> Disturbance:
+    """A scenario disturbance (ENU) as the simulated vehicle's (NED) force."""
+    f = tuple(float(v) for v in enu_to_ned(d.force_enu_n))
+    f3 = (f[0], f[1], f[2])
+    if d.kind == "step":
+        return StepForce(f3, d.start_s, d.end_s)
+    if d.kind == "ramp":
+        assert d.ramp_s is not None
+        return RampForce(f3, d.start_s, d.ramp_s, d.end_s)
+    assert d.frequency_hz is not None
+    return GustForce(f3, d.frequency_hz, d.start_s, d.end_s)
+
+
+def agent_config(scenario: Scenario, v: VehicleSpec) -> AgentConfig:
+    return AgentConfig(vehicle_id=v.vehicle_id, mpc=scenario.controller, collision=v.collision)
+
+
+class InMemoryVehicleLink:
+    """VehicleLink onto an Airframe, converting at the boundary as the MAVLink adapter does."""
+
+    def __init__(self, airframe: Airframe, mass_kg: float, g_m_s2: float) -> None:
+        self.airframe = airframe
+        # The agent learns the thrust scale from the vehicle's hover thrust (PX4 MPC_THR_HOVER).
+        self.max_thrust_n = max_thrust_from_hover(
+            mass_kg, g_m_s2, airframe.params.hover_thrust_norm
+        )
+        self.seq = 0
+        self._fresh = True
+        self.cmd = AttitudeThrustCmd((1.0, 0.0, 0.0, 0.0), airframe.params.hover_thrust_norm)
+
+    def latest_state(self) -> OwnState | None:
+        if not self._fresh:
+            return None
+        self._fresh = False
+        s = self.airframe.state
+        return OwnState(
+            self.airframe.t_s, ned_to_enu(s.pos_ned_m), ned_to_enu(s.vel_ned_m_s), self.seq
+        )
+
+    def send_setpoint(self, sp: AttitudeThrustSetpoint) -> None:
+        q = q_ned_frd_from_q_enu_flu(sp.q_enu_flu)
+        self.cmd = AttitudeThrustCmd(
+            (float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+            normalized_thrust(sp.thrust_n, self.max_thrust_n),
+        )
+
+    def advance(self, dt_s: float, force_ned_n: np.ndarray) -> None:
+        self.airframe.step(self.cmd, dt_s, force_ned_n)
+        self.seq += 1
+        self._fresh = True
+
+
+@dataclass
+class RunResult:
+    out_dir: Path
+    summary: dict[str, object]
+    steps: int
+
+
+def run_scenario(
+    scenario: Scenario,
+    out_dir: Path,
+    *,
+    record_timing: bool = True,
+    plots: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+    on_step: Callable[[int, StepReport], None] | None = None,
+) -> RunResult:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    src = Path(scenario.source)
+    if src.is_file():
+        shutil.copyfile(src, out_dir / "scenario.toml")
+    ts = scenario.controller.ts_s
+    structure = VirtualStructure(scenario.formation)
+    medium: dict[int, NeighbourState] = {}
+    loops: list[tuple[int, AgentLoop, InMemoryVehicleLink, list[Disturbance]]] = []
+    for v in scenario.vehicles:
+        # Start facing the controller's chosen heading (ENU yaw psi is NED yaw pi/2 - psi).
+        yaw_ned = math.pi / 2 - scenario.controller.heading_enu_rad
+        air = Airframe(v.params, enu_to_ned(v.start_enu_m), yaw_rad=yaw_ned)
+        link = InMemoryVehicleLink(air, scenario.controller.mass_kg, scenario.controller.g_m_s2)
+        agent = FormationAgent(agent_config(scenario, v), structure)
+        dist = [
+            to_plant_disturbance(d) for d in scenario.disturbances if d.vehicle_id == v.vehicle_id
+        ]
+        loops.append(
+            (v.vehicle_id, AgentLoop(agent, link, InMemoryBus(v.vehicle_id, medium)), link, dist)
+        )
+    steps = int(round(scenario.duration_s / ts))
+    writer = TelemetryWriter(out_dir / "telemetry.csv", record_timing=record_timing)
+    try:
+        for k in range(steps + 1):
+            for _, loop, _, _ in loops:
+                loop.sense()
+            for vid, loop, _, _ in loops:
+                report = loop.act()
+                assert report is not None
+                writer.write(vid, report)
+                if on_step is not None:
+                    on_step(vid, report)
+            if k == steps:
+                break
+            for _, _, link, dist in loops:
+                link.advance(ts, force_at(dist, link.airframe.t_s))
+            if progress is not None:
+                progress(k + 1, steps)
+    finally:
+        writer.close()
+    summary = build_report(out_dir, scenario, plots=plots)
+    if not record_timing:
+        pass
+    return RunResult(out_dir, summary, steps)
+
+
+def terminal_progress(label: str) -> Callable[[int, int], None]:
+    """A one-line progress bar on stderr (only when it is a terminal)."""
+    tty = sys.stderr.isatty()
+    last = [-1]
+
+    def show(done: int, total: int) -> None:
+        pct = int(100 * done / max(total, 1))
+        if pct == last[0]:
+            return
+        last[0] = pct
+        if tty:
+            bar = "#" * (pct // 4)
+            sys.stderr.write(f"\r{label} [{bar:<25}] {pct:3d}%")
+            if done >= total:
+                sys.stderr.write("\n")
+            sys.stderr.flush()
+        elif done >= total:
+            sys.stderr.write(f"{label}: done\n")
+
+    return show

@@ -1,0 +1,82 @@
+"""The run directory's telemetry.csv: one row per vehicle per control step, flushed as it goes.
+
+Shared by the offline runner and the SIL launcher, so both produce the same columns. Rows are
+flushed every ``flush_every`` rows and on close, so a killed run leaves a readable file up to its
+last flush.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+from typing import TextIO
+
+from mavformation.agent import StepReport
+
+COLUMNS = (
+    "t_s",
+    "vehicle",
+    "x_m",
+    "y_m",
+    "z_m",
+    "vx_m_s",
+    "vy_m_s",
+    "vz_m_s",
+    "ref_x_m",
+    "ref_y_m",
+    "ref_z_m",
+    "thrust_n",
+    "tilt_deg",
+    "qp_status",
+    "qp_iterations",
+    "qp_solve_us",
+    "max_violation_m",
+    "fallback",
+)
+
+
+def _f(v: float) -> str:
+    return "nan" if not math.isfinite(v) else f"{v:.6f}"
+
+
+class TelemetryWriter:
+    def __init__(self, path: Path, *, record_timing: bool = True, flush_every: int = 200) -> None:
+        self.path = path
+        self._fh: TextIO = path.open("w", newline="")
+        self._w = csv.writer(self._fh)
+        self._w.writerow(COLUMNS)
+        self._timing = record_timing
+        self._flush_every = flush_every
+        self._pending = 0
+
+    def write(self, vehicle_id: int, r: StepReport) -> None:
+        solve = f"{r.solve_time_us:.1f}" if self._timing else ""
+        self._w.writerow(
+            (
+                f"{r.t_s:.3f}",
+                vehicle_id,
+                *(_f(v) for v in r.pos_enu_m),
+                *(_f(v) for v in r.vel_enu_m_s),
+                *(_f(v) for v in r.ref_enu_m),
+                _f(r.thrust_n),
+                _f(r.tilt_deg),
+                r.status.value,
+                r.iterations,
+                solve,
+                _f(r.max_violation_m),
+                int(r.fallback),
+            )
+        )
+        self._pending += 1
+        if self._pending >= self._flush_every:
+            self.flush()
+
+    def flush(self) -> None:
+        self._fh.flush()
+        self._pending = 0
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.flush()
+            self._fh.close()
