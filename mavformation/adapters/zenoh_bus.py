@@ -1,0 +1,418 @@
+"""NeighbourBus over Eclipse Zenoh (key space and payload in docs/zenoh.md, codec in wire.py).
+
+Zenoh delivers samples on its own threads; every piece of shared state below is guarded by one
+lock, and a Condition on that lock wakes ``wait_for_step``/``wait_present`` waiters.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal
+
+import zenoh
+
+from mavformation import wire
+from mavformation.ports import Clock, NeighbourBus, NeighbourState
+
+log = logging.getLogger(__name__)
+
+Mode = Literal["peer", "client"]
+
+# Drop reasons beyond the payload codec's own (wire.PayloadReason).
+BAD_KEY = "bad_key"  # key is not mavformation/<swarm>/vehicles/<id>/state
+KEY_MISMATCH = "key_mismatch"  # payload sender differs from the id in the key (spoofing)
+OWN_ID = "own_id"  # a remote session publishes with our id: duplicate-id misconfiguration
+OUT_OF_ORDER = "out_of_order"  # seq <= last accepted seq from that sender (incl. duplicates)
+DELETE = "delete"  # a DELETE sample on a state key
+ACCEPTED = "accepted"
+_BUS_REASONS = (BAD_KEY, KEY_MISMATCH, OWN_ID, OUT_OF_ORDER, DELETE)
+COUNTER_NAMES: tuple[str, ...] = (ACCEPTED, *(r.value for r in wire.PayloadReason), *_BUS_REASONS)
+
+CLOSE_TIMEOUT_S = 3.0
+
+
+class BusError(RuntimeError):
+    """The bus could not be opened or used (message names the endpoints)."""
+
+
+@dataclass(frozen=True)
+class ZenohSessionConfig:
+    """How an agent's bus joins Zenoh.
+
+    mode: "peer" (loopback default: agents mesh directly) or "client" (through a router).
+    listen: endpoints to listen on, e.g. "tcp/127.0.0.1:7448" (peers only; none by default).
+    connect: endpoints to connect to (other peers, or the router for clients).
+    config_file: optional json5 file loaded first; the fields above and the forced settings
+        (multicast scouting off) are applied on top of it.
+    """
+
+    mode: Mode = "peer"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    config_file: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("peer", "client"):
+            raise ValueError(f"mode must be 'peer' or 'client', got {self.mode!r}")
+        for field_name in ("listen", "connect"):
+            eps = getattr(self, field_name)
+            if isinstance(eps, str) or not isinstance(eps, tuple | list):
+                raise ValueError(f"{field_name} must be a list of endpoints, got {eps!r}")
+            object.__setattr__(self, field_name, tuple(eps))  # lists from TOML are fine
+            for ep in eps:
+                _check_endpoint(field_name, ep)
+        if self.mode == "client" and self.listen:
+            raise ValueError(f"a client session does not listen; got listen={self.listen}")
+        if self.mode == "client" and not self.connect and self.config_file is None:
+            raise ValueError("a client session needs connect endpoints (the router)")
+
+    def to_zenoh_config(self) -> zenoh.Config:
+        """A zenoh.Config with explicit endpoints and multicast scouting off."""
+        return build_zenoh_config(self.mode, self.listen, self.connect, self.config_file)
+
+
+def _check_endpoint(field_name: str, ep: object) -> None:
+    if not isinstance(ep, str) or "/" not in ep or ep.startswith("/") or ep.endswith("/"):
+        raise ValueError(f"{field_name} endpoint must look like 'tcp/127.0.0.1:7447', got {ep!r}")
+
+
+def build_zenoh_config(
+    mode: str, listen: Sequence[str], connect: Sequence[str], config_file: str | None = None
+) -> zenoh.Config:
+    """A zenoh.Config for ``mode`` with exactly these endpoints and multicast scouting off.
+
+    Empty ``listen`` means "listen nowhere" (zenoh's own peer default would be every interface).
+    With a ``config_file``, its listen/connect are kept when the corresponding argument is empty.
+    """
+    if config_file is not None:
+        try:
+            cfg = zenoh.Config.from_file(config_file)
+        except Exception as exc:  # zenoh raises ZError or OSError-like errors
+            msg = f"cannot load zenoh config file {config_file!r}: {zenoh_error_text(exc)}"
+            raise BusError(msg) from exc
+    else:
+        cfg = zenoh.Config()
+    cfg.insert_json5("mode", json.dumps(mode))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    if listen or config_file is None:
+        cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if connect or config_file is None:
+        cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    return cfg
+
+
+def mesh_peer_configs(listen_endpoints: Sequence[str]) -> list[ZenohSessionConfig]:
+    """Peer configs for a full mesh: agent i listens on endpoint i and connects to all others."""
+    eps = tuple(listen_endpoints)
+    return [
+        ZenohSessionConfig(mode="peer", listen=(ep,), connect=tuple(e for e in eps if e != ep))
+        for ep in eps
+    ]
+
+
+def loopback_peer_configs(n: int, base_port: int = 7450) -> list[ZenohSessionConfig]:
+    """Mesh configs for n agents on 127.0.0.1: agent i listens on tcp/127.0.0.1:<base_port+i>."""
+    if n < 1 or not 1 <= base_port <= 65535 - n + 1:
+        raise ValueError(
+            f"need n >= 1 and ports base_port..base_port+n-1 valid, got {n}, {base_port}"
+        )
+    return mesh_peer_configs([f"tcp/127.0.0.1:{base_port + i}" for i in range(n)])
+
+
+class ZenohNeighbourBus:
+    """ports.NeighbourBus over Zenoh, with validation, drop counters, staleness and liveliness.
+
+    Policy (docs/zenoh.md): a neighbour, once heard from, stays in ``neighbours()`` until
+    ``forget(id)``: a stale one (``stale_ids()``) or a departed one (``departed_ids()``) keeps its
+    last known state, so the agent keeps avoiding its last known position.
+    """
+
+    def __init__(
+        self,
+        own_id: int,
+        swarm: str,
+        session_config: ZenohSessionConfig,
+        clock: Clock,
+        stale_after_s: float = 0.5,
+    ) -> None:
+        if not 1 <= own_id <= wire.MAX_VEHICLE_ID:
+            raise ValueError(f"own_id must be in 1..{wire.MAX_VEHICLE_ID}, got {own_id}")
+        if not stale_after_s > 0.0:
+            raise ValueError(f"stale_after_s must be > 0 s, got {stale_after_s}")
+        self._own_id = own_id
+        self._swarm = wire.validate_swarm(swarm)
+        self._clock = clock
+        self._stale_after_s = stale_after_s
+        self._lock = threading.Lock()
+        self._changed = threading.Condition(self._lock)
+        self._states: dict[int, NeighbourState] = {}
+        self._rx_time_s: dict[int, float] = {}  # our clock when the latest state was accepted
+        self._present: set[int] = set()
+        self._departed: set[int] = set()
+        self._rejoined: set[int] = set()  # came back after departing: seq may restart
+        self._counters = dict.fromkeys(COUNTER_NAMES, 0)
+        self._logged: set[str] = set()
+        self._closed = False
+
+        self._session: zenoh.Session = _open_session(session_config)
+        try:
+            self._publisher: zenoh.Publisher = self._session.declare_publisher(
+                wire.state_key(swarm, own_id), express=True
+            )
+            self._subscriber: zenoh.Subscriber[None] = self._session.declare_subscriber(
+                wire.state_wildcard(swarm),
+                self._on_state_sample,
+                allowed_origin=zenoh.Locality.REMOTE,
+            )
+            liveliness = self._session.liveliness()
+            self._alive_subscriber: zenoh.Subscriber[None] = liveliness.declare_subscriber(
+                wire.alive_wildcard(swarm), self._on_alive_sample, history=True
+            )
+            self._token = liveliness.declare_token(wire.alive_key(swarm, own_id))
+        except Exception:
+            self._session.close()  # type: ignore[no-untyped-call]  # stub has no annotation
+            raise
+
+    # --- NeighbourBus -------------------------------------------------------------------------
+
+    def publish(self, state: NeighbourState) -> None:
+        """Send our own state (``state.vehicle_id`` must be our id)."""
+        if state.vehicle_id != self._own_id:
+            raise ValueError(f"bus of vehicle {self._own_id} cannot publish {state.vehicle_id}")
+        payload = wire.encode_state(state)
+        if self._closed:
+            raise BusError(f"bus of vehicle {self._own_id} is closed")
+        try:
+            self._publisher.put(payload)
+        except zenoh.ZError as exc:
+            msg = f"bus of vehicle {self._own_id} cannot publish: {zenoh_error_text(exc)}"
+            raise BusError(msg) from exc
+
+    def neighbours(self) -> Mapping[int, NeighbourState]:
+        """Latest accepted state of every neighbour heard from (stale and departed included)."""
+        with self._lock:
+            return dict(self._states)
+
+    def close(self) -> None:
+        """Undeclare everything and close the session; idempotent, bounded by CLOSE_TIMEOUT_S."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._changed.notify_all()
+        worker = threading.Thread(target=self._teardown, name="zenoh-bus-close", daemon=True)
+        worker.start()
+        worker.join(CLOSE_TIMEOUT_S)
+        if worker.is_alive():
+            log.warning(
+                "zenoh session of vehicle %d did not close within %.1f s",
+                self._own_id,
+                CLOSE_TIMEOUT_S,
+            )
+
+    # --- extras -------------------------------------------------------------------------------
+
+    @property
+    def own_id(self) -> int:
+        return self._own_id
+
+    def counters(self) -> dict[str, int]:
+        """Received samples by outcome: "accepted" and one counter per drop reason."""
+        with self._lock:
+            return dict(self._counters)
+
+    def stale_ids(self) -> set[int]:
+        """Neighbours whose latest state is older than stale_after_s on our clock.
+
+        Old means either its measurement time t_s or the time we accepted it is more than
+        stale_after_s before now (so a sender clock running ahead cannot hide a silent sender).
+        """
+        now = self._clock.now_s()
+        limit = self._stale_after_s
+        with self._lock:
+            return {
+                vid
+                for vid, st in self._states.items()
+                if now - st.t_s > limit or now - self._rx_time_s[vid] > limit
+            }
+
+    def present_ids(self) -> set[int]:
+        """Neighbours whose liveliness token is currently alive."""
+        with self._lock:
+            return set(self._present)
+
+    def departed_ids(self) -> set[int]:
+        """Neighbours whose token has disappeared (and not come back); their state is kept."""
+        with self._lock:
+            return set(self._departed)
+
+    def forget(self, vehicle_id: int) -> None:
+        """Drop everything known about a neighbour (the only way a state leaves neighbours())."""
+        with self._lock:
+            self._states.pop(vehicle_id, None)
+            self._rx_time_s.pop(vehicle_id, None)
+            self._departed.discard(vehicle_id)
+            self._rejoined.discard(vehicle_id)
+
+    def wait_for_step(self, seq: int, ids: Iterable[int], timeout_s: float) -> bool:
+        """Block until every listed neighbour's latest state has seq >= ``seq``.
+
+        ``timeout_s`` is wall time (the bus waits on the network). False on timeout or close.
+        """
+        wanted = self._neighbour_ids(ids)
+        return self._wait(
+            lambda: all(v in self._states and self._states[v].seq >= seq for v in wanted),
+            timeout_s,
+        )
+
+    def wait_present(self, ids: Iterable[int], timeout_s: float) -> bool:
+        """Block until every listed neighbour's liveliness token is alive (wall-time timeout)."""
+        wanted = self._neighbour_ids(ids)
+        return self._wait(lambda: wanted <= self._present, timeout_s)
+
+    # --- receive path -------------------------------------------------------------------------
+
+    def _on_state_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            if sample.kind != zenoh.SampleKind.PUT:
+                self._drop(DELETE, f"DELETE on {sample.key_expr}")
+                return
+            self._receive(str(sample.key_expr), sample.payload.to_bytes())
+        except Exception:  # never let an exception escape into zenoh's thread
+            log.exception("unexpected error handling a sample on %s", sample.key_expr)
+
+    def _receive(self, key: str, payload: bytes) -> None:
+        """The single receive path: key + payload in, state accepted or drop counted.
+
+        A fault-injection filter (drop/delay) can wrap this method later.
+        """
+        key_id = wire.vehicle_id_from_key(key, self._swarm, "state")
+        if key_id is None:
+            self._drop(BAD_KEY, f"unexpected key {key!r}")
+            return
+        try:
+            state = wire.decode_state(payload)
+        except wire.PayloadError as exc:
+            self._drop(exc.reason.value, f"on {key}: {exc}")
+            return
+        if state.vehicle_id != key_id:
+            self._drop(KEY_MISMATCH, f"payload from {state.vehicle_id} published on {key}")
+            return
+        if key_id == self._own_id:
+            self._drop(OWN_ID, f"another session publishes as vehicle {key_id} on {key}")
+            return
+        rx_time_s = self._clock.now_s()
+        with self._lock:
+            last = self._states.get(key_id)
+            if last is not None and state.seq <= last.seq and key_id not in self._rejoined:
+                self._count_locked(OUT_OF_ORDER)
+                detail = f"vehicle {key_id} seq {state.seq} after accepted seq {last.seq}"
+            else:
+                self._states[key_id] = state
+                self._rx_time_s[key_id] = rx_time_s
+                self._rejoined.discard(key_id)
+                self._counters[ACCEPTED] += 1
+                self._changed.notify_all()
+                return
+        self._log_once(OUT_OF_ORDER, detail)
+
+    def _on_alive_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            key = str(sample.key_expr)
+            vid = wire.vehicle_id_from_key(key, self._swarm, "alive")
+            if vid is None:
+                self._log_once("bad_alive_key", f"ignoring liveliness token {key!r}")
+                return
+            if vid == self._own_id:
+                return
+            with self._lock:
+                if sample.kind == zenoh.SampleKind.PUT:
+                    self._present.add(vid)
+                    if vid in self._departed:
+                        # It came back (restart): its seq starts over, so its next state is
+                        # accepted whatever its seq; the old state stays until then.
+                        self._departed.discard(vid)
+                        self._rejoined.add(vid)
+                    what = "present"
+                else:
+                    self._present.discard(vid)
+                    self._departed.add(vid)
+                    what = "departed"
+                self._changed.notify_all()
+            log.info("vehicle %d sees vehicle %d %s", self._own_id, vid, what)
+        except Exception:
+            log.exception("unexpected error handling liveliness sample %s", sample.key_expr)
+
+    # --- helpers ------------------------------------------------------------------------------
+
+    def _drop(self, reason: str, detail: str) -> None:
+        with self._lock:
+            self._count_locked(reason)
+        self._log_once(reason, detail)
+
+    def _count_locked(self, reason: str) -> None:
+        self._counters[reason] = self._counters.get(reason, 0) + 1
+
+    def _log_once(self, reason: str, detail: str) -> None:
+        with self._lock:
+            if reason in self._logged:
+                return
+            self._logged.add(reason)
+        log.warning(
+            "vehicle %d dropped a sample (%s): %s; further drops of this kind only counted",
+            self._own_id,
+            reason,
+            detail,
+        )
+
+    def _neighbour_ids(self, ids: Iterable[int]) -> frozenset[int]:
+        wanted = frozenset(ids)
+        if self._own_id in wanted:
+            raise ValueError(f"vehicle {self._own_id} cannot wait for its own state")
+        return wanted
+
+    def _wait(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        with self._changed:
+            while not predicate():
+                remaining = deadline - time.monotonic()
+                if self._closed or remaining <= 0.0:
+                    return False
+                self._changed.wait(remaining)
+            return True
+
+    def _teardown(self) -> None:
+        for name in ("_token", "_alive_subscriber", "_subscriber", "_publisher"):
+            try:
+                getattr(self, name).undeclare()
+            except Exception as exc:  # already gone with the session: nothing left to release
+                log.debug("undeclaring %s: %s", name, exc)
+        try:
+            self._session.close()  # type: ignore[no-untyped-call]  # stub has no annotation
+        except Exception as exc:
+            log.warning("closing zenoh session of vehicle %d: %s", self._own_id, exc)
+
+
+if TYPE_CHECKING:  # mypy checks that the adapter satisfies the port
+
+    def _satisfies_port(bus: ZenohNeighbourBus) -> NeighbourBus:
+        return bus
+
+
+def zenoh_error_text(exc: BaseException) -> str:
+    """A zenoh error's message without the Rust source locations it carries."""
+    return str(exc).split(" at /", 1)[0].strip()
+
+
+def _open_session(cfg: ZenohSessionConfig) -> zenoh.Session:
+    try:
+        return zenoh.open(cfg.to_zenoh_config())
+    except zenoh.ZError as exc:
+        where = f"listen={list(cfg.listen)}, connect={list(cfg.connect)}, file={cfg.config_file!r}"
+        msg = f"cannot open zenoh {cfg.mode} session ({where}): {zenoh_error_text(exc)}"
+        raise BusError(msg) from exc
