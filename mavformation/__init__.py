@@ -1,3 +1,3 @@
-"""mavformation: decentralized MPC formation flight (Viana et al., ICUAS 2015) as a MAVLink SIL swarm."""
+"""mavformation: decentralized MPC formation flight (Viana et al., ICUAS 2015) over MAVLink."""
 
 __version__ = "0.1.0"

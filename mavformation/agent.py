@@ -24,7 +24,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from mavformation.core.constraints import ActiveCollision, collision_bounds
+from mavformation.core.constraints import (
+    ActiveCollision,
+    collision_bounds,
+    neighbour_motion_bounds,
+)
 from mavformation.core.formation import VirtualStructure
 from mavformation.core.model import incremental_state
 from mavformation.core.mpc import FormationMpc, MpcStep, SolveStatus
@@ -106,9 +110,25 @@ class FormationAgent:
             if own.t_s - nb.t_s > self.cfg.neighbour_stale_after_s:
                 stale.append(rule.neighbour_id)
             active.append(
-                ActiveCollision(rule.neighbour_id, nb.pos_enu_m, np.asarray(rule.d_m, dtype=float))
+                ActiveCollision(
+                    rule.neighbour_id,
+                    nb.pos_enu_m,
+                    np.asarray(rule.d_m, dtype=float),
+                    nb.vel_enu_m_s,
+                    max(0.0, own.t_s - nb.t_s),
+                )
             )
-        lo, hi = collision_bounds(own.pos_enu_m, active, self.cfg.mpc.zero_axis_rule)
+        mpc = self.cfg.mpc
+        if mpc.neighbour_prediction == "constant_velocity":
+            lo, hi = neighbour_motion_bounds(
+                own.pos_enu_m,
+                active,
+                self._preview,
+                mpc.neighbour_extrapolation_s,
+                mpc.zero_axis_rule,
+            )
+        else:
+            lo, hi = collision_bounds(own.pos_enu_m, active, mpc.zero_axis_rule)
         ids = tuple(a.neighbour_id for a in active)
         return lo, hi, ids, tuple(stale), tuple(missing)
 

@@ -1,10 +1,108 @@
-"""`mavformation` command line (filled in as subsystems land)."""
+"""`mavformation` command line: scenario, report, router (agent and swarm: see their modules)."""
 
 from __future__ import annotations
 
+import argparse
+import json
 import sys
+from pathlib import Path
+
+from mavformation.config import ConfigError, load_scenario
+
+EXIT_CONFIG = 2
+
+
+def _cmd_scenario_run(args: argparse.Namespace) -> int:
+    from mavformation.scenario import run_scenario, terminal_progress
+
+    scenario = load_scenario(args.file)
+    out = Path(args.out) if args.out else Path("runs") / scenario.name
+    result = run_scenario(
+        scenario,
+        out,
+        record_timing=not args.reproducible,
+        plots=not args.no_plots,
+        progress=None if args.quiet else terminal_progress(scenario.name),
+    )
+    s = result.summary
+    print(f"run directory: {out}")
+    print(f"  min separation (m): {json.dumps(s['min_separation_m'])}")
+    print(
+        f"  max tracking error after {scenario.settle_time_s} s (m): "
+        f"{json.dumps(s['max_tracking_error_m'])}"
+    )
+    print(f"  QP solve (us): {json.dumps(s['qp_solve_us'])}, failures: {s['qp_failures']}")
+    if not args.no_plots:
+        print(f"  plots: {out}/trajectories_xy.png, separation.png, position_time.png")
+    return 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from mavformation.report import build_report
+
+    run_dir = Path(args.dir)
+    src = run_dir / "scenario.toml"
+    if not src.is_file():
+        print(f"{src}: missing (every run directory keeps a copy of its scenario)", file=sys.stderr)
+        return EXIT_CONFIG
+    summary = build_report(run_dir, load_scenario(src), plots=not args.no_plots)
+    print(json.dumps(summary, indent=2, sort_keys=True))
+    return 0
+
+
+def _cmd_router(args: argparse.Namespace) -> int:
+    from mavformation.router import run_router
+
+    return run_router(list(args.listen), args.config)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="mavformation",
+        description="Decentralized MPC formation flight (Viana et al., ICUAS 2015) over MAVLink.",
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+
+    sc = sub.add_parser("scenario", help="offline scenarios (in memory, simulated clock)")
+    scs = sc.add_subparsers(dest="scenario_command", required=True)
+    run = scs.add_parser("run", help="run a scenario file offline and write a run directory")
+    run.add_argument("file", help="scenario TOML (format: docs/scenarios.md)")
+    run.add_argument("--out", help="run directory (default runs/<name>)")
+    run.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    run.add_argument(
+        "--reproducible",
+        action="store_true",
+        help="leave wall-clock solve times out, so the same file gives the same bytes",
+    )
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(func=_cmd_scenario_run)
+
+    rep = sub.add_parser("report", help="rebuild summary.json and plots from DIR/telemetry.csv")
+    rep.add_argument("dir")
+    rep.add_argument("--no-plots", action="store_true")
+    rep.set_defaults(func=_cmd_report)
+
+    rt = sub.add_parser("router", help="run a Zenoh router from this package (no extra binary)")
+    rt.add_argument(
+        "--listen", action="append", default=[], help="endpoint, e.g. tcp/127.0.0.1:7447"
+    )
+    rt.add_argument("--config", help="a Zenoh JSON5 config file")
+    rt.set_defaults(func=_cmd_router)
+    return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    print("mavformation: no subcommands yet", file=sys.stderr)
-    return 2
+    args = build_parser().parse_args(argv)
+    try:
+        rc: int = args.func(args)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_CONFIG
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())

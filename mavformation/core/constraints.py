@@ -88,11 +88,45 @@ def thrust_rows(
 
 @dataclass(frozen=True)
 class ActiveCollision:
-    """One neighbour's measured position and safety distance D, for this step."""
+    """One neighbour's measured state and safety distance D, for this step."""
 
     neighbour_id: int
     pos_enu_m: F64
     d_m: F64
+    vel_enu_m_s: F64 | None = None  # used only by neighbour_motion_bounds
+    age_s: float = 0.0  # how old the measurement is at the own step's time
+
+
+def neighbour_motion_bounds(
+    own_pos_enu_m: F64,
+    neighbours: Sequence[ActiveCollision],
+    horizon_s: F64,
+    max_extrapolation_s: float,
+    zero_axis_rule: str = "ignore",
+) -> tuple[F64, F64]:
+    """Like :func:`collision_bounds`, with each neighbour moving at its measured velocity.
+
+    An extension of the paper (which holds r_j constant over the horizon): row s bounds
+    y_i,a(k+s) against r_j,a + v_j,a t_s with t_s = age + s Ts clipped to max_extrapolation_s.
+    The side of each axis is still chosen from the measured positions, as in (4)-(12).
+    Returns (lo, hi), each (N, 3).
+    """
+    n = horizon_s.shape[0]
+    lo = np.full((n, 3), -np.inf)
+    hi = np.full((n, 3), np.inf)
+    for nb in neighbours:
+        vel = np.zeros(3) if nb.vel_enu_m_s is None else nb.vel_enu_m_s
+        t = np.clip(nb.age_s + horizon_s, 0.0, max_extrapolation_s)
+        for a in range(3):
+            d = float(nb.d_m[a])
+            if d == 0.0 and zero_axis_rule == "ignore":
+                continue
+            r = nb.pos_enu_m[a] + vel[a] * t
+            if own_pos_enu_m[a] - nb.pos_enu_m[a] > 0.0:
+                lo[:, a] = np.maximum(lo[:, a], r + d)
+            else:
+                hi[:, a] = np.minimum(hi[:, a], r - d)
+    return lo, hi
 
 
 def collision_bounds(

@@ -9,49 +9,21 @@ hard. Only q, l and u change from step to step; the sparsity of P and A never do
 
 from __future__ import annotations
 
-import enum
 import math
 from dataclasses import dataclass
 
 import numpy as np
-import osqp
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from mavformation.core.constraints import ThrustRows, thrust_rows
 from mavformation.core.model import prediction_matrices
 from mavformation.core.params import MpcConfig
+from mavformation.core.qp_backends import DaqpBackend, OsqpBackend, QpBackend, SolveStatus
+
+__all__ = ["FormationMpc", "MpcStep", "SolveStatus"]
 
 F64 = NDArray[np.float64]
-
-_SLACK_QUAD_WEIGHT = 1.0  # small quadratic term on the slacks keeps the QP strictly convex
-
-
-class SolveStatus(enum.Enum):
-    """Our own vocabulary for the solver's outcome; the agent decides what to do with it."""
-
-    SOLVED = "solved"
-    INACCURATE = "inaccurate"  # solved to reduced accuracy: usable
-    MAX_ITER = "max_iter"
-    TIME_LIMIT = "time_limit"
-    INFEASIBLE = "infeasible"  # only hard thrust rows can make it so
-    FAILED = "failed"
-
-    @property
-    def usable(self) -> bool:
-        return self in (SolveStatus.SOLVED, SolveStatus.INACCURATE)
-
-
-_STATUS = {
-    1: SolveStatus.SOLVED,
-    2: SolveStatus.INACCURATE,
-    3: SolveStatus.INFEASIBLE,
-    4: SolveStatus.INFEASIBLE,
-    5: SolveStatus.FAILED,
-    6: SolveStatus.FAILED,
-    7: SolveStatus.MAX_ITER,
-    8: SolveStatus.TIME_LIMIT,
-}
 
 
 @dataclass(frozen=True)
@@ -91,7 +63,7 @@ class FormationMpc:
         W = np.linalg.inv(L.T)  # Delta U = W w
         W[np.abs(W) < 1e-14] = 0.0
         self._W = W
-        P = sp.block_diag([sp.eye(nu), _SLACK_QUAD_WEIGHT * sp.eye(3)], format="csc")
+        P = sp.block_diag([sp.eye(nu), cfg.slack_quad_weight * sp.eye(3)], format="csc")
         self._Gt2eta = W.T @ (2.0 * cfg.eta * G.T)
         self._GtPhi2eta = self._Gt2eta @ Phi
         # Rows: output lower (3N), output upper (3N), thrust (M (faces + 1)), slack >= 0 (3),
@@ -122,24 +94,19 @@ class FormationMpc:
         self._rows_thr = self.thrust.A.shape[0]
         self._box_lo = np.tile(np.asarray(cfg.r_min_enu_m, dtype=np.float64), n)
         self._box_hi = np.tile(np.asarray(cfg.r_max_enu_m, dtype=np.float64), n)
-        self._solver = osqp.OSQP()
-        self._solver.setup(
-            P,
-            self._q,
-            self._A,
-            self._l,
-            self._u,
-            verbose=False,
-            eps_abs=cfg.osqp_eps_abs,
-            eps_rel=cfg.osqp_eps_rel,
-            max_iter=cfg.osqp_max_iter,
-            warm_starting=True,
-            polishing=False,
-            check_termination=5,
-            # A fixed interval: OSQP's default (0) times its own setup, which makes the iterates,
-            # and so the offline runs, depend on the machine's load.
-            adaptive_rho_interval=25,
-        )
+        self._backend: QpBackend
+        if cfg.solver == "daqp":
+            self._backend = DaqpBackend(P, self._A, max_iter=cfg.osqp_max_iter)
+        else:
+            self._backend = OsqpBackend(
+                P,
+                self._A,
+                self._l,
+                self._u,
+                eps_abs=cfg.osqp_eps_abs,
+                eps_rel=cfg.osqp_eps_rel,
+                max_iter=cfg.osqp_max_iter,
+            )
 
     @property
     def n_variables(self) -> int:
@@ -160,14 +127,15 @@ class FormationMpc:
         """Solve (35) s.t. (32) and Problem 1's rows.
 
         xi: incremental state (9,) of (23); ref_enu_m: (N, 3) references [r_d]_N for k+1..k+N;
-        safe_lo/hi: merged collision bounds per axis (3,) from ``collision_bounds``.
+        safe_lo/hi: merged collision bounds, per axis (3,) from ``collision_bounds`` or per
+        predicted step (N, 3) from ``neighbour_motion_bounds``.
         """
         n = self._n
         F = self.Phi @ xi  # (29)
         r = ref_enu_m.reshape(3 * n)
         self._q[: 3 * self._m] = self._GtPhi2eta @ xi - self._Gt2eta @ r
-        lo = np.maximum(self._box_lo, np.tile(safe_lo_enu_m, n))
-        hi = np.minimum(self._box_hi, np.tile(safe_hi_enu_m, n))
+        lo = np.maximum(self._box_lo, np.broadcast_to(safe_lo_enu_m, (n, 3)).reshape(3 * n))
+        hi = np.minimum(self._box_hi, np.broadcast_to(safe_hi_enu_m, (n, 3)).reshape(3 * n))
         finite_axis = np.isfinite(lo.reshape(n, 3)).any(axis=0) | np.isfinite(hi.reshape(n, 3)).any(
             axis=0
         )
@@ -178,9 +146,8 @@ class FormationMpc:
         t_lo, t_hi = self.thrust.bounds(u_prev_enu_m_s2)
         self._l[2 * no : 2 * no + nt] = t_lo
         self._u[2 * no : 2 * no + nt] = t_hi
-        self._solver.update(q=self._q, l=self._l, u=self._u)
-        res = self._solver.solve(raise_error=False)
-        status = _STATUS.get(int(res.info.status_val), SolveStatus.FAILED)
+        res = self._backend.solve(self._q, self._l, self._u)
+        status = res.status
         x = res.x
         nu = 3 * self._m
         if x is None or not np.all(np.isfinite(x[:nu])):
@@ -196,8 +163,8 @@ class FormationMpc:
             u_enu_m_s2=u_prev_enu_m_s2 + du[:3],
             delta_u=du,
             status=status,
-            iterations=int(res.info.iter),
-            solve_time_us=float(res.info.solve_time) * 1e6,
+            iterations=res.iterations,
+            solve_time_us=res.solve_time_us,
             max_violation_m=viol,
             hard_violation_n=hard_viol,
             predicted_y_enu_m=y.reshape(n, 3),

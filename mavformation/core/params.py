@@ -40,6 +40,11 @@ class MpcConfig:
     # per axis. It must exceed the rows' multipliers (about 2 eta N |y - r|, ~160 for a 1 m push at
     # the paper's settings) to be exact; far larger values slow OSQP down (see docs/mpc.md).
     slack_weight_per_m: float = 1.0e3
+    # Quadratic slack weight (per m^2); > 0 keeps the QP strictly convex.
+    slack_quad_weight: float = 1.0
+    # QP solver: "osqp" (the default named by the product brief) or "daqp" (dual active-set,
+    # dense, optional package `daqp`; see docs/mpc.md for when it pays).
+    solver: Literal["osqp", "daqp"] = "osqp"
     # Axes with d_a = 0: "ignore" (default, no constraint) or "order" (the literal rule (4)-(12):
     # keeps the current ordering along that axis, i.e. forbids overtaking).
     zero_axis_rule: Literal["ignore", "order"] = "ignore"
@@ -47,12 +52,15 @@ class MpcConfig:
     # the paper's literal problem. Our one departure from it: the paper's high-gain weights drive
     # a limit cycle through the torque-limited attitude loop without it (docs/inner_loop.md).
     delta_u_max_m_s2: float = 0.2
-    reference_preview: bool = (
-        True  # [r_d]_N of (35) from the structure's future (False: hold r_d(k))
-    )
-    heading_enu_rad: float = (
-        0.0  # chosen heading for (38); 0 = the paper's zero heading (body x East)
-    )
+    # How a neighbour moves over the horizon in the collision rows: "hold" (the paper: at its
+    # measured position) or "constant_velocity" (extrapolated with its broadcast velocity, at most
+    # neighbour_extrapolation_s ahead of its measurement).
+    neighbour_prediction: Literal["hold", "constant_velocity"] = "hold"
+    neighbour_extrapolation_s: float = 1.0
+    # [r_d]_N of (35) from the structure's future (False: r_d(k) held over the horizon).
+    reference_preview: bool = True
+    # The chosen heading for (38); 0 = the paper's zero heading (body x East).
+    heading_enu_rad: float = 0.0
     osqp_eps_abs: float = 1.0e-4
     osqp_eps_rel: float = 1.0e-4
     osqp_max_iter: int = 1000  # ~7 ms worst case here: inside the 20 ms step
@@ -68,7 +76,9 @@ class MpcConfig:
                 f"horizon_n: must be >= control_horizon_m (N >= M), got N={self.horizon_n}, "
                 f"M={self.control_horizon_m}"
             )
-        for name in ("eta", "mass_kg", "g_m_s2", "slack_weight_per_m"):
+        if self.solver not in ("osqp", "daqp"):
+            raise ValueError(f"solver: must be 'osqp' or 'daqp', got {self.solver!r}")
+        for name in ("eta", "mass_kg", "g_m_s2", "slack_weight_per_m", "slack_quad_weight"):
             v = getattr(self, name)
             _finite(name, v)
             if v <= 0:
@@ -106,6 +116,14 @@ class MpcConfig:
                 f"zero_axis_rule: must be 'ignore' or 'order', got {self.zero_axis_rule!r}"
             )
         _finite("heading_enu_rad", self.heading_enu_rad)
+        if self.neighbour_prediction not in ("hold", "constant_velocity"):
+            raise ValueError(
+                "neighbour_prediction: must be 'hold' or 'constant_velocity', "
+                f"got {self.neighbour_prediction!r}"
+            )
+        _finite("neighbour_extrapolation_s", self.neighbour_extrapolation_s)
+        if self.neighbour_extrapolation_s < 0:
+            raise ValueError("neighbour_extrapolation_s: must be >= 0")
         _finite("delta_u_max_m_s2", self.delta_u_max_m_s2)
         if self.delta_u_max_m_s2 < 0:
             raise ValueError(

@@ -23,7 +23,6 @@ from sim_vehicles.airframe import Airframe
 from sim_vehicles.attitude_control import AttitudeThrustCmd
 from sim_vehicles.params import VehicleParams
 
-
 LINEAR_CHECK = {"att_natural_freq_rad_s": 25.0, "att_damping": 0.9, "motor_time_constant_s": 0.02}
 
 

@@ -1,0 +1,130 @@
+"""QP solvers behind one small interface: OSQP (the default) and DAQP (optional).
+
+Both solve  min 1/2 x'Px + q'x  s.t.  l <= A x <= u  for matrices fixed at construction; only
+q, l, u change per call. Each maps its own status codes to :class:`SolveStatus`.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+F64 = NDArray[np.float64]
+
+
+class SolveStatus(enum.Enum):
+    """Our own vocabulary for the solver's outcome; the agent decides what to do with it."""
+
+    SOLVED = "solved"
+    INACCURATE = "inaccurate"  # solved to reduced accuracy: usable
+    MAX_ITER = "max_iter"
+    TIME_LIMIT = "time_limit"
+    INFEASIBLE = "infeasible"  # only hard thrust rows can make it so
+    FAILED = "failed"
+
+    @property
+    def usable(self) -> bool:
+        return self in (SolveStatus.SOLVED, SolveStatus.INACCURATE)
+
+
+@dataclass(frozen=True)
+class QpResult:
+    x: F64 | None
+    status: SolveStatus
+    iterations: int
+    solve_time_us: float
+
+
+class QpBackend(Protocol):
+    def solve(self, q: F64, l: F64, u: F64) -> QpResult: ...
+
+
+_OSQP_STATUS = {
+    1: SolveStatus.SOLVED,
+    2: SolveStatus.INACCURATE,
+    3: SolveStatus.INFEASIBLE,
+    4: SolveStatus.INFEASIBLE,
+    5: SolveStatus.FAILED,
+    6: SolveStatus.FAILED,
+    7: SolveStatus.MAX_ITER,
+    8: SolveStatus.TIME_LIMIT,
+}
+
+
+class OsqpBackend:
+    """OSQP, set up once (fixed sparsity), warm-started from the previous solution."""
+
+    def __init__(
+        self,
+        P: sp.csc_matrix,
+        A: sp.csc_matrix,
+        l: F64,
+        u: F64,
+        *,
+        eps_abs: float,
+        eps_rel: float,
+        max_iter: int,
+    ) -> None:
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            P,
+            np.zeros(P.shape[0]),
+            A,
+            l,
+            u,
+            verbose=False,
+            eps_abs=eps_abs,
+            eps_rel=eps_rel,
+            max_iter=max_iter,
+            warm_starting=True,
+            polishing=False,
+            check_termination=5,
+            # A fixed interval: OSQP's default (0) times its own setup, which makes the iterates,
+            # and so the offline runs, depend on the machine's load.
+            adaptive_rho_interval=25,
+        )
+
+    def solve(self, q: F64, l: F64, u: F64) -> QpResult:
+        self._solver.update(q=q, l=l, u=u)
+        res = self._solver.solve(raise_error=False)
+        x = None if res.x is None else np.asarray(res.x, dtype=np.float64)
+        status = _OSQP_STATUS.get(int(res.info.status_val), SolveStatus.FAILED)
+        return QpResult(x, status, int(res.info.iter), float(res.info.solve_time) * 1e6)
+
+
+class DaqpBackend:
+    """DAQP (dual active-set, dense): exact on this small QP; needs the optional `daqp` package."""
+
+    _BIG = 1e30  # DAQP's infinity
+
+    def __init__(self, P: sp.csc_matrix, A: sp.csc_matrix, *, max_iter: int) -> None:
+        import daqp  # optional dependency: imported only when chosen
+
+        self._daqp = daqp
+        self._H = np.ascontiguousarray(P.toarray())
+        self._A = np.ascontiguousarray(A.toarray())
+        self._max_iter = max_iter
+
+    def solve(self, q: F64, l: F64, u: F64) -> QpResult:
+        bu = np.clip(u, -self._BIG, self._BIG)
+        bl = np.clip(l, -self._BIG, self._BIG)
+        t0 = time.perf_counter()
+        x, _, flag, info = self._daqp.solve(self._H, q, self._A, bu, bl, iter_limit=self._max_iter)
+        dt_us = (time.perf_counter() - t0) * 1e6
+        if flag in (1, 2):
+            status = SolveStatus.SOLVED
+        elif flag == -1:
+            status = SolveStatus.INFEASIBLE
+        elif flag == -4:
+            status = SolveStatus.MAX_ITER
+        else:
+            status = SolveStatus.FAILED
+        iters = int(info["iterations"]) if isinstance(info, dict) else 0
+        return QpResult(np.asarray(x, dtype=np.float64), status, iters, dt_us)
