@@ -19,7 +19,11 @@ from hypothesis import strategies as st
 
 from mavformation.core.mpc import FormationMpc, SolveStatus
 from mavformation.core.params import MpcConfig
-from mavformation.core.qp_backends import _OSQP_STATUS
+
+try:  # the OSQP status table moved to qp_backends with the solver choice
+    from mavformation.core.qp_backends import _OSQP_STATUS
+except ImportError:  # pragma: no cover - the core before qp_backends
+    from mavformation.core.mpc import _STATUS as _OSQP_STATUS  # type: ignore[attr-defined,no-redef]
 
 CFG = MpcConfig()  # the paper's settings (Sec IV) plus our |Delta u| <= 0.2 rows
 # _cfg gives OSQP room to converge from a cold start: the guarantees on the rows are those of a
@@ -31,6 +35,12 @@ PHI_MAX = math.radians(CFG.phi_max_deg)
 FZ_MAX = CFG.f_max_n * math.cos(PHI_MAX)
 FREE_LO, FREE_HI = np.full(3, -np.inf), np.full(3, np.inf)
 SOLVERS = ["osqp", "daqp"]
+
+
+def _osqp(mpc: FormationMpc) -> Any:
+    """The mpc's osqp.OSQP object (behind the backend interface, or directly on older cores)."""
+    backend = getattr(mpc, "_backend", mpc)
+    return backend._solver
 
 
 def _cfg(solver: str, **kw: Any) -> MpcConfig:
@@ -320,19 +330,19 @@ def test_qp_size_is_independent_of_the_number_of_neighbours() -> None:
 def test_only_q_l_u_change_over_200_solves(monkeypatch: pytest.MonkeyPatch) -> None:
     mpc = FormationMpc(CFG)
     keys: set[str] = set()
-    real_update = mpc._backend._solver.update
+    real_update = _osqp(mpc).update
 
     def spy(**kwargs: np.ndarray) -> None:
         keys.update(kwargs)
         real_update(**kwargs)
 
-    monkeypatch.setattr(mpc._backend._solver, "update", spy)
+    monkeypatch.setattr(_osqp(mpc), "update", spy)
     frozen = {
         name: np.array(getattr(mpc, name), copy=True)
         for name in ("G", "Phi", "_W", "_Gt2eta", "_GtPhi2eta", "_GtG2")
     }
     A0 = mpc._A.copy()
-    cache = mpc._backend._solver._derivative_cache  # osqp's own copy of the problem data
+    cache = _osqp(mpc)._derivative_cache  # osqp's own copy of the problem data
     P0, Acache0 = cache["P"].copy(), cache["A"].copy()
     rng = np.random.default_rng(11)
     pos = np.array([0.0, 0.0, 2.0])
@@ -349,7 +359,7 @@ def test_only_q_l_u_change_over_200_solves(monkeypatch: pytest.MonkeyPatch) -> N
     for name, arr in frozen.items():
         np.testing.assert_array_equal(getattr(mpc, name), arr, err_msg=name)
     assert (mpc._A != A0).nnz == 0
-    cache = mpc._backend._solver._derivative_cache
+    cache = _osqp(mpc)._derivative_cache
     assert (cache["P"] != P0).nnz == 0 and (cache["A"] != Acache0).nnz == 0
 
 
