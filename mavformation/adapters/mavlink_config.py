@@ -1,0 +1,103 @@
+"""Configuration of the agent's MAVLink link (frozen, validated; see docs/agent_mavlink.md)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from mavformation.geo import GeoPoint, LatLonAlt
+
+PX4_API_PORT_BASE = 14540
+
+
+@dataclass(frozen=True)
+class MavlinkLinkConfig:
+    """One agent's link to its vehicle. Exactly one of ``world_ref``/``origin_offset_enu_m``.
+
+    mass_kg, g_m_s2: the controller's vehicle model (thrust scale = m g / hover thrust) [kg, m/s^2].
+    world_ref: the swarm's world ENU origin (lat/lon [deg], alt AMSL [m]); the vehicle's origin
+        comes from its GPS_GLOBAL_ORIGIN. origin_offset_enu_m: or the vehicle origin's world ENU
+        position given directly [m].
+    listen_host/listen_port: our UDP socket. remote: where to send before the vehicle has spoken
+        (None: wait for it, as with PX4, which sends to 14540+i).
+    own_sysid/own_compid: our MAVLink identity (onboard computer). vehicle_sysid: the expected
+        vehicle (None: the first autopilot HEARTBEAT); others are counted and ignored.
+    autopilot: "auto" (from HEARTBEAT.autopilot; ArduPilot if ARDUPILOTMEGA, else PX4-style),
+        "px4" or "ardupilot". hover_thrust_norm: override of the vehicle's hover parameter (0, 1).
+    lpos_rate_hz: LOCAL_POSITION_NED rate asked for. Timeouts in seconds (wall clock).
+    """
+
+    mass_kg: float
+    world_ref: LatLonAlt | None = None
+    origin_offset_enu_m: tuple[float, float, float] | None = None
+    listen_host: str = "127.0.0.1"
+    listen_port: int = PX4_API_PORT_BASE
+    remote: tuple[str, int] | None = None
+    own_sysid: int = 245
+    own_compid: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+    vehicle_sysid: int | None = None
+    vehicle_compid: int = mavlink.MAV_COMP_ID_AUTOPILOT1
+    autopilot: Literal["auto", "px4", "ardupilot"] = "auto"
+    hover_thrust_norm: float | None = None
+    g_m_s2: float = 9.81
+    lpos_rate_hz: float = 50.0
+    heartbeat_period_s: float = 1.0
+    heartbeat_timeout_s: float = 3.0
+    command_timeout_s: float = 1.0
+    command_retries: int = 2
+    param_timeout_s: float = 3.0
+    optional_param_timeout_s: float = 0.6
+    origin_timeout_s: float = 3.0
+    mode_timeout_s: float = 3.0
+    ardupilot_guided_mode: int = 20  # GUIDED_NOGPS
+    ardupilot_hold_mode: int = 5  # LOITER
+    ardupilot_land_mode: int = 9  # LAND
+
+    def __post_init__(self) -> None:
+        def need(ok: bool, name: str, rule: str) -> None:
+            if not ok:
+                raise ValueError(f"{name}: must be {rule}, got {getattr(self, name)!r}")
+
+        need(math.isfinite(self.mass_kg) and self.mass_kg > 0, "mass_kg", "> 0 kg")
+        need(math.isfinite(self.g_m_s2) and self.g_m_s2 > 0, "g_m_s2", "> 0 m/s^2")
+        if (self.world_ref is None) == (self.origin_offset_enu_m is None):
+            raise ValueError("give exactly one of world_ref and origin_offset_enu_m")
+        if self.world_ref is not None:  # validated, and a plain GeoPoint from any lat/lon/alt
+            ref = self.world_ref
+            object.__setattr__(self, "world_ref", GeoPoint(ref.lat_deg, ref.lon_deg, ref.alt_m))
+        if self.origin_offset_enu_m is not None:
+            off = tuple(float(c) for c in self.origin_offset_enu_m)
+            need(
+                len(off) == 3 and all(map(math.isfinite, off)), "origin_offset_enu_m", "3 finite m"
+            )
+            object.__setattr__(self, "origin_offset_enu_m", off)
+        need(0 < self.listen_port < 65536, "listen_port", "in 1..65535")
+        for name in ("own_sysid", "vehicle_sysid"):
+            v = getattr(self, name)
+            need(v is None or 1 <= v <= 255, name, "in 1..255")
+        need(self.vehicle_sysid != self.own_sysid, "vehicle_sysid", "different from own_sysid")
+        need(0 <= self.own_compid <= 255, "own_compid", "in 0..255")
+        need(1 <= self.vehicle_compid <= 255, "vehicle_compid", "in 1..255")
+        need(self.autopilot in ("auto", "px4", "ardupilot"), "autopilot", "auto|px4|ardupilot")
+        h = self.hover_thrust_norm
+        need(h is None or 0.0 < h < 1.0, "hover_thrust_norm", "in (0, 1)")
+        need(0 < self.lpos_rate_hz <= 1000, "lpos_rate_hz", "in (0, 1000] Hz")
+        for name in (
+            "heartbeat_period_s",
+            "heartbeat_timeout_s",
+            "command_timeout_s",
+            "param_timeout_s",
+            "optional_param_timeout_s",
+            "origin_timeout_s",
+            "mode_timeout_s",
+        ):
+            need(getattr(self, name) > 0, name, "> 0 s")
+        need(self.command_retries >= 0, "command_retries", ">= 0")
+
+    @classmethod
+    def for_instance(cls, i: int, **kw: Any) -> MavlinkLinkConfig:
+        """Config listening on the PX4 API port of instance ``i`` (14540 + i)."""
+        return cls(listen_port=PX4_API_PORT_BASE + i, **kw)

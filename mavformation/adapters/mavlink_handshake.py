@@ -1,0 +1,218 @@
+"""The connection handshake of the agent's MAVLink link (see docs/agent_mavlink.md).
+
+1. HEARTBEAT from the vehicle -> its sysid (locked) and the autopilot kind (PX4 / ArduPilot).
+2. AUTOPILOT_VERSION (REQUEST_MESSAGE, optional) -> integer parameter encoding (bytewise / C cast).
+3. Parameters: the hover thrust (MPC_THR_HOVER or MOT_THST_HOVER, unless configured) -> the
+   thrust scale; optional GUID_OPTIONS and the simulator's SIM_LOCKSTEP / SIM_STEP_MS /
+   SIM_THR_SEMANTIC -> lockstep and the thrust meaning, which is made to match what the link
+   sends (PX4: normalised; ArduPilot: GUID_OPTIONS bit 3 "real thrust").
+4. SET_MESSAGE_INTERVAL LOCAL_POSITION_NED at the configured rate (COMMAND_ACK checked).
+5. GPS_GLOBAL_ORIGIN (or HOME_POSITION) -> the vehicle origin's offset in the world ENU frame,
+   unless an offset is configured.
+Waiting for the first LOCAL_POSITION_NED is the link's part.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from mavformation.adapters.mavlink_config import MavlinkLinkConfig
+from mavformation.adapters.mavlink_session import (
+    MSG_AUTOPILOT_VERSION,
+    MSG_GPS_GLOBAL_ORIGIN,
+    MSG_HEARTBEAT,
+    MSG_HOME_POSITION,
+    MSG_LOCAL_POSITION_NED,
+    AutopilotKind,
+    LinkError,
+    Session,
+    result_name,
+)
+from mavformation.core.frames import max_thrust_from_hover
+from mavformation.geo import GeoPoint, LatLonAlt, enu_from_geodetic, geodetic_from_enu
+
+log = logging.getLogger(__name__)
+
+GUID_OPTIONS_REAL_THRUST = 8  # ArduCopter GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET thrust is thrust
+SIM_THR_PX4, SIM_THR_REAL = 0, 2  # sim-vehicles SIM_THR_SEMANTIC values
+_SIM_PARAMS = ("SIM_LOCKSTEP", "SIM_STEP_MS", "SIM_THR_SEMANTIC")
+
+
+@dataclass(frozen=True)
+class VehicleInfo:
+    """What the handshake learnt. Frames: ``origin_offset_enu_m`` is the vehicle's local-frame
+    origin in the swarm's world ENU frame [m]."""
+
+    sysid: int
+    compid: int
+    kind: AutopilotKind
+    heartbeat_autopilot: int  # HEARTBEAT.autopilot as reported (MAV_AUTOPILOT_*)
+    hover_thrust_norm: float  # normalised thrust that hovers the vehicle, (0, 1)
+    hover_source: str  # "MPC_THR_HOVER", "MOT_THST_HOVER" or "config"
+    max_thrust_n: float  # thrust of SET_ATTITUDE_TARGET.thrust = 1 [N]
+    thrust_semantic: str  # what the vehicle now takes SET_ATTITUDE_TARGET.thrust to mean
+    origin: GeoPoint | None  # the vehicle's local origin (None with a configured offset)
+    origin_source: str  # "GPS_GLOBAL_ORIGIN", "HOME_POSITION" or "config"
+    origin_offset_enu_m: tuple[float, float, float]
+    param_bytewise: bool  # integer parameters bytewise (PX4) or C-cast (ArduPilot)
+    lockstep: bool  # the vehicle advances only on answering setpoints (sim-vehicles)
+    step_ms: int | None  # its control step in lockstep [ms]
+    lpos_interval_result: str  # MAV_RESULT of SET_MESSAGE_INTERVAL(LOCAL_POSITION_NED)
+
+
+def _kind(choice: str, heartbeat_autopilot: int) -> AutopilotKind:
+    if choice != "auto":
+        return AutopilotKind(choice)
+    if heartbeat_autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return AutopilotKind.ARDUPILOT
+    if heartbeat_autopilot != mavlink.MAV_AUTOPILOT_PX4:
+        log.warning(
+            "vehicle reports autopilot %d (neither PX4 nor ArduPilot): speaking PX4-style "
+            "(set autopilot='ardupilot' to override)",
+            heartbeat_autopilot,
+        )
+    return AutopilotKind.PX4
+
+
+def _bytewise(capabilities: int | None, kind: AutopilotKind) -> bool:
+    if capabilities is not None:
+        if capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE:
+            return True
+        if capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST:
+            return False
+    return kind is AutopilotKind.PX4
+
+
+def _thrust_semantic(s: Session, kind: AutopilotKind, p: dict[str, float], t_s: float) -> str:
+    """Make SET_ATTITUDE_TARGET.thrust mean what the link sends; returns a description."""
+    sim = p.get("SIM_THR_SEMANTIC")
+    if kind is AutopilotKind.PX4:
+        if sim is not None and sim != SIM_THR_PX4:
+            s.set_param("SIM_THR_SEMANTIC", SIM_THR_PX4, t_s)
+        return "normalized (PX4)"
+    if "GUID_OPTIONS" in p:
+        opts = int(p["GUID_OPTIONS"])
+        if not opts & GUID_OPTIONS_REAL_THRUST:
+            s.set_param("GUID_OPTIONS", opts | GUID_OPTIONS_REAL_THRUST, t_s)
+        return "real thrust (GUID_OPTIONS bit 3)"
+    if sim is not None:
+        if sim != SIM_THR_REAL:
+            s.set_param("SIM_THR_SEMANTIC", SIM_THR_REAL, t_s)
+        return "real thrust (SIM_THR_SEMANTIC 2, sim-vehicles' ArduPilot emulation)"
+    raise LinkError(
+        "ArduPilot path: the vehicle has no GUID_OPTIONS parameter, so SET_ATTITUDE_TARGET.thrust "
+        "cannot be made to mean thrust (the default is a climb-rate request)"
+    )
+
+
+def _origin(
+    s: Session, cfg: MavlinkLinkConfig, left: Callable[[], float]
+) -> tuple[GeoPoint | None, str, tuple[float, float, float]]:
+    if cfg.origin_offset_enu_m is not None:
+        return None, "config", cfg.origin_offset_enu_m
+    assert cfg.world_ref is not None  # the config guarantees one of the two
+    v = s.view
+    if v.gps_origin is None:
+        s.request_message(MSG_GPS_GLOBAL_ORIGIN)
+        s.request_message(MSG_HOME_POSITION)
+    s.wait(lambda: v.gps_origin is not None, min(cfg.origin_timeout_s, left()))
+    with s.lock:
+        origin, home = v.gps_origin, v.home
+    if origin is not None:
+        source = "GPS_GLOBAL_ORIGIN"
+    elif home is not None:  # origin = home global position minus home's local position
+        geo, (n, e, d) = home
+        origin = geodetic_from_enu(geo, -e, -n, d)
+        source = "HOME_POSITION"
+        log.warning("vehicle %s sent no GPS_GLOBAL_ORIGIN: origin from HOME_POSITION", v.sysid)
+    else:
+        raise LinkError(
+            f"vehicle {v.sysid} sent neither GPS_GLOBAL_ORIGIN nor HOME_POSITION within "
+            f"{cfg.origin_timeout_s:g} s: configure origin_offset_enu_m instead of world_ref"
+        )
+    return origin, source, offset_from_origin(cfg.world_ref, origin)
+
+
+def run_handshake(
+    s: Session, cfg: MavlinkLinkConfig, clock: Callable[[], float], timeout_s: float
+) -> VehicleInfo:
+    """Steps 1-5 of the module docstring; raises LinkError naming the step that failed."""
+    t_end = clock() + timeout_s
+
+    def left() -> float:
+        return max(0.0, t_end - clock())
+
+    v = s.view
+    while not s.wait(lambda: v.heartbeats > 0, min(0.25, left())):
+        if left() <= 0.0:
+            who = "any vehicle" if cfg.vehicle_sysid is None else f"vehicle {cfg.vehicle_sysid}"
+            raise LinkError(
+                f"no HEARTBEAT from {who} on udp {cfg.listen_host}:{cfg.listen_port} "
+                f"within {timeout_s:g} s"
+            )
+        if v.frames > 0:  # the expected vehicle streams already: ask for its HEARTBEAT now
+            s.request_message(MSG_HEARTBEAT)
+    assert v.sysid is not None and v.autopilot is not None
+    kind = _kind(cfg.autopilot, v.autopilot)
+    if v.capabilities is None:
+        s.request_message(MSG_AUTOPILOT_VERSION)
+        s.wait(lambda: v.capabilities is not None, min(cfg.optional_param_timeout_s, left()))
+    s.bytewise = _bytewise(v.capabilities, kind)
+
+    hover_name = "MPC_THR_HOVER" if kind is AutopilotKind.PX4 else "MOT_THST_HOVER"
+    required = [hover_name] if cfg.hover_thrust_norm is None else []
+    optional = [*_SIM_PARAMS, *(["GUID_OPTIONS"] if kind is AutopilotKind.ARDUPILOT else [])]
+    p = s.read_params(
+        required, optional, min(cfg.param_timeout_s, left()), cfg.optional_param_timeout_s
+    )
+    hover = cfg.hover_thrust_norm if cfg.hover_thrust_norm is not None else p[hover_name]
+    try:
+        max_thrust_n = max_thrust_from_hover(cfg.mass_kg, cfg.g_m_s2, hover)
+    except ValueError as exc:
+        raise LinkError(f"vehicle {v.sysid}: {hover_name} = {hover:g} is unusable: {exc}") from exc
+    semantic = _thrust_semantic(s, kind, p, min(cfg.param_timeout_s, left()))
+    lockstep = p.get("SIM_LOCKSTEP", 0.0) == 1.0
+    step_ms = int(p.get("SIM_STEP_MS", 20)) if lockstep else None
+
+    interval_us = 1e6 / cfg.lpos_rate_hz
+    res = s.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, [MSG_LOCAL_POSITION_NED, interval_us])
+    if res != mavlink.MAV_RESULT_ACCEPTED:
+        log.warning(
+            "vehicle %d: SET_MESSAGE_INTERVAL(LOCAL_POSITION_NED, %.0f us) %s%s; using its "
+            "default rate",
+            v.sysid,
+            interval_us,
+            result_name(res),
+            v.last_words(),
+        )
+
+    origin, source, offset = _origin(s, cfg, left)
+    info = VehicleInfo(
+        sysid=v.sysid,
+        compid=v.compid,
+        kind=kind,
+        heartbeat_autopilot=v.autopilot,
+        hover_thrust_norm=hover,
+        hover_source="config" if cfg.hover_thrust_norm is not None else hover_name,
+        max_thrust_n=max_thrust_n,
+        thrust_semantic=semantic,
+        origin=origin,
+        origin_source=source,
+        origin_offset_enu_m=offset,
+        param_bytewise=s.bytewise,
+        lockstep=lockstep,
+        step_ms=step_ms,
+        lpos_interval_result=result_name(res),
+    )
+    log.info("vehicle %d connected: %s", v.sysid, info)
+    return info
+
+
+def offset_from_origin(world_ref: LatLonAlt, origin: GeoPoint) -> tuple[float, float, float]:
+    """World-ENU offset [m] of a (new) vehicle origin."""
+    off = enu_from_geodetic(world_ref, origin)
+    return float(off[0]), float(off[1]), float(off[2])

@@ -1,0 +1,425 @@
+"""``MavlinkVehicleLink``: the agent's VehicleLink over MAVLink 2 / UDP (see docs/agent_mavlink.md).
+
+One UDP socket (default 127.0.0.1:14540+i, the PX4 API port of instance i), pymavlink's generated
+``common`` codec (no mavutil connections), replies to the address the vehicle's frames come from.
+A daemon receive thread parses every datagram on its own, keeps the vehicle's view (heartbeat,
+parameters, acknowledgements, origin) and the newest LOCAL_POSITION_NED, and sends our HEARTBEAT
+at 1 Hz; bad input is dropped, counted per kind and logged once per kind, never raised.
+
+Frames: ``latest_state`` returns the world ENU frame (origin offset + ned_to_enu(local NED));
+``send_setpoint`` converts the controller's ``q_enu_flu`` to MAVLink's ``q_ned_frd``. Time: the
+swarm clock in SIL is the vehicle's boot clock (``t_s = time_boot_ms / 1000``; in lockstep every
+vehicle's boot clock is step * step_ms).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from pymavlink.dialects.v20 import common as mavlink
+
+from mavformation.adapters.mavlink_config import PX4_API_PORT_BASE, MavlinkLinkConfig
+from mavformation.adapters.mavlink_handshake import VehicleInfo, offset_from_origin, run_handshake
+from mavformation.adapters.mavlink_session import AutopilotKind, LinkError, Session, VehicleView
+from mavformation.adapters.mavlink_transport import Counters, UdpMavlink
+from mavformation.core.frames import (
+    ned_to_enu,
+    normalized_thrust,
+    q_enu_flu_from_q_ned_frd,
+    q_ned_frd_from_q_enu_flu,
+)
+from mavformation.ports import AttitudeThrustSetpoint, OwnState
+
+__all__ = [
+    "PX4_API_PORT_BASE",
+    "AutopilotKind",
+    "LinkError",
+    "LinkStatus",
+    "MavlinkLinkConfig",
+    "MavlinkVehicleLink",
+    "VehicleInfo",
+]
+
+log = logging.getLogger(__name__)
+F64 = NDArray[np.float64]
+
+MASK_IGNORE_RATES = 1 | 2 | 4  # SET_ATTITUDE_TARGET: attitude + thrust
+TIME_RESET_MS = 1000  # time_boot_ms this far backwards = the vehicle rebooted
+STREAM_PERIOD_S = 0.05  # hover stream of start_offboard/arm: 20 Hz (PX4 wants >= 2 Hz)
+_KEEP_TAKEN = 256  # states remembered for answering (seq -> time_boot_ms)
+
+
+@dataclass(frozen=True)
+class _RawState:
+    time_boot_ms: int
+    n: int  # index among accepted states
+    pos_ned_m: tuple[float, float, float]
+    vel_ned_m_s: tuple[float, float, float]
+    arrival_s: float
+
+
+@dataclass(frozen=True)
+class LinkStatus:
+    """The vehicle as seen by its last HEARTBEAT."""
+
+    alive: bool
+    armed: bool
+    base_mode: int
+    custom_mode: int  # PX4: main << 16 | sub << 24; ArduPilot: mode number
+    heartbeat_age_s: float | None
+
+
+class MavlinkVehicleLink:
+    """ports.VehicleLink over MAVLink. Thread-safe; blocking helpers are bounded by timeouts."""
+
+    def __init__(self, cfg: MavlinkLinkConfig, clock: Callable[[], float] = time.monotonic):
+        self.cfg = cfg
+        self._clock = clock
+        self._cond = threading.Condition()  # guards everything the receive thread writes
+        self._counters = Counters(f"mavlink link :{cfg.listen_port}")
+        self._bump = self._counters.bump
+        try:
+            self._udp = UdpMavlink(
+                (cfg.listen_host, cfg.listen_port),
+                cfg.own_sysid,
+                cfg.own_compid,
+                cfg.remote,
+                self._counters,
+            )
+        except OSError as exc:
+            raise LinkError(str(exc)) from exc
+        self._send = self._udp.send
+        self._view = VehicleView(cfg.vehicle_sysid, cfg.vehicle_compid)
+        self._session = Session(
+            self._send, self._cond, self._view, clock, cfg.command_timeout_s, cfg.command_retries
+        )
+        self._info: VehicleInfo | None = None
+        self._offset_enu_m = np.zeros(3)
+        self._pending: _RawState | None = None
+        self._n_states = 0
+        self._last_lpos_ms: int | None = None
+        self._took_any = False
+        self._taken: dict[int, tuple[int, float]] = {}  # seq -> (time_boot_ms, arrival_s)
+        self._last_answer: tuple[int, Any] | None = None  # (time_boot_ms, SET_ATTITUDE_TARGET)
+        self._latency_s: deque[float] = deque(maxlen=65536)
+        self._stream: AttitudeThrustSetpoint | None = None
+        self._next_stream_s = 0.0
+        self._next_hb_s = clock()
+        self._stop = threading.Event()
+        self._closed = False
+        self._thread = threading.Thread(
+            target=self._run, name=f"mavlink-rx-{cfg.listen_port}", daemon=True
+        )
+        self._thread.start()
+
+    # ------------------------------------------------------------------ public API
+    @property
+    def info(self) -> VehicleInfo | None:
+        """What ``connect`` learnt (None before)."""
+        return self._info
+
+    def connect(self, timeout_s: float = 10.0) -> VehicleInfo:
+        """The handshake (mavlink_handshake.py), then the first LOCAL_POSITION_NED; raises
+        LinkError naming the step that failed."""
+        t0 = self._clock()
+        info = run_handshake(self._session, self.cfg, self._clock, timeout_s)
+        left = max(0.5, timeout_s - (self._clock() - t0))
+        if not self._session.wait(lambda: self._pending is not None, left):
+            raise LinkError(f"vehicle {info.sysid}: no LOCAL_POSITION_NED within {left:.1f} s")
+        with self._cond:
+            self._offset_enu_m = np.array(info.origin_offset_enu_m)
+            self._info = info
+            self._cond.notify_all()
+        return info
+
+    def latest_state(self) -> OwnState | None:
+        """The newest LOCAL_POSITION_NED not yet returned, in the world ENU frame; None when
+        nothing new arrived (or before ``connect``). ``seq``: time_boot_ms // step_ms in
+        lockstep, else the count of states received."""
+        with self._cond:
+            raw, info = self._pending, self._info
+            if raw is None or info is None:
+                return None
+            self._pending = None
+            seq = raw.time_boot_ms // info.step_ms if info.step_ms else raw.n
+            self._taken[seq] = (raw.time_boot_ms, raw.arrival_s)
+            while len(self._taken) > _KEEP_TAKEN:
+                del self._taken[next(iter(self._taken))]
+            self._took_any = True
+            offset = self._offset_enu_m
+        return OwnState(
+            t_s=raw.time_boot_ms / 1000.0,
+            pos_enu_m=offset + ned_to_enu(raw.pos_ned_m),
+            vel_enu_m_s=ned_to_enu(raw.vel_ned_m_s),
+            seq=seq,
+        )
+
+    def wait_state(self, timeout_s: float) -> OwnState | None:
+        """Block until a new state arrives (event-driven agent loops), at most ``timeout_s``."""
+        self._session.wait(lambda: self._pending is not None and self._info is not None, timeout_s)
+        return self.latest_state()
+
+    def send_setpoint(self, sp: AttitudeThrustSetpoint) -> None:
+        """SET_ATTITUDE_TARGET (attitude + thrust) answering state ``sp.answers_seq``: its
+        time_boot_ms is echoed (this releases the step in lockstep). Invalid setpoints (NaN,
+        zero quaternion) are counted and not sent."""
+        with self._cond:
+            taken = self._taken.get(sp.answers_seq)
+            t_ms = taken[0] if taken is not None else self._unanswering_ms()
+        if taken is None:
+            self._bump("setpoint_unknown_seq", f"answers_seq {sp.answers_seq} was never returned")
+        msg = self._setpoint_msg(sp, t_ms)
+        if msg is None or not self._send(msg):
+            return
+        now = self._clock()
+        with self._cond:
+            self._last_answer = (t_ms, msg)
+            if taken is not None:
+                self._latency_s.append(now - taken[1])
+        self._bump("setpoints_sent", log_first=False)
+
+    def start_offboard(self, hover: AttitudeThrustSetpoint, stream_for_s: float = 0.6) -> None:
+        """Stream ``hover`` (20 Hz, answering no state) for ``stream_for_s`` and while switching
+        to PX4 OFFBOARD (or ArduPilot GUIDED_NOGPS); confirmed by ACK and HEARTBEAT. The caller's
+        own stream must follow at once (PX4 fails safe after COM_OF_LOSS_T without it)."""
+        info = self._require_info()
+        if self._setpoint_msg(hover, 0) is None:
+            raise LinkError("start_offboard: the hover setpoint is invalid (NaN or zero q)")
+        with self._streaming(hover):
+            self._stop.wait(stream_for_s)
+            self._session.enter_offboard(
+                info.kind, self.cfg.ardupilot_guided_mode, self.cfg.mode_timeout_s
+            )
+
+    def arm(self, stream: AttitudeThrustSetpoint | None = None) -> None:
+        """MAV_CMD_COMPONENT_ARM_DISARM(1), confirmed by HEARTBEAT; already armed is fine.
+        ``stream`` (e.g. the hover setpoint) is streamed meanwhile (PX4 OFFBOARD needs it)."""
+        self._require_info()
+        with self._streaming(stream):
+            self._session.arm(self.cfg.mode_timeout_s)
+
+    def hold(self) -> None:
+        """Hand back: PX4 AUTO.LOITER (ArduPilot: ``ardupilot_hold_mode``), HEARTBEAT-confirmed."""
+        kind = self._require_info().kind
+        self._session.hold(kind, self.cfg.ardupilot_hold_mode, self.cfg.mode_timeout_s)
+
+    def land(self) -> None:
+        """Hand back: MAV_CMD_NAV_LAND (PX4 AUTO.LAND, ArduPilot LAND), HEARTBEAT-confirmed."""
+        kind = self._require_info().kind
+        self._session.land(kind, self.cfg.ardupilot_land_mode, self.cfg.mode_timeout_s)
+
+    def vehicle_alive(self) -> bool:
+        """A vehicle HEARTBEAT arrived within ``heartbeat_timeout_s``."""
+        with self._cond:
+            last = self._view.last_heartbeat_s
+        return last is not None and self._clock() - last < self.cfg.heartbeat_timeout_s
+
+    def attitude_q_enu_flu(self) -> F64 | None:
+        """The vehicle's attitude (ATTITUDE_QUATERNION) as q_enu_flu (w, x, y, z), if streamed."""
+        with self._cond:
+            q = self._view.q_ned_frd
+        return None if q is None else q_enu_flu_from_q_ned_frd(q)
+
+    def status(self) -> LinkStatus:
+        with self._cond:
+            v = self._view
+            age = None if v.last_heartbeat_s is None else self._clock() - v.last_heartbeat_s
+            return LinkStatus(self.vehicle_alive(), v.armed, v.base_mode, v.custom_mode, age)
+
+    def counters(self) -> dict[str, int]:
+        """Event counts by kind (bad input, drops, sends); a copy."""
+        return self._counters.snapshot()
+
+    def latency_stats(self) -> dict[str, float]:
+        """LOCAL_POSITION_NED arrival -> answering SET_ATTITUDE_TARGET sent, over this link [ms]."""
+        with self._cond:
+            lat = np.array(self._latency_s) * 1e3
+        if lat.size == 0:
+            return {"n": 0.0}
+        p50, p99 = np.percentile(lat, [50, 99])
+        return {"n": float(lat.size), "p50_ms": p50, "p99_ms": p99, "max_ms": float(lat.max())}
+
+    def close(self) -> None:
+        """Stop the receive thread and close the socket (idempotent; sends nothing)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self._udp.close()
+
+    def __enter__(self) -> MavlinkVehicleLink:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ internals
+    def _require_info(self) -> VehicleInfo:
+        if self._info is None:
+            raise LinkError("not connected: call connect() first")
+        return self._info
+
+    def _unanswering_ms(self) -> int:
+        """A time_boot_ms that answers no state (the newest state's + 1 ms): in lockstep it
+        releases no step, and in any mode it is never mistaken for an answer."""
+        return ((self._last_lpos_ms or 0) + 1) % (1 << 32)
+
+    def _setpoint_msg(self, sp: AttitudeThrustSetpoint, t_ms: int) -> Any | None:
+        info = self._info
+        if info is None:
+            self._bump("setpoint_before_connect")
+            return None
+        q = np.asarray(sp.q_enu_flu, dtype=np.float64)
+        norm = float(np.linalg.norm(q)) if q.shape == (4,) else math.nan
+        if not (math.isfinite(norm) and norm > 1e-6 and math.isfinite(sp.thrust_n)):
+            self._bump("setpoint_invalid", f"thrust_n={sp.thrust_n!r}, q_enu_flu={q!r}")
+            return None
+        if abs(norm - 1.0) > 1e-3:
+            self._bump("setpoint_q_renormalized", f"|q| = {norm:.4f}")
+        if not 0.0 <= sp.thrust_n <= info.max_thrust_n:
+            self._bump("thrust_clipped", f"{sp.thrust_n:.3f} N outside [0, {info.max_thrust_n}]")
+        q_ned = [float(c) for c in q_ned_frd_from_q_enu_flu(q)]
+        thrust = normalized_thrust(sp.thrust_n, info.max_thrust_n)
+        return mavlink.MAVLink_set_attitude_target_message(
+            t_ms, info.sysid, info.compid, MASK_IGNORE_RATES, q_ned, 0.0, 0.0, 0.0, thrust
+        )
+
+    @contextlib.contextmanager
+    def _streaming(self, sp: AttitudeThrustSetpoint | None) -> Iterator[None]:
+        """Send ``sp`` every STREAM_PERIOD_S from the receive thread meanwhile (None: nothing)."""
+        with self._cond:
+            self._stream, self._next_stream_s = sp, self._clock()
+        try:
+            yield
+        finally:
+            with self._cond:
+                self._stream = None
+
+    # ------------------------------------------------------------------ receive thread
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            wake = self._next_hb_s if self._udp.peer is not None else math.inf
+            if self._stream is not None:
+                wake = min(wake, self._next_stream_s)
+            ready = self._udp.wait_readable(min(0.1, wake - self._clock()))
+            try:
+                if ready:
+                    for m, addr in self._udp.receive():
+                        try:
+                            self._dispatch(m, addr)
+                        except Exception as exc:
+                            self._bump("handler_error", f"{m.get_type()}: {exc!r}")
+                self._timers()
+            except Exception as exc:  # never let the thread die
+                self._bump("handler_error", f"{type(exc).__name__}: {exc}")
+
+    def _dispatch(self, m: Any, addr: tuple[str, int]) -> None:
+        mtype, src, comp = m.get_type(), m.get_srcSystem(), m.get_srcComponent()
+        with self._cond:
+            v = self._view
+            if v.sysid is None:
+                if not self._is_vehicle_heartbeat(m, comp):
+                    self._bump("before_vehicle", log_first=False)
+                    return
+                v.sysid = src
+                log.info("mavlink link %d: vehicle sysid %d", self.cfg.listen_port, src)
+            if src != v.sysid:
+                self._bump("other_sysid", f"{mtype} from sysid {src}")
+                return
+            if comp != v.compid:
+                self._bump("other_component", f"{mtype} from component {comp}")
+                return
+            if getattr(m, "target_system", 0) not in (0, self.cfg.own_sysid):
+                self._bump("wrong_target", f"{mtype} for sysid {m.target_system}")
+                return
+            self._udp.peer = addr
+            v.frames += 1
+            now = self._clock()
+            if mtype == "LOCAL_POSITION_NED":
+                self._on_local_position(m, now)
+            else:
+                v.on_message(m, now, self._bump)
+                if mtype == "GPS_GLOBAL_ORIGIN":
+                    self._on_origin()
+            self._cond.notify_all()
+
+    def _is_vehicle_heartbeat(self, m: Any, comp: int) -> bool:
+        return (
+            m.get_type() == "HEARTBEAT"
+            and comp == self.cfg.vehicle_compid
+            and m.autopilot != mavlink.MAV_AUTOPILOT_INVALID
+            and m.type not in (mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER)
+        )
+
+    def _on_origin(self) -> None:
+        info, origin = self._info, self._view.gps_origin
+        if info is None or origin is None or info.origin_source != "GPS_GLOBAL_ORIGIN":
+            return
+        assert self.cfg.world_ref is not None
+        new = np.array(offset_from_origin(self.cfg.world_ref, origin))
+        if np.max(np.abs(new - self._offset_enu_m)) > 1e-3:
+            self._bump("origin_changed", f"world ENU offset now {new.round(3).tolist()} m")
+            self._offset_enu_m = new
+
+    def _on_local_position(self, m: Any, now: float) -> None:
+        pos = (float(m.x), float(m.y), float(m.z))
+        vel = (float(m.vx), float(m.vy), float(m.vz))
+        if not all(math.isfinite(c) for c in pos + vel):
+            self._bump("nonfinite_state", f"time_boot_ms {m.time_boot_ms}")
+            return
+        t, last = int(m.time_boot_ms), self._last_lpos_ms
+        if last is not None and t <= last:
+            if t < last - TIME_RESET_MS:
+                self._bump("vehicle_time_reset", f"time_boot_ms {last} -> {t} (reboot?)")
+            elif t == last:  # a re-sent state (lockstep before time starts)
+                self._bump("duplicate_state", log_first=False)
+                answer = self._last_answer
+                if answer is not None and answer[0] == t:  # our answer was lost: repeat it
+                    self._send(answer[1])
+                    self._bump("duplicate_state_reanswered", log_first=False)
+                elif self._pending is not None:
+                    self._pending = _RawState(t, self._pending.n, pos, vel, self._pending.arrival_s)
+                return
+            else:
+                self._bump("out_of_order_state", f"time_boot_ms {t} after {last}")
+                return
+        if self._pending is not None and self._took_any:
+            self._bump("superseded", log_first=False)
+        self._last_lpos_ms = t
+        self._pending = _RawState(t, self._n_states, pos, vel, now)
+        self._n_states += 1
+
+    def _timers(self) -> None:
+        now = self._clock()
+        if now >= self._next_hb_s and self._udp.peer is not None:  # the first as soon as we can
+            self._next_hb_s = max(self._next_hb_s + self.cfg.heartbeat_period_s, now)
+            self._send(
+                mavlink.MAVLink_heartbeat_message(
+                    mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                    mavlink.MAV_AUTOPILOT_INVALID,
+                    0,
+                    0,
+                    mavlink.MAV_STATE_ACTIVE,
+                    3,
+                )
+            )
+        with self._cond:
+            sp, due = self._stream, now >= self._next_stream_s
+            if sp is not None and due:
+                self._next_stream_s = now + STREAM_PERIOD_S
+                t_ms = self._unanswering_ms()
+        if sp is not None and due:
+            msg = self._setpoint_msg(sp, t_ms)
+            if msg is not None:
+                self._send(msg)
