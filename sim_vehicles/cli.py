@@ -4,6 +4,7 @@ Instance i (system id base+i, component 1):
   API/offboard link: sends to API_HOST:API_PORT_BASE+i from local port API_LOCAL_BASE+i
   GCS link:          sends to GCS_HOST:GCS_PORT       from local port GCS_LOCAL_BASE+i
 Both links take commands. Defaults are PX4's: 14540+i / 14580+i and 14550 / 18570+i.
+--spec FILE.json describes every vehicle instead (docs/mavlink.md, "Vehicle spec file").
 """
 
 from __future__ import annotations
@@ -15,11 +16,25 @@ import signal
 import sys
 from types import FrameType
 
+from sim_vehicles.disturbance import Disturbance
 from sim_vehicles.geo import GeoPoint
+from sim_vehicles.params import VehicleParams
 from sim_vehicles.runner import Runner
+from sim_vehicles.spec import RunSpec, SpecError, load_spec
 from sim_vehicles.vehicle import MAV_AUTOPILOT_PX4, SimVehicle, VehicleConfig
 
 MAV_AUTOPILOT_GENERIC = 0
+DEFAULT_HOME = GeoPoint(47.397742, 8.545594, 488.0)  # PX4's Zurich SITL home
+SPEC_EXCLUSIVE = (
+    "count",
+    "start_positions",
+    "sysids",
+    "base_sysid",
+    "home_lat",
+    "home_lon",
+    "home_alt",
+)
+"""Options that --spec replaces (an error if given with it)."""
 Vec3 = tuple[float, float, float]
 
 
@@ -55,6 +70,13 @@ def build_parser() -> argparse.ArgumentParser:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    p.add_argument(
+        "--spec",
+        default=None,
+        metavar="FILE.json",
+        help="vehicle spec file: world reference, and per vehicle sysid, instance, start, yaw, "
+        "params, disturbances (replaces --count/--start-positions/--sysids/--base-sysid/--home-*)",
+    )
     p.add_argument("--count", type=int, default=None, help="number of vehicles (default 1)")
     p.add_argument(
         "--start-positions",
@@ -65,7 +87,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--sysids", default=None, help="explicit comma-separated system ids (else base+i)"
     )
-    p.add_argument("--base-sysid", type=int, default=1, help="system id of instance 0 (default 1)")
+    p.add_argument(
+        "--base-sysid", type=int, default=None, help="system id of instance 0 (default 1)"
+    )
     p.add_argument(
         "--in-air",
         action="store_true",
@@ -76,13 +100,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lockstep-timeout", type=float, default=1.0, help="wall seconds (default 1.0)")
     p.add_argument("--step-ms", type=int, default=20, help="control step [ms] (default 20)")
     p.add_argument(
-        "--home-lat", type=float, default=47.397742, help="world reference latitude [deg]"
+        "--home-lat", type=float, default=None, help="world reference latitude [deg] (47.397742)"
     )
     p.add_argument(
-        "--home-lon", type=float, default=8.545594, help="world reference longitude [deg]"
+        "--home-lon", type=float, default=None, help="world reference longitude [deg] (8.545594)"
     )
     p.add_argument(
-        "--home-alt", type=float, default=488.0, help="world reference altitude AMSL [m]"
+        "--home-alt", type=float, default=None, help="world reference altitude AMSL [m] (488)"
     )
     p.add_argument(
         "--common-origin",
@@ -110,8 +134,59 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _vehicle_config(
+    a: argparse.Namespace,
+    instance: int,
+    sysid: int,
+    pos: Vec3,
+    ref: GeoPoint,
+    *,
+    yaw_rad: float = 0.0,
+    params: VehicleParams | None = None,
+    disturbances: tuple[Disturbance, ...] = (),
+    mission_start_s: float = 0.0,
+) -> VehicleConfig:
+    if a.in_air and pos[2] == 0.0:
+        pos = (pos[0], pos[1], -a.in_air_height)
+    return VehicleConfig(
+        sysid=sysid,
+        start_world_ned_m=pos,
+        world_ref=ref,
+        api_local=(a.bind_host, a.api_local_base + instance),
+        api_remote=(a.api_host, a.api_port_base + instance),
+        gcs_local=(a.bind_host, a.gcs_local_base + instance),
+        gcs_remote=(a.gcs_host, a.gcs_port),
+        in_air=a.in_air,
+        common_origin=a.common_origin,
+        lockstep=a.lockstep,
+        step_s=a.step_ms / 1000.0,
+        lockstep_timeout_s=a.lockstep_timeout,
+        autopilot_type=MAV_AUTOPILOT_PX4 if a.autopilot == "px4" else MAV_AUTOPILOT_GENERIC,
+        tlog_dir=a.tlog,
+        yaw_rad=yaw_rad,
+        params=params,
+        disturbances=disturbances,
+        mission_start_s=mission_start_s,
+    )
+
+
+def _check_common(a: argparse.Namespace) -> None:
+    if not 1 <= a.step_ms <= 1000 or a.lockstep_timeout <= 0:
+        raise UsageError("--step-ms must be in 1..1000 and --lockstep-timeout > 0")
+
+
 def build_configs(a: argparse.Namespace) -> list[VehicleConfig]:
     """Validated per-vehicle configs from parsed options (raises UsageError)."""
+    if a.spec is not None:
+        given = [o for o in SPEC_EXCLUSIVE if getattr(a, o) is not None]
+        if given:
+            opts = ", ".join("--" + o.replace("_", "-") for o in given)
+            raise UsageError(f"--spec replaces {opts}: give the vehicles in the spec file only")
+        try:
+            spec = load_spec(a.spec)
+        except SpecError as exc:
+            raise UsageError(str(exc)) from None
+        return build_spec_configs(a, spec)
     positions = parse_positions(a.start_positions) if a.start_positions else None
     count = a.count if a.count is not None else (len(positions) if positions else 1)
     if count < 1:
@@ -125,42 +200,54 @@ def build_configs(a: argparse.Namespace) -> list[VehicleConfig]:
         if len(sysids) != count:
             raise UsageError(f"--sysids has {len(sysids)} ids for {count} vehicles")
     else:
-        sysids = [a.base_sysid + i for i in range(count)]
+        base = a.base_sysid if a.base_sysid is not None else 1
+        sysids = [base + i for i in range(count)]
     dup = sorted({s for s in sysids if sysids.count(s) > 1})
     if dup:
         raise UsageError(f"duplicate system ids {dup}: a GCS tells vehicles apart only by sysid")
     bad = [s for s in sysids if not 1 <= s <= 254]
     if bad:
         raise UsageError(f"system ids must be in 1..254 (255 is the GCS), got {bad}")
-    if not 1 <= a.step_ms <= 1000 or a.lockstep_timeout <= 0:
-        raise UsageError("--step-ms must be in 1..1000 and --lockstep-timeout > 0")
+    _check_common(a)
+    h = DEFAULT_HOME
     try:
-        ref = GeoPoint(a.home_lat, a.home_lon, a.home_alt)
+        ref = GeoPoint(
+            h.lat_deg if a.home_lat is None else a.home_lat,
+            h.lon_deg if a.home_lon is None else a.home_lon,
+            h.alt_m if a.home_alt is None else a.home_alt,
+        )
     except ValueError as exc:
         raise UsageError(f"--home-*: {exc}") from exc
-    configs = []
-    for i, (sysid, pos) in enumerate(zip(sysids, positions, strict=True)):
-        if a.in_air and pos[2] == 0.0:
-            pos = (pos[0], pos[1], -a.in_air_height)
-        configs.append(
-            VehicleConfig(
-                sysid=sysid,
-                start_world_ned_m=pos,
-                world_ref=ref,
-                api_local=(a.bind_host, a.api_local_base + i),
-                api_remote=(a.api_host, a.api_port_base + i),
-                gcs_local=(a.bind_host, a.gcs_local_base + i),
-                gcs_remote=(a.gcs_host, a.gcs_port),
-                in_air=a.in_air,
-                common_origin=a.common_origin,
-                lockstep=a.lockstep,
-                step_s=a.step_ms / 1000.0,
-                lockstep_timeout_s=a.lockstep_timeout,
-                autopilot_type=MAV_AUTOPILOT_PX4 if a.autopilot == "px4" else MAV_AUTOPILOT_GENERIC,
-                tlog_dir=a.tlog,
-            )
+    return [
+        _vehicle_config(a, i, sysid, pos, ref)
+        for i, (sysid, pos) in enumerate(zip(sysids, positions, strict=True))
+    ]
+
+
+def build_spec_configs(a: argparse.Namespace, spec: RunSpec) -> list[VehicleConfig]:
+    """Per-vehicle configs from a validated spec and the remaining options (raises UsageError)."""
+    _check_common(a)
+    top = max(v.instance for v in spec.vehicles)
+    highest = max(a.api_port_base, a.api_local_base, a.gcs_local_base) + top
+    if highest > 65535:
+        i = next(i for i, v in enumerate(spec.vehicles) if v.instance == top)
+        raise UsageError(
+            f"{spec.source}: vehicles[{i}].instance: {top} puts a port at {highest} > 65535"
         )
-    return configs
+    return [
+        _vehicle_config(
+            a,
+            v.instance,
+            v.sysid,
+            v.start_ned_m,
+            spec.world,
+            yaw_rad=v.yaw_rad,
+            params=v.params,
+            disturbances=v.disturbances,
+            mission_start_s=spec.mission_start_s,
+        )
+        for v in spec.vehicles
+    ]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -51,6 +51,12 @@ class VehicleConfig:
     lockstep_timeout_s: float = 1.0
     autopilot_type: int = MAV_AUTOPILOT_PX4
     tlog_dir: str | None = None
+    disturbances: tuple[Disturbance, ...] = ()
+    """Scheduled plant-input forces; their times are mission times (see ``mission_start_s``)."""
+    mission_start_s: float = 0.0
+    """Vehicle time [s] of mission time 0: a disturbance acts when active at t - this."""
+    params: VehicleParams | None = None
+    """Plant parameters (None: defaults); the ``vparams`` argument of SimVehicle wins."""
 
 
 class SimVehicle:
@@ -60,7 +66,7 @@ class SimVehicle:
         self, cfg: VehicleConfig, wall_now_s: float, vparams: VehicleParams | None = None
     ) -> None:
         self.cfg = cfg
-        self.vp = vparams or VehicleParams()
+        self.vp = vparams or cfg.params or VehicleParams()
         n, e, d = cfg.start_world_ned_m
         if not cfg.in_air:
             d = 0.0
@@ -92,7 +98,7 @@ class SimVehicle:
             self.table.on_change(name, lambda _v: self._rates_from_params())
         self.kin = self._kinematics()
         self.autopilot = Autopilot(self.vp, self.table, self.kin, cfg.in_air)
-        self.disturbances: list[Disturbance] = []
+        self.disturbances: list[Disturbance] = list(cfg.disturbances)
         self.dist_until_s = math.inf
         tlog = None
         if cfg.tlog_dir is not None:
@@ -273,8 +279,8 @@ class SimVehicle:
             self.table.get("SIM_DIST_FY"),
             self.table.get("SIM_DIST_FZ"),
         )
-        if self.disturbances:
-            fs = force_at(self.disturbances, self.t_s)
+        if self.disturbances:  # at the step's start time, held over the step (as scenario.py)
+            fs = force_at(self.disturbances, self.airframe.t_s - self.cfg.mission_start_s)
             f = (f[0] + float(fs[0]), f[1] + float(fs[1]), f[2] + float(fs[2]))
         self.airframe.step(cmd, dt, f)
         self.k += 1
