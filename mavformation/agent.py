@@ -12,7 +12,8 @@ is reported, never a reason to drop the constraint. A neighbour never heard from
 Solver failure policy: if the QP's status is not usable, or its increments break the hard thrust
 rows by more than ``HARD_TOL_N``, the agent applies the previous plan's next input (u(k-1) plus the
 next planned increment), or holds u(k-1) when no plan is left; the command is then saturated into
-the true thrust cone. No NaN is ever sent.
+the true thrust cone. A stopped iterate whose increments exceed the hard Delta u bound is
+clipped to it (reported as saturated). No NaN is ever sent.
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ from mavformation.ports import (
 
 F64 = NDArray[np.float64]
 HARD_TOL_N = 1e-2  # tolerated thrust-row violation of a solution, N
+DELTA_U_TOL_M_S2 = 1e-3  # tolerated excess of |Delta u| over delta_u_max, m/s^2
 
 
 @dataclass(frozen=True)
@@ -67,6 +69,7 @@ class StepReport:
     iterations: int
     solve_time_us: float
     max_violation_m: float
+    rescued: bool  # OSQP stopped early; the rescue solver's exact solution was flown
     fallback: bool  # the command is the failure policy's, not this step's solution
     saturated: bool  # the last-line saturation changed the command
     constrained_by: tuple[int, ...]  # neighbours whose rows were in this step's QP
@@ -157,9 +160,14 @@ class FormationAgent:
             and res.hard_violation_n <= HARD_TOL_N
             and bool(np.all(np.isfinite(res.delta_u)))
         )
+        du_clipped = False
         if ok:
-            u = res.u_enu_m_s2
-            self._plan = [res.delta_u[3 * j : 3 * j + 3] for j in range(1, cfg.control_horizon_m)]
+            du = res.delta_u
+            if res.delta_u_violation_m_s2 > DELTA_U_TOL_M_S2:  # a stopped iterate: project it
+                du = np.clip(du, -cfg.delta_u_max_m_s2, cfg.delta_u_max_m_s2)
+                du_clipped = True
+            u = self._u_prev + du[:3]
+            self._plan = [du[3 * j : 3 * j + 3] for j in range(1, cfg.control_horizon_m)]
         else:
             self.failures += 1
             u = self._u_prev + (self._plan.pop(0) if self._plan else np.zeros(3))
@@ -184,8 +192,9 @@ class FormationAgent:
             iterations=res.iterations,
             solve_time_us=res.solve_time_us,
             max_violation_m=res.max_violation_m,
+            rescued=res.rescued,
             fallback=not ok,
-            saturated=saturated,
+            saturated=saturated or du_clipped,
             constrained_by=ids,
             stale=stale,
             missing=missing,

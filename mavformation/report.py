@@ -30,6 +30,7 @@ class Track:
     solve_us: F64
     status: list[str]
     fallback: F64
+    rescued: F64
     tilt_deg: F64
     thrust_n: F64
 
@@ -58,6 +59,7 @@ def read_tracks(path: Path) -> dict[int, Track]:
             solve_us=col(rs, "qp_solve_us")[:, 0],
             status=[r[idx["qp_status"]] for r in rs],
             fallback=col(rs, "fallback")[:, 0],
+            rescued=col(rs, "qp_rescued")[:, 0] if "qp_rescued" in idx else np.zeros(len(rs)),
             tilt_deg=col(rs, "tilt_deg")[:, 0],
             thrust_n=col(rs, "thrust_n")[:, 0],
         )
@@ -128,6 +130,7 @@ def summarize(tracks: dict[int, Track], scenario: Scenario) -> dict[str, Any]:
         "qp_solve_us": timing,
         "qp_failures": failures,  # steps flown on the failure policy's command
         "qp_not_converged": not_converged,  # steps whose solve stopped early (iterate used)
+        "qp_rescued": int(sum(float(np.sum(tr.rescued)) for tr in tracks.values())),
         "max_tilt_deg": round(max(float(np.nanmax(tr.tilt_deg)) for tr in tracks.values()), 4),
     }
 

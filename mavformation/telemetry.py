@@ -32,6 +32,7 @@ COLUMNS = (
     "qp_iterations",
     "qp_solve_us",
     "max_violation_m",
+    "qp_rescued",
     "fallback",
 )
 
@@ -65,6 +66,7 @@ class TelemetryWriter:
                 r.iterations,
                 solve,
                 _f(r.max_violation_m),
+                int(r.rescued),
                 int(r.fallback),
             )
         )

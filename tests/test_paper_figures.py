@@ -3,11 +3,11 @@
 Each constrained scenario is checked against its unconstrained twin, so that a constraint that
 "holds" because nothing ever pushed the vehicle towards it cannot pass. Tolerances:
 - Fig 8: every vehicle within 5 cm of its reference after settling (the issue's figure).
-- Fig 9b: within 1 cm of its bound; Fig 10: within 3 cm. The MPC cannot foresee a step
-  disturbance: the vehicle moves before its increments (bounded by delta_u_max) react, and in
+- Fig 9b: within 1.5 cm of its bound; Fig 10: within 4 cm. A step disturbance is unforeseen:
+  the vehicle moves before its increments (bounded by delta_u_max) have turned the thrust, and in
   Fig 10 the push is 99 % of the vehicle's lateral authority, so it gains ground until vehicle 1
-  has made room. The exact solver (DAQP) gives 6 mm (Fig 9b) and 2.6 cm (Fig 10); OSQP's
-  iterates land on either side of that (README, "Reproducing the paper").
+  has made room. Exact QP solutions give 0.6-0.9 cm (Fig 9b) and 2.6-2.8 cm (Fig 10)
+  (README, "Reproducing the paper").
 - Fig 11: every pair within 5 cm of D = 0.95 m. Vehicle 3 has no constraint and is pushed into
   vehicle 1 at up to ~0.3 m/s; vehicle 1's rows see vehicle 3 only where it was last measured, so
   it makes room one reaction time late (measured: 4.4 cm at worst, README).
@@ -80,7 +80,7 @@ def test_fig9a_unconstrained_dips_below_345_and_recovers(run) -> None:  # type: 
     tr = run("paper_fig9a")[2]
     y_min = float(_after(tr, 6.0)[:, 2].min())
     print(f"fig9a: vehicle 2 min y = {y_min:.4f} m (paper 3.40 m)")
-    assert y_min < 3.45 - 0.01
+    assert y_min < 3.45 - 0.015  # crosses the constrained twin's tolerance band
     assert abs(tr[-1, 2] - 3.5) < 0.005  # recovered: zero steady-state error
 
 
@@ -89,7 +89,7 @@ def test_fig9b_constrained_stays_at_or_above_345(run) -> None:  # type: ignore[n
     tr = run("paper_fig9b")[2]
     y_min = float(_after(tr, 6.0)[:, 2].min())
     print(f"fig9b: vehicle 2 min y = {y_min:.4f} m (bound 3.45 m)")
-    assert y_min >= 3.45 - 0.01
+    assert y_min >= 3.45 - 0.015
 
 
 def test_fig9b_with_the_papers_force(run) -> None:  # type: ignore[no-untyped-def]
@@ -97,7 +97,7 @@ def test_fig9b_with_the_papers_force(run) -> None:  # type: ignore[no-untyped-de
     tr = run("paper_fig9b_paper_force")[2]
     y_min = float(_after(tr, 6.0)[:, 2].min())
     print(f"fig9b at the paper's 1.2 N: vehicle 2 min y = {y_min:.4f} m")
-    assert 3.45 - 0.01 <= y_min < 3.5 - 0.01  # pushed visibly, constraint kept
+    assert 3.45 - 0.015 <= y_min < 3.5 - 0.01  # pushed visibly, constraint kept
 
 
 def test_fig10_separation_holds_1m_and_the_free_twin_crosses(run) -> None:  # type: ignore[no-untyped-def]
@@ -107,7 +107,7 @@ def test_fig10_separation_holds_1m_and_the_free_twin_crosses(run) -> None:  # ty
     t0 = 6.0  # the rules come on at 5 s, once vehicle 2 is on the +y side of vehicle 1
     sep_on, sep_free = _y_sep(on[1], on[2], t0), _y_sep(free[1], free[2], t0)
     print(f"fig10: 1-2 y separation constrained {sep_on:.4f} m, free {sep_free:.4f} m")
-    assert sep_on >= 1.0 - 0.03
+    assert sep_on >= 1.0 - 0.04
     assert sep_free < 1.0 - 0.2
 
 

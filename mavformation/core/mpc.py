@@ -19,7 +19,13 @@ from numpy.typing import NDArray
 from mavformation.core.constraints import ThrustRows, thrust_rows
 from mavformation.core.model import prediction_matrices
 from mavformation.core.params import MpcConfig
-from mavformation.core.qp_backends import DaqpBackend, OsqpBackend, QpBackend, SolveStatus
+from mavformation.core.qp_backends import (
+    DaqpBackend,
+    OsqpBackend,
+    QpBackend,
+    QpResult,
+    SolveStatus,
+)
 
 __all__ = ["FormationMpc", "MpcStep", "SolveStatus"]
 
@@ -36,7 +42,9 @@ class MpcStep:
     iterations: int
     solve_time_us: float  # OSQP's own solve timer
     max_violation_m: float  # largest predicted violation of the soft rows, m
+    rescued: bool  # OSQP stopped early and the rescue solver's exact solution is used
     hard_violation_n: float  # largest violation of the thrust rows by this Delta U, N
+    delta_u_violation_m_s2: float  # largest excess of |Delta u| over delta_u_max (0 when off)
     predicted_y_enu_m: F64  # (N, 3) Y_N of (27)
 
 
@@ -92,12 +100,18 @@ class FormationMpc:
         self._u[-nu:] = du_max
         self._rows_out = 3 * n
         self._rows_thr = self.thrust.A.shape[0]
+        # Farthest a vehicle can leave its free prediction within the horizon: 1/2 a_max T^2.
+        t_h = cfg.horizon_n * cfg.ts_s
+        self._reach_m = 0.5 * (cfg.f_max_n / cfg.mass_kg) * t_h**2 + 1.0
         self._box_lo = np.tile(np.asarray(cfg.r_min_enu_m, dtype=np.float64), n)
         self._box_hi = np.tile(np.asarray(cfg.r_max_enu_m, dtype=np.float64), n)
         self._backend: QpBackend
+        self._rescue: QpBackend | None = None
         if cfg.solver == "daqp":
             self._backend = DaqpBackend(P, self._A, max_iter=cfg.osqp_max_iter)
         else:
+            if cfg.rescue_solver == "daqp":
+                self._rescue = DaqpBackend(P, self._A, max_iter=cfg.osqp_max_iter)
             self._backend = OsqpBackend(
                 P,
                 self._A,
@@ -136,10 +150,12 @@ class FormationMpc:
         self._q[: 3 * self._m] = self._GtPhi2eta @ xi - self._Gt2eta @ r
         lo = np.maximum(self._box_lo, np.broadcast_to(safe_lo_enu_m, (n, 3)).reshape(3 * n))
         hi = np.minimum(self._box_hi, np.broadcast_to(safe_hi_enu_m, (n, 3)).reshape(3 * n))
-        finite_axis = np.isfinite(lo.reshape(n, 3)).any(axis=0) | np.isfinite(hi.reshape(n, 3)).any(
-            axis=0
-        )
-        self._q[3 * self._m :] = np.where(finite_axis, self.cfg.slack_weight_per_m, 0.0)
+        # The slack weight acts only on axes with a bound within reach of the free prediction F
+        # over the horizon: an idle slack with a large weight carries a large multiplier on its
+        # s >= 0 row, which slows ADMM down without changing the solution.
+        gap = np.minimum(F - lo, hi - F).reshape(n, 3)
+        in_reach = (gap < self._reach_m).any(axis=0)
+        self._q[3 * self._m :] = np.where(in_reach, self.cfg.slack_weight_per_m, 0.0)
         no, nt = self._rows_out, self._rows_thr
         self._l[:no] = lo - F  # -G dU <= F - lo (32)-(34), softened by the slack
         self._u[no : 2 * no] = hi - F
@@ -147,6 +163,15 @@ class FormationMpc:
         self._l[2 * no : 2 * no + nt] = t_lo
         self._u[2 * no : 2 * no + nt] = t_hi
         res = self._backend.solve(self._q, self._l, self._u)
+        rescued = False
+        if self._rescue is not None and res.status is not SolveStatus.SOLVED:
+            again = self._rescue.solve(self._q, self._l, self._u)
+            if again.status is SolveStatus.SOLVED:
+                res = QpResult(
+                    again.x, again.status, res.iterations + again.iterations,
+                    res.solve_time_us + again.solve_time_us,
+                )  # fmt: skip
+                rescued = True
         status = res.status
         x = res.x
         nu = 3 * self._m
@@ -158,6 +183,8 @@ class FormationMpc:
         y = self.G @ du + F
         t_rows = self.thrust.A @ du
         hard_viol = float(np.max(np.concatenate([t_lo - t_rows, t_rows - t_hi, [0.0]])))
+        du_max = self.cfg.delta_u_max_m_s2
+        du_viol = float(max(0.0, np.max(np.abs(du)) - du_max)) if du_max > 0 else 0.0
         viol = float(np.max(np.concatenate([lo - y, y - hi, [0.0]])))
         return MpcStep(
             u_enu_m_s2=u_prev_enu_m_s2 + du[:3],
@@ -166,6 +193,8 @@ class FormationMpc:
             iterations=res.iterations,
             solve_time_us=res.solve_time_us,
             max_violation_m=viol,
+            rescued=rescued,
             hard_violation_n=hard_viol,
+            delta_u_violation_m_s2=du_viol,
             predicted_y_enu_m=y.reshape(n, 3),
         )

@@ -34,7 +34,9 @@ class MpcConfig:
     f_min_n: float = 2.0  # thrust magnitude limits, Problem 1
     f_max_n: float = 20.0
     pyramid_faces: int = 8  # faces of the pyramid inscribed in the thrust cone
-    r_min_enu_m: Triple = (-1000.0, -1000.0, 0.0)  # position box, Problem 1
+    # Position box of Problem 1 (soft rows). The paper gives no values: off by default (+-1 km);
+    # a scenario sets a real one, e.g. a floor z >= 0.5.
+    r_min_enu_m: Triple = (-1000.0, -1000.0, -1000.0)
     r_max_enu_m: Triple = (1000.0, 1000.0, 1000.0)
     # Soft safety rows (position box + collision): exact L-inf penalty, cost per metre of violation
     # per axis. It must exceed the rows' multipliers (about 2 eta N |y - r|, ~160 for a 1 m push at
@@ -45,6 +47,10 @@ class MpcConfig:
     # QP solver: "osqp" (the default named by the product brief) or "daqp" (dual active-set,
     # dense, optional package `daqp`; see docs/mpc.md for when it pays).
     solver: Literal["osqp", "daqp"] = "osqp"
+    # With OSQP: the exact solver that re-solves a step whose ADMM stopped early (MAX_ITER,
+    # INACCURATE, TIME_LIMIT), as happens on steps with many active collision rows; "none" flies
+    # OSQP's stopped iterate instead (docs/mpc.md).
+    rescue_solver: Literal["daqp", "none"] = "daqp"
     # Axes with d_a = 0: "ignore" (default, no constraint) or "order" (the literal rule (4)-(12):
     # keeps the current ordering along that axis, i.e. forbids overtaking).
     zero_axis_rule: Literal["ignore", "order"] = "ignore"
@@ -78,6 +84,8 @@ class MpcConfig:
             )
         if self.solver not in ("osqp", "daqp"):
             raise ValueError(f"solver: must be 'osqp' or 'daqp', got {self.solver!r}")
+        if self.rescue_solver not in ("daqp", "none"):
+            raise ValueError(f"rescue_solver: must be 'daqp' or 'none', got {self.rescue_solver!r}")
         for name in ("eta", "mass_kg", "g_m_s2", "slack_weight_per_m", "slack_quad_weight"):
             v = getattr(self, name)
             _finite(name, v)

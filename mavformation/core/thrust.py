@@ -48,7 +48,8 @@ def attitude_from_input(
     thrust = float(np.linalg.norm(f))
     if thrust <= 0.0:
         raise ValueError("thrust vector is zero: no attitude defined")
-    tilt = math.acos(max(-1.0, min(1.0, f[2] / thrust)))  # (2)
+    # phi = acos(fz / |f|) (2), computed as atan2 to keep precision near phi = 0
+    tilt = math.atan2(math.hypot(f[0], f[1]), f[2])
     fxy = math.hypot(f[0], f[1])
     # e = Z x f_xy / |Z x f_xy| (38); Z x [fx, fy, 0] = [-fy, fx, 0]
     axis = np.array([-f[1] / fxy, f[0] / fxy, 0.0]) if fxy > 0.0 else np.array([1.0, 0.0, 0.0])

@@ -176,7 +176,9 @@ def _failed(step: MpcStep) -> MpcStep:
         iterations=0,
         solve_time_us=0.0,
         max_violation_m=0.0,
+        rescued=False,
         hard_violation_n=0.0,
+        delta_u_violation_m_s2=0.0,
         predicted_y_enu_m=step.predicted_y_enu_m,
     )
 
@@ -229,7 +231,7 @@ def test_fallback_when_the_hard_rows_are_broken(monkeypatch: pytest.MonkeyPatch)
         s = real_solve(*a)
         return MpcStep(
             s.u_enu_m_s2 + 5.0, s.delta_u + 5.0, SolveStatus.SOLVED, s.iterations,
-            s.solve_time_us, s.max_violation_m, 2 * HARD_TOL_N, s.predicted_y_enu_m,
+            s.solve_time_us, s.max_violation_m, False, 2 * HARD_TOL_N, 0.0, s.predicted_y_enu_m,
         )  # fmt: skip
 
     monkeypatch.setattr(agent.mpc, "solve", broken)
@@ -238,12 +240,6 @@ def test_fallback_when_the_hard_rows_are_broken(monkeypatch: pytest.MonkeyPatch)
     np.testing.assert_array_equal(rep.u_enu_m_s2, np.zeros(3))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="core bug: MpcStep.hard_violation_n covers only the thrust rows, so the agent accepts a "
-    "MAX_ITER iterate that breaks the hard |Delta u| <= delta_u_max rows (here 0.241 > 0.2 m/s^2 "
-    "on the first, cold, step)",
-)
 def test_an_accepted_command_keeps_the_delta_u_rows() -> None:
     agent = _agent((0.0, 0.0, 5.0))
     own = OwnState(0.0, np.array([-2.0, -2.0, 5.0]), np.array([0.0, 0.0, -0.5]), 0)

@@ -158,8 +158,10 @@ def test_solution_satisfies_every_hard_row(
     # |Delta u| <= delta_u_max (measured <= 5e-5 m/s^2 over the limit with OSQP, 2e-12 DAQP)
     assert np.max(np.abs(step.delta_u)) <= CFG.delta_u_max_m_s2 + tol
     # ... hence the true cone and magnitude limits hold too
-    tilt = np.arccos(f[:, 2] / np.linalg.norm(f, axis=1))
-    assert np.max(tilt) <= PHI_MAX + 1e-6
+    # The pyramid's vertices lie on the cone, so a vertex solution exceeds phi_max by the row
+    # tolerance over fz: tol / fz rad (1e-6 rad floor).
+    tilt = np.arctan2(np.hypot(f[:, 0], f[:, 1]), f[:, 2])
+    assert np.max(tilt) <= PHI_MAX + max(1e-6, tol / float(np.min(f[:, 2])))
     assert np.all(np.linalg.norm(f, axis=1) <= CFG.f_max_n + tol)
     assert step.hard_violation_n <= tol
     # the applied input is u*(k) = u*(k-1) + Delta u*(k) (first block)
@@ -275,12 +277,6 @@ def test_unconstrained_solution_at_the_default_stopping_rule() -> None:
         )
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="core bug: a cold OSQP solve (first step of a flight) at the default settings stops at "
-    "MAX_ITER far from the optimum of the paper's literal problem (dU ~14x off, cost ~170x); the "
-    "always-present slack weight (the default box z >= 0 is finite) slows ADMM",
-)
 def test_cold_unconstrained_solve_is_near_the_least_squares_solution() -> None:
     cfg = MpcConfig(delta_u_max_m_s2=0.0)
     mpc = FormationMpc(cfg)

@@ -148,12 +148,6 @@ def test_round_trip_input_attitude_input(
     np.testing.assert_allclose(back, u, rtol=0, atol=1e-9)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="core bug: thrust.py attitude_from_input computes the tilt as acos(fz/|f|), which loses "
-    "~sqrt(eps) ~ 1e-8 rad near phi = 0: at a 3e-8 rad tilt the round trip errs by 8e-8 m/s^2; "
-    "atan2(|f_xy|, fz) is exact",
-)
 def test_round_trip_at_tiny_tilt() -> None:
     for tilt in (3e-8, 1e-8):
         u = _u_in_cone(tilt, 0.3, F_MAX)
