@@ -22,9 +22,10 @@ lint: $(STAMP)
 test: lint
 	$(BIN)/python -m pytest -q tests
 
-# Until the SIL swarm lands, the main job is the offline reproduction of the paper's Fig 9(b).
+# The main job: the paper's Fig 9(b) through the real SIL stack (MAVLink + Zenoh), in real time.
+# A GCS (QGroundControl, MAVProxy) listening on UDP 14550 sees the three vehicles.
 swarm: $(STAMP)
-	$(BIN)/mavformation scenario run tools/scenarios/paper_fig9b.toml --out runs/paper_fig9b
+	$(BIN)/mavformation swarm tools/scenarios/paper_fig9b.toml --out runs/paper_fig9b_sil
 
 scenario: $(STAMP)
 	$(BIN)/mavformation scenario run $(FILE) --out $(OUT)

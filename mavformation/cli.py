@@ -56,6 +56,60 @@ def _cmd_router(args: argparse.Namespace) -> int:
     return run_router(list(args.listen), args.config)
 
 
+def _cmd_agent(args: argparse.Namespace) -> int:
+    import logging
+
+    from mavformation.adapters.zenoh_bus import ZenohSessionConfig
+    from mavformation.agent_process import AgentOptions, instance_port, run_agent
+
+    logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(message)s")
+    scenario = load_scenario(args.scenario)
+    ids = [v.vehicle_id for v in scenario.vehicles]
+    if args.vehicle_id not in ids:
+        print(
+            f"error: {args.scenario}: --vehicle-id {args.vehicle_id}: not a vehicle of the "
+            f"scenario (vehicles are: {', '.join(map(str, ids))})",
+            file=sys.stderr,
+        )
+        return EXIT_CONFIG
+    port = args.api_port if args.api_port else instance_port(ids.index(args.vehicle_id))
+    zenoh = ZenohSessionConfig(
+        mode=args.zenoh_mode,
+        listen=tuple(args.zenoh_listen),
+        connect=tuple(args.zenoh_connect),
+        config_file=args.zenoh_config,
+    )
+    opts = AgentOptions(
+        scenario=scenario,
+        vehicle_id=args.vehicle_id,
+        api_port=port,
+        zenoh=zenoh,
+        swarm=args.swarm,
+        lockstep=args.lockstep,
+        mission_start_s=args.mission_start_s,
+        out_dir=Path(args.out) if args.out else None,
+        end_action=args.end_action,
+    )
+    return run_agent(opts)
+
+
+def _cmd_swarm(args: argparse.Namespace) -> int:
+    from mavformation.swarm import SwarmOptions, run_swarm
+
+    scenario = load_scenario(args.scenario)
+    out = Path(args.out) if args.out else Path("runs") / (scenario.name + "_sil")
+    opts = SwarmOptions(
+        lockstep=args.lockstep,
+        out_dir=out,
+        swarm_name=args.swarm,
+        api_port_base=args.api_port_base,
+        gcs_port=args.gcs_port,
+        zenoh_port_base=args.zenoh_port_base,
+        progress=not args.quiet,
+    )
+    return run_swarm(scenario, opts)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="mavformation",
@@ -81,6 +135,35 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("dir")
     rep.add_argument("--no-plots", action="store_true")
     rep.set_defaults(func=_cmd_report)
+
+    ag = sub.add_parser("agent", help="one vehicle's MPC agent (MAVLink + Zenoh), a process")
+    ag.add_argument("scenario", help="scenario TOML: controller, formation, this vehicle's rules")
+    ag.add_argument("--vehicle-id", type=int, required=True, help="its MAVLink system id")
+    ag.add_argument("--api-port", type=int, help="UDP port to listen on (default 14540 + index)")
+    ag.add_argument("--swarm", default="default", help="Zenoh key space name")
+    ag.add_argument("--zenoh-mode", choices=("peer", "client"), default="peer")
+    ag.add_argument("--zenoh-listen", action="append", default=[], help="endpoint, repeatable")
+    ag.add_argument("--zenoh-connect", action="append", default=[], help="endpoint, repeatable")
+    ag.add_argument("--zenoh-config", help="Zenoh JSON5 config file (endpoints, TLS, ...)")
+    ag.add_argument("--lockstep", action="store_true", help="lockstep (docs/lockstep.md)")
+    ag.add_argument("--mission-start-s", type=float, default=0.0, help="vehicle time of t = 0")
+    ag.add_argument("--out", help="directory for agent_<id>.csv")
+    ag.add_argument("--end-action", choices=("hold", "land"), default="hold")
+    ag.add_argument("--log-level", default="WARNING")
+    ag.set_defaults(func=_cmd_agent)
+
+    sw = sub.add_parser("swarm", help="the SIL swarm: vehicles + one agent per vehicle + Zenoh")
+    sw.add_argument("scenario")
+    sw.add_argument(
+        "--lockstep", action="store_true", help="advance in lockstep, as fast as it can"
+    )
+    sw.add_argument("--out", help="run directory (default runs/<name>_sil)")
+    sw.add_argument("--swarm", default="default")
+    sw.add_argument("--api-port-base", type=int, default=14540)
+    sw.add_argument("--gcs-port", type=int, default=14550)
+    sw.add_argument("--zenoh-port-base", type=int, default=7450)
+    sw.add_argument("--quiet", action="store_true")
+    sw.set_defaults(func=_cmd_swarm)
 
     rt = sub.add_parser("router", help="run a Zenoh router from this package (no extra binary)")
     rt.add_argument(

@@ -55,15 +55,26 @@ def agent_config(scenario: Scenario, v: VehicleSpec) -> AgentConfig:
     return AgentConfig(vehicle_id=v.vehicle_id, mpc=scenario.controller, collision=v.collision)
 
 
-class InMemoryVehicleLink:
-    """VehicleLink onto an Airframe, converting at the boundary as the MAVLink adapter does."""
+def _f32(v: np.ndarray) -> np.ndarray:
+    """Rounded through MAVLink's float fields (LOCAL_POSITION_NED, SET_ATTITUDE_TARGET)."""
+    return np.asarray(v, dtype=np.float32).astype(np.float64)
 
-    def __init__(self, airframe: Airframe, mass_kg: float, g_m_s2: float) -> None:
+
+class InMemoryVehicleLink:
+    """VehicleLink onto an Airframe, converting at the boundary exactly as the MAVLink path does.
+
+    States and setpoints pass through float32 as MAVLink's fields do, the thrust scale is learnt
+    from the hover thrust as the vehicle reports it (a float32 parameter), and the step time is
+    k * Ts as in the vehicle's time_boot_ms, so an offline run equals a lockstep SIL run of the
+    same scenario (tests/integration).
+    """
+
+    def __init__(self, airframe: Airframe, mass_kg: float, g_m_s2: float, ts_s: float) -> None:
         self.airframe = airframe
+        self._step_ms = int(round(ts_s * 1000))
         # The agent learns the thrust scale from the vehicle's hover thrust (PX4 MPC_THR_HOVER).
-        self.max_thrust_n = max_thrust_from_hover(
-            mass_kg, g_m_s2, airframe.params.hover_thrust_norm
-        )
+        hover_wire = float(np.float32(airframe.params.hover_thrust_norm))
+        self.max_thrust_n = max_thrust_from_hover(mass_kg, g_m_s2, hover_wire)
         self.seq = 0
         self._fresh = True
         self.cmd = AttitudeThrustCmd((1.0, 0.0, 0.0, 0.0), airframe.params.hover_thrust_norm)
@@ -73,16 +84,17 @@ class InMemoryVehicleLink:
             return None
         self._fresh = False
         s = self.airframe.state
+        t_s = self.seq * self._step_ms / 1000.0  # time_boot_ms / 1000
         return OwnState(
-            self.airframe.t_s, ned_to_enu(s.pos_ned_m), ned_to_enu(s.vel_ned_m_s), self.seq
+            t_s, ned_to_enu(_f32(s.pos_ned_m)), ned_to_enu(_f32(s.vel_ned_m_s)), self.seq
         )
 
     def send_setpoint(self, sp: AttitudeThrustSetpoint) -> None:
-        q = q_ned_frd_from_q_enu_flu(sp.q_enu_flu)
-        self.cmd = AttitudeThrustCmd(
-            (float(q[0]), float(q[1]), float(q[2]), float(q[3])),
-            normalized_thrust(sp.thrust_n, self.max_thrust_n),
-        )
+        q = _f32(q_ned_frd_from_q_enu_flu(sp.q_enu_flu))
+        q = q / np.linalg.norm(q)
+        q = -q if q[0] < 0 else q
+        thrust = float(np.float32(normalized_thrust(sp.thrust_n, self.max_thrust_n)))
+        self.cmd = AttitudeThrustCmd((float(q[0]), float(q[1]), float(q[2]), float(q[3])), thrust)
 
     def advance(self, dt_s: float, force_ned_n: np.ndarray) -> None:
         self.airframe.step(self.cmd, dt_s, force_ned_n)
@@ -118,7 +130,8 @@ def run_scenario(
         # Start facing the controller's chosen heading (ENU yaw psi is NED yaw pi/2 - psi).
         yaw_ned = math.pi / 2 - scenario.controller.heading_enu_rad
         air = Airframe(v.params, enu_to_ned(v.start_enu_m), yaw_rad=yaw_ned)
-        link = InMemoryVehicleLink(air, scenario.controller.mass_kg, scenario.controller.g_m_s2)
+        c = scenario.controller
+        link = InMemoryVehicleLink(air, c.mass_kg, c.g_m_s2, c.ts_s)
         agent = FormationAgent(agent_config(scenario, v), structure)
         dist = [
             to_plant_disturbance(d) for d in scenario.disturbances if d.vehicle_id == v.vehicle_id

@@ -10,6 +10,7 @@ import json
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
@@ -18,6 +19,8 @@ import zenoh
 
 from mavformation import wire
 from mavformation.ports import Clock, NeighbourBus, NeighbourState
+
+HISTORY = 256  # states kept per neighbour (5 s at 50 Hz)
 
 log = logging.getLogger(__name__)
 
@@ -151,6 +154,8 @@ class ZenohNeighbourBus:
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)
         self._states: dict[int, NeighbourState] = {}
+        # The last HISTORY accepted states per neighbour, for lockstep's same-step lookups.
+        self._history: dict[int, deque[NeighbourState]] = {}
         self._rx_time_s: dict[int, float] = {}  # our clock when the latest state was accepted
         self._present: set[int] = set()
         self._departed: set[int] = set()
@@ -197,6 +202,20 @@ class ZenohNeighbourBus:
         """Latest accepted state of every neighbour heard from (stale and departed included)."""
         with self._lock:
             return dict(self._states)
+
+    def neighbours_at(self, seq: int) -> Mapping[int, NeighbourState]:
+        """Every neighbour's state of step ``seq`` (lockstep), else its newest older one, else
+        its newest: a neighbour running ahead is seen where it was at that step."""
+        out: dict[int, NeighbourState] = {}
+        with self._lock:
+            for vid, latest in self._states.items():
+                best = None
+                for st in reversed(self._history.get(vid, ())):
+                    if st.seq <= seq:
+                        best = st
+                        break
+                out[vid] = best if best is not None else latest
+        return out
 
     def close(self) -> None:
         """Undeclare everything and close the session; idempotent, bounded by CLOSE_TIMEOUT_S."""
@@ -314,6 +333,7 @@ class ZenohNeighbourBus:
                 detail = f"vehicle {key_id} seq {state.seq} after accepted seq {last.seq}"
             else:
                 self._states[key_id] = state
+                self._history.setdefault(key_id, deque(maxlen=HISTORY)).append(state)
                 self._rx_time_s[key_id] = rx_time_s
                 self._rejoined.discard(key_id)
                 self._counters[ACCEPTED] += 1

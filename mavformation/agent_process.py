@@ -1,0 +1,254 @@
+"""`mavformation agent`: one vehicle's agent as a process (MAVLink to its vehicle, Zenoh to others).
+
+Sequence: connect to the vehicle (handshake: thrust scale, origin), open the Zenoh bus, wait for
+the neighbours named by this vehicle's collision rules, then
+- lockstep: take offboard and arm (time is frozen until the first answer), and for every step k:
+  read state k, publish it, wait (bounded) for every rule neighbour's state k, solve, answer k;
+- real time: wait on the vehicle's clock for the mission start (``--mission-start-s`` of vehicle
+  time; the vehicle holds its start meanwhile), take offboard and arm, then solve on every new
+  LOCAL_POSITION_NED (event driven).
+The mission clock is vehicle time minus the mission start; states on the bus carry it. At the end
+of the mission, on SIGINT/SIGTERM, or when the vehicle is lost, the agent hands the vehicle back
+(hold, or land) and flushes its telemetry. Exit status: 0 done, 2 bad configuration, 3 vehicle
+lost or refused, 4 neighbours never appeared.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from mavformation.adapters.mavlink_config import MavlinkLinkConfig
+from mavformation.adapters.mavlink_link import MavlinkVehicleLink
+from mavformation.adapters.mavlink_session import LinkError
+from mavformation.adapters.zenoh_bus import ZenohNeighbourBus, ZenohSessionConfig
+from mavformation.agent import AgentConfig, FormationAgent, StepReport
+from mavformation.config_schema import Scenario
+from mavformation.core.formation import VirtualStructure
+from mavformation.core.thrust import attitude_from_input
+from mavformation.ports import AttitudeThrustSetpoint, NeighbourState, OwnState
+from mavformation.telemetry import TelemetryWriter
+
+log = logging.getLogger("mavformation.agent")
+
+EXIT_OK, EXIT_CONFIG, EXIT_VEHICLE, EXIT_NEIGHBOURS = 0, 2, 3, 4
+
+
+@dataclass(frozen=True)
+class AgentOptions:
+    scenario: Scenario
+    vehicle_id: int
+    api_port: int  # our UDP port: the vehicle's API stream arrives here (PX4: 14540 + instance)
+    zenoh: ZenohSessionConfig
+    swarm: str = "default"
+    lockstep: bool = False
+    mission_start_s: float = 0.0  # vehicle time of the mission's t = 0 (lockstep: 0)
+    out_dir: Path | None = None
+    end_action: Literal["hold", "land"] = "hold"
+    step_timeout_s: float = 2.0  # lockstep: longest wait for a neighbour's state of a step
+    neighbour_wait_s: float = 30.0  # longest wait for the rule neighbours to appear
+    connect_timeout_s: float = 20.0
+    status_period_s: float = 1.0  # JSON status lines on stdout
+
+
+class _Clock:
+    """The mission clock for the bus's staleness checks: the last own state's mission time."""
+
+    def __init__(self) -> None:
+        self.t_s = 0.0
+
+    def now_s(self) -> float:
+        return self.t_s
+
+
+def _status_line(vid: int, rep: StepReport, mode: str, extra: dict[str, object]) -> str:
+    err = float(np.linalg.norm(rep.pos_enu_m - rep.ref_enu_m))
+    return json.dumps(
+        {
+            "vehicle": vid,
+            "t_s": round(rep.t_s, 3),
+            "mode": mode,
+            "pos_err_m": round(err, 4),
+            "qp_us": round(rep.solve_time_us, 1),
+            "qp_status": rep.status.value,
+            "pos_enu_m": [round(float(v), 4) for v in rep.pos_enu_m],
+            **extra,
+        }
+    )
+
+
+class AgentProcess:
+    def __init__(self, opts: AgentOptions) -> None:
+        self.opts = opts
+        sc = opts.scenario
+        vspec = next(v for v in sc.vehicles if v.vehicle_id == opts.vehicle_id)
+        self.rule_ids = sorted({r.neighbour_id for r in vspec.collision if r.enabled})
+        self.agent = FormationAgent(
+            AgentConfig(opts.vehicle_id, sc.controller, vspec.collision),
+            VirtualStructure(sc.formation),
+        )
+        self.stop = threading.Event()
+        self.clock = _Clock()
+        self.steps = 0
+        self.misses = 0  # lockstep: steps solved without every neighbour's state of that step
+
+    def _hover(self) -> AttitudeThrustSetpoint:
+        c = self.opts.scenario.controller
+        att = attitude_from_input(np.zeros(3), c.mass_kg, c.g_m_s2, c.heading_enu_rad)
+        return AttitudeThrustSetpoint(0.0, att.thrust_n, att.q_enu_flu, -1)
+
+    def _mission_state(self, own: OwnState) -> OwnState:
+        t = own.t_s - self.opts.mission_start_s
+        return replace(own, t_s=max(t, 0.0))
+
+    def run(self) -> int:
+        o, sc = self.opts, self.opts.scenario
+        w = sc.world
+        link = MavlinkVehicleLink(
+            MavlinkLinkConfig(
+                mass_kg=sc.controller.mass_kg,
+                g_m_s2=sc.controller.g_m_s2,
+                world_ref=w,
+                listen_port=o.api_port,
+                vehicle_sysid=o.vehicle_id,
+            )
+        )
+        writer = None
+        bus = None
+        try:
+            try:
+                info = link.connect(o.connect_timeout_s)
+            except LinkError as exc:
+                print(f"agent {o.vehicle_id}: vehicle not reached: {exc}", file=sys.stderr)
+                return EXIT_VEHICLE
+            log.info("vehicle %d: %s, max thrust %.2f N", info.sysid, info.kind, info.max_thrust_n)
+            bus = ZenohNeighbourBus(o.vehicle_id, o.swarm, o.zenoh, self.clock)
+            if self.rule_ids and not bus.wait_present(self.rule_ids, o.neighbour_wait_s):
+                print(
+                    f"agent {o.vehicle_id}: neighbours {self.rule_ids} not present after "
+                    f"{o.neighbour_wait_s} s",
+                    file=sys.stderr,
+                )
+                return EXIT_NEIGHBOURS
+            if o.out_dir is not None:
+                o.out_dir.mkdir(parents=True, exist_ok=True)
+                writer = TelemetryWriter(o.out_dir / f"agent_{o.vehicle_id}.csv", flush_every=50)
+            if not o.lockstep:
+                self._wait_mission_start(link)
+                if self.stop.is_set():
+                    return EXIT_OK
+            try:
+                link.start_offboard(self._hover())
+                link.arm(self._hover())
+            except LinkError as exc:
+                print(f"agent {o.vehicle_id}: vehicle refused offboard/arm: {exc}", file=sys.stderr)
+                return EXIT_VEHICLE
+            return self._loop(link, bus, writer)
+        finally:
+            if writer is not None:
+                writer.close()
+            try:
+                if link.info is not None and link.vehicle_alive():
+                    (link.land if o.end_action == "land" else link.hold)()
+            except LinkError as exc:
+                log.warning("hand-back failed: %s", exc)
+            link.close()
+            if bus is not None:
+                counters = bus.counters()
+                bus.close()
+                print(json.dumps({"vehicle": o.vehicle_id, "bus": counters}), flush=True)
+
+    def _wait_mission_start(self, link: MavlinkVehicleLink) -> None:
+        lead_s = 1.0  # offboard needs ~0.6 s of setpoint stream before the switch
+        while not self.stop.is_set():
+            own = link.wait_state(0.5)
+            if own is not None and own.t_s >= self.opts.mission_start_s - lead_s:
+                return
+            if own is None and not link.vehicle_alive():
+                return
+
+    def _loop(
+        self, link: MavlinkVehicleLink, bus: ZenohNeighbourBus, writer: TelemetryWriter | None
+    ) -> int:
+        o = self.opts
+        vid = o.vehicle_id
+        next_status = 0.0
+        last_rep: StepReport | None = None
+        while not self.stop.is_set():
+            raw = link.wait_state(0.5)
+            if raw is None:
+                if not link.vehicle_alive():
+                    print(f"agent {vid}: vehicle lost (no heartbeat)", file=sys.stderr)
+                    return EXIT_VEHICLE
+                continue
+            own = self._mission_state(raw)
+            self.clock.t_s = own.t_s
+            bus.publish(NeighbourState(vid, own.t_s, own.pos_enu_m, own.vel_enu_m_s, own.seq))
+            if o.lockstep and self.rule_ids:
+                if not self._wait_step(bus, own):
+                    self.misses += 1
+            nbs = bus.neighbours_at(own.seq) if o.lockstep else bus.neighbours()
+            sp, rep = self.agent.step(own, nbs)
+            link.send_setpoint(sp)
+            self.steps += 1
+            last_rep = rep
+            if writer is not None:
+                writer.write(vid, rep)
+            if own.t_s >= next_status:
+                next_status = own.t_s + o.status_period_s
+                extra: dict[str, object] = {"stale": list(rep.stale), "misses": self.misses}
+                print(_status_line(vid, rep, "offboard", extra), flush=True)
+            if own.t_s >= o.scenario.duration_s - 1e-9:
+                break
+        if last_rep is not None:
+            stats = link.latency_stats()
+            print(json.dumps({"vehicle": vid, "done": True, "steps": self.steps,
+                              "misses": self.misses, "latency_ms": stats}), flush=True)  # fmt: skip
+        return EXIT_OK
+
+    def _wait_step(self, bus: ZenohNeighbourBus, own: OwnState) -> bool:
+        """Lockstep: every rule neighbour's state of this step; re-publish meanwhile (a put made
+        before a neighbour's subscription was routed is lost; a repeat is dropped as duplicate)."""
+        deadline = time.monotonic() + self.opts.step_timeout_s
+        while not self.stop.is_set():
+            if bus.wait_for_step(own.seq, self.rule_ids, 0.1):
+                return True
+            if time.monotonic() >= deadline:
+                log.warning("step %d: neighbours late, solving with their last states", own.seq)
+                return False
+            bus.publish(
+                NeighbourState(
+                    self.opts.vehicle_id, own.t_s, own.pos_enu_m, own.vel_enu_m_s, own.seq
+                )
+            )
+        return False
+
+
+def run_agent(opts: AgentOptions) -> int:
+    proc = AgentProcess(opts)
+
+    def _stop(signum: int, _frame: object) -> None:
+        proc.stop.set()
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    return proc.run()
+
+
+def instance_port(vehicle_index: int, base: int = 14540) -> int:
+    """PX4's multi-vehicle SITL layout: instance i's API stream goes to base + i."""
+    if not 0 <= vehicle_index <= 65535 - base:
+        raise ValueError(f"instance {vehicle_index} gives no valid port from base {base}")
+    return base + vehicle_index
+
+
+__all__ = ["AgentOptions", "AgentProcess", "instance_port", "run_agent"]

@@ -1,0 +1,277 @@
+"""`mavformation swarm SCENARIO.toml`: the SIL swarm in one command.
+
+Starts one `sim-vehicles` process hosting every vehicle of the scenario (PX4 SITL ports: API
+14540+i, GCS 14550), one `mavformation agent` process per vehicle, joined by Zenoh peers on
+loopback; shows live progress; at the end (or on Ctrl-C) stops the agents first (they hand their
+vehicles back and flush), then the vehicles; merges the agents' telemetry into the same run
+directory as the offline runner (telemetry.csv, summary.json, plots). Exits non-zero if any
+child failed.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from mavformation.config_schema import Scenario
+from mavformation.core.frames import enu_to_ned
+from mavformation.report import build_report
+from mavformation.telemetry import COLUMNS
+
+
+@dataclass(frozen=True)
+class SwarmOptions:
+    lockstep: bool = False
+    out_dir: Path = Path("runs/swarm")
+    swarm_name: str = "default"
+    api_port_base: int = 14540
+    api_local_base: int = 14580
+    gcs_port: int = 14550
+    gcs_local_base: int = 18570
+    zenoh_port_base: int = 7450
+    lead_s: float | None = None  # real time: vehicle seconds before the mission starts
+    common_origin: bool | None = None  # None: on in lockstep (exact frames), off in real time
+    stop_timeout_s: float = 10.0
+    progress: bool = True
+    extra_vehicle_args: tuple[str, ...] = ()
+
+
+def vehicle_spec(scenario: Scenario, mission_start_s: float) -> dict[str, Any]:
+    """The sim-vehicles --spec document (docs/mavlink.md) for a scenario."""
+    yaw_ned = math.pi / 2 - scenario.controller.heading_enu_rad
+    vehicles = []
+    for i, v in enumerate(scenario.vehicles):
+        dist = []
+        for d in scenario.disturbances:
+            if d.vehicle_id != v.vehicle_id:
+                continue
+            f = [float(x) for x in enu_to_ned(d.force_enu_n)]
+            item: dict[str, Any] = {"kind": d.kind, "start_s": d.start_s}
+            if d.kind == "gust":
+                item.update(amplitude_ned_n=f, frequency_hz=d.frequency_hz)
+            else:
+                item["force_ned_n"] = f
+            if d.kind == "ramp":
+                item["ramp_s"] = d.ramp_s
+            if math.isfinite(d.end_s):
+                item["end_s"] = d.end_s
+            dist.append(item)
+        params = {
+            k: (list(val) if isinstance(val, tuple) else val)
+            for k, val in dataclasses.asdict(v.params).items()
+        }
+        vehicles.append(
+            {
+                "sysid": v.vehicle_id,
+                "instance": i,
+                "start_ned_m": [float(x) for x in enu_to_ned(v.start_enu_m)],
+                "yaw_rad": yaw_ned,
+                "params": params,
+                "disturbances": dist,
+            }
+        )
+    w = scenario.world
+    return {
+        "version": 1,
+        "world": {"lat_deg": w.lat_deg, "lon_deg": w.lon_deg, "alt_m": w.alt_m},
+        "mission_start_s": mission_start_s,
+        "vehicles": vehicles,
+    }
+
+
+@dataclass
+class _Child:
+    name: str
+    proc: subprocess.Popen[str]
+    lines: list[str] = field(default_factory=list)
+    status: dict[str, Any] = field(default_factory=dict)
+    done: dict[str, Any] = field(default_factory=dict)
+
+
+def _pump(child: _Child, stream: IO[str], log_fh: IO[str]) -> None:
+    for line in stream:
+        log_fh.write(line)
+        log_fh.flush()
+        line = line.strip()
+        if line.startswith("{"):
+            try:
+                msg = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if msg.get("done"):
+                child.done = msg
+            elif "t_s" in msg:
+                child.status = msg
+        else:
+            child.lines.append(line)
+
+
+def _stop(children: list[_Child], timeout_s: float) -> None:
+    for c in children:
+        if c.proc.poll() is None:
+            c.proc.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + timeout_s
+    for c in children:
+        try:
+            c.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            c.proc.kill()
+            c.proc.wait(timeout=5)
+
+
+def merge_telemetry(agent_dir: Path, out: Path) -> int:
+    """Agents' CSVs -> one telemetry.csv sorted by (t, vehicle); returns the row count."""
+    rows: list[list[str]] = []
+    for f in sorted(agent_dir.glob("agent_*.csv")):
+        with f.open(newline="") as fh:
+            r = csv.reader(fh)
+            header = next(r, None)
+            if header != list(COLUMNS):
+                continue
+            rows.extend(row for row in r if len(row) == len(COLUMNS))
+    rows.sort(key=lambda row: (float(row[0]), int(row[1])))
+    with out.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(COLUMNS)
+        w.writerows(rows)
+    return len(rows)
+
+
+def _progress_line(children: list[_Child], t0: float) -> str:
+    parts = []
+    pos = {}
+    for c in children:
+        s = c.status
+        if s:
+            pos[s["vehicle"]] = s["pos_enu_m"]
+            parts.append(
+                f"v{s['vehicle']} t={s['t_s']:.1f} err={s['pos_err_m']:.2f}m qp={s['qp_us']:.0f}us"
+            )
+        else:
+            parts.append(f"{c.name}: starting")
+    sep = ""
+    ids = sorted(pos)
+    if len(ids) > 1:
+        d = min(math.dist(pos[a], pos[b]) for i, a in enumerate(ids) for b in ids[i + 1 :])
+        sep = f" | min sep {d:.2f} m"
+    return f"[{time.monotonic() - t0:5.1f}s] " + "  ".join(parts) + sep
+
+
+def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
+    out = opts.out_dir
+    agents_dir = out / "agents"
+    agents_dir.mkdir(parents=True, exist_ok=True)
+    src = Path(scenario.source)
+    if src.is_file():
+        shutil.copyfile(src, out / "scenario.toml")
+    n = len(scenario.vehicles)
+    lead = 0.0 if opts.lockstep else (opts.lead_s if opts.lead_s is not None else 4.0 + 0.5 * n)
+    spec_path = out / "vehicles.json"
+    spec_path.write_text(json.dumps(vehicle_spec(scenario, lead), indent=2) + "\n")
+    py = sys.executable
+    common = opts.lockstep if opts.common_origin is None else opts.common_origin
+    vcmd = [
+        py, "-m", "sim_vehicles.cli", "--spec", str(spec_path), "--in-air",
+        "--api-port-base", str(opts.api_port_base), "--api-local-base", str(opts.api_local_base),
+        "--gcs-port", str(opts.gcs_port), "--gcs-local-base", str(opts.gcs_local_base),
+        "--tlog", str(out / "tlog"),
+    ]  # fmt: skip
+    if opts.lockstep:
+        vcmd += ["--lockstep", "--lockstep-timeout", "2.0"]
+    if common:
+        vcmd.append("--common-origin")
+    vcmd += list(opts.extra_vehicle_args)
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    logs: list[IO[str]] = []
+    threads: list[threading.Thread] = []
+
+    def start(name: str, cmd: list[str]) -> _Child:
+        log_fh = (out / f"{name}.log").open("w")
+        logs.append(log_fh)
+        proc = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=log_fh, text=True, env=env, start_new_session=True
+        )
+        child = _Child(name, proc)
+        assert proc.stdout is not None
+        t = threading.Thread(target=_pump, args=(child, proc.stdout, log_fh), daemon=True)
+        t.start()
+        threads.append(t)
+        return child
+
+    interrupted = threading.Event()
+    old = signal.signal(signal.SIGINT, lambda *_: interrupted.set())
+    rc = 0
+    t0 = time.monotonic()
+    vehicles = start("sim-vehicles", vcmd)
+    agents: list[_Child] = []
+    try:
+        while "READY" not in vehicles.lines:
+            if vehicles.proc.poll() is not None or interrupted.is_set():
+                print(f"sim-vehicles failed to start (see {out}/sim-vehicles.log)", file=sys.stderr)
+                return 1
+            time.sleep(0.05)
+        endpoints = [f"tcp/127.0.0.1:{opts.zenoh_port_base + i}" for i in range(n)]
+        for i, v in enumerate(scenario.vehicles):
+            acmd = [
+                py, "-m", "mavformation.cli", "agent", str(src), "--vehicle-id", str(v.vehicle_id),
+                "--api-port", str(opts.api_port_base + i), "--swarm", opts.swarm_name,
+                "--zenoh-listen", endpoints[i], "--out", str(agents_dir),
+                "--mission-start-s", str(lead),
+            ]  # fmt: skip
+            for j, ep in enumerate(endpoints):
+                if j != i:
+                    acmd += ["--zenoh-connect", ep]
+            if opts.lockstep:
+                acmd.append("--lockstep")
+            agents.append(start(f"agent_{v.vehicle_id}", acmd))
+        last_print = 0.0
+        tty = sys.stderr.isatty()
+        while any(a.proc.poll() is None for a in agents):
+            if interrupted.is_set():
+                print("\ninterrupted: stopping agents, then vehicles", file=sys.stderr)
+                rc = 130
+                break
+            if vehicles.proc.poll() is not None:
+                print("sim-vehicles exited during the mission", file=sys.stderr)
+                rc = 1
+                break
+            now = time.monotonic()
+            if opts.progress and now - last_print >= (0.5 if tty else 5.0):
+                last_print = now
+                line = _progress_line(agents, t0)
+                sys.stderr.write(("\r" + line[:200]) if tty else line + "\n")
+                sys.stderr.flush()
+            time.sleep(0.1)
+        if opts.progress and sys.stderr.isatty():
+            sys.stderr.write("\n")
+    finally:
+        _stop(agents, opts.stop_timeout_s)
+        _stop([vehicles], opts.stop_timeout_s)
+        for t in threads:
+            t.join(timeout=2)
+        for fh in logs:
+            fh.close()
+        signal.signal(signal.SIGINT, old)
+    failed = [a.name for a in agents if a.proc.returncode not in (0, -signal.SIGTERM)]
+    if failed and rc == 0:
+        rc = 1
+    for name in failed:
+        print(f"{name} failed (exit {next(a.proc.returncode for a in agents if a.name == name)});"
+              f" see {out}/{name}.log", file=sys.stderr)  # fmt: skip
+    rows = merge_telemetry(agents_dir, out / "telemetry.csv")
+    if rows:
+        build_report(out, scenario)
+    print(f"run directory: {out} ({rows} telemetry rows)")
+    return rc
