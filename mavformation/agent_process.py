@@ -58,6 +58,8 @@ class AgentOptions:
     neighbour_wait_s: float = 30.0  # longest wait for the rule neighbours to appear
     connect_timeout_s: float = 20.0
     status_period_s: float = 1.0  # JSON status lines on stdout
+    autopilot: Literal["auto", "px4", "ardupilot"] = "auto"
+    hover_thrust_norm: float | None = None  # override for autopilots without a hover parameter
 
 
 class _Clock:
@@ -120,6 +122,8 @@ class AgentProcess:
                 world_ref=w,
                 listen_port=o.api_port,
                 vehicle_sysid=o.vehicle_id,
+                autopilot=o.autopilot,
+                hover_thrust_norm=o.hover_thrust_norm,
             )
         )
         writer = None

@@ -72,6 +72,15 @@ def _cmd_agent(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return EXIT_CONFIG
+    if args.hover_thrust is not None and not 0.0 < args.hover_thrust < 1.0:
+        print(f"error: --hover-thrust: must be in (0, 1), got {args.hover_thrust}", file=sys.stderr)
+        return EXIT_CONFIG
+    if args.api_port is not None and not 1 <= args.api_port <= 65535:
+        print(
+            f"error: --api-port: must be a UDP port (1..65535), got {args.api_port}",
+            file=sys.stderr,
+        )
+        return EXIT_CONFIG
     port = args.api_port if args.api_port else instance_port(ids.index(args.vehicle_id))
     zenoh = ZenohSessionConfig(
         mode=args.zenoh_mode,
@@ -89,6 +98,8 @@ def _cmd_agent(args: argparse.Namespace) -> int:
         mission_start_s=args.mission_start_s,
         out_dir=Path(args.out) if args.out else None,
         end_action=args.end_action,
+        autopilot=args.autopilot,
+        hover_thrust_norm=args.hover_thrust,
     )
     return run_agent(opts)
 
@@ -149,6 +160,17 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--mission-start-s", type=float, default=0.0, help="vehicle time of t = 0")
     ag.add_argument("--out", help="directory for agent_<id>.csv")
     ag.add_argument("--end-action", choices=("hold", "land"), default="hold")
+    ag.add_argument(
+        "--autopilot",
+        choices=("auto", "px4", "ardupilot"),
+        default="auto",
+        help="offboard path: from HEARTBEAT.autopilot (auto), PX4 OFFBOARD or ArduPilot GUIDED",
+    )
+    ag.add_argument(
+        "--hover-thrust",
+        type=float,
+        help="normalized hover thrust (0, 1) for autopilots without MPC_THR_HOVER/MOT_THST_HOVER",
+    )
     ag.add_argument("--log-level", default="WARNING")
     ag.set_defaults(func=_cmd_agent)
 
