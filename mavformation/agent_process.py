@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import signal
 import sys
 import threading
@@ -60,6 +61,7 @@ class AgentOptions:
     status_period_s: float = 1.0  # JSON status lines on stdout
     autopilot: Literal["auto", "px4", "ardupilot"] = "auto"
     hover_thrust_norm: float | None = None  # override for autopilots without a hover parameter
+    exit_with_parent: bool = False  # stop (hand back, flush) if the launching process dies
 
 
 class _Clock:
@@ -237,6 +239,15 @@ class AgentProcess:
         return False
 
 
+def _watch_parent(stop: threading.Event) -> None:
+    """A launcher killed with SIGKILL cannot stop its children: they notice being re-parented."""
+    parent = os.getppid()
+    while not stop.wait(0.5):
+        if os.getppid() != parent:
+            log.warning("launcher gone: handing the vehicle back")
+            stop.set()
+
+
 def run_agent(opts: AgentOptions) -> int:
     proc = AgentProcess(opts)
 
@@ -245,6 +256,8 @@ def run_agent(opts: AgentOptions) -> int:
 
     signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGTERM, _stop)
+    if opts.exit_with_parent:
+        threading.Thread(target=_watch_parent, args=(proc.stop,), daemon=True).start()
     return proc.run()
 
 

@@ -45,6 +45,11 @@ def _cmd_report(args: argparse.Namespace) -> int:
     if not src.is_file():
         print(f"{src}: missing (every run directory keeps a copy of its scenario)", file=sys.stderr)
         return EXIT_CONFIG
+    if (run_dir / "agents").is_dir() and not (run_dir / "telemetry.csv").is_file():
+        from mavformation.swarm import merge_telemetry
+
+        rows = merge_telemetry(run_dir / "agents", run_dir / "telemetry.csv")
+        print(f"merged {rows} rows from {run_dir / 'agents'}", file=sys.stderr)
     summary = build_report(run_dir, load_scenario(src), plots=not args.no_plots)
     print(json.dumps(summary, indent=2, sort_keys=True))
     return 0
@@ -100,6 +105,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
         end_action=args.end_action,
         autopilot=args.autopilot,
         hover_thrust_norm=args.hover_thrust,
+        exit_with_parent=args.exit_with_parent,
     )
     return run_agent(opts)
 
@@ -172,6 +178,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="normalized hover thrust (0, 1) for autopilots without MPC_THR_HOVER/MOT_THST_HOVER",
     )
     ag.add_argument("--log-level", default="WARNING")
+    ag.add_argument(
+        "--exit-with-parent", action="store_true", help="stop when the launching process dies"
+    )
     ag.set_defaults(func=_cmd_agent)
 
     sw = sub.add_parser("swarm", help="the SIL swarm: vehicles + one agent per vehicle + Zenoh")

@@ -188,6 +188,14 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
         "--gcs-port", str(opts.gcs_port), "--gcs-local-base", str(opts.gcs_local_base),
         "--tlog", str(out / "tlog"),
     ]  # fmt: skip
+    # A bound on the vehicles' wall time, so that they end by themselves even if this launcher
+    # is killed with SIGKILL (the agents end with the mission, or with their parent).
+    wall_bound = (
+        (3.0 * scenario.duration_s + 120.0)
+        if opts.lockstep
+        else (lead + scenario.duration_s + 60.0)
+    )
+    vcmd += ["--duration", f"{wall_bound:.0f}"]
     if opts.lockstep:
         vcmd += ["--lockstep", "--lockstep-timeout", "2.0"]
     if common:
@@ -228,7 +236,7 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
                 py, "-m", "mavformation.cli", "agent", str(src), "--vehicle-id", str(v.vehicle_id),
                 "--api-port", str(opts.api_port_base + i), "--swarm", opts.swarm_name,
                 "--zenoh-listen", endpoints[i], "--out", str(agents_dir),
-                "--mission-start-s", str(lead),
+                "--mission-start-s", str(lead), "--exit-with-parent",
             ]  # fmt: skip
             for j, ep in enumerate(endpoints):
                 if j != i:
