@@ -96,6 +96,7 @@ class AgentProcess:
         sc = opts.scenario
         vspec = next(v for v in sc.vehicles if v.vehicle_id == opts.vehicle_id)
         self.rule_ids = sorted({r.neighbour_id for r in vspec.collision if r.enabled})
+        self._start_enu_m = np.asarray(vspec.start_enu_m, dtype=np.float64)
         self.agent = FormationAgent(
             AgentConfig(opts.vehicle_id, sc.controller, vspec.collision),
             VirtualStructure(sc.formation),
@@ -148,10 +149,20 @@ class AgentProcess:
             if o.out_dir is not None:
                 o.out_dir.mkdir(parents=True, exist_ok=True)
                 writer = TelemetryWriter(o.out_dir / f"agent_{o.vehicle_id}.csv", flush_every=50)
+            if sc.start == "ground":
+                try:  # climb to the start position with the vehicle's own takeoff
+                    link.takeoff(sc.world.alt_m + float(self._start_enu_m[2]))
+                except LinkError as exc:
+                    print(f"agent {o.vehicle_id}: takeoff refused: {exc}", file=sys.stderr)
+                    return EXIT_VEHICLE
             if not o.lockstep:
-                self._wait_mission_start(link)
+                at_start = self._wait_mission_start(link)
                 if self.stop.is_set():
                     return EXIT_OK
+                if not at_start:
+                    log.warning(
+                        "mission starts with vehicle %d off its start position", o.vehicle_id
+                    )
             try:
                 link.start_offboard(self._hover())
                 link.arm(self._hover())
@@ -173,14 +184,20 @@ class AgentProcess:
                 bus.close()
                 print(json.dumps({"vehicle": o.vehicle_id, "bus": counters}), flush=True)
 
-    def _wait_mission_start(self, link: MavlinkVehicleLink) -> None:
+    def _wait_mission_start(self, link: MavlinkVehicleLink) -> bool:
+        """Wait on the vehicle's clock until just before the mission start; whether the vehicle
+        is then within 0.3 m of its start position (a ground start has climbed there)."""
         lead_s = 1.0  # offboard needs ~0.6 s of setpoint stream before the switch
+        at_start = False
         while not self.stop.is_set():
             own = link.wait_state(0.5)
-            if own is not None and own.t_s >= self.opts.mission_start_s - lead_s:
-                return
-            if own is None and not link.vehicle_alive():
-                return
+            if own is not None:
+                at_start = float(np.linalg.norm(own.pos_enu_m - self._start_enu_m)) < 0.3
+                if own.t_s >= self.opts.mission_start_s - lead_s:
+                    return at_start
+            elif not link.vehicle_alive():
+                return False
+        return at_start
 
     def _loop(
         self, link: MavlinkVehicleLink, bus: ZenohNeighbourBus, writer: TelemetryWriter | None

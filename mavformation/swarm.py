@@ -177,13 +177,24 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
     if src.is_file():
         shutil.copyfile(src, out / "scenario.toml")
     n = len(scenario.vehicles)
-    lead = 0.0 if opts.lockstep else (opts.lead_s if opts.lead_s is not None else 4.0 + 0.5 * n)
+    ground = scenario.start == "ground"
+    if ground and opts.lockstep:
+        print(
+            f"{scenario.source}: start: a ground start needs real time (the vehicles' own takeoff "
+            'runs on their clock); use start = "air" for --lockstep',
+            file=sys.stderr,
+        )
+        return 2
+    # Real time: vehicle seconds before t = 0, for the agents to connect (and, from the ground,
+    # to take off to their start positions: 2 m at the vehicles' climb rate takes ~5 s).
+    default_lead = 4.0 + 0.5 * n + (10.0 if ground else 0.0)
+    lead = 0.0 if opts.lockstep else (opts.lead_s if opts.lead_s is not None else default_lead)
     spec_path = out / "vehicles.json"
     spec_path.write_text(json.dumps(vehicle_spec(scenario, lead), indent=2) + "\n")
     py = sys.executable
     common = opts.lockstep if opts.common_origin is None else opts.common_origin
     vcmd = [
-        py, "-m", "sim_vehicles.cli", "--spec", str(spec_path), "--in-air",
+        py, "-m", "sim_vehicles.cli", "--spec", str(spec_path), *([] if ground else ["--in-air"]),
         "--api-port-base", str(opts.api_port_base), "--api-local-base", str(opts.api_local_base),
         "--gcs-port", str(opts.gcs_port), "--gcs-local-base", str(opts.gcs_local_base),
         "--tlog", str(out / "tlog"),

@@ -208,6 +208,16 @@ class MavlinkVehicleLink:
         with self._streaming(stream):
             self._session.arm(self.cfg.mode_timeout_s)
 
+    def takeoff(self, alt_amsl_m: float) -> None:
+        """Arm and MAV_CMD_NAV_TAKEOFF to ``alt_amsl_m`` (PX4: param7 is AMSL) with the vehicle's
+        own controller; returns once the command is accepted (the climb takes its time)."""
+        self._require_info()
+        self._session.arm(self.cfg.mode_timeout_s)
+        nan = float("nan")
+        self._session.require(
+            mavlink.MAV_CMD_NAV_TAKEOFF, [nan, 0.0, 0.0, nan, nan, nan, alt_amsl_m], "takeoff"
+        )
+
     def hold(self) -> None:
         """Hand back: PX4 AUTO.LOITER (ArduPilot: ``ardupilot_hold_mode``), HEARTBEAT-confirmed."""
         kind = self._require_info().kind
