@@ -172,7 +172,7 @@ class UdpRelay:
 
 
 def parse_address(text: str, default_host: str = "127.0.0.1") -> Address:
-    """"HOST:PORT" or "PORT" -> (host, port); ValueError naming the text."""
+    """ "HOST:PORT" or "PORT" -> (host, port); ValueError naming the text."""
     host, _, port = text.rpartition(":")
     try:
         p = int(port)
