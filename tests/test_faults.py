@@ -231,3 +231,62 @@ def test_corrupted_mavlink_frames_arrive_and_fail_the_crc(pair: _Pair) -> None:
     assert len(got) == n  # corrupted datagrams still reach the far side
     assert bad == c["corrupted"] and good == n - c["corrupted"]
     assert _within_3_sigma(c["corrupted"], n, 0.5)
+
+
+# --- the Zenoh bus's receive path -------------------------------------------------------------
+
+
+def _free_endpoint() -> str:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def test_zenoh_bus_receive_faults_drop_delay_and_count() -> None:
+    import numpy as np
+
+    from mavformation.adapters.zenoh_bus import ZenohNeighbourBus, mesh_peer_configs
+    from mavformation.ports import NeighbourState, SimClock
+
+    cfg_a, cfg_b = mesh_peer_configs([_free_endpoint(), _free_endpoint()])
+    spec = FaultSpec(loss=0.2, delay_ms=20, jitter_ms=50, duplicate=0.05)
+    clock = SimClock()
+    a = ZenohNeighbourBus(1, "faults", cfg_a, clock)
+    b = ZenohNeighbourBus(2, "faults", cfg_b, clock, faults=spec, fault_seed=3)
+    try:
+
+        def st(seq: int) -> NeighbourState:
+            return NeighbourState(1, 0.02 * seq, np.array([seq, 0.0, 2.0]), np.zeros(3), seq)
+
+        deadline = time.monotonic() + 10.0
+        seq = 0
+        while 1 not in b.neighbours():  # routes ready (and the first states pass the faults)
+            assert time.monotonic() < deadline, "states never arrived"
+            a.publish(st(seq))
+            seq += 1
+            time.sleep(0.02)
+        time.sleep(0.2)
+        base = b.counters()
+        n = 500
+        t_sent: dict[int, float] = {}
+        first_seen: dict[int, float] = {}
+        for i in range(seq, seq + n):
+            t_sent[i] = time.monotonic()
+            a.publish(st(i))
+            time.sleep(0.004)
+            s = b.neighbours().get(1)
+            if s is not None and s.seq not in first_seen:
+                first_seen[s.seq] = time.monotonic()
+        time.sleep(0.3)
+        c = {k: v - base.get(k, 0) for k, v in b.counters().items()}
+    finally:
+        a.close()
+        b.close()
+    print(f"bus faults over {n} samples: {c}")
+    assert c["fault_dropped"] + c["fault_delayed"] - c["fault_duplicated"] == n
+    assert _within_3_sigma(c["fault_dropped"], n, 0.2)
+    # every delivered copy went through the decoder: accepted, or older than the latest
+    assert c["accepted"] + c["out_of_order"] == c["fault_delayed"]
+    assert c["out_of_order"] > 0  # 50 ms of jitter at 4 ms spacing reorders
+    lat = sorted(first_seen[k] - t_sent[k] for k in first_seen if k in t_sent)
+    assert lat and lat[0] >= 0.020

@@ -6,6 +6,8 @@ lock, and a Condition on that lock wakes ``wait_for_step``/``wait_present`` wait
 
 from __future__ import annotations
 
+import heapq
+import itertools
 import json
 import logging
 import threading
@@ -18,6 +20,7 @@ from typing import TYPE_CHECKING, Literal
 import zenoh
 
 from mavformation import wire
+from mavformation.faults import FaultInjector, FaultSpec
 from mavformation.ports import Clock, NeighbourBus, NeighbourState
 
 HISTORY = 256  # states kept per neighbour (5 s at 50 Hz)
@@ -35,6 +38,15 @@ DELETE = "delete"  # a DELETE sample on a state key
 ACCEPTED = "accepted"
 _BUS_REASONS = (BAD_KEY, KEY_MISMATCH, OWN_ID, OUT_OF_ORDER, DELETE)
 COUNTER_NAMES: tuple[str, ...] = (ACCEPTED, *(r.value for r in wire.PayloadReason), *_BUS_REASONS)
+
+# Fault injection on the receive path (counted only on a bus built with ``faults``).
+FAULT_COUNTER_NAMES: tuple[str, ...] = (
+    "fault_dropped",
+    "fault_delayed",
+    "fault_duplicated",
+    "fault_reordered",
+    "fault_corrupted",
+)
 
 CLOSE_TIMEOUT_S = 3.0
 
@@ -142,7 +154,12 @@ class ZenohNeighbourBus:
         session_config: ZenohSessionConfig,
         clock: Clock,
         stale_after_s: float = 0.5,
+        faults: FaultSpec | None = None,
+        fault_seed: int | None = None,
     ) -> None:
+        """``faults``: applied to every received state sample before decoding (tests and
+        ``mavformation agent --zenoh-loss ...``): drop, delay with jitter, reorder, duplicate,
+        corrupt one byte; each counted as ``fault_*`` in ``counters()``."""
         if not 1 <= own_id <= wire.MAX_VEHICLE_ID:
             raise ValueError(f"own_id must be in 1..{wire.MAX_VEHICLE_ID}, got {own_id}")
         if not stale_after_s > 0.0:
@@ -163,6 +180,17 @@ class ZenohNeighbourBus:
         self._counters = dict.fromkeys(COUNTER_NAMES, 0)
         self._logged: set[str] = set()
         self._closed = False
+        self._injector = FaultInjector(faults, fault_seed) if faults and faults.active else None
+        self._delayed: list[tuple[float, int, str, bytes]] = []  # (due, order, key, payload)
+        self._delayed_cv = threading.Condition(threading.Lock())
+        self._order = itertools.count()
+        self._fault_thread: threading.Thread | None = None
+        if self._injector is not None:
+            self._counters.update(dict.fromkeys(FAULT_COUNTER_NAMES, 0))
+            self._fault_thread = threading.Thread(
+                target=self._deliver_delayed, name="zenoh-bus-faults", daemon=True
+            )
+            self._fault_thread.start()
 
         self._session: zenoh.Session = _open_session(session_config)
         try:
@@ -181,6 +209,7 @@ class ZenohNeighbourBus:
             self._token = liveliness.declare_token(wire.alive_key(swarm, own_id))
         except Exception:
             self._session.close()  # type: ignore[no-untyped-call]  # stub has no annotation
+            self._stop_faults()
             raise
 
     # --- NeighbourBus -------------------------------------------------------------------------
@@ -224,6 +253,7 @@ class ZenohNeighbourBus:
                 return
             self._closed = True
             self._changed.notify_all()
+        self._stop_faults()
         worker = threading.Thread(target=self._teardown, name="zenoh-bus-close", daemon=True)
         worker.start()
         worker.join(CLOSE_TIMEOUT_S)
@@ -301,14 +331,18 @@ class ZenohNeighbourBus:
             if sample.kind != zenoh.SampleKind.PUT:
                 self._drop(DELETE, f"DELETE on {sample.key_expr}")
                 return
-            self._receive(str(sample.key_expr), sample.payload.to_bytes())
+            key, payload = str(sample.key_expr), sample.payload.to_bytes()
+            if self._injector is None:
+                self._receive(key, payload)
+            else:
+                self._inject(key, payload)
         except Exception:  # never let an exception escape into zenoh's thread
             log.exception("unexpected error handling a sample on %s", sample.key_expr)
 
     def _receive(self, key: str, payload: bytes) -> None:
         """The single receive path: key + payload in, state accepted or drop counted.
 
-        A fault-injection filter (drop/delay) can wrap this method later.
+        With ``faults``, ``_inject`` sits in front of it (drop, delay, duplicate, corrupt).
         """
         key_id = wire.vehicle_id_from_key(key, self._swarm, "state")
         if key_id is None:
@@ -340,6 +374,54 @@ class ZenohNeighbourBus:
                 self._changed.notify_all()
                 return
         self._log_once(OUT_OF_ORDER, detail)
+
+    def _inject(self, key: str, payload: bytes) -> None:
+        """The fault filter in front of ``_receive``: immediate copies now, others later."""
+        assert self._injector is not None
+        now = time.monotonic()
+        with self._delayed_cv:
+            before = self._injector.counters()
+            copies = self._injector.decide(len(payload))
+            after = self._injector.counters()
+        with self._lock:
+            for name in ("dropped", "duplicated", "reordered", "corrupted"):
+                self._counters["fault_" + name] += after[name] - before[name]
+            self._counters["fault_delayed"] += sum(1 for c in copies if c.delay_s > 0.0)
+        for c in copies:
+            data = c.apply(payload)
+            if c.delay_s <= 0.0:
+                self._receive(key, data)
+                continue
+            with self._delayed_cv:
+                heapq.heappush(self._delayed, (now + c.delay_s, next(self._order), key, data))
+                self._delayed_cv.notify()
+
+    def _deliver_delayed(self) -> None:
+        while True:
+            with self._delayed_cv:
+                while True:
+                    if self._closed:
+                        return
+                    if self._delayed and self._delayed[0][0] <= time.monotonic():
+                        _, _, key, data = heapq.heappop(self._delayed)
+                        break
+                    wait = self._delayed[0][0] - time.monotonic() if self._delayed else 0.5
+                    self._delayed_cv.wait(max(0.0, wait))
+            try:
+                self._receive(key, data)
+            except Exception:
+                log.exception("unexpected error handling a delayed sample on %s", key)
+
+    def _stop_faults(self) -> None:
+        thread = self._fault_thread
+        if thread is None:
+            return
+        self._closed = True
+        with self._delayed_cv:
+            self._delayed.clear()
+            self._delayed_cv.notify_all()
+        if thread is not threading.current_thread():
+            thread.join(1.0)
 
     def _on_alive_sample(self, sample: zenoh.Sample) -> None:
         try:
