@@ -5,6 +5,7 @@ Instance i (system id base+i, component 1):
   GCS link:          sends to GCS_HOST:GCS_PORT       from local port GCS_LOCAL_BASE+i
 Both links take commands. Defaults are PX4's: 14540+i / 14580+i and 14550 / 18570+i.
 --spec FILE.json describes every vehicle instead (docs/mavlink.md, "Vehicle spec file").
+--signing-key FILE: MAVLink 2 signing on both links (docs/mavlink.md, "Signing").
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import signal
 import sys
 from types import FrameType
 
+from sim_vehicles import signing
 from sim_vehicles.disturbance import Disturbance
 from sim_vehicles.geo import GeoPoint
 from sim_vehicles.params import VehicleParams
@@ -126,6 +128,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gcs-host", default="127.0.0.1")
     p.add_argument("--gcs-port", type=int, default=14550)
     p.add_argument("--gcs-local-base", type=int, default=18570)
+    p.add_argument(
+        "--signing-key",
+        default=None,
+        metavar="FILE",
+        help="MAVLink 2 signing key file (64 hex digits or 32 raw bytes, mode 0600): sign "
+        "everything sent; reject unsigned/badly signed/replayed commands (read-only GCS "
+        "requests stay allowed unsigned)",
+    )
     p.add_argument("--tlog", default=None, metavar="DIR", help="record vehicle_<sysid>.tlog files")
     p.add_argument(
         "--duration", type=float, default=None, help="wall seconds to run (default: forever)"
@@ -167,12 +177,19 @@ def _vehicle_config(
         params=params,
         disturbances=disturbances,
         mission_start_s=mission_start_s,
+        signing_key=getattr(a, "signing_key_bytes", None),
     )
 
 
 def _check_common(a: argparse.Namespace) -> None:
     if not 1 <= a.step_ms <= 1000 or a.lockstep_timeout <= 0:
         raise UsageError("--step-ms must be in 1..1000 and --lockstep-timeout > 0")
+    a.signing_key_bytes = None
+    if getattr(a, "signing_key", None) is not None:
+        try:
+            a.signing_key_bytes = signing.load_key(a.signing_key)
+        except signing.SigningKeyError as exc:
+            raise UsageError(f"--signing-key: {exc}") from None
 
 
 def build_configs(a: argparse.Namespace) -> list[VehicleConfig]:
@@ -281,7 +298,8 @@ def main(argv: list[str] | None = None) -> int:
             f"vehicle sysid {c.sysid}: api {c.api_local[1]} -> "
             f"{c.api_remote[0]}:{c.api_remote[1]}, "
             f"gcs {c.gcs_local[1]} -> {c.gcs_remote[0]}:{c.gcs_remote[1]}"
-            f"{', lockstep' if c.lockstep else ''}{', in air' if c.in_air else ''}",
+            f"{', lockstep' if c.lockstep else ''}{', in air' if c.in_air else ''}"
+            f"{', signed' if c.signing_key is not None else ''}",
             flush=True,
         )
     print("READY", flush=True)

@@ -18,6 +18,8 @@ from typing import Any, BinaryIO
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from sim_vehicles import signing
+
 log = logging.getLogger("sim_vehicles")
 
 Address = tuple[str, int]
@@ -70,7 +72,12 @@ class _Sink:
 
 class MavLink:
     """A UDP MAVLink endpoint bound at ``local`` sending to ``remote`` (replaced by the
-    address of the last peer that sent a valid frame, as PX4's UDP links do)."""
+    address of the last peer that sent a valid frame, as PX4's UDP links do).
+
+    With ``signing_key``: every frame sent is signed (link id ``link_id``); received frames must
+    be validly signed and fresh (``signing.SignatureVerifier``), except the read-only
+    ``signing.UNSIGNED_ALLOWED`` messages; rejected ones go to ``on_denied``. Only a signed
+    frame moves ``remote`` (an unsigned sender cannot divert the link's telemetry)."""
 
     def __init__(
         self,
@@ -81,6 +88,8 @@ class MavLink:
         remote: Address,
         counters: Counters,
         tlog: TlogWriter | None = None,
+        signing_key: bytes | None = None,
+        link_id: int = 0,
     ) -> None:
         self.name = name
         self.remote = remote
@@ -96,6 +105,14 @@ class MavLink:
         self.sock.setblocking(False)
         self.codec = mavlink.MAVLink(_Sink(self), srcSystem=sysid, srcComponent=compid)
         self.codec.robust_parsing = True
+        self.rx_codec = self.codec
+        self.verifier: signing.SignatureVerifier | None = None
+        if signing_key is not None:
+            signing.enable_outgoing(self.codec, signing_key, link_id)
+            self.verifier = signing.SignatureVerifier(signing_key)
+            # parse with a key-less codec: pymavlink's own check is unsafe (see signing.py)
+            self.rx_codec = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+            self.rx_codec.robust_parsing = True
         self.sent = 0
         self.received = 0
 
@@ -104,7 +121,9 @@ class MavLink:
 
     # ------------------------------------------------------------------ sending
     def send(self, msg: Any) -> None:
-        """Pack (MAVLink 2, next sequence number) and send ``msg``."""
+        """Pack (MAVLink 2, next sequence number, signed with a key) and send ``msg``."""
+        if self.verifier is not None:
+            signing.advance_outgoing(self.codec)
         self.codec.send(msg)
 
     def send_raw(self, frame: bytes) -> None:
@@ -118,9 +137,14 @@ class MavLink:
             self.counters.counts["send_errors"] = self.counters.counts.get("send_errors", 0) + 1
 
     # ------------------------------------------------------------------ receiving
-    def receive(self, on_bad: Callable[[str, str], None]) -> list[tuple[Any, Address]]:
+    def receive(
+        self,
+        on_bad: Callable[[str, str], None],
+        on_denied: Callable[[str, Any], None] | None = None,
+    ) -> list[tuple[Any, Address]]:
         """Drain the socket; returns the valid messages with their sender. Bad input is
-        reported through ``on_bad(kind, detail)``."""
+        reported through ``on_bad(kind, detail)``; with a key, frames refused by signing
+        through ``on_denied(verdict, msg)`` (default: ``on_bad(verdict, type)``)."""
         out: list[tuple[Any, Address]] = []
         while True:
             try:
@@ -133,21 +157,34 @@ class MavLink:
             if self.tlog is not None:
                 self.tlog.write(data)
             for msg in self._parse_datagram(data, on_bad):
-                out.append((msg, addr))
-                self.remote = addr
+                if self.verifier is None:
+                    out.append((msg, addr))
+                    self.remote = addr
+                    continue
+                verdict = self.verifier.check(msg)
+                if verdict is None:
+                    out.append((msg, addr))
+                    self.remote = addr
+                elif verdict == signing.UNSIGNED and msg.get_type() in signing.UNSIGNED_ALLOWED:
+                    out.append((msg, addr))
+                elif on_denied is not None:
+                    on_denied(verdict, msg)
+                else:
+                    on_bad(verdict, msg.get_type())
 
     def _parse_datagram(self, data: bytes, on_bad: Callable[[str, str], None]) -> list[Any]:
+        codec = self.rx_codec
         try:
-            msgs = self.codec.parse_buffer(data) or []
+            msgs = codec.parse_buffer(data) or []
         except Exception as exc:  # robust_parsing should prevent this; never crash on input
             msgs = []
             on_bad("parse_error", str(exc))
-        leftover = self.codec.buf_len()
+        leftover = codec.buf_len()
         if leftover:
             on_bad("truncated_frame", f"{leftover} bytes of an incomplete frame dropped")
-            self.codec.buf = bytearray()
-            self.codec.buf_index = 0
-            self.codec.expected_length = mavlink.HEADER_LEN_V1 + 2
+            codec.buf = bytearray()
+            codec.buf_index = 0
+            codec.expected_length = mavlink.HEADER_LEN_V1 + 2
         good = []
         for m in msgs:
             kind = classify_bad(m)

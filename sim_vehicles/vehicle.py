@@ -7,12 +7,12 @@ from __future__ import annotations
 import logging
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim_vehicles import commands, params_protocol, telemetry
+from sim_vehicles import commands, params_protocol, signing, telemetry
 from sim_vehicles.airframe import Airframe
 from sim_vehicles.attitude_control import AttitudeThrustCmd
 from sim_vehicles.autopilot import Autopilot, Kinematics
@@ -57,6 +57,8 @@ class VehicleConfig:
     """Vehicle time [s] of mission time 0: a disturbance acts when active at t - this."""
     params: VehicleParams | None = None
     """Plant parameters (None: defaults); the ``vparams`` argument of SimVehicle wins."""
+    signing_key: bytes | None = field(default=None, repr=False)
+    """MAVLink 2 signing key (32 bytes; None: no signing). See sim_vehicles/signing.py."""
 
 
 class SimVehicle:
@@ -105,13 +107,16 @@ class SimVehicle:
             os.makedirs(cfg.tlog_dir, exist_ok=True)
             tlog = TlogWriter(os.path.join(cfg.tlog_dir, f"vehicle_{cfg.sysid}.tlog"))
         self.tlog = tlog
+        key = cfg.signing_key
         self.api = MavLink(
-            "api", cfg.sysid, cfg.compid, cfg.api_local, cfg.api_remote, self.counters, tlog
-        )
+            "api", cfg.sysid, cfg.compid, cfg.api_local, cfg.api_remote, self.counters, tlog,
+            signing_key=key, link_id=0,
+        )  # fmt: skip
         try:
             self.gcs = MavLink(
-                "gcs", cfg.sysid, cfg.compid, cfg.gcs_local, cfg.gcs_remote, self.counters, tlog
-            )
+                "gcs", cfg.sysid, cfg.compid, cfg.gcs_local, cfg.gcs_remote, self.counters, tlog,
+                signing_key=key, link_id=1,
+            )  # fmt: skip
         except OSError:
             self.api.close()
             raise
@@ -336,13 +341,29 @@ class SimVehicle:
         """Read and handle everything queued on ``link``."""
         self.wall_now_s = wall_now_s
         for msg, _addr in link.receive(
-            lambda kind, detail: self.reject(link, kind, f"bad frame: {kind}")
+            lambda kind, detail: self.reject(link, kind, f"bad frame: {kind}"),
+            lambda verdict, msg: self._on_denied(link, verdict, msg),
         ):
             try:
                 self._dispatch(link, msg, wall_now_s)
             except Exception as exc:  # a handler bug must not take the vehicle down
                 log.exception("vehicle %d: error handling %s", self.sysid, msg.get_type())
                 self.reject(link, "handler_error", f"{msg.get_type()}: internal error {exc}")
+
+    def _on_denied(self, link: MavLink, verdict: str, msg: Any) -> None:
+        """A frame refused by signing: counted per verdict (and per message type), logged once,
+        STATUSTEXT (rate-limited), and the protocol's refusal where there is one."""
+        mtype = msg.get_type()
+        self.counters.counts[f"{verdict}:{mtype}"] = (
+            self.counters.counts.get(f"{verdict}:{mtype}", 0) + 1
+        )
+        what = verdict.removeprefix("signing_").replace("_", " ")
+        self.reject(link, verdict, f"{mtype} rejected: {what}")
+        ts = getattr(msg, "target_system", 0)
+        if ts in (0, self.sysid):
+            reply = signing.denial_reply(msg)
+            if reply is not None:
+                link.send(reply)
 
     def _for_us(self, link: MavLink, msg: Any) -> bool:
         ts = getattr(msg, "target_system", 0)

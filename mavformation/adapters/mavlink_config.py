@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -28,6 +28,8 @@ class MavlinkLinkConfig:
     autopilot: "auto" (from HEARTBEAT.autopilot; ArduPilot if ARDUPILOTMEGA, else PX4-style),
         "px4" or "ardupilot". hover_thrust_norm: override of the vehicle's hover parameter (0, 1).
     lpos_rate_hz: LOCAL_POSITION_NED rate asked for. Timeouts in seconds (wall clock).
+    signing_key: MAVLink 2 signing key (32 bytes; ``mavformation.signing_keys.load_key``) or
+        None: with a key every frame sent is signed and unsigned vehicle frames are dropped.
     """
 
     mass_kg: float
@@ -55,6 +57,7 @@ class MavlinkLinkConfig:
     ardupilot_guided_mode: int = 20  # GUIDED_NOGPS
     ardupilot_hold_mode: int = 5  # LOITER
     ardupilot_land_mode: int = 9  # LAND
+    signing_key: bytes | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         def need(ok: bool, name: str, rule: str) -> None:
@@ -96,6 +99,9 @@ class MavlinkLinkConfig:
         ):
             need(getattr(self, name) > 0, name, "> 0 s")
         need(self.command_retries >= 0, "command_retries", ">= 0")
+        k = self.signing_key
+        if k is not None and (not isinstance(k, bytes) or len(k) != 32):
+            raise ValueError("signing_key: must be 32 bytes or None")
 
     @classmethod
     def for_instance(cls, i: int, **kw: Any) -> MavlinkLinkConfig:

@@ -5,6 +5,11 @@ Each datagram is parsed on its own with ``robust_parsing``: bad bytes come back 
 as BAD_DATA / UNKNOWN_<id> messages, which are classified and counted, never raised; bytes left
 in the parser at the end of a datagram are a truncated frame. Sends go to the peer address
 (the vehicle's, once it has spoken), packed under a lock (the codec's sequence number).
+
+With a signing key (MAVLink 2 signing, see ``sim_vehicles/signing.py`` and docs/mavlink.md,
+"Signing"): every frame sent is signed with our link id, and only validly signed, fresh frames
+are returned; unsigned, badly signed, replayed and stale ones are counted (``signing_*``,
+the first of each kind logged) and dropped.
 """
 
 from __future__ import annotations
@@ -16,6 +21,8 @@ import threading
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
+
+from sim_vehicles import signing
 
 log = logging.getLogger(__name__)
 
@@ -73,12 +80,18 @@ class UdpMavlink:
         compid: int,
         peer: Address | None,
         counters: Counters,
+        signing_key: bytes | None = None,
+        link_id: int = 0,
     ) -> None:
         self.peer = peer  # where sends go; the caller moves it to the vehicle's address
         self._counters = counters
         self._rx = mavlink.MAVLink(None, sysid, compid)
         self._rx.robust_parsing = True
         self._tx = mavlink.MAVLink(None, sysid, compid)
+        self._verifier: signing.SignatureVerifier | None = None
+        if signing_key is not None:  # receive codec stays key-less: we verify (signing.py)
+            signing.enable_outgoing(self._tx, signing_key, link_id)
+            self._verifier = signing.SignatureVerifier(signing_key)
         self._send_lock = threading.Lock()
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -97,6 +110,8 @@ class UdpMavlink:
             if peer is None:
                 error, detail = "send_no_peer", f"{msg.get_type()}: the vehicle has not spoken yet"
             else:
+                if self._verifier is not None:
+                    signing.advance_outgoing(self._tx)
                 try:
                     buf = msg.pack(self._tx)
                 except Exception as exc:  # a field out of its wire range: a bug, not a crash
@@ -149,6 +164,11 @@ class UdpMavlink:
         good = []
         for m in msgs:
             kind = classify_bad(m)
+            if kind is None and self._verifier is not None:
+                verdict = self._verifier.check(m)
+                if verdict is not None:
+                    self._counters.bump(verdict, f"{m.get_type()} from {m.get_srcSystem()}")
+                    continue
             if kind is None:
                 good.append(m)
             else:
