@@ -36,6 +36,7 @@ from mavformation.agent import AgentConfig, FormationAgent, StepReport
 from mavformation.config_schema import Scenario
 from mavformation.core.formation import VirtualStructure
 from mavformation.core.thrust import attitude_from_input
+from mavformation.faults import FaultSpec
 from mavformation.ports import AttitudeThrustSetpoint, NeighbourState, OwnState
 from mavformation.telemetry import TelemetryWriter
 
@@ -62,6 +63,8 @@ class AgentOptions:
     autopilot: Literal["auto", "px4", "ardupilot"] = "auto"
     hover_thrust_norm: float | None = None  # override for autopilots without a hover parameter
     exit_with_parent: bool = False  # stop (hand back, flush) if the launching process dies
+    zenoh_faults: FaultSpec | None = None  # injected on the bus's receive path (tests, drills)
+    fault_seed: int | None = None
 
 
 class _Clock:
@@ -105,6 +108,9 @@ class AgentProcess:
         self.clock = _Clock()
         self.steps = 0
         self.misses = 0  # lockstep: steps solved without every neighbour's state of that step
+        self.stale_steps = 0  # steps solved with a rule neighbour's state flagged stale
+        self.own_missed = 0  # own states never seen (gaps in the vehicle's step sequence)
+        self._last_own_seq: int | None = None
 
     def _hover(self) -> AttitudeThrustSetpoint:
         c = self.opts.scenario.controller
@@ -138,7 +144,14 @@ class AgentProcess:
                 print(f"agent {o.vehicle_id}: vehicle not reached: {exc}", file=sys.stderr)
                 return EXIT_VEHICLE
             log.info("vehicle %d: %s, max thrust %.2f N", info.sysid, info.kind, info.max_thrust_n)
-            bus = ZenohNeighbourBus(o.vehicle_id, o.swarm, o.zenoh, self.clock)
+            bus = ZenohNeighbourBus(
+                o.vehicle_id,
+                o.swarm,
+                o.zenoh,
+                self.clock,
+                faults=o.zenoh_faults,
+                fault_seed=o.fault_seed,
+            )
             if self.rule_ids and not bus.wait_present(self.rule_ids, o.neighbour_wait_s):
                 print(
                     f"agent {o.vehicle_id}: neighbours {self.rule_ids} not present after "
@@ -214,6 +227,9 @@ class AgentProcess:
                     return EXIT_VEHICLE
                 continue
             own = self._mission_state(raw)
+            if self._last_own_seq is not None and own.seq > self._last_own_seq + 1:
+                self.own_missed += own.seq - self._last_own_seq - 1
+            self._last_own_seq = own.seq
             self.clock.t_s = own.t_s
             bus.publish(NeighbourState(vid, own.t_s, own.pos_enu_m, own.vel_enu_m_s, own.seq))
             if o.lockstep and self.rule_ids:
@@ -223,19 +239,28 @@ class AgentProcess:
             sp, rep = self.agent.step(own, nbs)
             link.send_setpoint(sp)
             self.steps += 1
+            if rep.stale:
+                self.stale_steps += 1
             last_rep = rep
             if writer is not None:
                 writer.write(vid, rep)
             if own.t_s >= next_status:
                 next_status = own.t_s + o.status_period_s
-                extra: dict[str, object] = {"stale": list(rep.stale), "misses": self.misses}
+                extra: dict[str, object] = {
+                    "stale": list(rep.stale),
+                    "misses": self.misses,
+                    "stale_steps": self.stale_steps,
+                    "own_missed": self.own_missed,
+                }
                 print(_status_line(vid, rep, "offboard", extra), flush=True)
             if own.t_s >= o.scenario.duration_s - 1e-9:
                 break
         if last_rep is not None:
             stats = link.latency_stats()
             print(json.dumps({"vehicle": vid, "done": True, "steps": self.steps,
-                              "misses": self.misses, "latency_ms": stats}), flush=True)  # fmt: skip
+                              "misses": self.misses, "stale_steps": self.stale_steps,
+                              "own_missed": self.own_missed, "latency_ms": stats}),
+                  flush=True)  # fmt: skip
         return EXIT_OK
 
     def _wait_step(self, bus: ZenohNeighbourBus, own: OwnState) -> bool:

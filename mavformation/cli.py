@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from mavformation.config import ConfigError, load_scenario
+from mavformation.udp_relay import add_fault_arguments, fault_spec_from_args
 
 EXIT_CONFIG = 2
 
@@ -87,6 +88,11 @@ def _cmd_agent(args: argparse.Namespace) -> int:
         )
         return EXIT_CONFIG
     port = args.api_port if args.api_port else instance_port(ids.index(args.vehicle_id))
+    try:
+        zenoh_faults = fault_spec_from_args(args, "zenoh-")
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
     zenoh = ZenohSessionConfig(
         mode=args.zenoh_mode,
         listen=tuple(args.zenoh_listen),
@@ -106,6 +112,8 @@ def _cmd_agent(args: argparse.Namespace) -> int:
         autopilot=args.autopilot,
         hover_thrust_norm=args.hover_thrust,
         exit_with_parent=args.exit_with_parent,
+        zenoh_faults=zenoh_faults if zenoh_faults.active else None,
+        fault_seed=args.fault_seed,
     )
     return run_agent(opts)
 
@@ -115,6 +123,12 @@ def _cmd_swarm(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     out = Path(args.out) if args.out else Path("runs") / (scenario.name + "_sil")
+    try:
+        mav_faults = fault_spec_from_args(args, "mavlink-")
+        zenoh_faults = fault_spec_from_args(args, "zenoh-")
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     opts = SwarmOptions(
         lockstep=args.lockstep,
         out_dir=out,
@@ -123,6 +137,9 @@ def _cmd_swarm(args: argparse.Namespace) -> int:
         gcs_port=args.gcs_port,
         zenoh_port_base=args.zenoh_port_base,
         progress=not args.quiet,
+        mavlink_faults=mav_faults if mav_faults.active else None,
+        zenoh_faults=zenoh_faults if zenoh_faults.active else None,
+        fault_seed=args.fault_seed,
     )
     return run_swarm(scenario, opts)
 
@@ -181,6 +198,8 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument(
         "--exit-with-parent", action="store_true", help="stop when the launching process dies"
     )
+    add_fault_arguments(ag, "zenoh-")  # faults on received neighbour states (docs: faults.py)
+    ag.add_argument("--fault-seed", type=int, default=None, help="seed of the fault draws")
     ag.set_defaults(func=_cmd_agent)
 
     sw = sub.add_parser("swarm", help="the SIL swarm: vehicles + one agent per vehicle + Zenoh")
@@ -194,6 +213,11 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--gcs-port", type=int, default=14550)
     sw.add_argument("--zenoh-port-base", type=int, default=7450)
     sw.add_argument("--quiet", action="store_true")
+    # Faults: --mavlink-* through a UDP relay per vehicle (both directions), --zenoh-* on every
+    # agent's received neighbour states (mavformation/faults.py).
+    add_fault_arguments(sw, "mavlink-")
+    add_fault_arguments(sw, "zenoh-")
+    sw.add_argument("--fault-seed", type=int, default=0, help="seed of the fault draws")
     sw.set_defaults(func=_cmd_swarm)
 
     rt = sub.add_parser("router", help="run a Zenoh router from this package (no extra binary)")

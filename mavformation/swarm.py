@@ -27,8 +27,10 @@ from typing import IO, Any
 
 from mavformation.config_schema import Scenario
 from mavformation.core.frames import enu_to_ned
+from mavformation.faults import FaultSpec
 from mavformation.report import build_report
 from mavformation.telemetry import COLUMNS
+from mavformation.udp_relay import UdpRelay
 
 
 @dataclass(frozen=True)
@@ -46,6 +48,24 @@ class SwarmOptions:
     stop_timeout_s: float = 10.0
     progress: bool = True
     extra_vehicle_args: tuple[str, ...] = ()
+    # Faults (mavformation/faults.py). MAVLink: one UDP relay per vehicle, run by the launcher,
+    # between the vehicle's API stream and its agent, the same spec in both directions; the
+    # vehicles then send to relay_port_base + i (default api_port_base + 100). Zenoh: applied
+    # by every agent to the neighbour states it receives. Seeds: fault_seed + vehicle index.
+    mavlink_faults: FaultSpec | None = None
+    zenoh_faults: FaultSpec | None = None
+    relay_port_base: int | None = None
+    fault_seed: int = 0
+
+
+def fault_flags(prefix: str, spec: FaultSpec) -> list[str]:
+    """``--{prefix}loss ...`` flags that rebuild ``spec`` (the agent's and the CLI's flags)."""
+    out = []
+    for f in ("loss", "delay_ms", "jitter_ms", "duplicate", "reorder", "corrupt"):
+        v = getattr(spec, f)
+        if v:
+            out += [f"--{prefix}{f.replace('_', '-')}", repr(v)]
+    return out
 
 
 def vehicle_spec(scenario: Scenario, mission_start_s: float) -> dict[str, Any]:
@@ -98,6 +118,7 @@ class _Child:
     lines: list[str] = field(default_factory=list)
     status: dict[str, Any] = field(default_factory=dict)
     done: dict[str, Any] = field(default_factory=dict)
+    bus: dict[str, Any] = field(default_factory=dict)
 
 
 def _pump(child: _Child, stream: IO[str], log_fh: IO[str]) -> None:
@@ -112,6 +133,8 @@ def _pump(child: _Child, stream: IO[str], log_fh: IO[str]) -> None:
                 continue
             if msg.get("done"):
                 child.done = msg
+            elif "bus" in msg:
+                child.bus = msg["bus"]
             elif "t_s" in msg:
                 child.status = msg
         else:
@@ -169,6 +192,26 @@ def _progress_line(children: list[_Child], t0: float) -> str:
     return f"[{time.monotonic() - t0:5.1f}s] " + "  ".join(parts) + sep
 
 
+def _write_fault_report(
+    path: Path, scenario: Scenario, opts: SwarmOptions, relays: list[UdpRelay], agents: list[_Child]
+) -> None:
+    """faults.json: the specs, each relay's counters, each agent's bus counters and misses."""
+    ids = [v.vehicle_id for v in scenario.vehicles]
+    doc: dict[str, Any] = {
+        "mavlink": dataclasses.asdict(opts.mavlink_faults) if opts.mavlink_faults else None,
+        "zenoh": dataclasses.asdict(opts.zenoh_faults) if opts.zenoh_faults else None,
+        "relays": {str(ids[i]): r.counters() for i, r in enumerate(relays)},
+        "agents": {
+            a.name: {
+                "bus": a.bus,
+                **{k: a.done.get(k) for k in ("steps", "misses", "stale_steps", "own_missed")},
+            }
+            for a in agents
+        },
+    }
+    path.write_text(json.dumps(doc, indent=2) + "\n")
+
+
 def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
     out = opts.out_dir
     agents_dir = out / "agents"
@@ -193,9 +236,12 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
     spec_path.write_text(json.dumps(vehicle_spec(scenario, lead), indent=2) + "\n")
     py = sys.executable
     common = opts.lockstep if opts.common_origin is None else opts.common_origin
+    mav_faults = opts.mavlink_faults if opts.mavlink_faults and opts.mavlink_faults.active else None
+    relay_base = opts.relay_port_base if opts.relay_port_base else opts.api_port_base + 100
+    vehicle_api_base = relay_base if mav_faults else opts.api_port_base
     vcmd = [
         py, "-m", "sim_vehicles.cli", "--spec", str(spec_path), *([] if ground else ["--in-air"]),
-        "--api-port-base", str(opts.api_port_base), "--api-local-base", str(opts.api_local_base),
+        "--api-port-base", str(vehicle_api_base), "--api-local-base", str(opts.api_local_base),
         "--gcs-port", str(opts.gcs_port), "--gcs-local-base", str(opts.gcs_local_base),
         "--tlog", str(out / "tlog"),
     ]  # fmt: skip
@@ -233,6 +279,25 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
     old = signal.signal(signal.SIGINT, lambda *_: interrupted.set())
     rc = 0
     t0 = time.monotonic()
+    relays: list[UdpRelay] = []
+    if mav_faults:
+        try:
+            for i in range(n):
+                relays.append(
+                    UdpRelay(
+                        ("127.0.0.1", relay_base + i),
+                        ("127.0.0.1", opts.api_port_base + i),
+                        mav_faults,
+                        mav_faults,
+                        seed=2 * (opts.fault_seed + i),
+                    ).start()
+                )
+        except OSError as exc:
+            for r in relays:
+                r.close()
+            signal.signal(signal.SIGINT, old)
+            print(f"cannot start the MAVLink fault relays: {exc}", file=sys.stderr)
+            return 1
     vehicles = start("sim-vehicles", vcmd)
     agents: list[_Child] = []
     try:
@@ -254,6 +319,9 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
                     acmd += ["--zenoh-connect", ep]
             if opts.lockstep:
                 acmd.append("--lockstep")
+            if opts.zenoh_faults and opts.zenoh_faults.active:
+                acmd += fault_flags("zenoh-", opts.zenoh_faults)
+                acmd += ["--fault-seed", str(opts.fault_seed + i)]
             agents.append(start(f"agent_{v.vehicle_id}", acmd))
         last_print = 0.0
         tty = sys.stderr.isatty()
@@ -278,6 +346,8 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
     finally:
         _stop(agents, opts.stop_timeout_s)
         _stop([vehicles], opts.stop_timeout_s)
+        for r in relays:
+            r.close()
         for t in threads:
             t.join(timeout=2)
         for fh in logs:
@@ -289,6 +359,8 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
     for name in failed:
         print(f"{name} failed (exit {next(a.proc.returncode for a in agents if a.name == name)});"
               f" see {out}/{name}.log", file=sys.stderr)  # fmt: skip
+    if mav_faults or (opts.zenoh_faults and opts.zenoh_faults.active):
+        _write_fault_report(out / "faults.json", scenario, opts, relays, agents)
     rows = merge_telemetry(agents_dir, out / "telemetry.csv")
     if rows:
         build_report(out, scenario)
