@@ -352,7 +352,8 @@ class SimVehicle:
 
     def _on_denied(self, link: MavLink, verdict: str, msg: Any) -> None:
         """A frame refused by signing: counted per verdict (and per message type), logged once,
-        STATUSTEXT (rate-limited), and the protocol's refusal where there is one."""
+        STATUSTEXT (rate-limited), and, if unsigned or badly signed, the protocol's refusal
+        where there is one."""
         mtype = msg.get_type()
         self.counters.counts[f"{verdict}:{mtype}"] = (
             self.counters.counts.get(f"{verdict}:{mtype}", 0) + 1
@@ -360,7 +361,9 @@ class SimVehicle:
         what = verdict.removeprefix("signing_").replace("_", " ")
         self.reject(link, verdict, f"{mtype} rejected: {what}")
         ts = getattr(msg, "target_system", 0)
-        if ts in (0, self.sysid):
+        # no refusal for a replayed/stale copy: its original was (or will be) answered, and a
+        # duplicating relay must not make a DENIED overtake the real ACK
+        if verdict in (signing.UNSIGNED, signing.BAD_SIGNATURE) and ts in (0, self.sysid):
             reply = signing.denial_reply(msg)
             if reply is not None:
                 link.send(reply)
