@@ -77,6 +77,18 @@ class StepReport:
     missing: tuple[int, ...]
 
 
+def dominant_axis(rel_enu_m: F64, d_m: F64) -> F64:
+    """D kept on one axis only: the one (among d_a > 0) where the pair is farthest apart
+    relative to d_a. The paper's rule separates on every axis with d_a > 0 at once, which is not
+    rotation invariant: a formation that turns 90 deg swaps its pairs' axes."""
+    out = np.zeros(3)
+    cand = [a for a in range(3) if d_m[a] > 0.0]
+    if cand:
+        a = max(cand, key=lambda k: abs(float(rel_enu_m[k])) / float(d_m[k]))
+        out[a] = d_m[a]
+    return out
+
+
 class FormationAgent:
     def __init__(self, cfg: AgentConfig, structure: VirtualStructure) -> None:
         self.cfg = cfg
@@ -112,26 +124,30 @@ class FormationAgent:
                 continue
             if own.t_s - nb.t_s > self.cfg.neighbour_stale_after_s:
                 stale.append(rule.neighbour_id)
+            d_m = np.asarray(rule.d_m, dtype=float)
+            if self.cfg.mpc.collision_axes == "dominant":
+                d_m = dominant_axis(own.pos_enu_m - nb.pos_enu_m, d_m)
             active.append(
                 ActiveCollision(
                     rule.neighbour_id,
                     nb.pos_enu_m,
-                    np.asarray(rule.d_m, dtype=float),
+                    d_m,
                     nb.vel_enu_m_s,
                     max(0.0, own.t_s - nb.t_s),
                 )
             )
         mpc = self.cfg.mpc
+        rule_zero = "ignore" if mpc.collision_axes == "dominant" else mpc.zero_axis_rule
         if mpc.neighbour_prediction == "constant_velocity":
             lo, hi = neighbour_motion_bounds(
                 own.pos_enu_m,
                 active,
                 self._preview,
                 mpc.neighbour_extrapolation_s,
-                mpc.zero_axis_rule,
+                rule_zero,
             )
         else:
-            lo, hi = collision_bounds(own.pos_enu_m, active, mpc.zero_axis_rule)
+            lo, hi = collision_bounds(own.pos_enu_m, active, rule_zero)
         ids = tuple(a.neighbour_id for a in active)
         return lo, hi, ids, tuple(stale), tuple(missing)
 

@@ -212,6 +212,20 @@ class Scenario:
         if not rule.enabled or rule.active_from_s > 0.0:
             return
         other = self.vehicle(rule.neighbour_id)
+        if self.controller.collision_axes == "dominant":
+            # Only the axis with the most margin is constrained: one clear axis is enough.
+            gaps = [
+                abs(v.start_enu_m[a] - other.start_enu_m[a]) / rule.d_m[a]
+                for a in range(3)
+                if rule.d_m[a] > 0.0
+            ]
+            if not gaps or max(gaps) >= 1.0:
+                return
+            raise ValueError(
+                f"vehicles[{i}].collision[{j}].active_from_s: vehicles {v.vehicle_id} and "
+                f"{other.vehicle_id} start closer than d_m on every constrained axis, so the "
+                "rule would be broken from t = 0; set active_from_s > 0 or move the starts"
+            )
         for a, name in enumerate("xyz"):
             gap = abs(v.start_enu_m[a] - other.start_enu_m[a])
             if rule.d_m[a] > 0.0 and gap < rule.d_m[a]:

@@ -7,6 +7,8 @@ r_d^(i)(t) = r_d(t) + rho_d^(i).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -30,15 +32,18 @@ class VirtualStructure:
         """Structure position (len(t) x 3, ENU m) and heading (len(t), rad) at times t_s."""
         tr = self._traj
         t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
-        psi = tr.heading0_enu_rad + tr.yaw_rate_rad_s * t
+        turning = tr.yaw_rate_rad_s != 0.0
+        t_turn = np.maximum(t - tr.turn_start_s, 0.0) if turning else np.zeros_like(t)
+        t_line = t - t_turn  # time on the straight leg
+        psi0 = tr.heading0_enu_rad
+        psi = psi0 + tr.yaw_rate_rad_s * t_turn
         pos = np.empty((t.size, 3))
-        if tr.yaw_rate_rad_s == 0.0:
-            pos[:, 0] = tr.speed_m_s * np.cos(psi) * t
-            pos[:, 1] = tr.speed_m_s * np.sin(psi) * t
-        else:  # integral of speed [cos psi, sin psi] for a constant turn rate
+        pos[:, 0] = tr.speed_m_s * math.cos(psi0) * t_line
+        pos[:, 1] = tr.speed_m_s * math.sin(psi0) * t_line
+        if turning:  # integral of speed [cos psi, sin psi] at a constant rate
             k = tr.speed_m_s / tr.yaw_rate_rad_s
-            pos[:, 0] = k * (np.sin(psi) - np.sin(tr.heading0_enu_rad))
-            pos[:, 1] = -k * (np.cos(psi) - np.cos(tr.heading0_enu_rad))
+            pos[:, 0] += k * (np.sin(psi) - math.sin(psi0))
+            pos[:, 1] += -k * (np.cos(psi) - math.cos(psi0))
         pos[:, 2] = tr.climb_rate_m_s * t
         pos += np.asarray(tr.origin_enu_m)
         return pos, psi

@@ -54,6 +54,10 @@ class MpcConfig:
     # Axes with d_a = 0: "ignore" (default, no constraint) or "order" (the literal rule (4)-(12):
     # keeps the current ordering along that axis, i.e. forbids overtaking).
     zero_axis_rule: Literal["ignore", "order"] = "ignore"
+    # Which axes of D a pair is separated on: "all" (the paper: every axis with d_a > 0) or
+    # "dominant" (only the axis where the pair is farthest apart relative to d_a, chosen each
+    # step: rotation robust, for large turning formations).
+    collision_axes: Literal["all", "dominant"] = "all"
     # Bound on each input increment |Delta u_a| per step (m/s^2), hard rows on Delta U; 0 = off,
     # the paper's literal problem. Our one departure from it: the paper's high-gain weights drive
     # a limit cycle through the torque-limited attitude loop without it (docs/inner_loop.md).
@@ -81,6 +85,10 @@ class MpcConfig:
             raise ValueError(
                 f"horizon_n: must be >= control_horizon_m (N >= M), got N={self.horizon_n}, "
                 f"M={self.control_horizon_m}"
+            )
+        if self.collision_axes not in ("all", "dominant"):
+            raise ValueError(
+                f"collision_axes: must be 'all' or 'dominant', got {self.collision_axes!r}"
             )
         if self.solver not in ("osqp", "daqp"):
             raise ValueError(f"solver: must be 'osqp' or 'daqp', got {self.solver!r}")
@@ -166,10 +174,11 @@ class CollisionRule:
 
 @dataclass(frozen=True)
 class StructureTrajectory:
-    """Virtual structure of eq (39), generalised by a constant turn rate.
+    """Virtual structure of eq (39), generalised by a turn.
 
     r_d(t) = origin + integral of speed * [cos psi(t), sin psi(t), 0] + climb, with
-    psi(t) = heading0 + yaw_rate * t. With yaw_rate = 0 and heading0 = 0 this is (39):
+    psi(t) = heading0 + yaw_rate * max(0, t - turn_start_s): straight until turn_start_s, then
+    a constant-rate turn. With yaw_rate = 0 and heading0 = 0 this is (39):
     r_d(t) = [lambda t, r_y1, h].
     """
 
@@ -178,13 +187,22 @@ class StructureTrajectory:
     heading0_enu_rad: float = 0.0  # direction of travel at t = 0 (0 = East = +x)
     yaw_rate_rad_s: float = 0.0  # 0 = straight line
     climb_rate_m_s: float = 0.0
+    turn_start_s: float = 0.0  # the turn (yaw_rate) begins here; straight before
 
     def __post_init__(self) -> None:
         if len(self.origin_enu_m) != 3:
             raise ValueError("origin_enu_m: must have 3 components")
         _finite("origin_enu_m", *self.origin_enu_m)
-        for name in ("speed_m_s", "heading0_enu_rad", "yaw_rate_rad_s", "climb_rate_m_s"):
+        for name in (
+            "speed_m_s",
+            "heading0_enu_rad",
+            "yaw_rate_rad_s",
+            "climb_rate_m_s",
+            "turn_start_s",
+        ):
             _finite(name, getattr(self, name))
+        if self.turn_start_s < 0:
+            raise ValueError(f"turn_start_s: must be >= 0, got {self.turn_start_s}")
         if self.speed_m_s < 0:
             raise ValueError(f"speed_m_s: must be >= 0, got {self.speed_m_s}")
 

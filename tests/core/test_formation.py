@@ -114,3 +114,21 @@ def test_unknown_vehicle() -> None:
     vs = _structure(StructureTrajectory())
     with pytest.raises(KeyError):
         vs.reference_enu_m(9, np.array([0.0]))
+
+
+def test_straight_leg_then_turn_is_continuous_and_keeps_speed() -> None:
+    traj = StructureTrajectory(
+        origin_enu_m=(0.0, 0.0, 2.0), speed_m_s=1.0, yaw_rate_rad_s=0.2, turn_start_s=5.0
+    )
+    vs = _structure(traj)
+    t = np.linspace(0.0, 15.0, 15001)
+    pos, psi = vs.pose(t)
+    # straight along +x until 5 s, exactly
+    before = t <= 5.0
+    np.testing.assert_allclose(pos[before, 0], t[before], atol=1e-12)
+    np.testing.assert_allclose(pos[before, 1], 0.0, atol=1e-12)
+    np.testing.assert_allclose(psi[before], 0.0, atol=0.0)
+    # speed lambda everywhere (finite differences), heading rate 0.2 after the turn starts
+    v = np.linalg.norm(np.diff(pos[:, :2], axis=0), axis=1) / np.diff(t)
+    np.testing.assert_allclose(v, 1.0, rtol=1e-6)
+    np.testing.assert_allclose(psi[-1], 0.2 * 10.0, atol=1e-12)
