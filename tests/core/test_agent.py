@@ -285,3 +285,15 @@ def test_no_nan_ever(
         assert rep.tilt_deg <= CFG.phi_max_deg + 1e-6
         assert CFG.f_min_n - 1e-9 <= sp.thrust_n <= CFG.f_max_n + 1e-9
         p = p + v * TS
+
+
+def test_dominant_axis_keeps_d_only_on_the_axis_with_most_margin() -> None:
+    from mavformation.agent import dominant_axis
+
+    d = np.array([1.0, 2.0, 0.0])
+    # 3 m apart in x (3 D_x), 4 m in y (2 D_y): x has the most margin
+    np.testing.assert_array_equal(dominant_axis(np.array([3.0, -4.0, 9.0]), d), [1.0, 0.0, 0.0])
+    np.testing.assert_array_equal(dominant_axis(np.array([0.5, 4.0, 0.0]), d), [0.0, 2.0, 0.0])
+    # z is never chosen while d_z = 0, however far apart
+    np.testing.assert_array_equal(dominant_axis(np.array([0.0, 0.1, 50.0]), d), [0.0, 2.0, 0.0])
+    np.testing.assert_array_equal(dominant_axis(np.ones(3), np.zeros(3)), np.zeros(3))
