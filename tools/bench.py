@@ -12,6 +12,7 @@ import argparse
 import dataclasses
 import json
 import platform
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -64,9 +65,77 @@ def mpc_step(n_neighbours: int, solver: str, steps: int) -> dict[str, float]:
     return _pct(times[20:])
 
 
-def offline_rtf(name: str, solver: str) -> float:
+def qp_instances(steps: int) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+    """States and references of a vehicle tracking a line 0.5 m off, a collision bound active."""
+    rng = np.random.default_rng(1)
+    xis, refs = [], []
+    n = MpcConfig().horizon_n
+    for k in range(steps):
+        xi = np.zeros(9)
+        xi[6:] = [0.01 * k, 2.0 + 0.05 * rng.normal(), 2.0]
+        xi[:6:2] = 0.01 * rng.normal(size=3)
+        ref = np.tile([0.0, 1.5, 2.0], (n, 1))
+        ref[:, 0] = 0.01 * (k + np.arange(1, n + 1))
+        xis.append(xi)
+        refs.append(ref)
+    return xis, refs, np.array([-np.inf, 1.8, -np.inf])
+
+
+def ours_on(
+    xis: list[np.ndarray], refs: list[np.ndarray], lo: np.ndarray, solver: str
+) -> dict[str, float]:
+    from mavformation.core.mpc import FormationMpc
+
+    mpc = FormationMpc(MpcConfig(solver=solver))  # type: ignore[arg-type]
+    times = []
+    for xi, ref in zip(xis, refs, strict=True):
+        t0 = time.perf_counter()
+        mpc.solve(xi, np.zeros(3), ref, lo, np.full(3, np.inf))
+        times.append((time.perf_counter() - t0) * 1e6)
+    return _pct(times[5:])
+
+
+def zenoh_latency(n: int) -> dict[str, float]:
+    """Round trip of a neighbour state between two Zenoh peer buses on loopback, at 50 Hz."""
+    import socket
+
+    from mavformation.adapters.zenoh_bus import ZenohNeighbourBus, mesh_peer_configs
+    from mavformation.ports import SimClock
+
+    ports = []
+    for _ in range(2):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            ports.append(s.getsockname()[1])
+    cfgs = mesh_peer_configs([f"tcp/127.0.0.1:{p}" for p in ports])
+    a = ZenohNeighbourBus(1, "bench", cfgs[0], SimClock())
+    b = ZenohNeighbourBus(2, "bench", cfgs[1], SimClock())
+    try:
+        a.wait_present([2], 5.0)
+        b.wait_present([1], 5.0)
+        v = np.zeros(3)
+        rtt = []
+        for k in range(n + 20):
+            t0 = time.perf_counter()
+            a.publish(NeighbourState(1, k * 0.02, v, v, k))
+            if b.wait_for_step(k, [1], 1.0):
+                b.publish(NeighbourState(2, k * 0.02, v, v, k))
+                if a.wait_for_step(k, [2], 1.0) and k >= 20:
+                    rtt.append((time.perf_counter() - t0) * 1e3)
+            time.sleep(max(0.0, 0.02 - (time.perf_counter() - t0)))
+    finally:
+        a.close()
+        b.close()
+    r = np.asarray(rtt)
+    return {"n": int(r.size), "rtt_p50_ms": round(float(np.percentile(r, 50)), 3),
+            "rtt_p99_ms": round(float(np.percentile(r, 99)), 3)}  # fmt: skip
+
+
+def offline_rtf(name: str, solver: str, duration_s: float | None = None) -> float:
     sc = load_scenario(ROOT / "tools" / "scenarios" / f"{name}.toml")
     sc = dataclasses.replace(sc, controller=dataclasses.replace(sc.controller, solver=solver))
+    if duration_s is not None:
+        sc = dataclasses.replace(sc, duration_s=duration_s)
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
         run_scenario(sc, Path(d), plots=False)
@@ -93,12 +162,38 @@ def main() -> int:
             r = mpc_step(n, solver, steps)
             out["mpc_step_us"][f"{solver}/{n}"] = r  # type: ignore[index]
             print(f"{n:>10} {solver:>6} {r['p50']:>8} {r['p99']:>8} {r['max']:>8}")
+    print("\nThe same QP, solve only (us): a collision bound in reach but slack, then active")
+    xis, refs, _ = qp_instances(steps // 4)
+    qp: dict[str, object] = {}
+    for label, lo_y in (("slack", 1.0), ("active", 1.8)):
+        lo = np.array([-np.inf, lo_y, -np.inf])
+        row: dict[str, object] = {s: ours_on(xis, refs, lo, s) for s in ("osqp", "daqp")}
+        try:
+            sys.path.insert(0, str(ROOT / "tools"))
+            from bench_cvxpy import time_cvxpy
+
+            row["cvxpy_osqp"] = time_cvxpy(MpcConfig(), xis, refs, lo)
+            ratio = row["cvxpy_osqp"]["p50"] / row["osqp"]["p50"]  # type: ignore[index]
+            row["cvxpy_over_ours_p50"] = round(ratio, 1)
+        except ImportError:
+            row["cvxpy_osqp"] = "cvxpy not installed (pip install .[bench])"
+        qp[label] = row
+        for k, v in row.items():
+            print(f"{label:>7} {k:>20} {v}")
+    out["qp_solve_us"] = qp
     print("\nOffline runner, real-time factor (simulated s / wall s)")
-    for name in ("paper_fig8", "paper_fig11"):
+    runs = [("paper_fig8", None), ("paper_fig11", None), ("grid_10", None)]
+    if not args.quick:
+        runs += [("grid_30", 4.0), ("grid_100", 2.0)]
+    for name, dur in runs:
         for solver in ("osqp", "daqp"):
-            rtf = offline_rtf(name, solver)
+            rtf = offline_rtf(name, solver, dur)
             out["offline_real_time_factor"][f"{name}/{solver}"] = rtf  # type: ignore[index]
-            print(f"{name:>14} {solver:>6} {rtf:>8}x")
+            print(f"{name:>14} {solver:>6} {rtf:>8}x" + (f"  ({dur} s flown)" if dur else ""))
+    print("\nZenoh neighbour state, round trip between two peers at 50 Hz")
+    z = zenoh_latency(100 if args.quick else 500)
+    out["zenoh_round_trip"] = z
+    print(f"  {z}")
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
     print(f"\nwritten: {args.out}")
     return 0
