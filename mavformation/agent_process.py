@@ -109,8 +109,10 @@ class AgentProcess:
         self.steps = 0
         self.misses = 0  # lockstep: steps solved without every neighbour's state of that step
         self.stale_steps = 0  # steps solved with a rule neighbour's state flagged stale
-        self.own_missed = 0  # own states never seen (gaps in the vehicle's step sequence)
-        self._last_own_seq: int | None = None
+        # Control steps without a solve: own states lost on the link or overtaken by a newer
+        # one while solving (gaps of the vehicle's clock, in controller periods ts_s).
+        self.own_missed = 0
+        self._last_own_t_s: float | None = None
 
     def _hover(self) -> AttitudeThrustSetpoint:
         c = self.opts.scenario.controller
@@ -197,6 +199,11 @@ class AgentProcess:
                 bus.close()
                 print(json.dumps({"vehicle": o.vehicle_id, "bus": counters}), flush=True)
 
+    def _count_own_missed(self, t_s: float) -> None:
+        last, self._last_own_t_s = self._last_own_t_s, t_s
+        if last is not None and t_s > last:
+            self.own_missed += max(0, round((t_s - last) / self.opts.scenario.controller.ts_s) - 1)
+
     def _wait_mission_start(self, link: MavlinkVehicleLink) -> bool:
         """Wait on the vehicle's clock until just before the mission start; whether the vehicle
         is then within 0.3 m of its start position (a ground start has climbed there)."""
@@ -227,9 +234,7 @@ class AgentProcess:
                     return EXIT_VEHICLE
                 continue
             own = self._mission_state(raw)
-            if self._last_own_seq is not None and own.seq > self._last_own_seq + 1:
-                self.own_missed += own.seq - self._last_own_seq - 1
-            self._last_own_seq = own.seq
+            self._count_own_missed(raw.t_s)
             self.clock.t_s = own.t_s
             bus.publish(NeighbourState(vid, own.t_s, own.pos_enu_m, own.vel_enu_m_s, own.seq))
             if o.lockstep and self.rule_ids:

@@ -30,7 +30,6 @@ from mavformation.core.frames import enu_to_ned
 from mavformation.faults import FaultSpec
 from mavformation.report import build_report
 from mavformation.telemetry import COLUMNS
-from mavformation.udp_relay import UdpRelay
 
 
 @dataclass(frozen=True)
@@ -119,6 +118,7 @@ class _Child:
     status: dict[str, Any] = field(default_factory=dict)
     done: dict[str, Any] = field(default_factory=dict)
     bus: dict[str, Any] = field(default_factory=dict)
+    relay: dict[str, Any] = field(default_factory=dict)
 
 
 def _pump(child: _Child, stream: IO[str], log_fh: IO[str]) -> None:
@@ -135,6 +135,8 @@ def _pump(child: _Child, stream: IO[str], log_fh: IO[str]) -> None:
                 child.done = msg
             elif "bus" in msg:
                 child.bus = msg["bus"]
+            elif "relay" in msg:
+                child.relay = msg["relay"]
             elif "t_s" in msg:
                 child.status = msg
         else:
@@ -193,14 +195,14 @@ def _progress_line(children: list[_Child], t0: float) -> str:
 
 
 def _write_fault_report(
-    path: Path, scenario: Scenario, opts: SwarmOptions, relays: list[UdpRelay], agents: list[_Child]
+    path: Path, scenario: Scenario, opts: SwarmOptions, relays: list[_Child], agents: list[_Child]
 ) -> None:
     """faults.json: the specs, each relay's counters, each agent's bus counters and misses."""
     ids = [v.vehicle_id for v in scenario.vehicles]
     doc: dict[str, Any] = {
         "mavlink": dataclasses.asdict(opts.mavlink_faults) if opts.mavlink_faults else None,
         "zenoh": dataclasses.asdict(opts.zenoh_faults) if opts.zenoh_faults else None,
-        "relays": {str(ids[i]): r.counters() for i, r in enumerate(relays)},
+        "relays": {str(ids[i]): r.relay for i, r in enumerate(relays)},
         "agents": {
             a.name: {
                 "bus": a.bus,
@@ -279,25 +281,28 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
     old = signal.signal(signal.SIGINT, lambda *_: interrupted.set())
     rc = 0
     t0 = time.monotonic()
-    relays: list[UdpRelay] = []
+    relays: list[_Child] = []
     if mav_faults:
-        try:
-            for i in range(n):
-                relays.append(
-                    UdpRelay(
-                        ("127.0.0.1", relay_base + i),
-                        ("127.0.0.1", opts.api_port_base + i),
-                        mav_faults,
-                        mav_faults,
-                        seed=2 * (opts.fault_seed + i),
-                    ).start()
-                )
-        except OSError as exc:
-            for r in relays:
-                r.close()
-            signal.signal(signal.SIGINT, old)
-            print(f"cannot start the MAVLink fault relays: {exc}", file=sys.stderr)
-            return 1
+        # One relay process per vehicle (its own interpreter: a relay thread sharing the
+        # launcher's GIL adds tens of ms of jitter on a loaded machine).
+        for i, v in enumerate(scenario.vehicles):
+            rcmd = [
+                py, "-m", "mavformation.udp_relay",
+                "--listen", f"127.0.0.1:{relay_base + i}",
+                "--forward", f"127.0.0.1:{opts.api_port_base + i}",
+                "--seed", str(2 * (opts.fault_seed + i)), "--duration", f"{wall_bound:.0f}",
+                *fault_flags("", mav_faults),
+            ]  # fmt: skip
+            relays.append(start(f"relay_{v.vehicle_id}", rcmd))
+        deadline = time.monotonic() + 10.0
+        while not all(any(ln.startswith("READY") for ln in r.lines) for r in relays):
+            if time.monotonic() > deadline or any(r.proc.poll() is not None for r in relays):
+                _stop(relays, opts.stop_timeout_s)
+                signal.signal(signal.SIGINT, old)
+                print(f"the MAVLink fault relays did not start (see {out}/relay_*.log)",
+                      file=sys.stderr)  # fmt: skip
+                return 1
+            time.sleep(0.05)
     vehicles = start("sim-vehicles", vcmd)
     agents: list[_Child] = []
     try:
@@ -346,8 +351,7 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
     finally:
         _stop(agents, opts.stop_timeout_s)
         _stop([vehicles], opts.stop_timeout_s)
-        for r in relays:
-            r.close()
+        _stop(relays, opts.stop_timeout_s)
         for t in threads:
             t.join(timeout=2)
         for fh in logs:
