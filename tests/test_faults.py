@@ -290,3 +290,67 @@ def test_zenoh_bus_receive_faults_drop_delay_and_count() -> None:
     assert c["out_of_order"] > 0  # 50 ms of jitter at 4 ms spacing reorders
     lat = sorted(first_seen[k] - t_sent[k] for k in first_seen if k in t_sent)
     assert lat and lat[0] >= 0.020
+
+
+# --- command-line flags -----------------------------------------------------------------------
+
+
+def test_swarm_and_agent_fault_flags_build_the_specs() -> None:
+    from mavformation.cli import build_parser
+    from mavformation.swarm import fault_flags
+    from mavformation.udp_relay import fault_spec_from_args
+
+    p = build_parser()
+    args = p.parse_args(
+        ["swarm", "s.toml", "--mavlink-loss", "0.1", "--zenoh-loss", "0.2", "--zenoh-jitter-ms",
+         "50", "--fault-seed", "3"]
+    )  # fmt: skip
+    assert fault_spec_from_args(args, "mavlink-") == FaultSpec(loss=0.1)
+    z = fault_spec_from_args(args, "zenoh-")
+    assert z == FaultSpec(loss=0.2, jitter_ms=50.0) and args.fault_seed == 3
+    # the launcher hands the Zenoh spec to each agent as flags: a round trip
+    agent_args = p.parse_args(["agent", "s.toml", "--vehicle-id", "1", *fault_flags("zenoh-", z)])
+    assert fault_spec_from_args(agent_args, "zenoh-") == z
+    bad = p.parse_args(["swarm", "s.toml", "--mavlink-loss", "1.5"])
+    with pytest.raises(ValueError, match=r"--mavlink-.*fault loss: a probability"):
+        fault_spec_from_args(bad, "mavlink-")
+
+
+def test_relay_command_line_runs_and_reports(pair: _Pair) -> None:
+    import json
+    import subprocess
+    import sys
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    agent_port = pair.agent.getsockname()[1]
+    cmd = [sys.executable, "-m", "mavformation.udp_relay", "--listen", str(port),
+           "--forward", f"127.0.0.1:{agent_port}", "--loss", "0.5", "--seed", "1"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        assert proc.stdout.readline().startswith("READY")
+        for i in range(200):
+            pair.vehicle.sendto(b"%d" % i, ("127.0.0.1", port))
+        got = _recv_all(pair.agent, 0.5)
+        proc.terminate()
+        out, _ = proc.communicate(timeout=5)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+    c = json.loads(out.strip().splitlines()[-1])["relay"]["forward"]
+    print(f"relay CLI, loss 0.5: {c}")
+    assert proc.returncode == 0 and c["rx"] == 200 and c["tx"] == len(got)
+    assert _within_3_sigma(c["dropped"], 200, 0.5)
+
+
+def test_relay_command_line_rejects_bad_flags() -> None:
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "mavformation.udp_relay", "--listen", "26999", "--forward",
+           "127.0.0.1:26998", "--jitter-ms", "-3"]  # fmt: skip
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2 and "fault jitter_ms" in r.stderr and "Traceback" not in r.stderr
