@@ -34,8 +34,12 @@ SCENARIOS = Path(__file__).resolve().parents[2] / "tools" / "scenarios"
 #
 # Measured (2 shared, loaded cores; see the report of issue 5): real time without faults
 # 0.936-0.960 m; Zenoh faults alone 0.985 m; MAVLink loss alone 0.952 m; both together 0.31-0.99
-# m over 8 runs, and a relay with no faults at all 0.83-0.94 m. Fig 10 is built at the edge of
-# authority (the disturbance is 99 % of vehicle 2's lateral authority: 0.018 N of margin), so
+# m over 8 runs, and a relay with no faults at all 0.83-0.94 m. One cause found: after a missed
+# own state the agent's incremental state (eq 23) spans two steps, which upsets even the hover
+# (QP at its iteration limit, 14 cm of height error); scaling the increment by the gap in
+# agent.py cures the hover (6 mm) and gave 0.988, 0.998 (MAVLink only), 0.490 m. The rest:
+# Fig 10 is built at the edge of authority (the disturbance is 99 % of vehicle 2's lateral
+# authority: 0.018 N of margin), so
 # any extra latency or skipped step in vehicle 2's loop lets it through, and vehicle 1's soft
 # constraint does not make enough room. That is an agent-side degradation (issue 5 item 2), not
 # a flaw of the fault injection: until it is fixed, a separation below the bound is reported as
