@@ -161,6 +161,13 @@ class FormationAgent:
             prev_vel = own.vel_enu_m_s
         else:
             prev_pos, prev_vel = prev.pos_enu_m, prev.vel_enu_m_s
+            gap_s = own.t_s - prev.t_s
+            if gap_s > 1.5 * cfg.ts_s:
+                # A lost state: Delta x of (23) is one step's increment, so take the mean rate
+                # over the gap (x(k) - x(k-g)) / g rather than a g-step difference.
+                f = cfg.ts_s / gap_s
+                prev_pos = own.pos_enu_m - f * (own.pos_enu_m - prev.pos_enu_m)
+                prev_vel = own.vel_enu_m_s - f * (own.vel_enu_m_s - prev.vel_enu_m_s)
         xi = incremental_state(own.pos_enu_m, own.vel_enu_m_s, prev_pos, prev_vel)  # (23)
         ref = self.reference_horizon(own.t_s)
         lo, hi, ids, stale, missing = self._collision_rows(own, neighbours)

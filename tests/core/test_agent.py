@@ -297,3 +297,18 @@ def test_dominant_axis_keeps_d_only_on_the_axis_with_most_margin() -> None:
     # z is never chosen while d_z = 0, however far apart
     np.testing.assert_array_equal(dominant_axis(np.array([0.0, 0.1, 50.0]), d), [0.0, 2.0, 0.0])
     np.testing.assert_array_equal(dominant_axis(np.ones(3), np.zeros(3)), np.zeros(3))
+
+
+def test_a_lost_state_does_not_corrupt_the_incremental_state() -> None:
+    """Hovering on target with states 0..9, then state 10 lost: the step at 11 must see the
+    same one-step increment (zero) and command the same hover, not a two-step difference."""
+    agent = _agent((0.0, 0.0, 2.0))
+    here = np.array([0.0, 0.0, 2.0])
+    for k in range(10):
+        agent.step(OwnState(k * CFG.ts_s, here, np.zeros(3), k), {})
+    _, before = agent.step(OwnState(10 * CFG.ts_s, here, np.zeros(3), 10), {})
+    agent2 = _agent((0.0, 0.0, 2.0))
+    for k in range(10):
+        agent2.step(OwnState(k * CFG.ts_s, here, np.zeros(3), k), {})
+    _, after_gap = agent2.step(OwnState(11 * CFG.ts_s, here, np.zeros(3), 11), {})
+    np.testing.assert_allclose(after_gap.u_enu_m_s2, before.u_enu_m_s2, atol=1e-9)
