@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test lint swarm scenario bench clean
+.PHONY: setup test lint swarm scenario bench fuzz clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -31,7 +31,12 @@ scenario: $(STAMP)
 	$(BIN)/mavformation scenario run $(FILE) --out $(OUT)
 
 bench: $(STAMP)
+	$(BIN)/python -m pip install --quiet -e '.[bench]'
 	$(BIN)/python tools/bench.py
+
+# A longer fuzzing run than the CI share in tests/fuzz (MINUTES=10 by default).
+fuzz: $(STAMP)
+	$(BIN)/python tools/fuzz.py --minutes $(or $(MINUTES),10)
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .mypy_cache .ruff_cache

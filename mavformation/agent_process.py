@@ -22,7 +22,7 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
@@ -65,6 +65,7 @@ class AgentOptions:
     exit_with_parent: bool = False  # stop (hand back, flush) if the launching process dies
     zenoh_faults: FaultSpec | None = None  # injected on the bus's receive path (tests, drills)
     fault_seed: int | None = None
+    signing_key: bytes | None = field(default=None, repr=False)  # MAVLink 2 signing (32 bytes)
 
 
 class _Clock:
@@ -135,6 +136,7 @@ class AgentProcess:
                 vehicle_sysid=o.vehicle_id,
                 autopilot=o.autopilot,
                 hover_thrust_norm=o.hover_thrust_norm,
+                signing_key=o.signing_key,
             )
         )
         writer = None

@@ -93,6 +93,15 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
+    signing_key = None
+    if args.signing_key is not None:
+        from mavformation.signing_keys import SigningKeyError, load_key
+
+        try:
+            signing_key = load_key(args.signing_key)
+        except SigningKeyError as exc:
+            print(f"error: --signing-key: {exc}", file=sys.stderr)
+            return EXIT_CONFIG
     zenoh = ZenohSessionConfig(
         mode=args.zenoh_mode,
         listen=tuple(args.zenoh_listen),
@@ -114,6 +123,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
         exit_with_parent=args.exit_with_parent,
         zenoh_faults=zenoh_faults if zenoh_faults.active else None,
         fault_seed=args.fault_seed,
+        signing_key=signing_key,
     )
     return run_agent(opts)
 
@@ -140,6 +150,8 @@ def _cmd_swarm(args: argparse.Namespace) -> int:
         mavlink_faults=mav_faults if mav_faults.active else None,
         zenoh_faults=zenoh_faults if zenoh_faults.active else None,
         fault_seed=args.fault_seed,
+        signing_key=args.signing_key,
+        secure=args.secure,
     )
     return run_swarm(scenario, opts)
 
@@ -200,6 +212,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_fault_arguments(ag, "zenoh-")  # faults on received neighbour states (docs: faults.py)
     ag.add_argument("--fault-seed", type=int, default=None, help="seed of the fault draws")
+    ag.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        help="MAVLink 2 signing key (64 hex digits or 32 bytes, mode 0600): sign all sent, "
+        "drop unsigned vehicle frames",
+    )
     ag.set_defaults(func=_cmd_agent)
 
     sw = sub.add_parser("swarm", help="the SIL swarm: vehicles + one agent per vehicle + Zenoh")
@@ -218,6 +236,17 @@ def build_parser() -> argparse.ArgumentParser:
     add_fault_arguments(sw, "mavlink-")
     add_fault_arguments(sw, "zenoh-")
     sw.add_argument("--fault-seed", type=int, default=0, help="seed of the fault draws")
+    sw.add_argument(
+        "--signing-key",
+        metavar="FILE|generate",
+        help="sign every vehicle<->agent link; 'generate': a fresh key in <out>/signing.key",
+    )
+    sw.add_argument(
+        "--secure",
+        action="store_true",
+        help="Zenoh over TLS through a router, one certificate per agent, access control "
+        "(each agent may put only its own state; docs/zenoh.md)",
+    )
     sw.set_defaults(func=_cmd_swarm)
 
     rt = sub.add_parser("router", help="run a Zenoh router from this package (no extra binary)")

@@ -25,10 +25,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from mavformation import swarm_security as security
 from mavformation.config_schema import Scenario
 from mavformation.core.frames import enu_to_ned
 from mavformation.faults import FaultSpec
 from mavformation.report import build_report
+from mavformation.router import READY_PREFIX
 from mavformation.telemetry import COLUMNS
 
 
@@ -55,6 +57,8 @@ class SwarmOptions:
     zenoh_faults: FaultSpec | None = None
     relay_port_base: int | None = None
     fault_seed: int = 0
+    signing_key: str | None = None  # a key FILE, or "generate" (a fresh key in the run directory)
+    secure: bool = False  # Zenoh over TLS through a router with per-agent access control
 
 
 def fault_flags(prefix: str, spec: FaultSpec) -> list[str]:
@@ -218,6 +222,11 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
     out = opts.out_dir
     agents_dir = out / "agents"
     agents_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        key_path = security.signing_key_path(opts.signing_key, out)
+    except ValueError as exc:  # SigningKeyError is a ValueError
+        print(f"error: --signing-key: {exc}", file=sys.stderr)
+        return 2
     src = Path(scenario.source)
     if src.is_file():
         shutil.copyfile(src, out / "scenario.toml")
@@ -260,6 +269,8 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
     if common:
         vcmd.append("--common-origin")
     vcmd += list(opts.extra_vehicle_args)
+    if key_path is not None:
+        vcmd += ["--signing-key", str(key_path)]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     logs: list[IO[str]] = []
     threads: list[threading.Thread] = []
@@ -305,6 +316,7 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
             time.sleep(0.05)
     vehicles = start("sim-vehicles", vcmd)
     agents: list[_Child] = []
+    routers: list[_Child] = []
     try:
         while "READY" not in vehicles.lines:
             if vehicles.proc.poll() is not None or interrupted.is_set():
@@ -312,16 +324,40 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
                 return 1
             time.sleep(0.05)
         endpoints = [f"tcp/127.0.0.1:{opts.zenoh_port_base + i}" for i in range(n)]
+        sec = None
+        if opts.secure:
+            sec = security.prepare_zenoh(
+                out,
+                opts.swarm_name,
+                [v.vehicle_id for v in scenario.vehicles],
+                opts.zenoh_port_base,
+            )
+            router = start(
+                "zenoh-router",
+                [py, "-m", "mavformation.cli", "router", "--config", str(sec.router_config)],
+            )
+            routers.append(router)  # stopped after the agents
+            while READY_PREFIX not in (out / "zenoh-router.log").read_text():
+                if router.proc.poll() is not None or interrupted.is_set():
+                    print(f"zenoh router failed to start (see {out}/zenoh-router.log)",
+                          file=sys.stderr)  # fmt: skip
+                    return 1
+                time.sleep(0.05)
         for i, v in enumerate(scenario.vehicles):
             acmd = [
                 py, "-m", "mavformation.cli", "agent", str(src), "--vehicle-id", str(v.vehicle_id),
                 "--api-port", str(opts.api_port_base + i), "--swarm", opts.swarm_name,
-                "--zenoh-listen", endpoints[i], "--out", str(agents_dir),
-                "--mission-start-s", str(lead), "--exit-with-parent",
+                "--out", str(agents_dir), "--mission-start-s", str(lead), "--exit-with-parent",
             ]  # fmt: skip
-            for j, ep in enumerate(endpoints):
-                if j != i:
-                    acmd += ["--zenoh-connect", ep]
+            if sec is not None:
+                acmd += security.agent_zenoh_args(sec, v.vehicle_id)
+            else:
+                acmd += ["--zenoh-listen", endpoints[i]]
+                acmd += [
+                    a for j, ep in enumerate(endpoints) if j != i for a in ("--zenoh-connect", ep)
+                ]
+            if key_path is not None:
+                acmd += ["--signing-key", str(key_path)]
             if opts.lockstep:
                 acmd.append("--lockstep")
             if opts.zenoh_faults and opts.zenoh_faults.active:
@@ -350,6 +386,7 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
             sys.stderr.write("\n")
     finally:
         _stop(agents, opts.stop_timeout_s)
+        _stop(routers, opts.stop_timeout_s)
         _stop([vehicles], opts.stop_timeout_s)
         _stop(relays, opts.stop_timeout_s)
         for t in threads:

@@ -95,6 +95,7 @@ class MavlinkVehicleLink:
                 cfg.own_compid,
                 cfg.remote,
                 self._counters,
+                signing_key=cfg.signing_key,
             )
         except OSError as exc:
             raise LinkError(str(exc)) from exc
