@@ -263,7 +263,7 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
         if opts.lockstep
         else (lead + scenario.duration_s + 60.0)
     )
-    vcmd += ["--duration", f"{wall_bound:.0f}"]
+    vcmd += ["--duration", f"{wall_bound:.0f}", "--exit-with-parent"]
     if opts.lockstep:
         vcmd += ["--lockstep", "--lockstep-timeout", "2.0"]
     if common:

@@ -141,6 +141,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--duration", type=float, default=None, help="wall seconds to run (default: forever)"
     )
     p.add_argument("--log-level", default="WARNING")
+    p.add_argument(
+        "--exit-with-parent", action="store_true", help="stop when the launching process dies"
+    )
     return p
 
 
@@ -293,6 +296,18 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGTERM, _stop)
+    if a.exit_with_parent:
+        import os
+        import threading
+
+        parent = os.getppid()
+
+        def _watch() -> None:  # a launcher killed with SIGKILL cannot stop us: notice re-parenting
+            while not runner.wait_stop(0.5):
+                if os.getppid() != parent:
+                    runner.stop()
+
+        threading.Thread(target=_watch, daemon=True).start()
     for c in configs:
         print(
             f"vehicle sysid {c.sysid}: api {c.api_local[1]} -> "

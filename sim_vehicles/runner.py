@@ -55,6 +55,10 @@ class Runner:
         """Ask the loop to return (thread-safe; effective within MAX_SLEEP_S)."""
         self._stop.set()
 
+    def wait_stop(self, timeout_s: float) -> bool:
+        """Block until ``stop()`` was asked, at most ``timeout_s``; whether it was."""
+        return self._stop.wait(timeout_s)
+
     def run(self, duration_s: float | None = None) -> RunStats:
         t0 = self.clock()
         cpu0 = time.process_time()
