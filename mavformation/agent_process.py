@@ -137,6 +137,8 @@ class AgentProcess:
                 autopilot=o.autopilot,
                 hover_thrust_norm=o.hover_thrust_norm,
                 signing_key=o.signing_key,
+                # Commands are retried: under 10 % loss each way a try fails ~19 % of the time.
+                command_retries=5,
             )
         )
         writer = None
