@@ -1,0 +1,615 @@
+"""Shared pieces of the integration tests: real processes (sim-vehicles, agents, Zenoh routers),
+real UDP and real Zenoh, on 127.0.0.1 (or in network namespaces the test makes itself).
+
+Every test takes its own block of 100 ports (``port_block(k)``: 25000 + 100 k unless busy), never
+the PX4 defaults, so the tests neither clash with each other nor with a running ``make swarm``.
+Every process a test starts goes through ``Procs``, whose ``stop_all`` the test calls in a
+``finally``: SIGTERM to the process group (agents first, so they hand their vehicles back, then
+vehicles and routers), a 5 s wait, then SIGKILL.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import types
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from mavformation import wire  # noqa: E402
+from mavformation.config import load_scenario  # noqa: E402
+from mavformation.config_schema import Scenario  # noqa: E402
+from mavformation.swarm import SwarmOptions, vehicle_spec  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[2]
+SCENARIOS = REPO / "tools" / "scenarios"
+FIG9B = SCENARIOS / "paper_fig9b.toml"
+PY = sys.executable
+STOP_WAIT_S = 5.0
+PX4_OFFBOARD = 6  # PX4 main mode in HEARTBEAT.custom_mode >> 16
+PX4_AUTO, PX4_LOITER = 4, 3  # AUTO.LOITER: the offboard-loss hold (COM_OBL_ACT = 0)
+EXIT_VEHICLE = 3  # mavformation agent: vehicle lost or refused (agent_process.py)
+
+
+# --- ports ------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PortBlock:
+    """100 ports from ``base``: API, API-local, GCS, GCS-local (UDP), Zenoh (TCP)."""
+
+    base: int
+
+    @property
+    def api_port_base(self) -> int:
+        return self.base
+
+    @property
+    def api_local_base(self) -> int:
+        return self.base + 10
+
+    @property
+    def gcs_port(self) -> int:
+        return self.base + 20
+
+    @property
+    def gcs_local_base(self) -> int:
+        return self.base + 30
+
+    @property
+    def zenoh_port_base(self) -> int:
+        return self.base + 40
+
+    def zenoh_endpoint(self, i: int, host: str = "127.0.0.1") -> str:
+        return f"tcp/{host}:{self.zenoh_port_base + i}"
+
+    def swarm_options(self, out_dir: Path, swarm: str, **kw: Any) -> SwarmOptions:
+        return SwarmOptions(
+            out_dir=out_dir,
+            swarm_name=swarm,
+            api_port_base=self.api_port_base,
+            api_local_base=self.api_local_base,
+            gcs_port=self.gcs_port,
+            gcs_local_base=self.gcs_local_base,
+            zenoh_port_base=self.zenoh_port_base,
+            **kw,
+        )
+
+    def vehicle_args(self) -> list[str]:
+        return [
+            "--api-port-base", str(self.api_port_base),
+            "--api-local-base", str(self.api_local_base),
+            "--gcs-port", str(self.gcs_port),
+            "--gcs-local-base", str(self.gcs_local_base),
+        ]  # fmt: skip
+
+
+def bindable(port: int, kind: int = socket.SOCK_DGRAM, host: str = "127.0.0.1") -> bool:
+    s = socket.socket(socket.AF_INET, kind)
+    try:
+        s.bind((host, port))
+        return True
+    except OSError:
+        return False
+    finally:
+        s.close()
+
+
+def port_block(k: int) -> PortBlock:
+    """Test k's ports: 25000 + 100 k .. +99 if all are free (UDP and TCP), else a free block
+    further up (25000 + 100 k + 2000 j)."""
+    for j in range(10):
+        base = 25000 + 100 * k + 2000 * j
+        if all(bindable(p) and bindable(p, socket.SOCK_STREAM) for p in range(base, base + 100)):
+            return PortBlock(base)
+    raise RuntimeError(f"no free block of 100 ports for test {k}")
+
+
+# --- processes --------------------------------------------------------------------------------
+
+
+@dataclass
+class Proc:
+    name: str
+    popen: subprocess.Popen[bytes]
+    log: Path
+    tier: int  # stop order: 0 first (agents), then 1 (vehicles, routers)
+    started_s: float
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    def alive(self) -> bool:
+        return self.popen.poll() is None
+
+    def text(self) -> str:
+        return self.log.read_text(errors="replace") if self.log.exists() else ""
+
+
+class Procs:
+    """The processes one test started; ``stop_all`` always leaves none running."""
+
+    def __init__(self) -> None:
+        self.procs: list[Proc] = []
+
+    def start(
+        self,
+        name: str,
+        cmd: list[str],
+        log: Path,
+        *,
+        tier: int = 0,
+        env: dict[str, str] | None = None,
+    ) -> Proc:
+        log.parent.mkdir(parents=True, exist_ok=True)
+        with log.open("wb") as fh:
+            popen = subprocess.Popen(
+                cmd,
+                stdout=fh,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                cwd=REPO,
+                env=dict(os.environ, PYTHONUNBUFFERED="1", **(env or {})),
+                start_new_session=True,
+            )
+        p = Proc(name, popen, log, tier, time.monotonic())
+        self.procs.append(p)
+        return p
+
+    def stop_all(self) -> None:
+        for tier in sorted({p.tier for p in self.procs}):
+            group = [p for p in self.procs if p.tier == tier and p.alive()]
+            for p in group:
+                with contextlib.suppress(ProcessLookupError, PermissionError):
+                    os.killpg(p.pid, signal.SIGTERM)
+            deadline = time.monotonic() + STOP_WAIT_S
+            for p in group:
+                try:
+                    p.popen.wait(timeout=max(0.1, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    with contextlib.suppress(ProcessLookupError, PermissionError):
+                        os.killpg(p.pid, signal.SIGKILL)
+                    p.popen.wait(timeout=STOP_WAIT_S)
+
+
+def wait_until(pred: Callable[[], Any], timeout_s: float, what: str, poll_s: float = 0.02) -> Any:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        v = pred()
+        if v:
+            return v
+        if time.monotonic() >= deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        time.sleep(poll_s)
+
+
+def wait_ready(p: Proc, timeout_s: float = 20.0) -> float:
+    """Wait for sim-vehicles' READY line; returns the time it was seen (monotonic)."""
+
+    def ready() -> bool:
+        if not p.alive():
+            raise AssertionError(f"{p.name} exited with {p.popen.returncode}:\n{p.text()}")
+        return "READY" in p.text().splitlines()
+
+    wait_until(ready, timeout_s, f"{p.name} READY", poll_s=0.01)
+    return time.monotonic()
+
+
+# --- commands ---------------------------------------------------------------------------------
+
+
+def write_spec(
+    scenario: Scenario, path: Path, mission_start_s: float, only: int | None = None
+) -> Path:
+    """The launcher's sim-vehicles spec (swarm.vehicle_spec); ``only``: that vehicle alone, as
+    instance 0 (one vehicle per host)."""
+    spec = vehicle_spec(scenario, mission_start_s)
+    if only is not None:
+        spec["vehicles"] = [dict(v, instance=0) for v in spec["vehicles"] if v["sysid"] == only]
+    path.write_text(json.dumps(spec, indent=2) + "\n")
+    return path
+
+
+def vehicles_cmd(
+    spec: Path, ports: PortBlock, *, lockstep: bool = False, extra: tuple[str, ...] = ()
+) -> list[str]:
+    cmd = [PY, "-m", "sim_vehicles.cli", "--spec", str(spec), "--in-air", *ports.vehicle_args()]
+    if lockstep:
+        cmd += ["--lockstep", "--lockstep-timeout", "2.0"]
+    return cmd + list(extra)
+
+
+def agent_cmd(
+    scenario: Path,
+    vehicle_id: int,
+    api_port: int,
+    swarm: str,
+    out_dir: Path,
+    mission_start_s: float,
+    *,
+    listen: tuple[str, ...] = (),
+    connect: tuple[str, ...] = (),
+    mode: str = "peer",
+    lockstep: bool = False,
+) -> list[str]:
+    cmd = [
+        PY, "-m", "mavformation.cli", "agent", str(scenario), "--vehicle-id", str(vehicle_id),
+        "--api-port", str(api_port), "--swarm", swarm, "--out", str(out_dir),
+        "--mission-start-s", str(mission_start_s), "--zenoh-mode", mode,
+    ]  # fmt: skip
+    for ep in listen:
+        cmd += ["--zenoh-listen", ep]
+    for ep in connect:
+        cmd += ["--zenoh-connect", ep]
+    if lockstep:
+        cmd.append("--lockstep")
+    return cmd
+
+
+def cli_offers(subcommand: str, flag: str) -> bool:
+    out = subprocess.run(
+        [PY, "-m", "mavformation.cli", subcommand, "--help"],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=60,
+    )
+    return flag in out.stdout
+
+
+def swarm_cli_cmd(
+    scenario: Path, out: Path, ports: PortBlock, swarm: str, *, lockstep: bool
+) -> tuple[list[str], str]:
+    """``mavformation swarm`` on this test's ports, and a note on how it was run.
+
+    The CLI takes --api-port-base/--gcs-port/--zenoh-port-base; the vehicles' own (local) ports
+    default to PX4's 14580+i / 18570+i unless the CLI offers --api-local-base/--gcs-local-base.
+    When it does not and those ports are taken (a ``make swarm`` is running), the same launcher is
+    run through ``run_swarm`` with the whole port block instead of failing on a busy port.
+    """
+    n = len(load_scenario(scenario).vehicles)
+    cmd = [
+        PY, "-m", "mavformation.cli", "swarm", str(scenario), "--out", str(out), "--quiet",
+        "--swarm", swarm, "--api-port-base", str(ports.api_port_base),
+        "--gcs-port", str(ports.gcs_port), "--zenoh-port-base", str(ports.zenoh_port_base),
+    ]  # fmt: skip
+    if lockstep:
+        cmd.append("--lockstep")
+    if cli_offers("swarm", "--api-local-base") and cli_offers("swarm", "--gcs-local-base"):
+        cmd += ["--api-local-base", str(ports.api_local_base)]
+        cmd += ["--gcs-local-base", str(ports.gcs_local_base)]
+        return cmd, "mavformation swarm CLI, every port of the test's block"
+    defaults = [14580 + i for i in range(n)] + [18570 + i for i in range(n)]
+    if all(bindable(p) for p in defaults):
+        return (
+            cmd,
+            "mavformation swarm CLI (vehicles' local ports: the CLI's defaults 14580+/18570+)",
+        )
+    code = (
+        "import sys; from pathlib import Path; from mavformation.config import load_scenario; "
+        "from mavformation.swarm import SwarmOptions, run_swarm; "
+        f"sys.exit(run_swarm(load_scenario({str(scenario)!r}), SwarmOptions(lockstep={lockstep}, "
+        f"out_dir=Path({str(out)!r}), swarm_name={swarm!r}, api_port_base={ports.api_port_base}, "
+        f"api_local_base={ports.api_local_base}, gcs_port={ports.gcs_port}, "
+        f"gcs_local_base={ports.gcs_local_base}, zenoh_port_base={ports.zenoh_port_base}, "
+        "progress=False)))"
+    )
+    return [PY, "-c", code], "run_swarm in a subprocess (CLI defaults 14580+/18570+ busy)"
+
+
+def run_bounded(cmd: list[str], log: Path, timeout_s: float) -> tuple[int, float]:
+    """Run a command (own process group) to completion; returns (status, wall seconds). On
+    timeout the whole group is stopped (SIGTERM, 5 s, SIGKILL) and the test fails."""
+    t0 = time.monotonic()
+    with log.open("wb") as fh:
+        p = subprocess.Popen(
+            cmd,
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            cwd=REPO,
+            env=dict(os.environ, PYTHONUNBUFFERED="1"),
+            start_new_session=True,
+        )
+        try:
+            rc = p.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            rc = None
+        finally:
+            if p.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(p.pid, signal.SIGTERM)
+                try:
+                    p.wait(timeout=STOP_WAIT_S)
+                except subprocess.TimeoutExpired:
+                    with contextlib.suppress(ProcessLookupError):
+                        os.killpg(p.pid, signal.SIGKILL)
+                    p.wait(timeout=STOP_WAIT_S)
+    if rc is None:
+        raise AssertionError(f"{cmd[:5]} did not finish within {timeout_s} s:\n{log.read_text()}")
+    return rc, time.monotonic() - t0
+
+
+# --- run directories --------------------------------------------------------------------------
+
+POS = ("x_m", "y_m", "z_m")
+TRACK_COLS = ("t_s", "x_m", "y_m", "z_m", "ref_x_m", "ref_y_m", "ref_z_m")
+
+
+def read_rows(path: Path) -> dict[tuple[str, int], np.ndarray]:
+    """telemetry.csv rows keyed by (t_s as written, vehicle) -> ENU position (3,)."""
+    rows: dict[tuple[str, int], np.ndarray] = {}
+    with path.open(newline="") as fh:
+        for r in csv.DictReader(fh):
+            rows[(r["t_s"], int(r["vehicle"]))] = np.array([float(r[k]) for k in POS])
+    return rows
+
+
+def read_tracks(path: Path) -> dict[int, np.ndarray]:
+    """Per vehicle (T, 7): t, position, reference (ENU), in file order."""
+    out: dict[int, list[list[float]]] = {}
+    with path.open(newline="") as fh:
+        for r in csv.DictReader(fh):
+            out.setdefault(int(r["vehicle"]), []).append([float(r[k]) for k in TRACK_COLS])
+    return {k: np.array(v) for k, v in sorted(out.items())}
+
+
+def compare_runs(a: Path, b: Path) -> tuple[float, set[tuple[str, int]]]:
+    """(max |position difference| over the common rows [m], rows present in only one)."""
+    ra, rb = read_rows(a), read_rows(b)
+    only = set(ra) ^ set(rb)
+    common = set(ra) & set(rb)
+    diff = max(float(np.max(np.abs(ra[k] - rb[k]))) for k in common) if common else math.inf
+    return diff, only
+
+
+@dataclass
+class AgentLog:
+    status: list[dict[str, Any]] = field(default_factory=list)
+    done: dict[str, Any] | None = None
+    bus: dict[str, int] | None = None
+    text: list[str] = field(default_factory=list)
+
+
+def read_agent_log(path: Path) -> AgentLog:
+    log = AgentLog()
+    for line in path.read_text(errors="replace").splitlines():
+        s = line.strip()
+        if s.startswith("{"):
+            try:
+                msg = json.loads(s)
+            except json.JSONDecodeError:
+                log.text.append(s)
+                continue
+            if msg.get("done"):
+                log.done = msg
+            elif "bus" in msg:
+                log.bus = msg["bus"]
+            elif "t_s" in msg:
+                log.status.append(msg)
+        else:
+            log.text.append(s)
+    return log
+
+
+@pytest.fixture(scope="session")
+def offline_fig9b(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """telemetry.csv of the offline run of paper_fig9b.toml (once per session)."""
+    from mavformation.scenario import run_scenario
+
+    out = tmp_path_factory.mktemp("offline_fig9b")
+    t0 = time.monotonic()
+    run_scenario(load_scenario(FIG9B), out, record_timing=False, plots=False)
+    print(f"offline paper_fig9b: {time.monotonic() - t0:.1f} s wall")
+    return out / "telemetry.csv"
+
+
+def scenario_variant(src: Path, dst: Path, **top_level: float) -> Path:
+    """A copy of a scenario with some top-level numbers (duration_s, ...) replaced."""
+    lines = src.read_text().splitlines()
+    for key, value in top_level.items():
+        hits = [i for i, ln in enumerate(lines) if ln.split("=")[0].strip() == key]
+        assert len(hits) == 1, f"{src}: {key} not found once"
+        lines[hits[0]] = f"{key} = {value!r}"
+    dst.write_text("\n".join(lines) + "\n")
+    return dst
+
+
+def hover_toml(
+    path: Path,
+    *,
+    spacing_m: float,
+    d_m: float,
+    duration_s: float,
+    pull_m: float = 0.0,
+    push_n: float = 0.0,
+    push_s: tuple[float, float] = (0.0, 1.0),
+    solver: str = "daqp",
+) -> Path:
+    """Three vehicles hovering in a line along y, starting at y = 0, s, 2 s, with D = [0, d, 0]
+    both ways between 1-2 and 2-3. Vehicle 1's slot is ``pull_m`` closer to vehicle 2's than its
+    start (so its rule holds it off its reference), and ``push_n`` pushes vehicles 1 and 3
+    toward vehicle 2 during ``push_s`` (0: no disturbance). DAQP by default: with a collision row
+    active OSQP needs ~1000 iterations (~7 ms, README "Known limits"), which a real-time test on
+    a shared 2-core machine cannot afford three times per step."""
+    rules = {1: (2,), 2: (1, 3), 3: (2,)}
+    slot_y = {1: pull_m, 2: spacing_m, 3: 2 * spacing_m}
+    t = [
+        'name = "hover_line3"',
+        f"duration_s = {duration_s}",
+        "settle_time_s = 2.0",
+        'start = "air"',
+        "[controller]",
+        f"solver = {json.dumps(solver)}",
+        "[formation.trajectory]",
+        "origin_enu_m = [0.0, 0.0, 2.0]",
+        "speed_m_s = 0.0",
+    ]
+    for v in (1, 2, 3):
+        t += ["[[formation.slots]]", f"vehicle_id = {v}", f"offset_m = [0.0, {slot_y[v]}, 0.0]"]
+    for v in (1, 2, 3):
+        y = (v - 1) * spacing_m
+        t += ["[[vehicles]]", f"vehicle_id = {v}", f"start_enu_m = [0.0, {y}, 2.0]"]
+        for nb in rules[v]:
+            t += ["[[vehicles.collision]]", f"neighbour_id = {nb}", f"d_m = [0.0, {d_m}, 0.0]"]
+    for v, sign in ((1, 1.0), (3, -1.0)) if push_n else ():
+        t += [
+            "[[disturbances]]",
+            f"vehicle_id = {v}",
+            'kind = "step"',
+            f"force_enu_n = [0.0, {sign * push_n}, 0.0]",
+            f"start_s = {push_s[0]}",
+            f"end_s = {push_s[1]}",
+        ]
+    path.write_text("\n".join(t) + "\n")
+    return path
+
+
+# --- MAVLink: the GCS side --------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Heard:
+    t_s: float  # monotonic arrival time
+    sysid: int
+    msg: Any
+
+
+class GcsListener:
+    """What a ground station on ``port`` hears: every vehicle's GCS link (docs/mavlink.md)."""
+
+    KEEP = ("HEARTBEAT", "STATUSTEXT", "LOCAL_POSITION_NED")
+
+    def __init__(self, port: int, host: str = "127.0.0.1") -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((host, port))
+        self.sock.settimeout(0.1)
+        self.mav = mavlink.MAVLink(None, srcSystem=255)
+        self.mav.robust_parsing = True
+        self.heard: list[Heard] = []
+        self.lock = threading.Lock()
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, name="gcs-listener", daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        while not self.stop.is_set():
+            try:
+                data = self.sock.recv(65536)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            now = time.monotonic()
+            for m in self.mav.parse_buffer(data) or ():
+                if m.get_type() in self.KEEP:
+                    with self.lock:
+                        self.heard.append(Heard(now, m.get_srcSystem(), m))
+
+    def messages(self, sysid: int, kind: str, after_s: float = -math.inf) -> list[Heard]:
+        with self.lock:
+            return [
+                h
+                for h in self.heard
+                if h.sysid == sysid and h.msg.get_type() == kind and h.t_s >= after_s
+            ]
+
+    def vehicle_time_s(self, sysid: int) -> float | None:
+        """The newest LOCAL_POSITION_NED time_boot_ms of ``sysid`` [s]."""
+        lp = self.messages(sysid, "LOCAL_POSITION_NED")
+        return lp[-1].msg.time_boot_ms / 1000.0 if lp else None
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(timeout=2)
+        self.sock.close()
+
+
+def px4_main_mode(custom_mode: int) -> tuple[int, int]:
+    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+
+
+# --- Zenoh: a session of the test's own -------------------------------------------------------
+
+
+class ZenohTap:
+    """A peer session in the test process on a swarm's key space: records every state it hears
+    (key, decoded state or None) and can put arbitrary payloads (an intruder)."""
+
+    def __init__(self, swarm: str, connect: list[str]) -> None:
+        import zenoh
+
+        from mavformation.adapters.zenoh_bus import build_zenoh_config
+
+        self.swarm = swarm
+        self.session = zenoh.open(build_zenoh_config("peer", [], connect))
+        self.lock = threading.Lock()
+        self.latest: dict[int, Any] = {}  # key id -> last valid state whose sender matches
+        self.count = 0
+        self.sub = self.session.declare_subscriber(
+            wire.state_wildcard(swarm), self._on, allowed_origin=zenoh.Locality.REMOTE
+        )
+
+    def _on(self, sample: Any) -> None:
+        key_id = wire.vehicle_id_from_key(str(sample.key_expr), self.swarm, "state")
+        try:
+            st = wire.decode_state(sample.payload.to_bytes())
+        except wire.PayloadError:
+            return
+        if key_id is None or st.vehicle_id != key_id:
+            return
+        with self.lock:
+            self.count += 1
+            last = self.latest.get(key_id)
+            if last is None or st.seq > last.seq:
+                self.latest[key_id] = st
+
+    def state(self, vehicle_id: int) -> Any:
+        with self.lock:
+            return self.latest.get(vehicle_id)
+
+    def put(self, key: str, payload: bytes) -> None:
+        self.session.put(key, payload)
+
+    def close(self) -> None:
+        def teardown() -> None:
+            with contextlib.suppress(Exception):
+                self.sub.undeclare()
+            with contextlib.suppress(Exception):
+                self.session.close()
+
+        t = threading.Thread(target=teardown, name="zenoh-tap-close", daemon=True)
+        t.start()
+        t.join(3.0)  # bounded, as the bus's own close
+
+
+@pytest.fixture(scope="session")
+def sil() -> types.SimpleNamespace:
+    """The helpers of this conftest as a namespace (test modules do not import conftest)."""
+    names = (
+        "FIG9B", "SCENARIOS", "PY", "PX4_OFFBOARD", "PX4_AUTO", "PX4_LOITER", "EXIT_VEHICLE",
+        "PortBlock", "port_block", "bindable", "Procs", "wait_until", "wait_ready", "write_spec",
+        "vehicles_cmd", "agent_cmd", "cli_offers", "swarm_cli_cmd", "run_bounded", "read_rows",
+        "read_tracks", "compare_runs", "read_agent_log", "scenario_variant", "hover_toml",
+        "GcsListener", "px4_main_mode", "ZenohTap",
+    )  # fmt: skip
+    g = globals()
+    return types.SimpleNamespace(**{n: g[n] for n in names})
