@@ -241,6 +241,11 @@ class AgentProcess:
             self._count_own_missed(raw.t_s)
             self.clock.t_s = own.t_s
             bus.publish(NeighbourState(vid, own.t_s, own.pos_enu_m, own.vel_enu_m_s, own.seq))
+            if raw.t_s < o.mission_start_s:
+                # Offboard taken just before t = 0: hover in place until the mission starts (the
+                # MPC would already chase the moving reference), nothing recorded.
+                link.send_setpoint(replace(self._hover(), t_s=own.t_s, answers_seq=own.seq))
+                continue
             if o.lockstep and self.rule_ids:
                 if not self._wait_step(bus, own):
                     self.misses += 1

@@ -144,7 +144,9 @@ def _cmd_swarm(args: argparse.Namespace) -> int:
         out_dir=out,
         swarm_name=args.swarm,
         api_port_base=args.api_port_base,
+        api_local_base=args.api_local_base,
         gcs_port=args.gcs_port,
+        gcs_local_base=args.gcs_local_base,
         zenoh_port_base=args.zenoh_port_base,
         progress=not args.quiet,
         mavlink_faults=mav_faults if mav_faults.active else None,
@@ -228,6 +230,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--out", help="run directory (default runs/<name>_sil)")
     sw.add_argument("--swarm", default="default")
     sw.add_argument("--api-port-base", type=int, default=14540)
+    sw.add_argument("--api-local-base", type=int, default=14580, help="vehicles' API sockets")
+    sw.add_argument("--gcs-local-base", type=int, default=18570, help="vehicles' GCS sockets")
     sw.add_argument("--gcs-port", type=int, default=14550)
     sw.add_argument("--zenoh-port-base", type=int, default=7450)
     sw.add_argument("--quiet", action="store_true")

@@ -65,32 +65,37 @@ def mpc_step(n_neighbours: int, solver: str, steps: int) -> dict[str, float]:
     return _pct(times[20:])
 
 
-def qp_instances(steps: int) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
-    """States and references of a vehicle tracking a line 0.5 m off, a collision bound active."""
-    rng = np.random.default_rng(1)
-    xis, refs = [], []
-    n = MpcConfig().horizon_n
-    for k in range(steps):
-        xi = np.zeros(9)
-        xi[6:] = [0.01 * k, 2.0 + 0.05 * rng.normal(), 2.0]
-        xi[:6:2] = 0.01 * rng.normal(size=3)
-        ref = np.tile([0.0, 1.5, 2.0], (n, 1))
-        ref[:, 0] = 0.01 * (k + np.arange(1, n + 1))
-        xis.append(xi)
-        refs.append(ref)
-    return xis, refs, np.array([-np.inf, 1.8, -np.inf])
+def qp_instances(limit: int) -> list[tuple[np.ndarray, ...]]:
+    """The QPs vehicle 2 really solves in paper_fig9b (its collision rule on from 5 s), recorded
+    from an offline run: (xi, u_prev, ref, lo, hi)."""
+    from mavformation.core import mpc as mpc_mod
+
+    seen: list[tuple[np.ndarray, ...]] = []
+    orig = mpc_mod.FormationMpc.solve
+
+    def record(self, xi, u_prev, ref, lo, hi):  # type: ignore[no-untyped-def]
+        if np.isfinite(np.asarray(lo)).any() and len(seen) < limit:
+            seen.append(tuple(np.array(a, dtype=float) for a in (xi, u_prev, ref, lo, hi)))
+        return orig(self, xi, u_prev, ref, lo, hi)
+
+    mpc_mod.FormationMpc.solve = record  # type: ignore[method-assign]
+    try:
+        sc = load_scenario(ROOT / "tools" / "scenarios" / "paper_fig9b.toml")
+        with tempfile.TemporaryDirectory() as d:
+            run_scenario(sc, Path(d), plots=False)
+    finally:
+        mpc_mod.FormationMpc.solve = orig  # type: ignore[method-assign]
+    return seen
 
 
-def ours_on(
-    xis: list[np.ndarray], refs: list[np.ndarray], lo: np.ndarray, solver: str
-) -> dict[str, float]:
+def ours_on(instances: list[tuple[np.ndarray, ...]], solver: str, rescue: str) -> dict[str, float]:
     from mavformation.core.mpc import FormationMpc
 
-    mpc = FormationMpc(MpcConfig(solver=solver))  # type: ignore[arg-type]
+    mpc = FormationMpc(MpcConfig(solver=solver, rescue_solver=rescue))  # type: ignore[arg-type]
     times = []
-    for xi, ref in zip(xis, refs, strict=True):
+    for inst in instances:
         t0 = time.perf_counter()
-        mpc.solve(xi, np.zeros(3), ref, lo, np.full(3, np.inf))
+        mpc.solve(*inst)
         times.append((time.perf_counter() - t0) * 1e6)
     return _pct(times[5:])
 
@@ -162,24 +167,25 @@ def main() -> int:
             r = mpc_step(n, solver, steps)
             out["mpc_step_us"][f"{solver}/{n}"] = r  # type: ignore[index]
             print(f"{n:>10} {solver:>6} {r['p50']:>8} {r['p99']:>8} {r['max']:>8}")
-    print("\nThe same QP, solve only (us): a collision bound in reach but slack, then active")
-    xis, refs, _ = qp_instances(steps // 4)
-    qp: dict[str, object] = {}
-    for label, lo_y in (("slack", 1.0), ("active", 1.8)):
-        lo = np.array([-np.inf, lo_y, -np.inf])
-        row: dict[str, object] = {s: ours_on(xis, refs, lo, s) for s in ("osqp", "daqp")}
-        try:
-            sys.path.insert(0, str(ROOT / "tools"))
-            from bench_cvxpy import time_cvxpy
+    print("\nThe QPs of paper_fig9b's vehicle 2 with its rule on (recorded), solve only (us)")
+    inst = qp_instances(300 if args.quick else 1000)
+    qp: dict[str, object] = {
+        "instances": len(inst),
+        "osqp+daqp_rescue": ours_on(inst, "osqp", "daqp"),
+        "osqp_only": ours_on(inst, "osqp", "none"),
+        "daqp": ours_on(inst, "daqp", "daqp"),
+    }
+    try:
+        sys.path.insert(0, str(ROOT / "tools"))
+        from bench_cvxpy import time_cvxpy
 
-            row["cvxpy_osqp"] = time_cvxpy(MpcConfig(), xis, refs, lo)
-            ratio = row["cvxpy_osqp"]["p50"] / row["osqp"]["p50"]  # type: ignore[index]
-            row["cvxpy_over_ours_p50"] = round(ratio, 1)
-        except ImportError:
-            row["cvxpy_osqp"] = "cvxpy not installed (pip install .[bench])"
-        qp[label] = row
-        for k, v in row.items():
-            print(f"{label:>7} {k:>20} {v}")
+        qp["cvxpy_osqp"] = time_cvxpy(MpcConfig(), inst)
+        ratio = qp["cvxpy_osqp"]["p50"] / qp["osqp_only"]["p50"]  # type: ignore[index]
+        qp["cvxpy_over_osqp_p50"] = round(ratio, 1)
+    except ImportError:
+        qp["cvxpy_osqp"] = "cvxpy not installed (pip install .[bench])"
+    for k, v in qp.items():
+        print(f"{k:>20} {v}")
     out["qp_solve_us"] = qp
     print("\nOffline runner, real-time factor (simulated s / wall s)")
     runs = [("paper_fig8", None), ("paper_fig11", None), ("grid_10", None)]

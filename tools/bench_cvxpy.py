@@ -16,9 +16,7 @@ from mavformation.core.mpc import FormationMpc
 from mavformation.core.params import MpcConfig
 
 
-def time_cvxpy(
-    cfg: MpcConfig, xis: list[np.ndarray], refs: list[np.ndarray], lo: np.ndarray
-) -> dict[str, float]:
+def time_cvxpy(cfg: MpcConfig, instances: list[tuple[np.ndarray, ...]]) -> dict[str, float]:
     mpc = FormationMpc(cfg)
     n, m = cfg.horizon_n, cfg.control_horizon_m
     G, Phi, T = mpc.G, mpc.Phi, mpc.thrust
@@ -31,21 +29,24 @@ def time_cvxpy(
     t_lo = cp.Parameter(T.A.shape[0])
     y = G @ du + F
     E = np.tile(np.eye(3), (n, 1))
+    hi_p = cp.Parameter(3 * n)
     cost = cfg.eta * cp.sum_squares(y - R) + cfg.rho * cp.sum_squares(du)
     cost += cfg.slack_weight_per_m * cp.sum(s) + 0.5 * cfg.slack_quad_weight * cp.sum_squares(s)
     cons = [
         y + E @ s >= lo_p,
+        y - E @ s <= hi_p,
         T.A @ du <= t_hi,
         T.A @ du >= t_lo,
         cp.abs(du) <= cfg.delta_u_max_m_s2,
     ]
     prob = cp.Problem(cp.Minimize(cost), cons)
     times = []
-    u_prev = np.zeros(3)
-    for xi, ref in zip(xis, refs, strict=True):
+    big = 1e6  # CVXPY parameters must be finite
+    for xi, u_prev, ref, lo, hi in instances:
         F.value = Phi @ xi
         R.value = ref.reshape(-1)
-        lo_p.value = np.tile(lo, n)
+        lo_p.value = np.clip(np.broadcast_to(lo, (n, 3)).reshape(-1), -big, big)
+        hi_p.value = np.clip(np.broadcast_to(hi, (n, 3)).reshape(-1), -big, big)
         tl, th = T.bounds(u_prev)
         t_lo.value = np.maximum(tl, -1e6)
         t_hi.value = th

@@ -48,7 +48,7 @@ def realtime_run(tmp_path_factory: pytest.TempPathFactory, sil: SimpleNamespace)
 
 
 def _mission(track: np.ndarray) -> np.ndarray:
-    """Rows of the mission proper (t > 0, one per step; see the xfail below for t = 0)."""
+    """Rows of the mission proper (t > 0, one per step)."""
     return track[track[:, 0] > 0.0]
 
 
@@ -122,12 +122,6 @@ def test_realtime_step_latency(realtime_run: Path, sil: SimpleNamespace) -> None
         assert lat["p50_ms"] < 20.0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="agent_process.py _loop runs the MPC from the offboard switch, ~1 s before the "
-    "mission's t = 0, with t clamped to 0: ~20 rows at t = 0.000 per vehicle, and the vehicles "
-    "are already moving at t = 0 (not at their start positions)",
-)
 def test_realtime_telemetry_starts_at_the_start_positions(
     realtime_run: Path, sil: SimpleNamespace
 ) -> None:
