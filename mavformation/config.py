@@ -10,6 +10,7 @@ Format: ``docs/scenarios.md``.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import re
 import tomllib
@@ -267,7 +268,10 @@ def _float(value: object, path: str) -> float:
 
 
 def _join(path: str, key: str) -> str:
-    return f"{path}.{key}" if path else key
+    """A key path as written in TOML: keys that are not bare (empty, dotted, spaced) quoted."""
+    bare = bool(key) and all(c.isalnum() or c in "-_" for c in key)
+    name = key if bare else json.dumps(key)
+    return f"{path}.{name}" if path else name
 
 
 def _kind(value: object) -> str:

@@ -126,12 +126,6 @@ def test_loader_gives_a_scenario_or_a_config_error() -> None:
         assert tally.n >= MIN_CI_INPUTS
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason='finding: an empty TOML key (`"" = 1`, valid TOML) is refused with an empty key '
-    "path: 'fuzz.toml: : unknown key ...' (config.py _check_keys/_join); suggest quoting keys "
-    "that are not bare in _join (e.g. '\"\"')",
-)
 def test_empty_toml_key_is_named_in_the_message() -> None:
     with pytest.raises(ConfigError) as info:
         loads_scenario('"" = 1\n' + TEXTS[0].decode(), SRC)
