@@ -5,9 +5,10 @@ attitude/thrust setpoint. ``AgentLoop`` wires it to a VehicleLink and a Neighbou
 runner, the lockstep SIL and the real-time SIL all run this same code.
 
 Neighbour policy (conservative): a neighbour that has been heard from is avoided at its last known
-position for as long as the agent runs, however old that state (it may still be near); staleness
-is reported, never a reason to drop the constraint. A neighbour never heard from is not avoided
-(nothing is known about it) and is reported as missing.
+position for as long as the agent runs, however old that state (it may still be near); once its
+state is older than ``neighbour_stale_after_s`` its D grows by how far it may have moved since
+(at most ``stale_margin_max_m``). Staleness is reported, never a reason to drop the constraint.
+A neighbour never heard from is not avoided (nothing is known about it) and is reported missing.
 
 Solver failure policy: if the QP's status is not usable, or its increments break the hard thrust
 rows by more than ``HARD_TOL_N``, the agent applies the previous plan's next input (u(k-1) plus the
@@ -54,6 +55,9 @@ class AgentConfig:
     mpc: MpcConfig
     collision: tuple[CollisionRule, ...] = ()
     neighbour_stale_after_s: float = 0.5  # older states are flagged stale (still avoided)
+    # A stale neighbour's D grows by how far it may have gone since: |v| t + a t^2 / 2 per axis
+    # (t past the stale threshold, a = the lateral authority g tan(phi_max)), at most this much.
+    stale_margin_max_m: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -101,6 +105,13 @@ class FormationAgent:
         self._plan: list[F64] = []  # remaining planned increments Delta u(k+1..k+M-1)
         self.failures = 0
 
+    def _stale_margin_m(self, vel_enu_m_s: F64, age_s: float) -> F64:
+        """Conservative growth of D for a neighbour silent for ``age_s`` (see AgentConfig)."""
+        t = age_s - self.cfg.neighbour_stale_after_s
+        a = self.cfg.mpc.g_m_s2 * math.tan(math.radians(self.cfg.mpc.phi_max_deg))
+        grow = np.abs(vel_enu_m_s) * t + 0.5 * a * t * t
+        return np.minimum(grow, self.cfg.stale_margin_max_m)
+
     def reference_horizon(self, t_s: float) -> F64:
         """[r_d]_N of (35): (N, 3) references for k+1..k+N (or r_d(k) held, without preview)."""
         vid = self.cfg.vehicle_id
@@ -122,9 +133,11 @@ class FormationAgent:
             if nb is None:
                 missing.append(rule.neighbour_id)
                 continue
-            if own.t_s - nb.t_s > self.cfg.neighbour_stale_after_s:
-                stale.append(rule.neighbour_id)
+            age_s = own.t_s - nb.t_s
             d_m = np.asarray(rule.d_m, dtype=float)
+            if age_s > self.cfg.neighbour_stale_after_s:
+                stale.append(rule.neighbour_id)
+                d_m = d_m + (d_m > 0) * self._stale_margin_m(nb.vel_enu_m_s, age_s)
             if self.cfg.mpc.collision_axes == "dominant":
                 d_m = dominant_axis(own.pos_enu_m - nb.pos_enu_m, d_m)
             active.append(

@@ -312,3 +312,24 @@ def test_a_lost_state_does_not_corrupt_the_incremental_state() -> None:
         agent2.step(OwnState(k * CFG.ts_s, here, np.zeros(3), k), {})
     _, after_gap = agent2.step(OwnState(11 * CFG.ts_s, here, np.zeros(3), 11), {})
     np.testing.assert_allclose(after_gap.u_enu_m_s2, before.u_enu_m_s2, atol=1e-9)
+
+
+def test_a_stale_neighbours_distance_grows_with_its_silence() -> None:
+    """D of a silent neighbour grows by |v| t + a t^2 / 2 past the stale threshold, capped."""
+    agent = FormationAgent(
+        AgentConfig(1, CFG, (CollisionRule(2, (0.0, 1.0, 0.0)),)),
+        VirtualStructure(Formation(slots=(FormationSlot(1, (0.0, 0.0, 0.0)),))),
+    )
+    own = OwnState(10.0, np.array([0.0, 2.0, 2.0]), np.zeros(3), 500)
+    v = np.array([0.0, 0.4, 0.0])
+
+    def bound(t_nb: float) -> float:
+        nb = NeighbourState(2, t_nb, np.array([0.0, 0.0, 2.0]), v, 1)
+        lo, _, _, stale, _ = agent._collision_rows(own, {2: nb})
+        return float(lo[1])
+
+    assert bound(9.8) == pytest.approx(1.0)  # fresh: the paper's D
+    a = CFG.g_m_s2 * math.tan(math.radians(CFG.phi_max_deg))
+    t = 1.0 - 0.5  # 1 s old, 0.5 s past the threshold
+    assert bound(9.0) == pytest.approx(1.0 + 0.4 * t + 0.5 * a * t * t)
+    assert bound(0.0) == pytest.approx(1.0 + 1.0)  # capped at stale_margin_max_m

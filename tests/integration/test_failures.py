@@ -257,8 +257,10 @@ def test_other_agents_keep_flying_clear_of_the_dead_vehicle(
         )
         assert sep.min() >= D_M - SEP_TOL_M
         if vid == 1:  # the rule is what keeps it there: its reference is inside the band,
-            assert ref_sep.max() <= D_M - 0.05  # and it presses on the band's edge (it
-            assert np.median(sep) <= D_M + 0.02  # limit-cycles there by a few cm: see report)
+            assert ref_sep.max() <= D_M - 0.05
+            # and a silent neighbour's D grows with its silence (agent.py, stale_margin_max_m
+            # = 1 m): vehicle 1 backs off beyond D, never more than D + the cap
+            assert D_M + 0.03 < sep.max() <= D_M + 1.0 + SEP_TOL_M
     drift = np.abs(r.v2_actual_enu[:, 2] - last_y).max()
     print(f"vehicle 2 after the kill: at most {drift * 100:.1f} cm from its last known y")
 
