@@ -140,7 +140,9 @@ def offline_rtf(name: str, solver: str, duration_s: float | None = None) -> floa
     sc = load_scenario(ROOT / "tools" / "scenarios" / f"{name}.toml")
     sc = dataclasses.replace(sc, controller=dataclasses.replace(sc.controller, solver=solver))
     if duration_s is not None:
-        sc = dataclasses.replace(sc, duration_s=duration_s)
+        sc = dataclasses.replace(
+            sc, duration_s=duration_s, settle_time_s=min(sc.settle_time_s, duration_s / 2)
+        )
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
         run_scenario(sc, Path(d), plots=False)
@@ -190,7 +192,7 @@ def main() -> int:
     print("\nOffline runner, real-time factor (simulated s / wall s)")
     runs = [("paper_fig8", None), ("paper_fig11", None), ("grid_10", None)]
     if not args.quick:
-        runs += [("grid_30", 4.0), ("grid_100", 2.0)]
+        runs += [("grid_30", 6.0), ("grid_100", 3.0)]
     for name, dur in runs:
         for solver in ("osqp", "daqp"):
             rtf = offline_rtf(name, solver, dur)
