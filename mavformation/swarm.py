@@ -406,4 +406,7 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
     if rows:
         build_report(out, scenario)
     print(f"run directory: {out} ({rows} telemetry rows)")
+    if rows:
+        print(f"  summary: {out / 'summary.json'}")
+        print(f"  plots: {out}/trajectories_xy.png, separation.png, position_time.png")
     return rc
