@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test lint swarm scenario bench fuzz clean
+.PHONY: setup test lint swarm scenario bench bench-sil soak fuzz clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -33,6 +33,14 @@ scenario: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e '.[bench]'
 	$(BIN)/python tools/bench.py
+
+# SIL capacity (real processes, real time): missed control steps and latency per swarm size.
+bench-sil: $(STAMP)
+	$(BIN)/python tools/bench_sil.py --sizes 3 6 10 15 20 --seconds 12
+
+# A 10-vehicle, 120 s real-time soak: missed steps and every process's memory over time.
+soak: $(STAMP)
+	$(BIN)/python tools/bench_sil.py --soak 120 --sizes 10 --out soak.json
 
 # A longer fuzzing run than the CI share in tests/fuzz (MINUTES=10 by default).
 fuzz: $(STAMP)
