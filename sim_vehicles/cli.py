@@ -23,7 +23,12 @@ from sim_vehicles.geo import GeoPoint
 from sim_vehicles.params import VehicleParams
 from sim_vehicles.runner import Runner
 from sim_vehicles.spec import RunSpec, SpecError, load_spec
-from sim_vehicles.vehicle import MAV_AUTOPILOT_PX4, SimVehicle, VehicleConfig
+from sim_vehicles.vehicle import (
+    MAV_AUTOPILOT_ARDUPILOTMEGA,
+    MAV_AUTOPILOT_PX4,
+    SimVehicle,
+    VehicleConfig,
+)
 
 MAV_AUTOPILOT_GENERIC = 0
 DEFAULT_HOME = GeoPoint(47.397742, 8.545594, 488.0)  # PX4's Zurich SITL home
@@ -117,9 +122,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--autopilot",
-        choices=("px4", "generic"),
+        choices=("px4", "ardupilot", "generic"),
         default="px4",
-        help="HEARTBEAT autopilot field (default px4: PX4-aware tools decode custom_mode)",
+        help="HEARTBEAT autopilot field and mode numbering (default px4; ardupilot: ArduCopter "
+        "mode numbers, GUIDED_NOGPS = 20)",
     )
     p.add_argument("--bind-host", default="127.0.0.1", help="local address of every socket")
     p.add_argument("--api-host", default="127.0.0.1")
@@ -174,7 +180,11 @@ def _vehicle_config(
         lockstep=a.lockstep,
         step_s=a.step_ms / 1000.0,
         lockstep_timeout_s=a.lockstep_timeout,
-        autopilot_type=MAV_AUTOPILOT_PX4 if a.autopilot == "px4" else MAV_AUTOPILOT_GENERIC,
+        autopilot_type={
+            "px4": MAV_AUTOPILOT_PX4,
+            "ardupilot": MAV_AUTOPILOT_ARDUPILOTMEGA,
+            "generic": MAV_AUTOPILOT_GENERIC,
+        }[a.autopilot],
         tlog_dir=a.tlog,
         yaw_rad=yaw_rad,
         params=params,

@@ -15,7 +15,12 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sim_vehicles import telemetry
 from sim_vehicles.autopilot import RESULT_ACCEPTED, RESULT_DENIED, Outcome
-from sim_vehicles.px4_modes import FlightMode, decode_custom_mode, split_custom_mode
+from sim_vehicles.px4_modes import (
+    FlightMode,
+    decode_arducopter_mode,
+    decode_custom_mode,
+    split_custom_mode,
+)
 
 if TYPE_CHECKING:
     from sim_vehicles.mavlink_endpoint import MavLink
@@ -74,8 +79,8 @@ def _cmd_set_mode(v: SimVehicle, link: MavLink, p: Params) -> Outcome:
         return Outcome(RESULT_DENIED, "DO_SET_MODE: NaN mode")
     sub = int(p[2]) if math.isfinite(p[2]) else 0
     if not int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-        return Outcome(RESULT_DENIED, "DO_SET_MODE: only custom (PX4) modes supported")
-    mode = decode_custom_mode(int(p[1]), sub)
+        return Outcome(RESULT_DENIED, "DO_SET_MODE: only custom modes supported")
+    mode = decode_arducopter_mode(int(p[1])) if v.ardupilot else decode_custom_mode(int(p[1]), sub)
     if mode is None:
         return Outcome(RESULT_UNSUPPORTED, f"DO_SET_MODE: mode {int(p[1])}/{sub} not flown here")
     return v.autopilot.request_mode(mode, v.t_s, v.kin)
@@ -205,7 +210,8 @@ def _on_command_int(v: SimVehicle, link: MavLink, m: Any) -> None:
 
 
 def _on_set_mode(v: SimVehicle, link: MavLink, m: Any) -> None:
-    main, sub = split_custom_mode(m.custom_mode)
+    # ArduCopter: custom_mode is the mode number; PX4: main/sub modes packed into it
+    main, sub = (m.custom_mode, 0) if v.ardupilot else split_custom_mode(m.custom_mode)
     handle_command(
         v, link, mavlink.MAV_CMD_DO_SET_MODE, (float(m.base_mode), main, sub, 0, 0, 0, 0)
     )

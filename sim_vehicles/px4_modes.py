@@ -1,6 +1,8 @@
-"""PX4 flight-mode encoding in HEARTBEAT.custom_mode and MAV_CMD_DO_SET_MODE.
+"""Flight-mode encoding in HEARTBEAT.custom_mode and MAV_CMD_DO_SET_MODE.
 
-custom_mode = main_mode << 16 | sub_mode << 24 (PX4 ``px4_custom_mode``). Pure, standard library.
+PX4: custom_mode = main_mode << 16 | sub_mode << 24 (``px4_custom_mode``). ArduCopter (vehicles
+run with ``--autopilot ardupilot``): custom_mode is the mode number (GUIDED_NOGPS 20, ...).
+Pure, standard library.
 """
 
 from __future__ import annotations
@@ -73,3 +75,35 @@ def decode_custom_mode(main_mode: int, sub_mode: int) -> FlightMode | None:
 def split_custom_mode(custom_mode: int) -> tuple[int, int]:
     """(main_mode, sub_mode) of a 32-bit custom_mode."""
     return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+
+
+# ArduCopter mode numbers (copter ``Mode::Number``) of the modes this vehicle flies.
+ARDUCOPTER_GUIDED = 4
+ARDUCOPTER_LOITER = 5
+ARDUCOPTER_LAND = 9
+ARDUCOPTER_POSHOLD = 16
+ARDUCOPTER_GUIDED_NOGPS = 20
+_ARDUCOPTER_ENCODING: dict[FlightMode, int] = {
+    FlightMode.HOLD: ARDUCOPTER_LOITER,
+    FlightMode.POSCTL: ARDUCOPTER_POSHOLD,
+    FlightMode.TAKEOFF: ARDUCOPTER_GUIDED,  # ArduCopter takes off in GUIDED
+    FlightMode.LAND: ARDUCOPTER_LAND,
+    FlightMode.OFFBOARD: ARDUCOPTER_GUIDED_NOGPS,
+}
+_ARDUCOPTER_DECODING: dict[int, FlightMode] = {
+    ARDUCOPTER_GUIDED_NOGPS: FlightMode.OFFBOARD,
+    ARDUCOPTER_GUIDED: FlightMode.OFFBOARD,  # SET_ATTITUDE_TARGET is accepted in both
+    ARDUCOPTER_LOITER: FlightMode.HOLD,
+    ARDUCOPTER_POSHOLD: FlightMode.POSCTL,
+    ARDUCOPTER_LAND: FlightMode.LAND,
+}
+
+
+def encode_arducopter_mode(mode: FlightMode) -> int:
+    """HEARTBEAT.custom_mode of ``mode`` for a vehicle reporting MAV_AUTOPILOT_ARDUPILOTMEGA."""
+    return _ARDUCOPTER_ENCODING[mode]
+
+
+def decode_arducopter_mode(number: int) -> FlightMode | None:
+    """FlightMode for an ArduCopter mode number, or None if this vehicle does not fly it."""
+    return _ARDUCOPTER_DECODING.get(number)

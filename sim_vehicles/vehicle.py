@@ -20,13 +20,14 @@ from sim_vehicles.disturbance import Disturbance, force_at
 from sim_vehicles.geo import GeoPoint, offset
 from sim_vehicles.mavlink_endpoint import Address, Counters, MavLink, TlogWriter
 from sim_vehicles.params import VehicleParams
-from sim_vehicles.px4_modes import encode_custom_mode
+from sim_vehicles.px4_modes import encode_arducopter_mode, encode_custom_mode
 from sim_vehicles.setpoints import RATES_IGNORE, SetpointRejected, validate_attitude_target
 from sim_vehicles.vehicle_params_table import ParamTable, default_param_specs
 
 log = logging.getLogger("sim_vehicles")
 
 MAV_AUTOPILOT_PX4 = 12
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 LOCKSTEP_RESEND_S = 0.1
 STATUSTEXT_MIN_INTERVAL_S = 1.0
 
@@ -186,6 +187,11 @@ class SimVehicle:
             self.airframe.on_ground,
         )
 
+    @property
+    def ardupilot(self) -> bool:
+        """Reports MAV_AUTOPILOT_ARDUPILOTMEGA: ArduCopter mode numbers on the wire."""
+        return self.cfg.autopilot_type == MAV_AUTOPILOT_ARDUPILOTMEGA
+
     def snapshot(self) -> telemetry.Snapshot:
         """Telemetry view of the current step."""
         s = self.airframe.state
@@ -202,7 +208,11 @@ class SimVehicle:
             self.kin.q_ned_frd,
             (float(w[0]), float(w[1]), float(w[2])),
             self.autopilot.armed,
-            encode_custom_mode(self.autopilot.mode),
+            (
+                encode_arducopter_mode(self.autopilot.mode)
+                if self.ardupilot
+                else encode_custom_mode(self.autopilot.mode)
+            ),
             self.autopilot.landed_state(self.kin),
             self.origin,
             self.home_ned_m,

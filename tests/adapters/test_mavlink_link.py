@@ -449,21 +449,22 @@ def test_ardupilot_path_sets_real_thrust_and_hovers() -> None:
 
 
 def test_ardupilot_guided_nogps_mode() -> None:
+    """A vehicle reporting ArduPilot (ArduCopter mode numbers): the link detects it, sets real
+    thrust semantics, enters GUIDED_NOGPS (custom mode 20) and hovers; hold() hands back LOITER."""
     ports = free_ports()
-    with sim(ports, "--in-air") as _proc, open_link(ports, autopilot="ardupilot") as link:
-        link.connect(timeout_s=10.0)
+    with sim(ports, "--in-air", "--autopilot", "ardupilot") as _proc, open_link(ports) as link:
+        info = link.connect(timeout_s=10.0)
+        assert info.kind is AutopilotKind.ARDUPILOT and info.heartbeat_autopilot == 3
         own = link.wait_state(1.0)
         assert own is not None
-        try:
-            link.start_offboard(setpoint(own, MASS_KG * G, q_level(HEADING_NORTH)))
-        except LinkError as exc:
-            if "UNSUPPORTED" in str(exc):
-                pytest.skip(
-                    "sim-vehicles flies PX4 modes only: DO_SET_MODE custom mode 20 "
-                    f"(ArduCopter GUIDED_NOGPS) is answered UNSUPPORTED ({exc})"
-                )
-            raise
+        hover_q = q_level(HEADING_NORTH)
+        link.start_offboard(setpoint(own, MASS_KG * G, hover_q))
         assert link.status().custom_mode == 20
+        states = fly(link, 2.0, MASS_KG * G, hover_q)
+        dev = max(float(np.linalg.norm(s.pos_enu_m - own.pos_enu_m)) for s in states)
+        assert dev < 0.05, dev
+        link.hold()
+        assert link.status().custom_mode == 5  # LOITER
 
 
 def test_third_party_overrides_generic_autopilot() -> None:
