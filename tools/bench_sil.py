@@ -89,7 +89,9 @@ def fly(n: int, seconds: float, port: int, tmp: Path) -> dict[str, object]:
                     p50.append(d["latency_ms"]["p50_ms"])
                     p99.append(d["latency_ms"]["p99_ms"])
     growth = {}
-    half = samples[len(samples) // 2 :]
+    full = max((len(x) for x in samples), default=0)
+    flying = [x for x in samples if full and len(x) == full]  # every process up (not start/end)
+    half = flying[len(flying) // 2 :]
     if len(half) >= 2:
         for pid in half[0]:
             if pid in half[-1]:
@@ -122,7 +124,7 @@ def main() -> int:
             r = fly(n, seconds, args.port + 1000 * k, Path(d))
             results.append(r)
             growth = r["rss_growth_mib_second_half"]
-            worst = max(growth.values(), default=0.0) if isinstance(growth, dict) else None
+            worst = max(growth.values(), default=None) if isinstance(growth, dict) else None
             print(
                 f"{n:>3} vehicles: missed {r['missed_pct']} % of {r['steps']} steps, latency "
                 f"p50 {r['latency_p50_ms']} ms p99 {r['latency_p99_ms']} ms, RSS max "
