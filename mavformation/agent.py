@@ -100,6 +100,7 @@ class FormationAgent:
         self.mpc = FormationMpc(cfg.mpc)
         n = cfg.mpc.horizon_n
         self._preview = cfg.mpc.ts_s * np.arange(1, n + 1, dtype=np.float64)
+        self._times = cfg.mpc.ts_s * np.arange(0, n + 1, dtype=np.float64)  # k, k+1..k+N
         self._u_prev = np.zeros(3)  # u*(k-1): hover (f = m g e3) before the first step
         self._prev: OwnState | None = None
         self._plan: list[F64] = []  # remaining planned increments Delta u(k+1..k+M-1)
@@ -114,11 +115,15 @@ class FormationAgent:
 
     def reference_horizon(self, t_s: float) -> F64:
         """[r_d]_N of (35): (N, 3) references for k+1..k+N (or r_d(k) held, without preview)."""
+        return self._references(t_s)[1:]
+
+    def _references(self, t_s: float) -> F64:
+        """r_d(k) and [r_d]_N in one evaluation: (N + 1, 3), row 0 the current reference."""
         vid = self.cfg.vehicle_id
         if self.cfg.mpc.reference_preview:
-            return self.structure.reference_enu_m(vid, t_s + self._preview)
+            return self.structure.reference_enu_m(vid, t_s + self._times)
         r = self.structure.reference_enu_m(vid, np.array([t_s]))
-        return np.repeat(r, self.cfg.mpc.horizon_n, axis=0)
+        return np.repeat(r, self.cfg.mpc.horizon_n + 1, axis=0)
 
     def _collision_rows(
         self, own: OwnState, neighbours: Mapping[int, NeighbourState]
@@ -182,7 +187,8 @@ class FormationAgent:
                 prev_pos = own.pos_enu_m - f * (own.pos_enu_m - prev.pos_enu_m)
                 prev_vel = own.vel_enu_m_s - f * (own.vel_enu_m_s - prev.vel_enu_m_s)
         xi = incremental_state(own.pos_enu_m, own.vel_enu_m_s, prev_pos, prev_vel)  # (23)
-        ref = self.reference_horizon(own.t_s)
+        refs = self._references(own.t_s)
+        ref = refs[1:]
         lo, hi, ids, stale, missing = self._collision_rows(own, neighbours)
         res: MpcStep = self.mpc.solve(xi, self._u_prev, ref, lo, hi)
         # A MAX_ITER / TIME_LIMIT iterate is used when it keeps the hard thrust rows: ADMM's
@@ -218,9 +224,7 @@ class FormationAgent:
             t_s=own.t_s,
             pos_enu_m=own.pos_enu_m,
             vel_enu_m_s=own.vel_enu_m_s,
-            ref_enu_m=ref[0]
-            if not cfg.reference_preview
-            else self.structure.reference_enu_m(self.cfg.vehicle_id, np.array([own.t_s]))[0],
+            ref_enu_m=refs[0],
             u_enu_m_s2=u,
             thrust_n=att.thrust_n,
             tilt_deg=math.degrees(att.tilt_rad),
