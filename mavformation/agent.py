@@ -99,8 +99,8 @@ class FormationAgent:
         self.structure = structure
         self.mpc = FormationMpc(cfg.mpc)
         n = cfg.mpc.horizon_n
-        self._preview = cfg.mpc.ts_s * np.arange(1, n + 1, dtype=np.float64)
         self._times = cfg.mpc.ts_s * np.arange(0, n + 1, dtype=np.float64)  # k, k+1..k+N
+        self._preview = self._times[1:]  # k+1..k+N
         self._u_prev = np.zeros(3)  # u*(k-1): hover (f = m g e3) before the first step
         self._prev: OwnState | None = None
         self._plan: list[F64] = []  # remaining planned increments Delta u(k+1..k+M-1)

@@ -105,6 +105,9 @@ class AgentProcess:
             AgentConfig(opts.vehicle_id, sc.controller, vspec.collision),
             VirtualStructure(sc.formation),
         )
+        c = sc.controller
+        att = attitude_from_input(np.zeros(3), c.mass_kg, c.g_m_s2, c.heading_enu_rad)
+        self._hover = AttitudeThrustSetpoint(0.0, att.thrust_n, att.q_enu_flu, -1)  # level, m g
         self.stop = threading.Event()
         self.clock = _Clock()
         self.steps = 0
@@ -114,11 +117,6 @@ class AgentProcess:
         # one while solving (gaps of the vehicle's clock, in controller periods ts_s).
         self.own_missed = 0
         self._last_own_t_s: float | None = None
-
-    def _hover(self) -> AttitudeThrustSetpoint:
-        c = self.opts.scenario.controller
-        att = attitude_from_input(np.zeros(3), c.mass_kg, c.g_m_s2, c.heading_enu_rad)
-        return AttitudeThrustSetpoint(0.0, att.thrust_n, att.q_enu_flu, -1)
 
     def _mission_state(self, own: OwnState) -> OwnState:
         t = own.t_s - self.opts.mission_start_s
@@ -183,8 +181,8 @@ class AgentProcess:
                         "mission starts with vehicle %d off its start position", o.vehicle_id
                     )
             try:
-                link.start_offboard(self._hover())
-                link.arm(self._hover())
+                link.start_offboard(self._hover)
+                link.arm(self._hover)
             except LinkError as exc:
                 print(f"agent {o.vehicle_id}: vehicle refused offboard/arm: {exc}", file=sys.stderr)
                 return EXIT_VEHICLE
@@ -244,7 +242,7 @@ class AgentProcess:
             if raw.t_s < o.mission_start_s:
                 # Offboard taken just before t = 0: hover in place until the mission starts (the
                 # MPC would already chase the moving reference), nothing recorded.
-                link.send_setpoint(replace(self._hover(), t_s=own.t_s, answers_seq=own.seq))
+                link.send_setpoint(replace(self._hover, t_s=own.t_s, answers_seq=own.seq))
                 continue
             if o.lockstep and self.rule_ids:
                 if not self._wait_step(bus, own):

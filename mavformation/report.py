@@ -77,9 +77,16 @@ def _resample(tr: Track, grid: F64) -> F64:
     return np.column_stack([np.interp(grid, tr.t_s, tr.pos[:, a]) for a in range(3)])
 
 
-def summarize(tracks: dict[int, Track], scenario: Scenario) -> dict[str, Any]:
+def _on_grid(tracks: dict[int, Track], scenario: Scenario) -> tuple[F64, dict[int, F64]]:
+    """Every vehicle's positions on one time grid (real-time SIL samples at its own instants)."""
     grid = _common_grid(tracks, scenario.controller.ts_s)
-    pos = {vid: _resample(tr, grid) for vid, tr in tracks.items()}
+    return grid, {vid: _resample(tr, grid) for vid, tr in tracks.items()}
+
+
+def summarize(
+    tracks: dict[int, Track], scenario: Scenario, on_grid: tuple[F64, dict[int, F64]]
+) -> dict[str, Any]:
+    grid, pos = on_grid
     min_sep: dict[str, float] = {}
     min_axis: dict[str, list[float]] = {}
     for i, j in itertools.combinations(sorted(pos), 2):
@@ -135,7 +142,12 @@ def summarize(tracks: dict[int, Track], scenario: Scenario) -> dict[str, Any]:
     }
 
 
-def plot(tracks: dict[int, Track], scenario: Scenario, out_dir: Path) -> list[Path]:
+def plot(
+    tracks: dict[int, Track],
+    scenario: Scenario,
+    out_dir: Path,
+    on_grid: tuple[F64, dict[int, F64]],
+) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -155,8 +167,7 @@ def plot(tracks: dict[int, Track], scenario: Scenario, out_dir: Path) -> list[Pa
     fig.savefig(paths[-1], dpi=110, bbox_inches="tight")
     plt.close(fig)
 
-    grid = _common_grid(tracks, scenario.controller.ts_s)
-    pos = {vid: _resample(tr, grid) for vid, tr in tracks.items()}
+    grid, pos = on_grid
     fig, ax = plt.subplots(figsize=(8, 4))
     for i, j in itertools.combinations(sorted(pos), 2):
         ax.plot(grid, np.linalg.norm(pos[i] - pos[j], axis=1), label=f"|r{i} - r{j}|")
@@ -193,8 +204,9 @@ def build_report(run_dir: Path, scenario: Scenario, *, plots: bool = True) -> di
     tracks = read_tracks(run_dir / "telemetry.csv")
     if not tracks:
         raise ValueError(f"{run_dir / 'telemetry.csv'}: no complete rows")
-    summary = summarize(tracks, scenario)
+    on_grid = _on_grid(tracks, scenario)
+    summary = summarize(tracks, scenario, on_grid)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
     if plots:
-        plot(tracks, scenario, run_dir)
+        plot(tracks, scenario, run_dir, on_grid)
     return summary

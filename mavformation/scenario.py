@@ -160,8 +160,6 @@ def run_scenario(
     finally:
         writer.close()
     summary = build_report(out_dir, scenario, plots=plots)
-    if not record_timing:
-        pass
     return RunResult(out_dir, summary, steps)
 
 
