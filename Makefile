@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test lint swarm scenario bench bench-sil soak fuzz clean
+.PHONY: setup test lint swarm scenario bench bench-sil soak fault-sweep fuzz clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -41,6 +41,10 @@ bench-sil: $(STAMP)
 # A 10-vehicle, 120 s real-time soak: missed steps and every process's memory over time.
 soak: $(STAMP)
 	$(BIN)/python tools/bench_sil.py --soak 120 --sizes 10 --out soak.json
+
+# Fig 10 in real time under issue 5's faults, over seeds, with each neighbour prediction.
+fault-sweep: $(STAMP)
+	$(BIN)/python tools/fault_sweep.py --seeds $(or $(SEEDS),1 2 3 4) --out fault_sweep.json
 
 # A longer fuzzing run than the CI share in tests/fuzz (MINUTES=10 by default).
 fuzz: $(STAMP)

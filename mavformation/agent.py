@@ -4,10 +4,12 @@
 attitude/thrust setpoint. ``AgentLoop`` wires it to a VehicleLink and a NeighbourBus; the offline
 runner, the lockstep SIL and the real-time SIL all run this same code.
 
-Neighbour policy (conservative): a neighbour that has been heard from is avoided at its last known
-position for as long as the agent runs, however old that state (it may still be near); once its
-state is older than ``neighbour_stale_after_s`` its D grows by how far it may have moved since
-(at most ``stale_margin_max_m``). Staleness is reported, never a reason to drop the constraint.
+Neighbour policy (conservative): a neighbour that has been heard from is avoided for as long as
+the agent runs, however old its last state (it may still be near). A late state (network delay,
+loss) is dead-reckoned with its velocity for its age, up to ``neighbour_stale_after_s`` (with
+``neighbour_prediction = "constant_velocity"`` the horizon's extrapolation covers the age); once it
+is older than that, its D grows by how far it may have moved since (at most
+``stale_margin_max_m``). Staleness is reported, never a reason to drop the constraint.
 A neighbour never heard from is not avoided (nothing is known about it) and is reported missing.
 
 Solver failure policy: if the QP's status is not usable, or its increments break the hard thrust
@@ -131,6 +133,7 @@ class FormationAgent:
         active: list[ActiveCollision] = []
         stale: list[int] = []
         missing: list[int] = []
+        mpc_cfg = self.cfg.mpc
         for rule in self.cfg.collision:
             if not rule.enabled or own.t_s < rule.active_from_s:
                 continue
@@ -140,20 +143,18 @@ class FormationAgent:
                 continue
             age_s = own.t_s - nb.t_s
             d_m = np.asarray(rule.d_m, dtype=float)
+            pos_j, age_j = nb.pos_enu_m, max(0.0, age_s)
+            if mpc_cfg.neighbour_prediction == "hold" and age_j > 0.0:
+                # A late state (network delay, loss): hold r_j(k) of (4)-(12), dead-reckoned
+                # from the last state for its age (up to the stale threshold; D grows beyond).
+                dt = min(age_j, self.cfg.neighbour_stale_after_s)
+                pos_j, age_j = nb.pos_enu_m + nb.vel_enu_m_s * dt, age_j - dt
             if age_s > self.cfg.neighbour_stale_after_s:
                 stale.append(rule.neighbour_id)
                 d_m = d_m + (d_m > 0) * self._stale_margin_m(nb.vel_enu_m_s, age_s)
-            if self.cfg.mpc.collision_axes == "dominant":
-                d_m = dominant_axis(own.pos_enu_m - nb.pos_enu_m, d_m)
-            active.append(
-                ActiveCollision(
-                    rule.neighbour_id,
-                    nb.pos_enu_m,
-                    d_m,
-                    nb.vel_enu_m_s,
-                    max(0.0, own.t_s - nb.t_s),
-                )
-            )
+            if mpc_cfg.collision_axes == "dominant":
+                d_m = dominant_axis(own.pos_enu_m - pos_j, d_m)
+            active.append(ActiveCollision(rule.neighbour_id, pos_j, d_m, nb.vel_enu_m_s, age_j))
         mpc = self.cfg.mpc
         rule_zero = "ignore" if mpc.collision_axes == "dominant" else mpc.zero_axis_rule
         if mpc.neighbour_prediction == "constant_velocity":

@@ -16,7 +16,7 @@ EXIT_CONFIG = 2
 def _cmd_scenario_run(args: argparse.Namespace) -> int:
     from mavformation.scenario import run_scenario, terminal_progress
 
-    scenario = load_scenario(args.file)
+    scenario = load_scenario(args.file, args.set)
     out = Path(args.out) if args.out else Path("runs") / scenario.name
     result = run_scenario(
         scenario,
@@ -69,7 +69,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     from mavformation.agent_process import AgentOptions, instance_port, run_agent
 
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(message)s")
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario, args.set)
     ids = [v.vehicle_id for v in scenario.vehicles]
     if args.vehicle_id not in ids:
         print(
@@ -131,7 +131,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
 def _cmd_swarm(args: argparse.Namespace) -> int:
     from mavformation.swarm import SwarmOptions, run_swarm
 
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario, args.set)
     out = Path(args.out) if args.out else Path("runs") / (scenario.name + "_sil")
     try:
         mav_faults = fault_spec_from_args(args, "mavlink-")
@@ -169,6 +169,10 @@ def build_parser() -> argparse.ArgumentParser:
     scs = sc.add_subparsers(dest="scenario_command", required=True)
     run = scs.add_parser("run", help="run a scenario file offline and write a run directory")
     run.add_argument("file", help="scenario TOML (format: docs/scenarios.md)")
+    run.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE",
+        help="override a scenario value, e.g. controller.neighbour_prediction=constant_velocity",
+    )  # fmt: skip
     run.add_argument("--out", help="run directory (default runs/<name>)")
     run.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     run.add_argument(
@@ -186,6 +190,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     ag = sub.add_parser("agent", help="one vehicle's MPC agent (MAVLink + Zenoh), a process")
     ag.add_argument("scenario", help="scenario TOML: controller, formation, this vehicle's rules")
+    ag.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE",
+        help="override a scenario value, e.g. controller.neighbour_prediction=constant_velocity",
+    )  # fmt: skip
     ag.add_argument("--vehicle-id", type=int, required=True, help="its MAVLink system id")
     ag.add_argument("--api-port", type=int, help="UDP port to listen on (default 14540 + index)")
     ag.add_argument("--swarm", default="default", help="Zenoh key space name")
@@ -224,6 +232,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     sw = sub.add_parser("swarm", help="the SIL swarm: vehicles + one agent per vehicle + Zenoh")
     sw.add_argument("scenario")
+    sw.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE",
+        help="override a scenario value, e.g. controller.neighbour_prediction=constant_velocity",
+    )  # fmt: skip
     sw.add_argument(
         "--lockstep", action="store_true", help="advance in lockstep, as fast as it can"
     )

@@ -16,11 +16,12 @@ import re
 import tomllib
 import types
 import typing
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from datetime import date, datetime, time
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
+from mavformation import toml_out
 from mavformation.config_schema import (
     DisturbanceSpec,
     Scenario,
@@ -40,7 +41,7 @@ __all__ = [
 ]
 
 _VEHICLE_DEFAULTS = "vehicle_defaults"  # the one top-level key that is not a Scenario field
-_NOT_IN_FILE = frozenset({"source"})  # Scenario fields the loader fills in itself
+_NOT_IN_FILE = frozenset({"source", "overrides"})  # Scenario fields the loader fills in itself
 
 T = TypeVar("T")
 
@@ -64,30 +65,95 @@ class _Refusal(Exception):
         self.rule = rule
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate the scenario file at ``path``."""
+def load_scenario(path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
+    """Read and validate the scenario file at ``path``, with ``--set KEY=VALUE`` overrides."""
     source = str(path)
     try:
         text = Path(path).read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as err:
         raise ConfigError(source, "<file>", f"cannot read: {err}") from None
-    return loads_scenario(text, source)
+    return loads_scenario(text, source, overrides)
 
 
-def loads_scenario(text: str, source: str) -> Scenario:
+def loads_scenario(text: str, source: str, overrides: Sequence[str] = ()) -> Scenario:
     """Validate scenario TOML ``text``; ``source`` names it in messages (usually the path)."""
+    doc = _parse(text, source)
+    apply_overrides(doc, overrides)
+    where = source if not overrides else f"{source} (with --set {' '.join(overrides)})"
     try:
-        doc = tomllib.loads(text)
+        sc = _scenario(doc, where)
+    except _Refusal as err:
+        raise ConfigError(where, err.key, err.rule) from None
+    return dataclasses.replace(sc, source=source, overrides=tuple(overrides))
+
+
+def _parse(text: str, source: str) -> dict[str, Any]:
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         msg = str(err)
         m = re.search(r"\s*\(at (line \d+, column \d+|end of document)\)$", msg)
         where = m.group(1) if m else "<toml>"
         rule = msg[: m.start()] if m else msg
         raise ConfigError(source, where, f"invalid TOML: {rule}") from None
-    try:
-        return _scenario(doc, source)
-    except _Refusal as err:
-        raise ConfigError(source, err.key, err.rule) from None
+
+
+def apply_overrides(doc: dict[str, Any], overrides: Sequence[str]) -> None:
+    """Apply ``KEY=VALUE`` items to a scenario document in place.
+
+    KEY is a dotted path of tables (``controller.neighbour_prediction``,
+    ``formation.trajectory.speed_m_s``); VALUE is a TOML value, or a bare word taken as a string.
+    Arrays of tables ([[vehicles]], ...) are not addressable: edit the file for those.
+    """
+    for item in overrides:
+        key, eq, raw = item.partition("=")
+        key = key.strip()
+        if not eq or not key:
+            raise ConfigError("--set", item, "must be KEY=VALUE, e.g. controller.solver=daqp")
+        try:
+            value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            if not re.fullmatch(r"[A-Za-z0-9_.+-]+", raw.strip()):
+                raise ConfigError(
+                    "--set", key, f"not a TOML value: {raw.strip()!r} (quote strings)"
+                ) from None
+            value = raw.strip()
+        parts = key.split(".")
+        table: dict[str, Any] = doc
+        for i, p in enumerate(parts[:-1]):
+            nxt = table.setdefault(p, {})
+            if not isinstance(nxt, dict):
+                kind = "an array of tables" if isinstance(nxt, list) else "not a table"
+                raise ConfigError(
+                    "--set", key, f"{'.'.join(parts[: i + 1])} is {kind}: edit the file instead"
+                )
+            table = nxt
+        old = table.get(parts[-1])
+        if isinstance(old, dict) or (isinstance(old, list) and old and isinstance(old[0], dict)):
+            raise ConfigError("--set", key, "is a table or array of tables: set one of its keys")
+        table[parts[-1]] = value
+
+
+def effective_toml(scenario: Scenario) -> str:
+    """The text of the scenario as flown: the file itself, or with its overrides applied."""
+    text = Path(scenario.source).read_text(encoding="utf-8")
+    if not scenario.overrides:
+        return text
+    doc = _parse(text, scenario.source)
+    apply_overrides(doc, scenario.overrides)
+    head = (
+        f"# {Path(scenario.source).name} with --set {' '.join(scenario.overrides)}"
+        " (written by mavformation; the file's comments are not kept)\n"
+    )
+    return head + toml_out.dumps(doc)
+
+
+def write_scenario_copy(scenario: Scenario, dest: Path) -> bool:
+    """Keep the scenario as flown in a run directory; False when it came from no file."""
+    if not Path(scenario.source).is_file():
+        return False
+    dest.write_text(effective_toml(scenario), encoding="utf-8")
+    return True
 
 
 def _scenario(doc: dict[str, Any], source: str) -> Scenario:

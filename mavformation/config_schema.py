@@ -136,6 +136,7 @@ class Scenario:
     world: WorldReference = field(default_factory=WorldReference)
     protection_radius_m: float = 0.3  # l of Fig 4 [m]; starts closer than 2 l are refused
     description: str = ""
+    overrides: tuple[str, ...] = ()  # --set KEY=VALUE items applied over the file
 
     def __post_init__(self) -> None:
         if not self.name.strip():

@@ -12,7 +12,6 @@ The lockstep SIL performs exactly these steps across processes (docs/lockstep.md
 from __future__ import annotations
 
 import math
-import shutil
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -21,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from mavformation.agent import AgentConfig, AgentLoop, FormationAgent, StepReport
+from mavformation.config import write_scenario_copy
 from mavformation.config_schema import DisturbanceSpec, Scenario, VehicleSpec
 from mavformation.core.formation import VirtualStructure
 from mavformation.core.frames import (
@@ -119,9 +119,7 @@ def run_scenario(
     on_step: Callable[[int, StepReport], None] | None = None,
 ) -> RunResult:
     out_dir.mkdir(parents=True, exist_ok=True)
-    src = Path(scenario.source)
-    if src.is_file():
-        shutil.copyfile(src, out_dir / "scenario.toml")
+    write_scenario_copy(scenario, out_dir / "scenario.toml")
     ts = scenario.controller.ts_s
     structure = VirtualStructure(scenario.formation)
     medium: dict[int, NeighbourState] = {}

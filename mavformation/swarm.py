@@ -15,7 +15,6 @@ import dataclasses
 import json
 import math
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -26,6 +25,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from mavformation import swarm_security as security
+from mavformation.config import write_scenario_copy
 from mavformation.config_schema import Scenario
 from mavformation.core.frames import enu_to_ned
 from mavformation.faults import FaultSpec
@@ -228,8 +228,8 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
         print(f"error: --signing-key: {exc}", file=sys.stderr)
         return 2
     src = Path(scenario.source)
-    if src.is_file():
-        shutil.copyfile(src, out / "scenario.toml")
+    if write_scenario_copy(scenario, out / "scenario.toml"):
+        src = out / "scenario.toml"  # the scenario as flown (with any --set applied)
     n = len(scenario.vehicles)
     ground = scenario.start == "ground"
     if ground and opts.lockstep:

@@ -345,7 +345,11 @@ def test_documented_example_loads_and_every_key_is_documented() -> None:
         DisturbanceSpec,
         WorldReference,
     )
-    keys = {f.name for c in classes for f in dataclasses.fields(c)} - {"source", "formation"}
+    keys = {f.name for c in classes for f in dataclasses.fields(c)} - {
+        "source",
+        "overrides",
+        "formation",
+    }
     keys |= {"vehicle_defaults", "trajectory", "slots"}
     undocumented = sorted(k for k in keys if not re.search(rf"\| `(\[+[\w.]*)?{k}\]*` \|", doc))
     assert undocumented == []
@@ -889,3 +893,70 @@ def test_mutations_load_or_raise_config_error(text: str) -> None:
         assert str(err).startswith(f"{SRC}: ") and err.key and err.rule
     else:
         assert isinstance(s, Scenario)
+
+
+# --- --set KEY=VALUE overrides and the run directory's copy -----------------------------------
+
+
+@pytest.mark.parametrize("path", sorted(SCENARIOS.glob("*.toml")), ids=lambda p: p.stem)
+def test_the_toml_writer_round_trips_every_scenario_file(path: Path) -> None:
+    from mavformation import toml_out
+
+    doc = tomllib.loads(path.read_text())
+    assert tomllib.loads(toml_out.dumps(doc)) == doc
+
+
+def test_set_overrides_values_and_the_copy_is_the_scenario_as_flown(tmp_path: Path) -> None:
+    from mavformation.config import write_scenario_copy
+
+    fig10 = SCENARIOS / "paper_fig10.toml"
+    sets = ("controller.neighbour_prediction=constant_velocity", "duration_s=12.5",
+            "formation.trajectory.speed_m_s=0.25", 'controller.solver="daqp"')  # fmt: skip
+    sc = load_scenario(fig10, sets)
+    base = load_scenario(fig10)
+    assert sc.controller.neighbour_prediction == "constant_velocity"
+    assert sc.controller.solver == "daqp" and sc.duration_s == 12.5
+    assert sc.formation.trajectory.speed_m_s == 0.25
+    assert sc.vehicles == base.vehicles and sc.disturbances == base.disturbances
+    assert sc.source == str(fig10) and sc.overrides == sets
+    assert write_scenario_copy(sc, tmp_path / "scenario.toml")
+    copy = load_scenario(tmp_path / "scenario.toml")
+    assert dataclasses.replace(copy, source=sc.source, overrides=sets) == sc
+    assert (tmp_path / "scenario.toml").read_text().startswith("# paper_fig10.toml with --set")
+    assert write_scenario_copy(base, tmp_path / "plain.toml")  # no --set: the file verbatim
+    assert (tmp_path / "plain.toml").read_text() == fig10.read_text()
+
+
+@pytest.mark.parametrize(
+    ("item", "message"),
+    [
+        ("controller.neighbour_prediction=sideways",
+         "(with --set controller.neighbour_prediction=sideways): controller.neighbour_prediction: "
+         "must be one of"),
+        ("controller.bogus=1", "controller.bogus: unknown key"),
+        ("vehicles.ts=1", "--set: vehicles.ts: vehicles is an array of tables: edit the file"),
+        ("controller=1", "--set: controller: is a table or array of tables"),
+        ("duration_s", "--set: duration_s: must be KEY=VALUE"),
+        ('controller.solver="daqp', "--set: controller.solver: not a TOML value"),
+        ("controller.eta=-1", "controller.eta: "),
+    ],
+)  # fmt: skip
+def test_a_bad_set_item_names_the_key_and_the_rule(item: str, message: str) -> None:
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        load_scenario(SCENARIOS / "paper_fig10.toml", [item])
+
+
+def test_the_cli_refuses_a_bad_set_before_starting_anything(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    for sub in (["scenario", "run"], ["swarm"]):
+        p = subprocess.run(
+            [sys.executable, "-m", "mavformation.cli", *sub, str(SCENARIOS / "paper_fig10.toml"),
+             "--out", str(out), "--set", "controller.horizon_n=0"],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert p.returncode == 2, p.stderr
+        assert "controller.horizon_n" in p.stderr and "--set" in p.stderr
+        assert not out.exists()

@@ -328,8 +328,9 @@ def test_a_stale_neighbours_distance_grows_with_its_silence() -> None:
         lo, _, _, stale, _ = agent._collision_rows(own, {2: nb})
         return float(lo[1])
 
-    assert bound(9.8) == pytest.approx(1.0)  # fresh: the paper's D
+    assert bound(10.0) == pytest.approx(1.0)  # current: the paper's D from r_j(k)
+    assert bound(9.8) == pytest.approx(0.4 * 0.2 + 1.0)  # late: r_j dead-reckoned for 0.2 s
     a = CFG.g_m_s2 * math.tan(math.radians(CFG.phi_max_deg))
-    t = 1.0 - 0.5  # 1 s old, 0.5 s past the threshold
-    assert bound(9.0) == pytest.approx(1.0 + 0.4 * t + 0.5 * a * t * t)
-    assert bound(0.0) == pytest.approx(1.0 + 1.0)  # capped at stale_margin_max_m
+    t = 1.0 - 0.5  # 1 s old, 0.5 s past the threshold: dead-reckoned for 0.5 s, D grows after
+    assert bound(9.0) == pytest.approx(0.4 * 0.5 + 1.0 + 0.4 * t + 0.5 * a * t * t)
+    assert bound(0.0) == pytest.approx(0.4 * 0.5 + 1.0 + 1.0)  # capped at stale_margin_max_m

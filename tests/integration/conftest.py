@@ -202,12 +202,13 @@ def wait_until(pred: Callable[[], Any], timeout_s: float, what: str, poll_s: flo
 
 
 def wait_ready(p: Proc, timeout_s: float = 20.0) -> float:
-    """Wait for sim-vehicles' READY line; returns the time it was seen (monotonic)."""
+    """Wait for a READY line (sim-vehicles: "READY", a relay: "READY host:port"); returns the
+    time it was seen (monotonic)."""
 
     def ready() -> bool:
         if not p.alive():
             raise AssertionError(f"{p.name} exited with {p.popen.returncode}:\n{p.text()}")
-        return "READY" in p.text().splitlines()
+        return any(ln.split(" ")[0] == "READY" for ln in p.text().splitlines())
 
     wait_until(ready, timeout_s, f"{p.name} READY", poll_s=0.01)
     return time.monotonic()

@@ -21,6 +21,11 @@ hear from each other):
    within the heartbeat timeout (3 s) + 3 s (its 0.5 s state wait, hand-back and bus close,
    bounded at 3 s).
 Then the launcher: ``run_swarm`` with its sim-vehicles killed returns non-zero and says so.
+
+Every case runs twice: on a clean network, and under issue 5's faults (20 % loss and 50 ms jitter
+on each agent's received neighbour states, 10 % loss both ways on each MAVLink link through a UDP
+relay). Under faults a heartbeat or the last setpoints before a kill may be lost, so the vehicle
+and the agents may notice a little earlier (never later); the bounds say where.
 """
 
 from __future__ import annotations
@@ -39,6 +44,7 @@ import numpy as np
 import pytest
 
 from mavformation.config import load_scenario
+from mavformation.faults import FaultSpec
 from mavformation.swarm import run_swarm
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
@@ -54,6 +60,7 @@ HEARTBEAT_TIMEOUT_S, EXIT_MARGIN_S = 3.0, 3.0  # agent: MavlinkLinkConfig.heartb
 
 @dataclass
 class FailureRun:
+    faults: bool
     out: Path
     kill_agent_wall_s: float
     kill_agent_mission_s: float
@@ -74,9 +81,18 @@ def _mission_t(gcs: Any, sysid: int) -> float:
     return -1e9 if t is None else t - LEAD_S
 
 
-@pytest.fixture(scope="module")
-def failure_run(tmp_path_factory: pytest.TempPathFactory, sil: SimpleNamespace) -> FailureRun:
-    tmp = tmp_path_factory.mktemp("failures")
+# issue 5's fault set (test_faults_sil.py): Zenoh receive path, and MAVLink through a relay
+ZENOH_FAULTS = ("--zenoh-loss", "0.2", "--zenoh-jitter-ms", "50")
+MAVLINK_LOSS = "0.1"
+RELAY_OFFSET = 50  # relay ports: the port block's base + 50 + i
+
+
+@pytest.fixture(scope="module", params=[False, True], ids=["clean", "faults"])
+def failure_run(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory, sil: SimpleNamespace
+) -> FailureRun:
+    faults: bool = request.param
+    tmp = tmp_path_factory.mktemp("failures_faults" if faults else "failures")
     src = sil.hover_toml(
         tmp / "hover_line3.toml",
         spacing_m=SPACING_M,
@@ -85,19 +101,31 @@ def failure_run(tmp_path_factory: pytest.TempPathFactory, sil: SimpleNamespace) 
         duration_s=60.0,
     )
     sc = load_scenario(src)
-    ports = sil.port_block(2)
-    swarm = "it-failures"
+    ports = sil.port_block(6 if faults else 2)
+    swarm = "it-failures-faults" if faults else "it-failures"
     out = tmp / "run"
     spec = sil.write_spec(sc, tmp / "vehicles.json", LEAD_S)
     procs = sil.Procs()
     gcs = sil.GcsListener(ports.gcs_port)
     tap = None
     try:
+        extra: tuple[str, ...] = ("--tlog", str(out / "tlog"))
+        if faults:  # the vehicles send to the relays, which forward to the agents' ports
+            relay_base = ports.base + RELAY_OFFSET
+            extra += ("--api-port-base", str(relay_base))
+            for i in range(len(sc.vehicles)):
+                relay = procs.start(
+                    f"relay_{i + 1}",
+                    [sil.PY, "-m", "mavformation.udp_relay",
+                     "--listen", f"127.0.0.1:{relay_base + i}",
+                     "--forward", f"127.0.0.1:{ports.api_port_base + i}",
+                     "--loss", MAVLINK_LOSS, "--seed", str(11 + i), "--duration", "120"],
+                    out / f"relay_{i + 1}.log",
+                    tier=1,
+                )  # fmt: skip
+                sil.wait_ready(relay)
         vehicles = procs.start(
-            "sim-vehicles",
-            sil.vehicles_cmd(spec, ports, extra=("--tlog", str(out / "tlog"))),
-            out / "sim.log",
-            tier=1,
+            "sim-vehicles", sil.vehicles_cmd(spec, ports, extra=extra), out / "sim.log", tier=1
         )
         sil.wait_ready(vehicles)
         eps = tuple(ports.zenoh_endpoint(i) for i in range(3))
@@ -113,6 +141,8 @@ def failure_run(tmp_path_factory: pytest.TempPathFactory, sil: SimpleNamespace) 
                 listen=(eps[i],),
                 connect=tuple(e for e in eps if e != eps[i]),
             )
+            if faults:
+                cmd += [*ZENOH_FAULTS, "--fault-seed", str(21 + i)]
             agents[v.vehicle_id] = procs.start(
                 f"agent_{v.vehicle_id}", cmd, out / f"agent_{v.vehicle_id}.log"
             )
@@ -169,6 +199,7 @@ def failure_run(tmp_path_factory: pytest.TempPathFactory, sil: SimpleNamespace) 
         kill_vehicles = time.monotonic()
         os.kill(vehicles.pid, signal.SIGKILL)
         run = FailureRun(
+            faults,
             out,
             kill_wall,
             kill_mission_s,
@@ -275,14 +306,17 @@ def test_killed_vehicles_agents_say_so_and_exit_3(
         assert r.exit_code.get(vid) == sil.EXIT_VEHICLE
         assert r.exit_after_s[vid] <= HEARTBEAT_TIMEOUT_S + EXIT_MARGIN_S
         # not before the timeout: the last heartbeat (1 Hz) came at most 1 s before the kill
-        assert r.exit_after_s[vid] >= HEARTBEAT_TIMEOUT_S - 1.0 - 0.1
+        # (under 10 % loss, the last one heard may be older: 2 lost in a row, 1 % of kills)
+        lost_hb_s = 2.0 if r.faults else 0.0
+        assert r.exit_after_s[vid] >= HEARTBEAT_TIMEOUT_S - 1.0 - 0.1 - lost_hb_s
         log = sil.read_agent_log(r.out / f"agent_{vid}.log")
         assert any("vehicle lost" in line for line in log.text), log.text[-5:]
         assert log.bus is not None  # it closed its bus cleanly and reported its counters
 
 
+@pytest.mark.parametrize("faults", [False, True], ids=["clean", "faults"])
 def test_launcher_reports_the_vehicles_lost(
-    tmp_path: Path, sil: SimpleNamespace, capsys: pytest.CaptureFixture[str]
+    faults: bool, tmp_path: Path, sil: SimpleNamespace, capsys: pytest.CaptureFixture[str]
 ) -> None:
     src = sil.hover_toml(
         tmp_path / "hover_line3.toml",
@@ -290,8 +324,15 @@ def test_launcher_reports_the_vehicles_lost(
         d_m=D_M,
         duration_s=60.0,
     )
-    ports = sil.port_block(3)
+    ports = sil.port_block(7 if faults else 3)
     out = tmp_path / "run"
+    fault_opts: dict[str, Any] = {}
+    if faults:
+        fault_opts = {
+            "mavlink_faults": FaultSpec(loss=float(MAVLINK_LOSS)),
+            "zenoh_faults": FaultSpec(loss=0.2, jitter_ms=50.0),
+            "relay_port_base": ports.base + RELAY_OFFSET,
+        }
     killed: dict[str, float] = {}
     stop = threading.Event()
 
@@ -310,7 +351,8 @@ def test_launcher_reports_the_vehicles_lost(
     killer = threading.Thread(target=kill_sim_vehicles, daemon=True)
     killer.start()
     try:
-        rc = run_swarm(load_scenario(src), ports.swarm_options(out, "it-launcher", progress=False))
+        opts = ports.swarm_options(out, "it-launcher", progress=False, **fault_opts)
+        rc = run_swarm(load_scenario(src), opts)
     finally:
         stop.set()
         killer.join(timeout=5)
