@@ -119,7 +119,7 @@ class FormationMpc:
                 self._u,
                 eps_abs=cfg.osqp_eps_abs,
                 eps_rel=cfg.osqp_eps_rel,
-                max_iter=cfg.osqp_max_iter,
+                max_iter=cfg.osqp_max_iter if self._rescue is None else cfg.rescue_after_iter,
             )
 
     @property

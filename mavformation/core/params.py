@@ -73,7 +73,10 @@ class MpcConfig:
     heading_enu_rad: float = 0.0
     osqp_eps_abs: float = 1.0e-4
     osqp_eps_rel: float = 1.0e-4
-    osqp_max_iter: int = 1000  # ~7 ms worst case here: inside the 20 ms step
+    osqp_max_iter: int = 1000  # ~8.5 ms worst case here (without a rescue solver)
+    # With a rescue solver, OSQP hands a step over after this many iterations (~1.7 ms): past it
+    # ADMM rarely converges on this QP, and the rescue's exact solve is cheaper than waiting.
+    rescue_after_iter: int = 200
 
     def __post_init__(self) -> None:
         _finite("ts_s", self.ts_s)
@@ -150,6 +153,8 @@ class MpcConfig:
                 raise ValueError(f"{name}: must be > 0")
         if self.osqp_max_iter < 1:
             raise ValueError("osqp_max_iter: must be >= 1")
+        if self.rescue_after_iter < 1:
+            raise ValueError("rescue_after_iter: must be >= 1")
 
 
 @dataclass(frozen=True)

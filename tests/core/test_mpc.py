@@ -384,8 +384,20 @@ def test_solve_status_mapping_matches_osqp() -> None:
 
 
 def test_max_iter_status_end_to_end() -> None:
-    mpc = FormationMpc(MpcConfig(osqp_max_iter=1))
+    mpc = FormationMpc(MpcConfig(osqp_max_iter=1, rescue_solver="none"))
     xi = _xi(np.array([0.0, 0.0, 2.0]), np.zeros(3))
     step = mpc.solve(xi, np.zeros(3), np.tile([1.0, 1.0, 3.0], (N, 1)), FREE_LO, FREE_HI)
     assert step.status is SolveStatus.MAX_ITER and step.iterations == 1
     assert np.all(np.isfinite(step.delta_u))
+
+
+def test_with_a_rescue_osqp_hands_over_after_rescue_after_iter() -> None:
+    """OSQP stops at rescue_after_iter (not osqp_max_iter) and DAQP's exact solution is flown."""
+    xi = _xi(np.array([0.0, 0.0, 2.0]), np.zeros(3))
+    ref = np.tile([1.0, 1.0, 3.0], (N, 1))
+    capped = FormationMpc(MpcConfig(rescue_after_iter=1, osqp_max_iter=1000))
+    step = capped.solve(xi, np.zeros(3), ref, FREE_LO, FREE_HI)
+    exact = FormationMpc(MpcConfig(solver="daqp")).solve(xi, np.zeros(3), ref, FREE_LO, FREE_HI)
+    assert step.rescued and step.status is SolveStatus.SOLVED
+    assert step.iterations == 1 + exact.iterations  # OSQP's one, then DAQP's
+    np.testing.assert_allclose(step.delta_u, exact.delta_u, atol=1e-9)
