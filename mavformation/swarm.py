@@ -261,7 +261,7 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
     wall_bound = (
         (3.0 * scenario.duration_s + 120.0)
         if opts.lockstep
-        else (lead + scenario.duration_s + 60.0)
+        else (2.0 * (lead + scenario.duration_s) + 60.0)  # a loaded machine runs them slow
     )
     vcmd += ["--duration", f"{wall_bound:.0f}", "--exit-with-parent"]
     if opts.lockstep:
