@@ -70,19 +70,23 @@ class Runner:
                 now = self.clock()
                 if now >= end:
                     break
+                ticked = False
                 if not self.lockstep and now >= next_tick:
                     for v in self.vehicles:
                         v.advance()
                     self.stats.ticks += 1
+                    ticked = True
                     next_tick += self.step_s
-                    if now - next_tick > MAX_LAG_STEPS * self.step_s:
+                    after = self.clock()  # a tick may outlast its step on a loaded machine
+                    if after - next_tick > MAX_LAG_STEPS * self.step_s:
                         self.stats.overruns += 1
-                        next_tick = now + self.step_s
-                    continue
+                        next_tick = after + self.step_s
                 deadline = min(v.poll(now) for v in self.vehicles)
                 if not self.lockstep:
                     deadline = min(deadline, next_tick)
-                timeout = max(0.0, min(deadline - self.clock(), MAX_SLEEP_S))
+                # Input is read between every two ticks, even when catching up (timeout 0): a
+                # loop that only ticks while behind would starve the setpoints in vehicle time.
+                timeout = 0.0 if ticked else max(0.0, min(deadline - self.clock(), MAX_SLEEP_S))
                 for key, _ in self._sel.select(timeout):
                     vehicle, link = key.data
                     assert isinstance(link, MavLink)

@@ -51,6 +51,8 @@ def _cfg(solver: str, **kw: Any) -> MpcConfig:
         if importlib.util.find_spec(solver) is None:
             pytest.skip(f"{solver} not installed")
         kw["solver"] = solver
+    else:  # OSQP's own answer, not the rescue's (it would take over after rescue_after_iter)
+        kw.setdefault("rescue_solver", "none")
     kw.setdefault("osqp_max_iter", 50_000)
     return MpcConfig(**kw)
 
@@ -401,3 +403,44 @@ def test_with_a_rescue_osqp_hands_over_after_rescue_after_iter() -> None:
     assert step.rescued and step.status is SolveStatus.SOLVED
     assert step.iterations == 1 + exact.iterations  # OSQP's one, then DAQP's
     np.testing.assert_allclose(step.delta_u, exact.delta_u, atol=1e-9)
+
+
+# ------------------------------------------------------------------------------ backends agree
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    y0=st.floats(-0.6, 0.6),
+    vy=st.floats(-0.5, 0.5),
+    ref_y=st.floats(-2.0, 2.0),
+    ref_z=st.floats(1.0, 3.0),
+    nb_side=st.sampled_from([-1.0, 1.0]),
+    nb_gap=st.floats(0.8, 1.5),
+)
+def test_daqp_and_osqp_give_the_same_solution(
+    y0: float, vy: float, ref_y: float, ref_z: float, nb_side: float, nb_gap: float
+) -> None:
+    """Issue 6: the second backend's solutions equal OSQP's within tolerance, on QPs with the
+    collision rows (a neighbour at nb_gap on either side, D = 1 m: active or infeasible at
+    k+1), the thrust rows and the Delta u rows in play. OSQP solved to 1e-7 (no rescue)."""
+    pos = np.array([0.0, y0, 2.0])
+    xi = _xi(pos, np.array([0.2, vy, 0.0]), np.array([0.0, 0.3 * vy, 0.0]))
+    ref = np.tile([0.5, ref_y, ref_z], (N, 1))
+    nb_y = y0 + nb_side * nb_gap
+    lo, hi = FREE_LO.copy(), FREE_HI.copy()
+    if nb_side > 0:
+        hi[1] = nb_y - 1.0
+    else:
+        lo[1] = nb_y + 1.0
+    u_prev = np.array([0.0, 0.1, 0.0])
+    tight = {"osqp_eps_abs": 1e-7, "osqp_eps_rel": 1e-7, "osqp_max_iter": 200_000}
+    a = FormationMpc(_cfg("osqp", **tight)).solve(xi, u_prev, ref, lo, hi)
+    b = FormationMpc(_cfg("daqp")).solve(xi, u_prev, ref, lo, hi)
+    assert a.status is SolveStatus.SOLVED and b.status is SolveStatus.SOLVED
+    mpc = FormationMpc(CFG)
+    ja, jb = _cost(mpc, xi, ref, a.delta_u), _cost(mpc, xi, ref, b.delta_u)
+    # The flown increment within 1e-3 m/s^2 and the soft rows' violation within 1e-4 m; the cost
+    # (35) within 1e-4 relative plus the penalty's share of any slack difference.
+    np.testing.assert_allclose(a.delta_u[:3], b.delta_u[:3], atol=1e-3)
+    assert a.max_violation_m == pytest.approx(b.max_violation_m, abs=1e-4)
+    assert ja == pytest.approx(jb, rel=1e-4, abs=1e-6)
