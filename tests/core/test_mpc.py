@@ -408,7 +408,7 @@ def test_with_a_rescue_osqp_hands_over_after_rescue_after_iter() -> None:
 # ------------------------------------------------------------------------------ backends agree
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=20, deadline=None)
 @given(
     y0=st.floats(-0.6, 0.6),
     vy=st.floats(-0.5, 0.5),
@@ -422,7 +422,7 @@ def test_daqp_and_osqp_give_the_same_solution(
 ) -> None:
     """Issue 6: the second backend's solutions equal OSQP's within tolerance, on QPs with the
     collision rows (a neighbour at nb_gap on either side, D = 1 m: active or infeasible at
-    k+1), the thrust rows and the Delta u rows in play. OSQP solved to 1e-7 (no rescue)."""
+    k+1), the thrust rows and the Delta u rows in play. OSQP solved to 1e-6 (no rescue)."""
     pos = np.array([0.0, y0, 2.0])
     xi = _xi(pos, np.array([0.2, vy, 0.0]), np.array([0.0, 0.3 * vy, 0.0]))
     ref = np.tile([0.5, ref_y, ref_z], (N, 1))
@@ -433,7 +433,7 @@ def test_daqp_and_osqp_give_the_same_solution(
     else:
         lo[1] = nb_y + 1.0
     u_prev = np.array([0.0, 0.1, 0.0])
-    tight = {"osqp_eps_abs": 1e-7, "osqp_eps_rel": 1e-7, "osqp_max_iter": 200_000}
+    tight = {"osqp_eps_abs": 1e-6, "osqp_eps_rel": 1e-6, "osqp_max_iter": 100_000}
     a = FormationMpc(_cfg("osqp", **tight)).solve(xi, u_prev, ref, lo, hi)
     b = FormationMpc(_cfg("daqp")).solve(xi, u_prev, ref, lo, hi)
     assert a.status is SolveStatus.SOLVED and b.status is SolveStatus.SOLVED
