@@ -33,7 +33,8 @@ NETWORKED = ("controller.neighbour_prediction=constant_velocity",)
 # counts, ~0.1 m/s^2 * 0.15 s * 0.15 s ~ 0.2 cm) and own states 10 % lost (the vehicle keeps the
 # previous setpoint 20 ms more: ~1 cm), plus real time's solve latency and inner-loop lag (~2
 # cm): ~3 cm below the offline 1.029 m. The bound: the paper's 1 m with a 3 cm tolerance.
-# Measured (2 shared cores, other work running): 1.030, 1.031 m; `make fault-sweep` for more.
+# Measured (2 shared cores, load 6-8): 1.018, 1.030, 1.031 m; `make fault-sweep`: 1.015-1.039 m
+# over 4 seeds, and 0.832-0.981 m with the paper's hold rule.
 TOL_M = 0.03
 T_FROM_S = 6.0  # as offline: the rules come on at 5 s
 
