@@ -30,7 +30,15 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from mavformation.adapters.mavlink_config import PX4_API_PORT_BASE, MavlinkLinkConfig
 from mavformation.adapters.mavlink_handshake import VehicleInfo, offset_from_origin, run_handshake
-from mavformation.adapters.mavlink_session import AutopilotKind, LinkError, Session, VehicleView
+from mavformation.adapters.mavlink_session import (
+    PX4_MAIN_OFFBOARD,
+    AutopilotKind,
+    LinkError,
+    Session,
+    VehicleView,
+    ardupilot_mode_is,
+    px4_mode_is,
+)
 from mavformation.adapters.mavlink_transport import Counters, UdpMavlink
 from mavformation.core.frames import (
     ned_to_enu,
@@ -240,6 +248,19 @@ class MavlinkVehicleLink:
         with self._cond:
             q = self._view.q_ned_frd
         return None if q is None else q_enu_flu_from_q_ned_frd(q)
+
+    def in_offboard(self) -> bool | None:
+        """Whether the last HEARTBEAT shows the mode the agent flies in (PX4 OFFBOARD, ArduPilot
+        GUIDED_NOGPS); None before the handshake or any heartbeat."""
+        info = self._info
+        with self._cond:
+            seen = self._view.last_heartbeat_s is not None
+            mode = self._view.custom_mode
+        if info is None or not seen:
+            return None
+        if info.kind is AutopilotKind.PX4:
+            return px4_mode_is(PX4_MAIN_OFFBOARD)(mode)
+        return ardupilot_mode_is(self.cfg.ardupilot_guided_mode)(mode)
 
     def status(self) -> LinkStatus:
         with self._cond:

@@ -277,7 +277,13 @@ def cli_offers(subcommand: str, flag: str) -> bool:
 
 
 def swarm_cli_cmd(
-    scenario: Path, out: Path, ports: PortBlock, swarm: str, *, lockstep: bool
+    scenario: Path,
+    out: Path,
+    ports: PortBlock,
+    swarm: str,
+    *,
+    lockstep: bool,
+    sets: tuple[str, ...] = (),
 ) -> tuple[list[str], str]:
     """``mavformation swarm`` on this test's ports, and a note on how it was run.
 
@@ -294,6 +300,8 @@ def swarm_cli_cmd(
     ]  # fmt: skip
     if lockstep:
         cmd.append("--lockstep")
+    for item in sets:
+        cmd += ["--set", item]
     if cli_offers("swarm", "--api-local-base") and cli_offers("swarm", "--gcs-local-base"):
         cmd += ["--api-local-base", str(ports.api_local_base)]
         cmd += ["--gcs-local-base", str(ports.gcs_local_base)]
@@ -307,7 +315,8 @@ def swarm_cli_cmd(
     code = (
         "import sys; from pathlib import Path; from mavformation.config import load_scenario; "
         "from mavformation.swarm import SwarmOptions, run_swarm; "
-        f"sys.exit(run_swarm(load_scenario({str(scenario)!r}), SwarmOptions(lockstep={lockstep}, "
+        f"sys.exit(run_swarm(load_scenario({str(scenario)!r}, {list(sets)!r}), "
+        f"SwarmOptions(lockstep={lockstep}, "
         f"out_dir=Path({str(out)!r}), swarm_name={swarm!r}, api_port_base={ports.api_port_base}, "
         f"api_local_base={ports.api_local_base}, gcs_port={ports.gcs_port}, "
         f"gcs_local_base={ports.gcs_local_base}, zenoh_port_base={ports.zenoh_port_base}, "
@@ -411,16 +420,38 @@ def read_agent_log(path: Path) -> AgentLog:
     return log
 
 
-@pytest.fixture(scope="session")
-def offline_fig9b(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """telemetry.csv of the offline run of paper_fig9b.toml (once per session)."""
+# Lockstep SIL against offline, and why two bounds (docs/lockstep.md). With the exact solver the
+# SIL path computes what the offline runner computes: equal to the telemetry's 1e-6 m. With OSQP
+# (the default) the agents' processes round differently in the last bits (array alignment picks
+# other SIMD paths), and OSQP's iteration count is not continuous in its input: a step that
+# converges within the rescue cap in one process is handed to DAQP in the other, and the runs
+# then differ by about OSQP's tolerance, amplified over the flight. Measured on Fig 9(b): 0.0,
+# 0.72, 1.07, 1.18 mm for caps of 300, 1000, 200, 500 iterations.
+EXACT = ("controller.solver=daqp",)
+EXACT_EQUAL_M = 1e-6  # the telemetry's resolution
+OSQP_EQUAL_M = 2e-3
+
+
+def _offline_fig9b(tmp_path_factory: pytest.TempPathFactory, sets: tuple[str, ...]) -> Path:
     from mavformation.scenario import run_scenario
 
     out = tmp_path_factory.mktemp("offline_fig9b")
     t0 = time.monotonic()
-    run_scenario(load_scenario(FIG9B), out, record_timing=False, plots=False)
-    print(f"offline paper_fig9b: {time.monotonic() - t0:.1f} s wall")
+    run_scenario(load_scenario(FIG9B, sets), out, record_timing=False, plots=False)
+    print(f"offline paper_fig9b {' '.join(sets)}: {time.monotonic() - t0:.1f} s wall")
     return out / "telemetry.csv"
+
+
+@pytest.fixture(scope="session")
+def offline_fig9b(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """telemetry.csv of the offline run of paper_fig9b.toml (once per session)."""
+    return _offline_fig9b(tmp_path_factory, ())
+
+
+@pytest.fixture(scope="session")
+def offline_fig9b_exact(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The same with the exact solver (``EXACT``)."""
+    return _offline_fig9b(tmp_path_factory, EXACT)
 
 
 def scenario_variant(src: Path, dst: Path, **top_level: float) -> Path:
@@ -606,7 +637,8 @@ class ZenohTap:
 def sil() -> types.SimpleNamespace:
     """The helpers of this conftest as a namespace (test modules do not import conftest)."""
     names = (
-        "FIG9B", "SCENARIOS", "PY", "PX4_OFFBOARD", "PX4_AUTO", "PX4_LOITER", "EXIT_VEHICLE",
+        "FIG9B", "SCENARIOS", "PY", "EXACT", "EXACT_EQUAL_M", "OSQP_EQUAL_M", "PX4_OFFBOARD",
+        "PX4_AUTO", "PX4_LOITER", "EXIT_VEHICLE",
         "PortBlock", "port_block", "bindable", "Procs", "wait_until", "wait_ready", "write_spec",
         "vehicles_cmd", "agent_cmd", "cli_offers", "swarm_cli_cmd", "run_bounded", "read_rows",
         "read_tracks", "compare_runs", "read_agent_log", "scenario_variant", "hover_toml",

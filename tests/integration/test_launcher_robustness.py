@@ -21,6 +21,7 @@ from mavformation.scenario import run_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
 FIG9B = ROOT / "tools" / "scenarios" / "paper_fig9b.toml"
+EXACT = "controller.solver=daqp"
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 
 
@@ -99,17 +100,17 @@ def test_kill_9_of_the_launcher_leaves_a_readable_run_and_no_process(tmp_path: P
 def test_signed_and_secured_lockstep_swarm_equals_offline(tmp_path: Path) -> None:
     out = tmp_path / "sec"
     r = subprocess.run(
-        _swarm(out, 25940, "--lockstep", "--secure", "--signing-key", "generate"),
+        _swarm(out, 25940, "--lockstep", "--secure", "--signing-key", "generate", "--set", EXACT),
         capture_output=True, text=True, timeout=200,
     )  # fmt: skip
     assert r.returncode == 0, r.stdout + r.stderr
     offline = tmp_path / "offline"
-    run_scenario(load_scenario(FIG9B), offline, record_timing=False, plots=False)
+    run_scenario(load_scenario(FIG9B, [EXACT]), offline, record_timing=False, plots=False)
     a, b = _rows(offline / "telemetry.csv"), _rows(out / "telemetry.csv")
     assert set(a) == set(b)
     diff = max(float(np.abs(a[k] - b[k]).max()) for k in a)
-    print(f"signed + mTLS lockstep vs offline: max {diff * 1000:.3f} mm")
-    assert diff <= 1e-3
+    print(f"signed + mTLS lockstep vs offline (DAQP): max {diff * 1000:.4f} mm")
+    assert diff <= 1e-6  # the exact solver: the same run (integration/conftest.py, EXACT)
     assert (out / "zenoh" / "ca.pem").is_file() and (
         out / "signing.key"
     ).stat().st_mode & 0o077 == 0

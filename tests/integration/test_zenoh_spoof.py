@@ -8,7 +8,8 @@ connected to agent 1's endpoint only, puts at 50 Hz for the whole run:
   patched), next to the other vehicle.
 Each has a sequence number far above the real ones, so an accepted spoof would also shadow the
 real states (out_of_order) and the constrained vehicle 2 would be pushed off its slot. The run
-must still equal the offline run within 1 mm (as without the intruder, test_swarm_lockstep.py),
+must still equal the offline run, with the exact solver to the telemetry's 1e-6 m (as without the
+intruder, test_swarm_lockstep.py),
 and the agents' bus counters must show the drops (``key_mismatch``, ``version``).
 """
 
@@ -26,17 +27,17 @@ from mavformation.ports import NeighbourState
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
-EQUAL_M = 1e-3
 RATE_HZ = 50.0
 
 
 def test_spoofed_payloads_change_nothing(
-    tmp_path: Path, offline_fig9b: Path, sil: SimpleNamespace
+    tmp_path: Path, offline_fig9b_exact: Path, sil: SimpleNamespace
 ) -> None:
     ports = sil.port_block(4)
     swarm = "it-spoof"
     out = tmp_path / "sil"
-    cmd, how = sil.swarm_cli_cmd(sil.FIG9B, out, ports, swarm, lockstep=True)
+    # the exact solver: with the intruder's payloads dropped the run is the offline one exactly
+    cmd, how = sil.swarm_cli_cmd(sil.FIG9B, out, ports, swarm, lockstep=True, sets=sil.EXACT)
     tap = sil.ZenohTap(swarm, [ports.zenoh_endpoint(0)])
     stop = threading.Event()
     sent = {"rounds": 0, "during_mission": 0}
@@ -77,12 +78,12 @@ def test_spoofed_payloads_change_nothing(
     assert rc == 0, (tmp_path / "swarm.log").read_text()
     assert sent["during_mission"] >= 50  # at least a second of intrusion during the flight
 
-    diff_m, only = sil.compare_runs(offline_fig9b, out / "telemetry.csv")
+    diff_m, only = sil.compare_runs(offline_fig9b_exact, out / "telemetry.csv")
     print(
         f"with the intruder, lockstep vs offline: max |position difference| {diff_m * 1e3:.3f} mm"
     )
     assert not only
-    assert diff_m <= EQUAL_M
+    assert diff_m <= sil.EXACT_EQUAL_M
 
     totals = {"key_mismatch": 0, "version": 0}
     for vid in (1, 2, 3):
