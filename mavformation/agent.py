@@ -26,11 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from mavformation.core.constraints import (
-    ActiveCollision,
-    collision_bounds,
-    neighbour_motion_bounds,
-)
+from mavformation.core.constraints import dominant_axes, merged_bounds, merged_motion_bounds
 from mavformation.core.formation import VirtualStructure
 from mavformation.core.model import incremental_state
 from mavformation.core.mpc import FormationMpc, MpcStep, SolveStatus
@@ -128,9 +124,11 @@ class FormationAgent:
     def _collision_rows(
         self, own: OwnState, neighbours: Mapping[int, NeighbourState]
     ) -> tuple[F64, F64, tuple[int, ...], tuple[int, ...], tuple[int, ...]]:
-        active: list[ActiveCollision] = []
+        ids: list[int] = []
         stale: list[int] = []
         missing: list[int] = []
+        heard: list[NeighbourState] = []
+        d_rows: list[tuple[float, ...] | F64] = []
         for rule in self.cfg.collision:
             if not rule.enabled or own.t_s < rule.active_from_s:
                 continue
@@ -139,35 +137,32 @@ class FormationAgent:
                 missing.append(rule.neighbour_id)
                 continue
             age_s = own.t_s - nb.t_s
-            d_m = np.asarray(rule.d_m, dtype=float)
+            d_row: tuple[float, ...] | F64 = rule.d_m
             if age_s > self.cfg.neighbour_stale_after_s:
                 stale.append(rule.neighbour_id)
-                d_m = d_m + (d_m > 0) * self._stale_margin_m(nb.vel_enu_m_s, age_s)
-            if self.cfg.mpc.collision_axes == "dominant":
-                d_m = dominant_axis(own.pos_enu_m - nb.pos_enu_m, d_m)
-            active.append(
-                ActiveCollision(
-                    rule.neighbour_id,
-                    nb.pos_enu_m,
-                    d_m,
-                    nb.vel_enu_m_s,
-                    max(0.0, own.t_s - nb.t_s),
-                )
-            )
+                d_m = np.asarray(rule.d_m, dtype=float)
+                d_row = d_m + (d_m > 0) * self._stale_margin_m(nb.vel_enu_m_s, age_s)
+            ids.append(rule.neighbour_id)
+            heard.append(nb)
+            d_rows.append(d_row)
+        # The active neighbours stacked (K, 3): the batched bounds of core.constraints.
+        k = len(heard)
+        pos = np.array([nb.pos_enu_m for nb in heard], dtype=np.float64).reshape(k, 3)
+        d = np.array(d_rows, dtype=np.float64).reshape(k, 3)
         mpc = self.cfg.mpc
+        if mpc.collision_axes == "dominant":
+            d = dominant_axes(own.pos_enu_m - pos, d)
         rule_zero = "ignore" if mpc.collision_axes == "dominant" else mpc.zero_axis_rule
         if mpc.neighbour_prediction == "constant_velocity":
-            lo, hi = neighbour_motion_bounds(
-                own.pos_enu_m,
-                active,
-                self._preview,
-                mpc.neighbour_extrapolation_s,
+            vel = np.array([nb.vel_enu_m_s for nb in heard], dtype=np.float64).reshape(k, 3)
+            age = np.array([max(0.0, own.t_s - nb.t_s) for nb in heard], dtype=np.float64)
+            lo, hi = merged_motion_bounds(
+                own.pos_enu_m, pos, d, vel, age, self._preview, mpc.neighbour_extrapolation_s,
                 rule_zero,
-            )
+            )  # fmt: skip
         else:
-            lo, hi = collision_bounds(own.pos_enu_m, active, rule_zero)
-        ids = tuple(a.neighbour_id for a in active)
-        return lo, hi, ids, tuple(stale), tuple(missing)
+            lo, hi = merged_bounds(own.pos_enu_m, pos, d, rule_zero)
+        return lo, hi, tuple(ids), tuple(stale), tuple(missing)
 
     def step(
         self, own: OwnState, neighbours: Mapping[int, NeighbourState]

@@ -60,6 +60,16 @@ class ThrustRows:
         hi_step = np.concatenate([face_hi, [fz_hi]])
         return np.tile(lo_step, self.control_horizon_m), np.tile(hi_step, self.control_horizon_m)
 
+    def bounds_into(self, u_prev_enu_m_s2: F64, lo: F64, hi: F64) -> None:
+        """:meth:`bounds` written in place into ``lo``, ``hi`` of shape (M, n + 1): one row per
+        control step (views of the QP's l and u)."""
+        f_prev = self.mass_kg * (u_prev_enu_m_s2 + np.array([0.0, 0.0, self.g_m_s2]))
+        fz_prev = float(f_prev[2])
+        lo[:, :-1] = -np.inf
+        hi[:, :-1] = -(self.faces @ f_prev)  # a_i^T m S_t dU <= -a_i^T f_prev
+        lo[:, -1] = self.fz_min_n - fz_prev
+        hi[:, -1] = self.fz_max_n - fz_prev
+
 
 def thrust_rows(
     control_horizon_m: int,
@@ -168,4 +178,67 @@ def per_neighbour_rows(
             out.append((a, float(nb.pos_enu_m[a] + d), math.inf))
         else:
             out.append((a, -math.inf, float(nb.pos_enu_m[a] - d)))
+    return out
+
+
+# ---------------------------------------------------------------- batched forms (the agent's path)
+# The same rules on arrays stacked over the K active neighbours, for the per-step path: a fixed
+# number of numpy calls instead of a Python loop over neighbours and axes. Equal to the loops
+# above (tests/core/test_constraints.py): max/min are exact, r + d is formed in the same order.
+
+
+def merged_bounds(
+    own_pos_enu_m: F64, nb_pos_enu_m: F64, d_m: F64, zero_axis_rule: str = "ignore"
+) -> tuple[F64, F64]:
+    """:func:`collision_bounds` for neighbours given as (K, 3) positions and distances."""
+    above, use = _sides(own_pos_enu_m, nb_pos_enu_m, d_m, zero_axis_rule)
+    lo = np.where(above & use, nb_pos_enu_m + d_m, -np.inf).max(axis=0, initial=-np.inf)
+    hi = np.where(~above & use, nb_pos_enu_m - d_m, np.inf).min(axis=0, initial=np.inf)
+    return lo, hi
+
+
+def merged_motion_bounds(
+    own_pos_enu_m: F64,
+    nb_pos_enu_m: F64,
+    d_m: F64,
+    nb_vel_enu_m_s: F64,
+    age_s: F64,
+    horizon_s: F64,
+    max_extrapolation_s: float,
+    zero_axis_rule: str = "ignore",
+) -> tuple[F64, F64]:
+    """:func:`neighbour_motion_bounds` for neighbours given as (K, 3) positions, distances and
+    velocities and (K,) ages; returns (lo, hi), each (N, 3)."""
+    above, use = _sides(own_pos_enu_m, nb_pos_enu_m, d_m, zero_axis_rule)
+    # Axis-major (3, K, N) so that the long horizon axis is the contiguous one. Rows that do not
+    # exist start at -inf (lo) / +inf (hi), which r + v t +- d keeps.
+    t = np.minimum(np.maximum(age_s[:, None] + horizon_s, 0.0), max_extrapolation_s)  # (K, N)
+    vt = nb_vel_enu_m_s.T[:, :, None] * t  # (3, K, N)
+    d = d_m.T[:, :, None]
+    r_lo = np.where(above & use, nb_pos_enu_m, -np.inf).T[:, :, None]
+    r_hi = np.where(~above & use, nb_pos_enu_m, np.inf).T[:, :, None]
+    lo = ((r_lo + vt) + d).max(axis=1, initial=-np.inf)  # (3, N)
+    hi = ((r_hi + vt) - d).min(axis=1, initial=np.inf)
+    return lo.T, hi.T
+
+
+def _sides(
+    own_pos_enu_m: F64, nb_pos_enu_m: F64, d_m: F64, zero_axis_rule: str
+) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """(K, 3) masks: own vehicle above the neighbour on the axis (4)-(12); the row exists."""
+    above = own_pos_enu_m - nb_pos_enu_m > 0.0
+    use = d_m != 0.0 if zero_axis_rule == "ignore" else np.ones_like(above)
+    return above, use
+
+
+def dominant_axes(rel_enu_m: F64, d_m: F64) -> F64:
+    """The agent's ``dominant_axis`` for (K, 3) rows at once: D kept only on the axis (among
+    d_a > 0) with the largest |rel_a| / d_a, the first such axis on ties; zero rows stay zero."""
+    pos = d_m > 0.0
+    with np.errstate(over="ignore"):  # a tiny d gives inf, as the scalar division does
+        ratio = np.where(pos, np.abs(rel_enu_m) / np.where(pos, d_m, 1.0), -np.inf)
+    k = np.arange(d_m.shape[0])
+    a = ratio.argmax(axis=1)
+    out = np.zeros_like(d_m)
+    out[k, a] = np.where(pos[k, a], d_m[k, a], 0.0)
     return out

@@ -105,6 +105,19 @@ class FormationMpc:
         self._reach_m = 0.5 * (cfg.f_max_n / cfg.mass_kg) * t_h**2 + 1.0
         self._box_lo = np.tile(np.asarray(cfg.r_min_enu_m, dtype=np.float64), n)
         self._box_hi = np.tile(np.asarray(cfg.r_max_enu_m, dtype=np.float64), n)
+        # Per-step work arrays and views into l/u (solve() writes them in place, no allocation).
+        self._F = np.empty(3 * n)
+        self._lo, self._hi = np.empty((n, 3)), np.empty((n, 3))
+        nt = self._rows_thr
+        self._l_out, self._u_out = self._l[: 3 * n], self._u[3 * n : 6 * n]
+        self._l_thr, self._u_thr = self._l[6 * n : 6 * n + nt], self._u[6 * n : 6 * n + nt]
+        self._q_du, self._q_slack = self._q[:nu], self._q[nu:]
+        self._t_rows = np.empty(nt)
+        self._l_thr_mt = self._l_thr.reshape(m, -1)  # (M, faces + 1) views for bounds_into
+        self._u_thr_mt = self._u_thr.reshape(m, -1)
+        assert np.shares_memory(self._l_thr_mt, self._l) and np.shares_memory(
+            self._u_thr_mt, self._u
+        )
         self._backend: QpBackend
         self._rescue: QpBackend | None = None
         if cfg.solver == "daqp":
@@ -144,24 +157,25 @@ class FormationMpc:
         safe_lo/hi: merged collision bounds, per axis (3,) from ``collision_bounds`` or per
         predicted step (N, 3) from ``neighbour_motion_bounds``.
         """
-        n = self._n
-        F = self.Phi @ xi  # (29)
+        n, nu = self._n, 3 * self._m
+        F = np.dot(self.Phi, xi, out=self._F)  # (29)
         r = ref_enu_m.reshape(3 * n)
-        self._q[: 3 * self._m] = self._GtPhi2eta @ xi - self._Gt2eta @ r
-        lo = np.maximum(self._box_lo, np.broadcast_to(safe_lo_enu_m, (n, 3)).reshape(3 * n))
-        hi = np.minimum(self._box_hi, np.broadcast_to(safe_hi_enu_m, (n, 3)).reshape(3 * n))
+        np.subtract(self._GtPhi2eta @ xi, self._Gt2eta @ r, out=self._q_du)
+        # Soft bounds per predicted output: box and collision rows merged ((n, 3) broadcast).
+        lo = np.maximum(self._box_lo.reshape(n, 3), safe_lo_enu_m, out=self._lo).reshape(3 * n)
+        hi = np.minimum(self._box_hi.reshape(n, 3), safe_hi_enu_m, out=self._hi).reshape(3 * n)
+        np.subtract(lo, F, out=self._l_out)  # -G dU <= F - lo (32)-(34), softened by the slack
+        np.subtract(hi, F, out=self._u_out)
         # The slack weight acts only on axes with a bound within reach of the free prediction F
-        # over the horizon: an idle slack with a large weight carries a large multiplier on its
-        # s >= 0 row, which slows ADMM down without changing the solution.
-        gap = np.minimum(F - lo, hi - F).reshape(n, 3)
-        in_reach = (gap < self._reach_m).any(axis=0)
-        self._q[3 * self._m :] = np.where(in_reach, self.cfg.slack_weight_per_m, 0.0)
-        no, nt = self._rows_out, self._rows_thr
-        self._l[:no] = lo - F  # -G dU <= F - lo (32)-(34), softened by the slack
-        self._u[no : 2 * no] = hi - F
-        t_lo, t_hi = self.thrust.bounds(u_prev_enu_m_s2)
-        self._l[2 * no : 2 * no + nt] = t_lo
-        self._u[2 * no : 2 * no + nt] = t_hi
+        # over the horizon (min(F - lo, hi - F) < reach at some step): an idle slack with a large
+        # weight carries a large multiplier on its s >= 0 row, which slows ADMM down without
+        # changing the solution.
+        reach = self._reach_m
+        in_reach = (self._l_out.reshape(n, 3).max(axis=0) > -reach) | (
+            self._u_out.reshape(n, 3).min(axis=0) < reach
+        )
+        np.multiply(in_reach, self.cfg.slack_weight_per_m, out=self._q_slack)
+        self.thrust.bounds_into(u_prev_enu_m_s2, self._l_thr_mt, self._u_thr_mt)
         res = self._backend.solve(self._q, self._l, self._u)
         rescued = False
         if self._rescue is not None and res.status is not SolveStatus.SOLVED:
@@ -174,18 +188,20 @@ class FormationMpc:
                 rescued = True
         status = res.status
         x = res.x
-        nu = 3 * self._m
-        if x is None or not np.all(np.isfinite(x[:nu])):
+        if x is None or not np.isfinite(x[:nu]).all():
             status = SolveStatus.FAILED if status.usable else status
             du = np.zeros(nu)
         else:
-            du = self._W @ np.asarray(x[:nu], dtype=np.float64)
-        y = self.G @ du + F
-        t_rows = self.thrust.A @ du
-        hard_viol = float(np.max(np.concatenate([t_lo - t_rows, t_rows - t_hi, [0.0]])))
+            du = self._W @ x[:nu]
+        y = self.G @ du
+        y += F
+        t_rows = np.dot(self.thrust.A, du, out=self._t_rows)
+        hard_viol = max(
+            float((self._l_thr - t_rows).max()), float((t_rows - self._u_thr).max()), 0.0
+        )
         du_max = self.cfg.delta_u_max_m_s2
-        du_viol = float(max(0.0, np.max(np.abs(du)) - du_max)) if du_max > 0 else 0.0
-        viol = float(np.max(np.concatenate([lo - y, y - hi, [0.0]])))
+        du_viol = max(0.0, float(np.abs(du).max()) - du_max) if du_max > 0 else 0.0
+        viol = max(float((lo - y).max()), float((y - hi).max()), 0.0)
         return MpcStep(
             u_enu_m_s2=u_prev_enu_m_s2 + du[:3],
             delta_u=du,

@@ -93,10 +93,15 @@ class OsqpBackend:
 
     def solve(self, q: F64, l: F64, u: F64) -> QpResult:
         self._solver.update(q=q, l=l, u=u)
-        res = self._solver.solve(raise_error=False)
-        x = None if res.x is None else np.asarray(res.x, dtype=np.float64)
-        status = _OSQP_STATUS.get(int(res.info.status_val), SolveStatus.FAILED)
-        return QpResult(x, status, int(res.info.iter), float(res.info.solve_time) * 1e6)
+        # The extension's solver directly: osqp.OSQP.solve() copies every info field and four
+        # result vectors into namespaces on each call (~15 us); only x and three fields are used.
+        ext = self._solver._solver
+        ext.solve()
+        info = ext.info
+        x = ext.solution.x  # a fresh array (the extension copies it out)
+        x = None if x is None else np.asarray(x, dtype=np.float64)
+        status = _OSQP_STATUS.get(int(info.status_val), SolveStatus.FAILED)
+        return QpResult(x, status, int(info.iter), float(info.solve_time) * 1e6)
 
 
 class DaqpBackend:
@@ -111,10 +116,13 @@ class DaqpBackend:
         self._H = np.ascontiguousarray(P.toarray())
         self._A = np.ascontiguousarray(A.toarray())
         self._max_iter = max_iter
+        self._bu = np.empty(A.shape[0])
+        self._bl = np.empty(A.shape[0])
 
     def solve(self, q: F64, l: F64, u: F64) -> QpResult:
-        bu = np.clip(u, -self._BIG, self._BIG)
-        bl = np.clip(l, -self._BIG, self._BIG)
+        big = self._BIG  # clip to +-big (np.clip's Python wrapper costs more than two ufuncs)
+        bu = np.maximum(np.minimum(u, big, out=self._bu), -big, out=self._bu)
+        bl = np.maximum(np.minimum(l, big, out=self._bl), -big, out=self._bl)
         t0 = time.perf_counter()
         x, _, flag, info = self._daqp.solve(self._H, q, self._A, bu, bl, iter_limit=self._max_iter)
         dt_us = (time.perf_counter() - t0) * 1e6

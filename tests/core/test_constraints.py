@@ -311,3 +311,66 @@ def test_neighbour_motion_bounds_extrapolate_the_held_bounds(
             # 1e-12 m: r + v t computed in two orders
             np.testing.assert_allclose(lo[s], ref_lo, rtol=0, atol=1e-12)
             np.testing.assert_allclose(hi[s], ref_hi, rtol=0, atol=1e-12)
+
+
+# ---------------------------------------------------------------- batched forms (the agent's path)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    own=st.tuples(_coord, _coord, _coord),
+    nbs=st.lists(
+        st.tuples(
+            st.tuples(_coord, _coord, _coord),
+            st.tuples(_dist, _dist, _dist),
+            st.tuples(*(st.floats(-3.0, 3.0),) * 3),
+            st.floats(0.0, 2.0),
+        ),
+        max_size=6,
+    ),
+    rule=st.sampled_from(["ignore", "order"]),
+    max_extrap=st.floats(0.0, 2.0),
+)
+def test_batched_bounds_equal_the_loops(
+    own: tuple[float, float, float], nbs: list[Any], rule: str, max_extrap: float
+) -> None:
+    """merged_bounds / merged_motion_bounds / dominant_axes equal the per-neighbour loops
+    (collision_bounds, neighbour_motion_bounds, agent.dominant_axis) exactly."""
+    from mavformation.agent import dominant_axis
+    from mavformation.core.constraints import (
+        dominant_axes,
+        merged_bounds,
+        merged_motion_bounds,
+        neighbour_motion_bounds,
+    )
+
+    own_a = np.array(own)
+    k = len(nbs)
+    pos = np.array([p for p, _, _, _ in nbs], dtype=float).reshape(k, 3)
+    d = np.array([d for _, d, _, _ in nbs], dtype=float).reshape(k, 3)
+    vel = np.array([v for _, _, v, _ in nbs], dtype=float).reshape(k, 3)
+    age = np.array([a for _, _, _, a in nbs], dtype=float)
+    active = [ActiveCollision(i, pos[i], d[i], vel[i], age[i]) for i in range(k)]
+    exp_h = collision_bounds(own_a, active, rule)
+    for got, exp in zip(merged_bounds(own_a, pos, d, rule), exp_h, strict=True):
+        np.testing.assert_array_equal(got, exp)
+    horizon = 0.02 * np.arange(1, 81)
+    got_m = merged_motion_bounds(own_a, pos, d, vel, age, horizon, max_extrap, rule)
+    exp_m = neighbour_motion_bounds(own_a, active, horizon, max_extrap, rule)
+    for got, exp in zip(got_m, exp_m, strict=True):
+        assert got.shape == (80, 3)
+        np.testing.assert_array_equal(got, exp)
+    rel = own_a - pos
+    exp_d = np.array([dominant_axis(rel[i], d[i]) for i in range(k)]).reshape(k, 3)
+    np.testing.assert_array_equal(dominant_axes(rel, d), exp_d)
+
+
+@settings(max_examples=100, deadline=None)
+@given(u=st.tuples(*(st.floats(-5.0, 5.0),) * 3))
+def test_thrust_bounds_into_equals_bounds(u: tuple[float, float, float]) -> None:
+    rows = thrust_rows(5, 8, PHI_MAX, 1.0, 20.0, 1.2, G)
+    lo, hi = np.empty((5, 9)), np.empty((5, 9))
+    rows.bounds_into(np.array(u), lo, hi)
+    exp_lo, exp_hi = rows.bounds(np.array(u))
+    np.testing.assert_array_equal(lo.ravel(), exp_lo)
+    np.testing.assert_array_equal(hi.ravel(), exp_hi)
