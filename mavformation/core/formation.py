@@ -23,6 +23,14 @@ class VirtualStructure:
         self._offsets = {
             s.vehicle_id: np.asarray(s.offset_m, dtype=np.float64) for s in formation.slots
         }
+        self._offsets_f = {k: tuple(v.tolist()) for k, v in self._offsets.items()}
+        tr = self._traj
+        self._origin = np.asarray(tr.origin_enu_m, dtype=np.float64)
+        psi0 = tr.heading0_enu_rad
+        # d/dt of the straight leg: speed [cos psi0, sin psi0] and the climb rate
+        self._line_vel_row = np.array(
+            [tr.speed_m_s * math.cos(psi0), tr.speed_m_s * math.sin(psi0), tr.climb_rate_m_s]
+        )
 
     @property
     def vehicle_ids(self) -> tuple[int, ...]:
@@ -30,31 +38,45 @@ class VirtualStructure:
 
     def pose(self, t_s: F64) -> tuple[F64, F64]:
         """Structure position (len(t) x 3, ENU m) and heading (len(t), rad) at times t_s."""
+        pos, psi, _, _ = self._pose(np.atleast_1d(np.asarray(t_s, dtype=np.float64)))
+        return pos, psi
+
+    def _pose(self, t: F64) -> tuple[F64, F64, F64, F64]:
+        """pose() and cos psi, sin psi (computed once for the turn and the offsets)."""
         tr = self._traj
-        t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
         turning = tr.yaw_rate_rad_s != 0.0
         t_turn = np.maximum(t - tr.turn_start_s, 0.0) if turning else np.zeros_like(t)
         t_line = t - t_turn  # time on the straight leg
         psi0 = tr.heading0_enu_rad
         psi = psi0 + tr.yaw_rate_rad_s * t_turn
+        c, s = np.cos(psi), np.sin(psi)
         pos = np.empty((t.size, 3))
         pos[:, 0] = tr.speed_m_s * math.cos(psi0) * t_line
         pos[:, 1] = tr.speed_m_s * math.sin(psi0) * t_line
         if turning:  # integral of speed [cos psi, sin psi] at a constant rate
             k = tr.speed_m_s / tr.yaw_rate_rad_s
-            pos[:, 0] += k * (np.sin(psi) - math.sin(psi0))
-            pos[:, 1] += -k * (np.cos(psi) - math.cos(psi0))
+            pos[:, 0] += k * (s - math.sin(psi0))
+            pos[:, 1] += -k * (c - math.cos(psi0))
         pos[:, 2] = tr.climb_rate_m_s * t
-        pos += np.asarray(tr.origin_enu_m)
-        return pos, psi
+        pos += self._origin
+        return pos, psi, c, s
 
     def reference_enu_m(self, vehicle_id: int, t_s: F64) -> F64:
         """r_d^(i)(t) = r_d(t) + R_z(psi(t)) rho^(i) (39)-(42), shape (len(t), 3)."""
-        pos, psi = self.pose(t_s)
-        rho = self._offsets[vehicle_id]
-        c, s = np.cos(psi), np.sin(psi)
-        out = pos.copy()
-        out[:, 0] += c * rho[0] - s * rho[1]
-        out[:, 1] += s * rho[0] + c * rho[1]
-        out[:, 2] += rho[2]
+        tr = self._traj
+        t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
+        r0, r1, r2 = self._offsets_f[vehicle_id]
+        if tr.yaw_rate_rad_s == 0.0 or t.max() <= tr.turn_start_s:
+            # The straight leg (psi = psi0 at every t): the same sums as below on one row of
+            # velocities and one of offsets, without the per-element trigonometry.
+            psi0 = tr.heading0_enu_rad
+            c, s = math.cos(psi0), math.sin(psi0)
+            out = t[:, None] * self._line_vel_row
+            out += self._origin
+            out += (c * r0 - s * r1, s * r0 + c * r1, r2)
+            return out
+        out, _, c_arr, s_arr = self._pose(t)
+        out[:, 0] += c_arr * r0 - s_arr * r1
+        out[:, 1] += s_arr * r0 + c_arr * r1
+        out[:, 2] += r2
         return out

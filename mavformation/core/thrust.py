@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from mavformation.core.frames import dcm_to_quat, quat_to_dcm
+from mavformation.core.frames import dcm_to_quat_floats, quat_to_dcm
 
 F64 = NDArray[np.float64]
 
@@ -34,29 +34,55 @@ def thrust_vector_n(u_enu_m_s2: ArrayLike, mass_kg: float, g_m_s2: float) -> F64
 
 def axis_angle_dcm(axis: F64, angle_rad: float) -> F64:
     """DCM of the principal rotation (angle, axis) (Rodrigues): v_world = R v_body."""
-    ex, ey, ez = axis
+    ex, ey, ez = (float(v) for v in axis)
+    return np.array(_axis_angle_rows(ex, ey, ez, angle_rad)).reshape(3, 3)
+
+
+def _axis_angle_rows(ex: float, ey: float, ez: float, angle_rad: float) -> tuple[float, ...]:
+    """R = I cos + (1 - cos) e e^T + sin [e]x, row-major, on floats (numpy costs more than the
+    arithmetic for a 3x3)."""
     c, s = math.cos(angle_rad), math.sin(angle_rad)
-    K = np.array([[0.0, -ez, ey], [ez, 0.0, -ex], [-ey, ex, 0.0]])
-    return np.eye(3) * c + (1.0 - c) * np.outer(axis, axis) + s * K
+    t = 1.0 - c
+    return (
+        c + t * (ex * ex), t * (ex * ey) - s * ez, t * (ex * ez) + s * ey,
+        t * (ey * ex) + s * ez, c + t * (ey * ey), t * (ey * ez) - s * ex,
+        t * (ez * ex) - s * ey, t * (ez * ey) + s * ex, c + t * (ez * ez),
+    )  # fmt: skip
+
+
+def _mul33(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, ...]:
+    """Row-major 3x3 product a b."""
+    return tuple(
+        a[3 * i] * b[j] + a[3 * i + 1] * b[3 + j] + a[3 * i + 2] * b[6 + j]
+        for i in range(3)
+        for j in range(3)
+    )
 
 
 def attitude_from_input(
     u_enu_m_s2: ArrayLike, mass_kg: float, g_m_s2: float, heading_enu_rad: float = 0.0
 ) -> ThrustAttitude:
     """Eqs (36)-(38); heading 0 is the paper's zero-heading choice (body x East when level)."""
-    f = thrust_vector_n(u_enu_m_s2, mass_kg, g_m_s2)
-    thrust = float(np.linalg.norm(f))
+    ux, uy, uz = np.asarray(u_enu_m_s2, dtype=np.float64).tolist()
+    fx, fy, fz = mass_kg * ux, mass_kg * uy, mass_kg * (uz + g_m_s2)  # f (36)
+    thrust = math.sqrt(fx * fx + fy * fy + fz * fz)  # |f| (37)
     if thrust <= 0.0:
         raise ValueError("thrust vector is zero: no attitude defined")
     # phi = acos(fz / |f|) (2), computed as atan2 to keep precision near phi = 0
-    tilt = math.atan2(math.hypot(f[0], f[1]), f[2])
-    fxy = math.hypot(f[0], f[1])
+    fxy = math.hypot(fx, fy)
+    tilt = math.atan2(fxy, fz)
     # e = Z x f_xy / |Z x f_xy| (38); Z x [fx, fy, 0] = [-fy, fx, 0]
-    axis = np.array([-f[1] / fxy, f[0] / fxy, 0.0]) if fxy > 0.0 else np.array([1.0, 0.0, 0.0])
-    R = axis_angle_dcm(axis, tilt)
+    ex, ey = (-fy / fxy, fx / fxy) if fxy > 0.0 else (1.0, 0.0)
+    R = _axis_angle_rows(ex, ey, 0.0, tilt)
     if heading_enu_rad != 0.0:
-        R = R @ axis_angle_dcm(np.array([0.0, 0.0, 1.0]), heading_enu_rad)
-    return ThrustAttitude(thrust, tilt, axis, R, dcm_to_quat(R))
+        R = _mul33(R, _axis_angle_rows(0.0, 0.0, 1.0, heading_enu_rad))
+    return ThrustAttitude(
+        thrust,
+        tilt,
+        np.array([ex, ey, 0.0]),
+        np.array(R).reshape(3, 3),
+        np.array(dcm_to_quat_floats(R)),
+    )
 
 
 def input_from_attitude(
@@ -81,11 +107,12 @@ def saturate_input(
     Returns (u, whether anything was changed). The QP's hard rows already keep u inside the
     inscribed pyramid, so this acts only on solver tolerance or on a fallback command.
     """
-    f = thrust_vector_n(u_enu_m_s2, mass_kg, g_m_s2)
-    fz = min(max(float(f[2]), f_min_n), f_max_n * math.cos(phi_max_rad))
-    fxy = math.hypot(float(f[0]), float(f[1]))
+    ux, uy, uz = np.asarray(u_enu_m_s2, dtype=np.float64).tolist()
+    fx, fy, fz0 = mass_kg * ux, mass_kg * uy, mass_kg * (uz + g_m_s2)  # (36)
+    fz = min(max(fz0, f_min_n), f_max_n * math.cos(phi_max_rad))
+    fxy = math.hypot(fx, fy)
     fxy_max = fz * math.tan(phi_max_rad)
     scale = fxy_max / fxy if fxy > fxy_max else 1.0
-    out = np.array([f[0] * scale, f[1] * scale, fz]) / mass_kg - np.array([0.0, 0.0, g_m_s2])
-    changed = bool(scale < 1.0 or fz != f[2])
+    out = np.array([(fx * scale) / mass_kg, (fy * scale) / mass_kg, fz / mass_kg - g_m_s2])
+    changed = bool(scale < 1.0 or fz != fz0)
     return out, changed

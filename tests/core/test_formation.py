@@ -132,3 +132,27 @@ def test_straight_leg_then_turn_is_continuous_and_keeps_speed() -> None:
     v = np.linalg.norm(np.diff(pos[:, :2], axis=0), axis=1) / np.diff(t)
     np.testing.assert_allclose(v, 1.0, rtol=1e-6)
     np.testing.assert_allclose(psi[-1], 0.2 * 10.0, atol=1e-12)
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    heading0=st.floats(-math.pi, math.pi),
+    yaw_rate=st.sampled_from([0.0, 0.1, -0.3]),
+    climb=st.floats(-1.0, 1.0),
+    t0=st.floats(0.0, 12.0),
+)
+def test_straight_leg_shortcut_equals_the_general_formula(
+    heading0: float, yaw_rate: float, climb: float, t0: float
+) -> None:
+    """reference_enu_m's straight-leg path (every t before the turn) equals pose() + R_z rho."""
+    traj = StructureTrajectory(
+        origin_enu_m=(1.0, -2.0, 3.0), speed_m_s=0.7, heading0_enu_rad=heading0,
+        yaw_rate_rad_s=yaw_rate, turn_start_s=8.0, climb_rate_m_s=climb,
+    )  # fmt: skip
+    vs = _structure(traj)
+    t = t0 + 0.02 * np.arange(81)
+    pos, psi = vs.pose(t)
+    for i, (r0, r1, r2) in RHO.items():
+        c, s = np.cos(psi), np.sin(psi)
+        exp = pos + np.column_stack([c * r0 - s * r1, s * r0 + c * r1, np.full(t.size, r2)])
+        np.testing.assert_allclose(vs.reference_enu_m(i, t), exp, rtol=0.0, atol=1e-12)
