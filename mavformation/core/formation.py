@@ -71,7 +71,7 @@ class VirtualStructure:
             # velocities and one of offsets, without the per-element trigonometry.
             psi0 = tr.heading0_enu_rad
             c, s = math.cos(psi0), math.sin(psi0)
-            out = t[:, None] * self._line_vel_row
+            out: F64 = t[:, None] * self._line_vel_row
             out += self._origin
             out += (c * r0 - s * r1, s * r0 + c * r1, r2)
             return out
