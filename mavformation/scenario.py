@@ -26,7 +26,6 @@ from mavformation.core.formation import VirtualStructure
 from mavformation.core.frames import (
     enu_to_ned,
     max_thrust_from_hover,
-    ned_to_enu,
     normalized_thrust,
     q_ned_frd_from_q_enu_flu,
 )
@@ -83,18 +82,17 @@ class InMemoryVehicleLink:
         if not self._fresh:
             return None
         self._fresh = False
-        s = self.airframe.state
         t_s = self.seq * self._step_ms / 1000.0  # time_boot_ms / 1000
-        return OwnState(
-            t_s, ned_to_enu(_f32(s.pos_ned_m)), ned_to_enu(_f32(s.vel_ned_m_s)), self.seq
-        )
+        # Through float32 and NED -> ENU: what _f32 and ned_to_enu do, on 6 floats at once.
+        n, e, d, vn, ve, vd = np.array(self.airframe.pos_vel_ned, dtype=np.float32).tolist()
+        return OwnState(t_s, np.array([e, n, -d]), np.array([ve, vn, -vd]), self.seq)
 
     def send_setpoint(self, sp: AttitudeThrustSetpoint) -> None:
         q = _f32(q_ned_frd_from_q_enu_flu(sp.q_enu_flu))
         q = q / np.linalg.norm(q)
-        q = -q if q[0] < 0 else q
+        w, x, y, z = (-q if q[0] < 0 else q).tolist()
         thrust = float(np.float32(normalized_thrust(sp.thrust_n, self.max_thrust_n)))
-        self.cmd = AttitudeThrustCmd((float(q[0]), float(q[1]), float(q[2]), float(q[3])), thrust)
+        self.cmd = AttitudeThrustCmd((w, x, y, z), thrust)
 
     def advance(self, dt_s: float, force_ned_n: np.ndarray) -> None:
         self.airframe.step(self.cmd, dt_s, force_ned_n)

@@ -37,6 +37,9 @@ COLUMNS = (
 )
 
 
+_ROW = "%.3f,%d," + "%.6f," * 11 + "%s,%d,%s,%.6f,%d,%d\r\n"
+
+
 def _f(v: float) -> str:
     return "nan" if not math.isfinite(v) else f"{v:.6f}"
 
@@ -53,23 +56,34 @@ class TelemetryWriter:
 
     def write(self, vehicle_id: int, r: StepReport) -> None:
         solve = f"{r.solve_time_us:.1f}" if self._timing else ""
-        self._w.writerow(
-            (
-                f"{r.t_s:.3f}",
-                vehicle_id,
-                *(_f(v) for v in r.pos_enu_m),
-                *(_f(v) for v in r.vel_enu_m_s),
-                *(_f(v) for v in r.ref_enu_m),
-                _f(r.thrust_n),
-                _f(r.tilt_deg),
-                r.status.value,
-                r.iterations,
-                solve,
-                _f(r.max_violation_m),
-                int(r.rescued),
-                int(r.fallback),
+        p, v, ref = r.pos_enu_m, r.vel_enu_m_s, r.ref_enu_m
+        # One %-format per row: the csv module's output ("\r\n", no quoting needed here),
+        # with the row formatted field by field only where "%.6f" would write inf, not nan.
+        line = _ROW % (
+            r.t_s, vehicle_id, p[0], p[1], p[2], v[0], v[1], v[2], ref[0], ref[1], ref[2],
+            r.thrust_n, r.tilt_deg, r.status.value, r.iterations, solve, r.max_violation_m,
+            r.rescued, r.fallback,
+        )  # fmt: skip
+        if "inf" in line:
+            self._w.writerow(
+                (
+                    f"{r.t_s:.3f}",
+                    vehicle_id,
+                    *(_f(v) for v in r.pos_enu_m),
+                    *(_f(v) for v in r.vel_enu_m_s),
+                    *(_f(v) for v in r.ref_enu_m),
+                    _f(r.thrust_n),
+                    _f(r.tilt_deg),
+                    r.status.value,
+                    r.iterations,
+                    solve,
+                    _f(r.max_violation_m),
+                    int(r.rescued),
+                    int(r.fallback),
+                )
             )
-        )
+        else:
+            self._fh.write(line)
         self._pending += 1
         if self._pending >= self._flush_every:
             self.flush()

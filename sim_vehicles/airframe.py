@@ -118,6 +118,12 @@ class Airframe:
         return self._state
 
     @property
+    def pos_vel_ned(self) -> tuple[float, float, float, float, float, float]:
+        """(pos_ned_m, vel_ned_m_s) as 6 floats: ``state`` without building its arrays."""
+        s = self._s
+        return (s[0], s[1], s[2], s[3], s[4], s[5])
+
+    @property
     def accel_ned_m_s2(self) -> NDArray[np.float64]:
         """Specific force (acceleration minus gravity) at the end of the last step, world NED
         [m/s^2], shape (3,): (0, 0, -g) in hover or at rest; what an accelerometer measures."""

@@ -36,8 +36,8 @@ def ned_to_enu(v_ned: ArrayLike) -> F64:
 
 def quat_mul(p: ArrayLike, q: ArrayLike) -> F64:
     """Hamilton product p * q, both (w, x, y, z)."""
-    pw, px, py, pz = np.asarray(p, dtype=np.float64)
-    qw, qx, qy, qz = np.asarray(q, dtype=np.float64)
+    pw, px, py, pz = np.asarray(p, dtype=np.float64).tolist()  # floats: cheaper than np scalars
+    qw, qx, qy, qz = np.asarray(q, dtype=np.float64).tolist()
     return np.array(
         [
             pw * qw - px * qx - py * qy - pz * qz,
