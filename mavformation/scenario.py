@@ -32,7 +32,7 @@ from mavformation.core.frames import (
 from mavformation.ports import AttitudeThrustSetpoint, InMemoryBus, NeighbourState, OwnState
 from mavformation.report import build_report
 from mavformation.telemetry import TelemetryWriter
-from sim_vehicles.airframe import Airframe
+from sim_vehicles.airframe import Airframe, step_many
 from sim_vehicles.attitude_control import AttitudeThrustCmd
 from sim_vehicles.disturbance import Disturbance, GustForce, RampForce, StepForce, force_at
 
@@ -96,8 +96,23 @@ class InMemoryVehicleLink:
 
     def advance(self, dt_s: float, force_ned_n: np.ndarray) -> None:
         self.airframe.step(self.cmd, dt_s, force_ned_n)
+        self.stepped()
+
+    def stepped(self) -> None:
+        """The airframe has advanced one step (by ``advance`` or by ``step_many``)."""
         self.seq += 1
         self._fresh = True
+
+
+def advance_all(
+    links: list[InMemoryVehicleLink], dists: list[list[Disturbance]], dt_s: float
+) -> None:
+    """Every link's ``advance``, the airframes stepped together (sim_vehicles.airframe.step_many:
+    the same bits as one by one)."""
+    forces = [force_at(d, link.airframe.t_s) for link, d in zip(links, dists, strict=True)]
+    step_many([link.airframe for link in links], [link.cmd for link in links], dt_s, forces)
+    for link in links:
+        link.stepped()
 
 
 @dataclass
@@ -138,6 +153,8 @@ def run_scenario(
             (v.vehicle_id, AgentLoop(agent, link, InMemoryBus(v.vehicle_id, medium)), link, dist)
         )
     steps = int(round(scenario.duration_s / ts))
+    links = [link for _, _, link, _ in loops]
+    dists = [dist for _, _, _, dist in loops]
     writer = TelemetryWriter(out_dir / "telemetry.csv", record_timing=record_timing)
     try:
         for k in range(steps + 1):
@@ -151,8 +168,7 @@ def run_scenario(
                     on_step(vid, report)
             if k == steps:
                 break
-            for _, _, link, dist in loops:
-                link.advance(ts, force_at(dist, link.airframe.t_s))
+            advance_all(links, dists, ts)
             if progress is not None:
                 progress(k + 1, steps)
     finally:

@@ -27,7 +27,9 @@ from sim_vehicles.attitude_control import (
     Command,
     RatesThrustCmd,
     _attitude_torque,
+    _attitude_torque_many,
     _mix,
+    _mix_many,
     _rate_torque,
     control_consts,
 )
@@ -256,3 +258,92 @@ class Airframe:
             -a_t * 2.0 * (qy * qz - qw * qx) + u[5] - dm * s[4],
             -a_t * (1.0 - 2.0 * (qx * qx + qy * qy)) + (u[6] - g) - dm * s[5],
         )
+
+
+MIN_BATCH = 8
+"""Fewer vehicles than this (with one params) are stepped one by one: numpy's per-call cost
+outweighs the loop it saves."""
+
+
+def step_many(
+    airframes: Sequence[Airframe],
+    cmds: Sequence[Command],
+    dt_s: float,
+    forces_dist_ned_n: Sequence[ArrayLike],
+) -> None:
+    """``airframes[i].step(cmds[i], dt_s, forces_dist_ned_n[i])`` for every i, bitwise equal.
+
+    Vehicles that share one ``VehicleParams`` and fly an attitude command are stepped together:
+    each substep's attitude law, mixer, motor lag and RK4 run on arrays over the vehicles, with
+    the scalar kernels' operations in the same order (ground contact handled per lane).
+    """
+    if not (len(airframes) == len(cmds) == len(forces_dist_ned_n)):
+        raise ValueError("step_many: airframes, cmds and forces must have the same length")
+    if not (math.isfinite(dt_s) and dt_s >= 0.0):
+        raise ValueError(f"dt_s: must be finite and >= 0, got {dt_s!r}")
+    groups: dict[VehicleParams, list[tuple[int, AttitudeThrustCmd]]] = {}
+    for i, (a, c) in enumerate(zip(airframes, cmds, strict=True)):
+        if isinstance(c, AttitudeThrustCmd) and dt_s > 0.0:
+            groups.setdefault(a.params, []).append((i, c))
+    batched: set[int] = set()
+    for members in groups.values():
+        if len(members) >= MIN_BATCH:
+            idx = [i for i, _ in members]
+            forces = [_vec3("force_dist_ned_n", forces_dist_ned_n[i]) for i in idx]
+            _step_group([airframes[i] for i in idx], [c for _, c in members], dt_s, forces)
+            batched.update(idx)
+    for i, a in enumerate(airframes):
+        if i not in batched:
+            a.step(cmds[i], dt_s, forces_dist_ned_n[i])
+
+
+def _step_group(
+    group: list[Airframe],
+    cmds: list[AttitudeThrustCmd],
+    dt_s: float,
+    fd_list: list[tuple[float, float, float]],
+) -> None:
+    """Airframe.step on arrays over ``group`` (one params, attitude commands, dt_s > 0)."""
+    a0 = group[0]
+    pc, cc, params = a0._pc, a0._cc, a0.params
+    qd = list(np.array([c.q_ned_frd for c in cmds]).T)
+    thrust_cmd_n = np.array([c.thrust_norm for c in cmds]) * cc.max_thrust_n
+    fd = list(np.array(fd_list).T)
+    gz_l = [a.ground_z_ned_m for a in group]
+    gz = np.array([math.inf if g is None else g for g in gz_l])
+    h = params.physics_dt_s
+    n = max(1, round(dt_s / h))
+    last = h
+    if abs(dt_s - n * h) > 1e-9 * h:  # not a multiple of h: shorten the last substep
+        n = math.ceil(dt_s / h)
+        last = dt_s - (n - 1) * h
+    weight_accel = pc.g + fd[2] * pc.inv_m
+    s = list(np.array([a._s for a in group]).T)
+    w = list(np.array([a._w for a in group]).T)
+    on_ground = np.array([a._on_ground for a in group])
+    u = _inputs(pc, _rotor_ft(pc, w), fd)
+    for i in range(n):
+        hi = h if i < n - 1 else last
+        alpha = a0._alpha if hi == h else a0._lag_factor(hi)
+        tx, ty, tz = _attitude_torque_many(cc, s, qd)
+        wc = _mix_many(cc, thrust_cmd_n, tx, ty, tz)
+        w = [w[j] + alpha * (wc[j] - w[j]) for j in range(4)]
+        u = _inputs(pc, _rotor_ft(pc, w), fd)
+        stay = on_ground & (weight_accel - u[0] >= 0.0)  # resting: thrust cannot lift it
+        s_new = _rk4(pc, s, u, hi, np.sqrt)
+        s = [np.where(stay, s[j], s_new[j]) for j in range(13)] if stay.any() else s_new
+        down = ~stay & (s[2] >= gz)
+        on_ground = stay | down
+        for k in np.flatnonzero(down).tolist():  # touchdown: rare, per lane
+            col = Airframe._touchdown([float(x[k]) for x in s], float(gz[k]))
+            for j in range(13):
+                s[j][k] = col[j]
+    s_rows = np.array(s).T.tolist()
+    w_rows = np.array(w).T.tolist()
+    u_rows = np.array(u).T.tolist()
+    for k, a in enumerate(group):
+        a._s, a._w = s_rows[k], w_rows[k]
+        a._on_ground = bool(on_ground[k])
+        a.t_s += dt_s
+        a._state = None
+        a._accel = a._specific_force(a._s, tuple(u_rows[k]))

@@ -210,6 +210,71 @@ def _mix(c: ControlConsts, thrust_n: float, tx: float, ty: float, tz: float) -> 
     return out
 
 
+# ------------------------------------------------------------------ many vehicles at once
+# The kernels above on arrays over vehicles (one params): the same operations in the same order,
+# branches as selections, so each vehicle gets the same bits (tests/sim_vehicles).
+
+F64 = NDArray[np.float64]
+
+
+def _attitude_torque_many(
+    c: ControlConsts, s: Sequence[F64], qd: Sequence[F64]
+) -> tuple[F64, F64, F64]:
+    """``_attitude_torque`` for arrays over vehicles."""
+    qw, qx, qy, qz, wx, wy, wz = s[6], s[7], s[8], s[9], s[10], s[11], s[12]
+    dw, dx, dy, dz = qd
+    ew = qw * dw + qx * dx + qy * dy + qz * dz
+    ex = qw * dx - dw * qx - (qy * dz - qz * dy)
+    ey = qw * dy - dw * qy - (qz * dx - qx * dz)
+    ez = qw * dz - dw * qz - (qx * dy - qy * dx)
+    k = np.where(ew >= 0.0, 2.0, -2.0)
+    ixx, iyy, izz = c.ixx, c.iyy, c.izz
+    return (
+        ixx * (c.kp_rp * k * ex - c.kd_rp * wx) + (izz - iyy) * wy * wz,
+        iyy * (c.kp_rp * k * ey - c.kd_rp * wy) + (ixx - izz) * wz * wx,
+        izz * (c.kp_y * k * ez - c.kd_y * wz) + (iyy - ixx) * wx * wy,
+    )
+
+
+def _mix_many(c: ControlConsts, thrust_n: F64, tx: F64, ty: F64, tz: F64) -> list[F64]:
+    """``_mix`` for arrays over vehicles (see there for the saturation rules)."""
+    lo, hi = c.w2_min, c.w2_max
+    ix, iy, iz = c.inv_x, c.inv_y, c.inv_z
+    col = c.inv_t[0] * thrust_n
+    col = np.where(col < lo, lo, np.where(col > hi, hi, col))
+    r = [ix[i] * tx + iy[i] * ty for i in range(4)]
+    rmin = np.minimum(np.minimum(r[0], r[1]), np.minimum(r[2], r[3]))
+    rmax = np.maximum(np.maximum(r[0], r[1]), np.maximum(r[2], r[3]))
+    with np.errstate(divide="ignore", invalid="ignore"):  # quotients of unselected lanes
+        k = np.where(rmax - rmin > hi - lo, (hi - lo) / (rmax - rmin), 1.0)
+        k = np.where((rmin < 0.0) & (col - lo < -k * rmin), (col - lo) / -rmin, k)
+    col = np.where(col > hi - k * rmax, hi - k * rmax, col)
+    b = [col + k * r[i] for i in range(4)]
+    y = [iz[i] * tz for i in range(4)]
+    v = [b[i] + y[i] for i in range(4)]
+    vmin = np.minimum(np.minimum(v[0], v[1]), np.minimum(v[2], v[3]))
+    vmax = np.maximum(np.maximum(v[0], v[1]), np.maximum(v[2], v[3]))
+    fits = (lo <= vmin) & (vmax <= hi)
+    if fits.all():  # usual case: nothing saturates
+        return [np.sqrt(v[i]) for i in range(4)]
+    sc = np.ones_like(col)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for bi, yi, vi in zip(b, y, v, strict=True):
+            sc = np.where(
+                (yi > 0.0) & (vi > hi), np.minimum(sc, np.maximum(0.0, (hi - bi) / yi)), sc
+            )
+            sc = np.where(
+                (yi < 0.0) & (vi < lo), np.minimum(sc, np.maximum(0.0, (lo - bi) / yi)), sc
+            )
+    out = []
+    for bi, yi, vi in zip(b, y, v, strict=True):
+        vs = bi + sc * yi
+        vs = np.where(vs < lo, lo, np.where(vs > hi, hi, vs))
+        with np.errstate(invalid="ignore"):  # sqrt of the unselected (saturated) lanes
+            out.append(np.where(fits, np.sqrt(vi), np.sqrt(vs)))
+    return out
+
+
 def attitude_pd_torque(
     params: VehicleParams, state: RigidBodyState, q_des_ned_frd: ArrayLike
 ) -> NDArray[np.float64]:

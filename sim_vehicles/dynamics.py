@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -121,8 +122,9 @@ def plant_consts(params: VehicleParams) -> PlantConsts:
     )
 
 
-def _rotor_ft(c: PlantConsts, w: Sequence[float]) -> tuple[float, float, float, float]:
-    """(T [N], tau_x, tau_y, tau_z [N m, FRD]) from rotor speeds w [rad/s]."""
+def _rotor_ft(c: PlantConsts, w: Sequence[Any]) -> tuple[Any, Any, Any, Any]:
+    """(T [N], tau_x, tau_y, tau_z [N m, FRD]) from rotor speeds w [rad/s] (floats, or arrays
+    over vehicles: see airframe.step_many)."""
     s0, s1, s2, s3 = w[0] * w[0], w[1] * w[1], w[2] * w[2], w[3] * w[3]
     r0, r1, r2, r3 = c.alloc
     return (
@@ -161,22 +163,25 @@ def _deriv(
 
 
 def _inputs(
-    c: PlantConsts, ft: tuple[float, float, float, float], fd: Sequence[float]
-) -> tuple[float, float, float, float, float, float, float]:
+    c: PlantConsts, ft: tuple[Any, Any, Any, Any], fd: Sequence[Any]
+) -> tuple[Any, Any, Any, Any, Any, Any, Any]:
     im = c.inv_m
     return (ft[0] * im, ft[1], ft[2], ft[3], fd[0] * im, fd[1] * im, fd[2] * im + c.g)
 
 
 def _rk4(
     c: PlantConsts,
-    s: list[float],
-    u: tuple[float, float, float, float, float, float, float],
+    s: Sequence[Any],
+    u: tuple[Any, Any, Any, Any, Any, Any, Any],
     h: float,
-) -> list[float]:
+    sqrt: Callable[[Any], Any] = math.sqrt,
+) -> list[Any]:
     """One classical RK4 step of length ``h`` [s], inputs ``u`` held; quaternion renormalised.
 
     Same equations as ``_deriv``, written out per stage on local floats for speed (positions
     do not enter the derivative, so they are integrated from the stage velocities at the end).
+    With arrays for the states and inputs and ``sqrt=np.sqrt`` it steps many vehicles at once,
+    with the same operations in the same order (so the same bits) per vehicle.
     """
     px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = s
     a_t, tx, ty, tz, adx, ady, adz = u
@@ -249,7 +254,7 @@ def _rk4(
     nx = qx + h6 * (k1qx + 2.0 * (k2qx + k3qx) + k4qx)
     ny = qy + h6 * (k1qy + 2.0 * (k2qy + k3qy) + k4qy)
     nz = qz + h6 * (k1qz + 2.0 * (k2qz + k3qz) + k4qz)
-    n = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    n = 1.0 / sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
     return [
         px + h6 * (vx + 2.0 * (v2x + v3x) + v4x),
         py + h6 * (vy + 2.0 * (v2y + v3y) + v4y),
