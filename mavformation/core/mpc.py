@@ -9,6 +9,7 @@ hard. Only q, l and u change from step to step; the sparsity of P and A never do
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -55,43 +56,16 @@ class FormationMpc:
         self.cfg = cfg
         n, m = cfg.horizon_n, cfg.control_horizon_m
         self._n, self._m = n, m
-        G, Phi = prediction_matrices(cfg.ts_s, n, m)
-        self.G, self.Phi = G, Phi
-        phi_max = math.radians(cfg.phi_max_deg)
-        self.thrust: ThrustRows = thrust_rows(
-            m, cfg.pyramid_faces, phi_max, cfg.f_min_n, cfg.f_max_n, cfg.mass_kg, cfg.g_m_s2
-        )
+        qp = _qp_matrices(cfg)  # shared by every vehicle with this cfg (read-only)
+        self.G, self.Phi, self.thrust = qp.G, qp.Phi, qp.thrust
+        self._GtG2, self._W, self._Gt2eta, self._GtPhi2eta = qp.GtG2, qp.W, qp.Gt2eta, qp.GtPhi2eta
+        self._A = qp.A
+        P = qp.P
         nu = 3 * m
-        # Cost (35) with Q = eta I, R = rho I, as 1/2 z'Pz + q'z.
-        self._GtG2 = 2.0 * cfg.eta * (G.T @ G)
-        P_u = self._GtG2 + 2.0 * cfg.rho * np.eye(nu)
-        # Whitened variables w = L^T Delta U (P_u = L L^T): the same QP with an identity Hessian,
-        # which ADMM converges on in far fewer iterations than on the ill-conditioned G^T G.
-        L = np.linalg.cholesky(P_u)
-        W = np.linalg.inv(L.T)  # Delta U = W w
-        W[np.abs(W) < 1e-14] = 0.0
-        self._W = W
-        P = sp.block_diag([sp.eye(nu), cfg.slack_quad_weight * sp.eye(3)], format="csc")
-        self._Gt2eta = W.T @ (2.0 * cfg.eta * G.T)
-        self._GtPhi2eta = self._Gt2eta @ Phi
-        # Rows: output lower (3N), output upper (3N), thrust (M (faces + 1)), slack >= 0 (3),
-        # increment bounds |Delta u| <= delta_u_max (3M; +-inf when off).
-        E = np.tile(np.eye(3), (n, 1))  # row r of the outputs -> slack of its axis
-        zeros_t = np.zeros((self.thrust.A.shape[0], 3))
-        A = np.block(
-            [
-                [G @ W, E],
-                [G @ W, -E],
-                [self.thrust.A @ W, zeros_t],
-                [np.zeros((3, nu)), np.eye(3)],
-                [W, np.zeros((nu, 3))],
-            ]
-        )
-        self._A = sp.csc_matrix(A)
         # The slack weight enters q only on axes with a finite soft bound (see solve()), so that an
         # idle slack does not carry a huge multiplier that slows ADMM down.
         self._q = np.zeros(nu + 3)
-        n_rows = A.shape[0]
+        n_rows = self._A.shape[0]
         self._l = np.full(n_rows, -np.inf)
         self._u = np.full(n_rows, np.inf)
         du_max = cfg.delta_u_max_m_s2 if cfg.delta_u_max_m_s2 > 0 else np.inf
@@ -121,10 +95,10 @@ class FormationMpc:
         self._backend: QpBackend
         self._rescue: QpBackend | None = None
         if cfg.solver == "daqp":
-            self._backend = DaqpBackend(P, self._A, max_iter=cfg.osqp_max_iter)
+            self._backend = DaqpBackend(qp.P_dense, qp.A_dense, max_iter=cfg.osqp_max_iter)
         else:
             if cfg.rescue_solver == "daqp":
-                self._rescue = DaqpBackend(P, self._A, max_iter=cfg.osqp_max_iter)
+                self._rescue = DaqpBackend(qp.P_dense, qp.A_dense, max_iter=cfg.osqp_max_iter)
             self._backend = OsqpBackend(
                 P,
                 self._A,
@@ -214,3 +188,65 @@ class FormationMpc:
             delta_u_violation_m_s2=du_viol,
             predicted_y_enu_m=y.reshape(n, 3),
         )
+
+
+@dataclass(frozen=True)
+class _QpMatrices:
+    """Everything of the QP that depends on the config only (arrays read-only)."""
+
+    G: F64
+    Phi: F64
+    thrust: ThrustRows
+    GtG2: F64
+    W: F64
+    Gt2eta: F64
+    GtPhi2eta: F64
+    P: sp.csc_matrix
+    A: sp.csc_matrix
+    P_dense: F64  # for DAQP (dense; shared, never written)
+    A_dense: F64
+
+
+@functools.lru_cache(maxsize=16)
+def _qp_matrices(cfg: MpcConfig) -> _QpMatrices:
+    """Prediction (28)-(29), cost (35) and rows of the QP, built once per config: a swarm's
+    vehicles share one copy (less setup, and one copy in cache instead of one per vehicle)."""
+    n, m = cfg.horizon_n, cfg.control_horizon_m
+    G, Phi = prediction_matrices(cfg.ts_s, n, m)
+    phi_max = math.radians(cfg.phi_max_deg)
+    thrust = thrust_rows(
+        m, cfg.pyramid_faces, phi_max, cfg.f_min_n, cfg.f_max_n, cfg.mass_kg, cfg.g_m_s2
+    )
+    nu = 3 * m
+    # Cost (35) with Q = eta I, R = rho I, as 1/2 z'Pz + q'z.
+    GtG2 = 2.0 * cfg.eta * (G.T @ G)
+    P_u = GtG2 + 2.0 * cfg.rho * np.eye(nu)
+    # Whitened variables w = L^T Delta U (P_u = L L^T): the same QP with an identity Hessian,
+    # which ADMM converges on in far fewer iterations than on the ill-conditioned G^T G.
+    L = np.linalg.cholesky(P_u)
+    W = np.linalg.inv(L.T)  # Delta U = W w
+    W[np.abs(W) < 1e-14] = 0.0
+    P = sp.block_diag([sp.eye(nu), cfg.slack_quad_weight * sp.eye(3)], format="csc")
+    Gt2eta = W.T @ (2.0 * cfg.eta * G.T)
+    GtPhi2eta = Gt2eta @ Phi
+    # Rows: output lower (3N), output upper (3N), thrust (M (faces + 1)), slack >= 0 (3),
+    # increment bounds |Delta u| <= delta_u_max (3M; +-inf when off).
+    E = np.tile(np.eye(3), (n, 1))  # row r of the outputs -> slack of its axis
+    zeros_t = np.zeros((thrust.A.shape[0], 3))
+    A = np.block(
+        [
+            [G @ W, E],
+            [G @ W, -E],
+            [thrust.A @ W, zeros_t],
+            [np.zeros((3, nu)), np.eye(3)],
+            [W, np.zeros((nu, 3))],
+        ]
+    )
+    A_csc = sp.csc_matrix(A)
+    out = _QpMatrices(
+        G, Phi, thrust, GtG2, W, Gt2eta, GtPhi2eta, P, A_csc,
+        np.ascontiguousarray(P.toarray()), np.ascontiguousarray(A_csc.toarray()),
+    )  # fmt: skip
+    for arr in (G, Phi, thrust.A, GtG2, W, Gt2eta, GtPhi2eta):  # (daqp needs writable buffers)
+        arr.flags.writeable = False
+    return out

@@ -109,12 +109,13 @@ class DaqpBackend:
 
     _BIG = 1e30  # DAQP's infinity
 
-    def __init__(self, P: sp.csc_matrix, A: sp.csc_matrix, *, max_iter: int) -> None:
+    def __init__(self, P: sp.csc_matrix | F64, A: sp.csc_matrix | F64, *, max_iter: int) -> None:
+        """P, A sparse or already dense (dense ones are used as they are, not copied)."""
         import daqp  # optional dependency: imported only when chosen
 
         self._daqp = daqp
-        self._H = np.ascontiguousarray(P.toarray())
-        self._A = np.ascontiguousarray(A.toarray())
+        self._H = np.ascontiguousarray(P if isinstance(P, np.ndarray) else P.toarray())
+        self._A = np.ascontiguousarray(A if isinstance(A, np.ndarray) else A.toarray())
         self._max_iter = max_iter
         self._bu = np.empty(A.shape[0])
         self._bl = np.empty(A.shape[0])
