@@ -145,11 +145,14 @@ class FormationAgent:
             ids.append(rule.neighbour_id)
             heard.append(nb)
             d_rows.append(d_row)
-        # The active neighbours stacked (K, 3): the batched bounds of core.constraints.
+        mpc = self.cfg.mpc
         k = len(heard)
+        if k == 0:  # nothing to avoid: the bounds the batched functions give for K = 0
+            shape = (mpc.horizon_n, 3) if mpc.neighbour_prediction == "constant_velocity" else 3
+            return np.full(shape, -np.inf), np.full(shape, np.inf), (), tuple(stale), tuple(missing)
+        # The active neighbours stacked (K, 3): the batched bounds of core.constraints.
         pos = np.array([nb.pos_enu_m for nb in heard], dtype=np.float64).reshape(k, 3)
         d = np.array(d_rows, dtype=np.float64).reshape(k, 3)
-        mpc = self.cfg.mpc
         if mpc.collision_axes == "dominant":
             d = dominant_axes(own.pos_enu_m - pos, d)
         rule_zero = "ignore" if mpc.collision_axes == "dominant" else mpc.zero_axis_rule
