@@ -154,6 +154,13 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="fewer steps (a smoke run)")
     ap.add_argument("--out", default="bench.json")
+    ap.add_argument(
+        "--only",
+        nargs="+",
+        choices=("step", "qp", "offline", "zenoh"),
+        default=("step", "qp", "offline", "zenoh"),
+        help="run only these sections (default: all)",
+    )
     args = ap.parse_args()
     steps = 300 if args.quick else 2000
     out: dict[str, object] = {
@@ -162,6 +169,23 @@ def main() -> int:
         "mpc_step_us": {},
         "offline_real_time_factor": {},
     }
+    if "step" in args.only:
+        bench_steps(out, steps)
+    if "qp" in args.only:
+        bench_qp(out, args.quick)
+    if "offline" in args.only:
+        bench_offline(out, args.quick)
+    if "zenoh" in args.only:
+        print("\nZenoh neighbour state, round trip between two peers at 50 Hz")
+        z = zenoh_latency(100 if args.quick else 500)
+        out["zenoh_round_trip"] = z
+        print(f"  {z}")
+    Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
+    print(f"\nwritten: {args.out}")
+    return 0
+
+
+def bench_steps(out: dict[str, object], steps: int) -> None:
     print("MPC step (us), paper settings, collision rows active")
     print(f"{'neighbours':>10} {'solver':>6} {'p50':>8} {'p99':>8} {'max':>8}")
     for solver in ("osqp", "daqp"):
@@ -169,8 +193,11 @@ def main() -> int:
             r = mpc_step(n, solver, steps)
             out["mpc_step_us"][f"{solver}/{n}"] = r  # type: ignore[index]
             print(f"{n:>10} {solver:>6} {r['p50']:>8} {r['p99']:>8} {r['max']:>8}")
+
+
+def bench_qp(out: dict[str, object], quick: bool) -> None:
     print("\nThe QPs of paper_fig9b's vehicle 2 with its rule on (recorded), solve only (us)")
-    inst = qp_instances(300 if args.quick else 1000)
+    inst = qp_instances(300 if quick else 1000)
     qp: dict[str, object] = {
         "instances": len(inst),
         "osqp+daqp_rescue": ours_on(inst, "osqp", "daqp"),
@@ -189,22 +216,18 @@ def main() -> int:
     for k, v in qp.items():
         print(f"{k:>20} {v}")
     out["qp_solve_us"] = qp
+
+
+def bench_offline(out: dict[str, object], quick: bool) -> None:
     print("\nOffline runner, real-time factor (simulated s / wall s)")
     runs = [("paper_fig8", None), ("paper_fig11", None), ("grid_10", None)]
-    if not args.quick:
+    if not quick:
         runs += [("grid_30", 6.0), ("grid_100", 3.0)]
     for name, dur in runs:
         for solver in ("osqp", "daqp"):
             rtf = offline_rtf(name, solver, dur)
             out["offline_real_time_factor"][f"{name}/{solver}"] = rtf  # type: ignore[index]
             print(f"{name:>14} {solver:>6} {rtf:>8}x" + (f"  ({dur} s flown)" if dur else ""))
-    print("\nZenoh neighbour state, round trip between two peers at 50 Hz")
-    z = zenoh_latency(100 if args.quick else 500)
-    out["zenoh_round_trip"] = z
-    print(f"  {z}")
-    Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
-    print(f"\nwritten: {args.out}")
-    return 0
 
 
 if __name__ == "__main__":
