@@ -89,7 +89,7 @@ class InMemoryVehicleLink:
 
     def send_setpoint(self, sp: AttitudeThrustSetpoint) -> None:
         q = _f32(q_ned_frd_from_q_enu_flu(sp.q_enu_flu))
-        q = q / np.linalg.norm(q)
+        q = q / math.sqrt(q.dot(q))  # np.linalg.norm(q), without its Python overhead
         w, x, y, z = (-q if q[0] < 0 else q).tolist()
         thrust = float(np.float32(normalized_thrust(sp.thrust_n, self.max_thrust_n)))
         self.cmd = AttitudeThrustCmd((w, x, y, z), thrust)

@@ -90,7 +90,7 @@ def dcm_to_quat_floats(m: Sequence[float]) -> tuple[float, float, float, float]:
 
 
 def _canonical(q: F64) -> F64:
-    q = q / np.linalg.norm(q)
+    q = q / math.sqrt(q.dot(q))  # np.linalg.norm's own formula, without its Python overhead
     return -q if q[0] < 0 else q
 
 
