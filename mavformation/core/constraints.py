@@ -63,8 +63,10 @@ class ThrustRows:
     def bounds_into(self, u_prev_enu_m_s2: F64, lo: F64, hi: F64) -> None:
         """:meth:`bounds` written in place into ``lo``, ``hi`` of shape (M, n + 1): one row per
         control step (views of the QP's l and u)."""
-        f_prev = self.mass_kg * (u_prev_enu_m_s2 + np.array([0.0, 0.0, self.g_m_s2]))
-        fz_prev = float(f_prev[2])
+        m = self.mass_kg
+        ux, uy, uz = np.asarray(u_prev_enu_m_s2, dtype=np.float64).tolist()
+        fz_prev = m * (uz + self.g_m_s2)
+        f_prev = np.array([m * ux, m * uy, fz_prev])  # m (u_prev + g e3)
         lo[:, :-1] = -np.inf
         hi[:, :-1] = -(self.faces @ f_prev)  # a_i^T m S_t dU <= -a_i^T f_prev
         lo[:, -1] = self.fz_min_n - fz_prev

@@ -87,6 +87,9 @@ class FormationMpc:
         self._l_thr, self._u_thr = self._l[6 * n : 6 * n + nt], self._u[6 * n : 6 * n + nt]
         self._q_du, self._q_slack = self._q[:nu], self._q[nu:]
         self._t_rows = np.empty(nt)
+        self._box_lo3, self._box_hi3 = self._box_lo.reshape(n, 3), self._box_hi.reshape(n, 3)
+        self._lo_flat, self._hi_flat = self._lo.reshape(3 * n), self._hi.reshape(3 * n)
+        self._l_out3, self._u_out3 = self._l_out.reshape(n, 3), self._u_out.reshape(n, 3)
         self._l_thr_mt = self._l_thr.reshape(m, -1)  # (M, faces + 1) views for bounds_into
         self._u_thr_mt = self._u_thr.reshape(m, -1)
         assert np.shares_memory(self._l_thr_mt, self._l) and np.shares_memory(
@@ -136,8 +139,9 @@ class FormationMpc:
         r = ref_enu_m.reshape(3 * n)
         np.subtract(self._GtPhi2eta @ xi, self._Gt2eta @ r, out=self._q_du)
         # Soft bounds per predicted output: box and collision rows merged ((n, 3) broadcast).
-        lo = np.maximum(self._box_lo.reshape(n, 3), safe_lo_enu_m, out=self._lo).reshape(3 * n)
-        hi = np.minimum(self._box_hi.reshape(n, 3), safe_hi_enu_m, out=self._hi).reshape(3 * n)
+        np.maximum(self._box_lo3, safe_lo_enu_m, out=self._lo)
+        np.minimum(self._box_hi3, safe_hi_enu_m, out=self._hi)
+        lo, hi = self._lo_flat, self._hi_flat
         np.subtract(lo, F, out=self._l_out)  # -G dU <= F - lo (32)-(34), softened by the slack
         np.subtract(hi, F, out=self._u_out)
         # The slack weight acts only on axes with a bound within reach of the free prediction F
@@ -145,9 +149,7 @@ class FormationMpc:
         # weight carries a large multiplier on its s >= 0 row, which slows ADMM down without
         # changing the solution.
         reach = self._reach_m
-        in_reach = (self._l_out.reshape(n, 3).max(axis=0) > -reach) | (
-            self._u_out.reshape(n, 3).min(axis=0) < reach
-        )
+        in_reach = (self._l_out3.max(axis=0) > -reach) | (self._u_out3.min(axis=0) < reach)
         np.multiply(in_reach, self.cfg.slack_weight_per_m, out=self._q_slack)
         self.thrust.bounds_into(u_prev_enu_m_s2, self._l_thr_mt, self._u_thr_mt)
         res = self._backend.solve(self._q, self._l, self._u)
