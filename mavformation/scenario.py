@@ -14,9 +14,10 @@ from __future__ import annotations
 import math
 import shutil
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -115,6 +116,40 @@ def advance_all(
         link.stepped()
 
 
+class _MediumView(Mapping[int, NeighbourState]):
+    """The shared medium seen by one vehicle, own id excluded, without a copy per step."""
+
+    def __init__(self, own_id: int, medium: dict[int, NeighbourState]) -> None:
+        self._own_id = own_id
+        self._medium = medium
+
+    def __getitem__(self, key: int) -> NeighbourState:
+        if key == self._own_id:
+            raise KeyError(key)
+        return self._medium[key]
+
+    def get(self, key: int, default: Any = None) -> Any:  # the agent's lookup, kept cheap
+        return default if key == self._own_id else self._medium.get(key, default)
+
+    def __iter__(self) -> Iterator[int]:
+        return (k for k in self._medium if k != self._own_id)
+
+    def __len__(self) -> int:
+        return len(self._medium) - (self._own_id in self._medium)
+
+
+class _MediumBus(InMemoryBus):
+    """InMemoryBus whose ``neighbours()`` is a live view rather than a fresh dict: in the runner
+    every vehicle publishes (step 1) before any agent reads (step 2), so the view is that dict."""
+
+    def __init__(self, own_id: int, medium: dict[int, NeighbourState]) -> None:
+        super().__init__(own_id, medium)
+        self._view = _MediumView(own_id, medium)
+
+    def neighbours(self) -> Mapping[int, NeighbourState]:
+        return self._view
+
+
 @dataclass
 class RunResult:
     out_dir: Path
@@ -150,7 +185,7 @@ def run_scenario(
             to_plant_disturbance(d) for d in scenario.disturbances if d.vehicle_id == v.vehicle_id
         ]
         loops.append(
-            (v.vehicle_id, AgentLoop(agent, link, InMemoryBus(v.vehicle_id, medium)), link, dist)
+            (v.vehicle_id, AgentLoop(agent, link, _MediumBus(v.vehicle_id, medium)), link, dist)
         )
     steps = int(round(scenario.duration_s / ts))
     links = [link for _, _, link, _ in loops]
