@@ -260,9 +260,10 @@ class Airframe:
         )
 
 
-MIN_BATCH = 8
+MIN_BATCH = 40
 """Fewer vehicles than this (with one params) are stepped one by one: numpy's per-call cost
-outweighs the loop it saves."""
+outweighs the loop it saves (measured break-even ~35 vehicles: ~27 us per vehicle-step at 100
+vehicles against ~70 us one by one, but ~340 us at 8)."""
 
 
 def step_many(
