@@ -28,11 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from mavformation.core.constraints import (
-    ActiveCollision,
-    collision_bounds,
-    neighbour_motion_bounds,
-)
+from mavformation.core.constraints import dominant_axes, merged_bounds, merged_motion_bounds
 from mavformation.core.formation import VirtualStructure
 from mavformation.core.model import incremental_state
 from mavformation.core.mpc import FormationMpc, MpcStep, SolveStatus
@@ -130,10 +126,13 @@ class FormationAgent:
     def _collision_rows(
         self, own: OwnState, neighbours: Mapping[int, NeighbourState]
     ) -> tuple[F64, F64, tuple[int, ...], tuple[int, ...], tuple[int, ...]]:
-        active: list[ActiveCollision] = []
+        ids: list[int] = []
         stale: list[int] = []
         missing: list[int] = []
-        mpc_cfg = self.cfg.mpc
+        heard: list[NeighbourState] = []
+        pos_rows: list[F64] = []
+        d_rows: list[tuple[float, ...] | F64] = []
+        hold = self.cfg.mpc.neighbour_prediction == "hold"
         for rule in self.cfg.collision:
             if not rule.enabled or own.t_s < rule.active_from_s:
                 continue
@@ -142,33 +141,41 @@ class FormationAgent:
                 missing.append(rule.neighbour_id)
                 continue
             age_s = own.t_s - nb.t_s
-            d_m = np.asarray(rule.d_m, dtype=float)
-            pos_j, age_j = nb.pos_enu_m, max(0.0, age_s)
-            if mpc_cfg.neighbour_prediction == "hold" and age_j > 0.0:
+            d_row: tuple[float, ...] | F64 = rule.d_m
+            pos_j = nb.pos_enu_m
+            if hold and age_s > 0.0:
                 # A late state (network delay, loss): hold r_j(k) of (4)-(12), dead-reckoned
                 # from the last state for its age (up to the stale threshold; D grows beyond).
-                dt = min(age_j, self.cfg.neighbour_stale_after_s)
-                pos_j, age_j = nb.pos_enu_m + nb.vel_enu_m_s * dt, age_j - dt
+                pos_j = nb.pos_enu_m + nb.vel_enu_m_s * min(age_s, self.cfg.neighbour_stale_after_s)
             if age_s > self.cfg.neighbour_stale_after_s:
                 stale.append(rule.neighbour_id)
-                d_m = d_m + (d_m > 0) * self._stale_margin_m(nb.vel_enu_m_s, age_s)
-            if mpc_cfg.collision_axes == "dominant":
-                d_m = dominant_axis(own.pos_enu_m - pos_j, d_m)
-            active.append(ActiveCollision(rule.neighbour_id, pos_j, d_m, nb.vel_enu_m_s, age_j))
+                d_m = np.asarray(rule.d_m, dtype=float)
+                d_row = d_m + (d_m > 0) * self._stale_margin_m(nb.vel_enu_m_s, age_s)
+            ids.append(rule.neighbour_id)
+            heard.append(nb)
+            pos_rows.append(pos_j)
+            d_rows.append(d_row)
         mpc = self.cfg.mpc
+        k = len(heard)
+        if k == 0:  # nothing to avoid: the bounds the batched functions give for K = 0
+            shape = (mpc.horizon_n, 3) if mpc.neighbour_prediction == "constant_velocity" else 3
+            return np.full(shape, -np.inf), np.full(shape, np.inf), (), tuple(stale), tuple(missing)
+        # The active neighbours stacked (K, 3): the batched bounds of core.constraints.
+        pos = np.array(pos_rows, dtype=np.float64).reshape(k, 3)
+        d = np.array(d_rows, dtype=np.float64).reshape(k, 3)
+        if mpc.collision_axes == "dominant":
+            d = dominant_axes(own.pos_enu_m - pos, d)
         rule_zero = "ignore" if mpc.collision_axes == "dominant" else mpc.zero_axis_rule
         if mpc.neighbour_prediction == "constant_velocity":
-            lo, hi = neighbour_motion_bounds(
-                own.pos_enu_m,
-                active,
-                self._preview,
-                mpc.neighbour_extrapolation_s,
+            vel = np.array([nb.vel_enu_m_s for nb in heard], dtype=np.float64).reshape(k, 3)
+            age = np.array([max(0.0, own.t_s - nb.t_s) for nb in heard], dtype=np.float64)
+            lo, hi = merged_motion_bounds(
+                own.pos_enu_m, pos, d, vel, age, self._preview, mpc.neighbour_extrapolation_s,
                 rule_zero,
-            )
+            )  # fmt: skip
         else:
-            lo, hi = collision_bounds(own.pos_enu_m, active, rule_zero)
-        ids = tuple(a.neighbour_id for a in active)
-        return lo, hi, ids, tuple(stale), tuple(missing)
+            lo, hi = merged_bounds(own.pos_enu_m, pos, d, rule_zero)
+        return lo, hi, tuple(ids), tuple(stale), tuple(missing)
 
     def step(
         self, own: OwnState, neighbours: Mapping[int, NeighbourState]

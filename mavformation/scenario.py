@@ -13,9 +13,10 @@ from __future__ import annotations
 
 import math
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -26,14 +27,13 @@ from mavformation.core.formation import VirtualStructure
 from mavformation.core.frames import (
     enu_to_ned,
     max_thrust_from_hover,
-    ned_to_enu,
     normalized_thrust,
     q_ned_frd_from_q_enu_flu,
 )
 from mavformation.ports import AttitudeThrustSetpoint, InMemoryBus, NeighbourState, OwnState
 from mavformation.report import build_report
 from mavformation.telemetry import TelemetryWriter
-from sim_vehicles.airframe import Airframe
+from sim_vehicles.airframe import Airframe, step_many
 from sim_vehicles.attitude_control import AttitudeThrustCmd
 from sim_vehicles.disturbance import Disturbance, GustForce, RampForce, StepForce, force_at
 
@@ -83,23 +83,71 @@ class InMemoryVehicleLink:
         if not self._fresh:
             return None
         self._fresh = False
-        s = self.airframe.state
         t_s = self.seq * self._step_ms / 1000.0  # time_boot_ms / 1000
-        return OwnState(
-            t_s, ned_to_enu(_f32(s.pos_ned_m)), ned_to_enu(_f32(s.vel_ned_m_s)), self.seq
-        )
+        # Through float32 and NED -> ENU: what _f32 and ned_to_enu do, on 6 floats at once.
+        n, e, d, vn, ve, vd = np.array(self.airframe.pos_vel_ned, dtype=np.float32).tolist()
+        return OwnState(t_s, np.array([e, n, -d]), np.array([ve, vn, -vd]), self.seq)
 
     def send_setpoint(self, sp: AttitudeThrustSetpoint) -> None:
         q = _f32(q_ned_frd_from_q_enu_flu(sp.q_enu_flu))
-        q = q / np.linalg.norm(q)
-        q = -q if q[0] < 0 else q
+        q = q / math.sqrt(q.dot(q))  # np.linalg.norm(q), without its Python overhead
+        w, x, y, z = (-q if q[0] < 0 else q).tolist()
         thrust = float(np.float32(normalized_thrust(sp.thrust_n, self.max_thrust_n)))
-        self.cmd = AttitudeThrustCmd((float(q[0]), float(q[1]), float(q[2]), float(q[3])), thrust)
+        self.cmd = AttitudeThrustCmd((w, x, y, z), thrust)
 
     def advance(self, dt_s: float, force_ned_n: np.ndarray) -> None:
         self.airframe.step(self.cmd, dt_s, force_ned_n)
+        self.stepped()
+
+    def stepped(self) -> None:
+        """The airframe has advanced one step (by ``advance`` or by ``step_many``)."""
         self.seq += 1
         self._fresh = True
+
+
+def advance_all(
+    links: list[InMemoryVehicleLink], dists: list[list[Disturbance]], dt_s: float
+) -> None:
+    """Every link's ``advance``, the airframes stepped together (sim_vehicles.airframe.step_many:
+    the same bits as one by one)."""
+    forces = [force_at(d, link.airframe.t_s) for link, d in zip(links, dists, strict=True)]
+    step_many([link.airframe for link in links], [link.cmd for link in links], dt_s, forces)
+    for link in links:
+        link.stepped()
+
+
+class _MediumView(Mapping[int, NeighbourState]):
+    """The shared medium seen by one vehicle, own id excluded, without a copy per step."""
+
+    def __init__(self, own_id: int, medium: dict[int, NeighbourState]) -> None:
+        self._own_id = own_id
+        self._medium = medium
+
+    def __getitem__(self, key: int) -> NeighbourState:
+        if key == self._own_id:
+            raise KeyError(key)
+        return self._medium[key]
+
+    def get(self, key: int, default: Any = None) -> Any:  # the agent's lookup, kept cheap
+        return default if key == self._own_id else self._medium.get(key, default)
+
+    def __iter__(self) -> Iterator[int]:
+        return (k for k in self._medium if k != self._own_id)
+
+    def __len__(self) -> int:
+        return len(self._medium) - (self._own_id in self._medium)
+
+
+class _MediumBus(InMemoryBus):
+    """InMemoryBus whose ``neighbours()`` is a live view rather than a fresh dict: in the runner
+    every vehicle publishes (step 1) before any agent reads (step 2), so the view is that dict."""
+
+    def __init__(self, own_id: int, medium: dict[int, NeighbourState]) -> None:
+        super().__init__(own_id, medium)
+        self._view = _MediumView(own_id, medium)
+
+    def neighbours(self) -> Mapping[int, NeighbourState]:
+        return self._view
 
 
 @dataclass
@@ -135,9 +183,11 @@ def run_scenario(
             to_plant_disturbance(d) for d in scenario.disturbances if d.vehicle_id == v.vehicle_id
         ]
         loops.append(
-            (v.vehicle_id, AgentLoop(agent, link, InMemoryBus(v.vehicle_id, medium)), link, dist)
+            (v.vehicle_id, AgentLoop(agent, link, _MediumBus(v.vehicle_id, medium)), link, dist)
         )
     steps = int(round(scenario.duration_s / ts))
+    links = [link for _, _, link, _ in loops]
+    dists = [dist for _, _, _, dist in loops]
     writer = TelemetryWriter(out_dir / "telemetry.csv", record_timing=record_timing)
     try:
         for k in range(steps + 1):
@@ -151,8 +201,7 @@ def run_scenario(
                     on_step(vid, report)
             if k == steps:
                 break
-            for _, _, link, dist in loops:
-                link.advance(ts, force_at(dist, link.airframe.t_s))
+            advance_all(links, dists, ts)
             if progress is not None:
                 progress(k + 1, steps)
     finally:

@@ -9,6 +9,7 @@ hard. Only q, l and u change from step to step; the sparsity of P and A never do
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -55,43 +56,16 @@ class FormationMpc:
         self.cfg = cfg
         n, m = cfg.horizon_n, cfg.control_horizon_m
         self._n, self._m = n, m
-        G, Phi = prediction_matrices(cfg.ts_s, n, m)
-        self.G, self.Phi = G, Phi
-        phi_max = math.radians(cfg.phi_max_deg)
-        self.thrust: ThrustRows = thrust_rows(
-            m, cfg.pyramid_faces, phi_max, cfg.f_min_n, cfg.f_max_n, cfg.mass_kg, cfg.g_m_s2
-        )
+        qp = _qp_matrices(cfg)  # shared by every vehicle with this cfg (read-only)
+        self.G, self.Phi, self.thrust = qp.G, qp.Phi, qp.thrust
+        self._GtG2, self._W, self._Gt2eta, self._GtPhi2eta = qp.GtG2, qp.W, qp.Gt2eta, qp.GtPhi2eta
+        self._A = qp.A
+        P = qp.P
         nu = 3 * m
-        # Cost (35) with Q = eta I, R = rho I, as 1/2 z'Pz + q'z.
-        self._GtG2 = 2.0 * cfg.eta * (G.T @ G)
-        P_u = self._GtG2 + 2.0 * cfg.rho * np.eye(nu)
-        # Whitened variables w = L^T Delta U (P_u = L L^T): the same QP with an identity Hessian,
-        # which ADMM converges on in far fewer iterations than on the ill-conditioned G^T G.
-        L = np.linalg.cholesky(P_u)
-        W = np.linalg.inv(L.T)  # Delta U = W w
-        W[np.abs(W) < 1e-14] = 0.0
-        self._W = W
-        P = sp.block_diag([sp.eye(nu), cfg.slack_quad_weight * sp.eye(3)], format="csc")
-        self._Gt2eta = W.T @ (2.0 * cfg.eta * G.T)
-        self._GtPhi2eta = self._Gt2eta @ Phi
-        # Rows: output lower (3N), output upper (3N), thrust (M (faces + 1)), slack >= 0 (3),
-        # increment bounds |Delta u| <= delta_u_max (3M; +-inf when off).
-        E = np.tile(np.eye(3), (n, 1))  # row r of the outputs -> slack of its axis
-        zeros_t = np.zeros((self.thrust.A.shape[0], 3))
-        A = np.block(
-            [
-                [G @ W, E],
-                [G @ W, -E],
-                [self.thrust.A @ W, zeros_t],
-                [np.zeros((3, nu)), np.eye(3)],
-                [W, np.zeros((nu, 3))],
-            ]
-        )
-        self._A = sp.csc_matrix(A)
         # The slack weight enters q only on axes with a finite soft bound (see solve()), so that an
         # idle slack does not carry a huge multiplier that slows ADMM down.
         self._q = np.zeros(nu + 3)
-        n_rows = A.shape[0]
+        n_rows = self._A.shape[0]
         self._l = np.full(n_rows, -np.inf)
         self._u = np.full(n_rows, np.inf)
         du_max = cfg.delta_u_max_m_s2 if cfg.delta_u_max_m_s2 > 0 else np.inf
@@ -105,13 +79,29 @@ class FormationMpc:
         self._reach_m = 0.5 * (cfg.f_max_n / cfg.mass_kg) * t_h**2 + 1.0
         self._box_lo = np.tile(np.asarray(cfg.r_min_enu_m, dtype=np.float64), n)
         self._box_hi = np.tile(np.asarray(cfg.r_max_enu_m, dtype=np.float64), n)
+        # Per-step work arrays and views into l/u (solve() writes them in place, no allocation).
+        self._F = np.empty(3 * n)
+        self._lo, self._hi = np.empty((n, 3)), np.empty((n, 3))
+        nt = self._rows_thr
+        self._l_out, self._u_out = self._l[: 3 * n], self._u[3 * n : 6 * n]
+        self._l_thr, self._u_thr = self._l[6 * n : 6 * n + nt], self._u[6 * n : 6 * n + nt]
+        self._q_du, self._q_slack = self._q[:nu], self._q[nu:]
+        self._t_rows = np.empty(nt)
+        self._box_lo3, self._box_hi3 = self._box_lo.reshape(n, 3), self._box_hi.reshape(n, 3)
+        self._lo_flat, self._hi_flat = self._lo.reshape(3 * n), self._hi.reshape(3 * n)
+        self._l_out3, self._u_out3 = self._l_out.reshape(n, 3), self._u_out.reshape(n, 3)
+        self._l_thr_mt = self._l_thr.reshape(m, -1)  # (M, faces + 1) views for bounds_into
+        self._u_thr_mt = self._u_thr.reshape(m, -1)
+        assert np.shares_memory(self._l_thr_mt, self._l) and np.shares_memory(
+            self._u_thr_mt, self._u
+        )
         self._backend: QpBackend
         self._rescue: QpBackend | None = None
         if cfg.solver == "daqp":
-            self._backend = DaqpBackend(P, self._A, max_iter=cfg.osqp_max_iter)
+            self._backend = DaqpBackend(qp.P_dense, qp.A_dense, max_iter=cfg.osqp_max_iter)
         else:
             if cfg.rescue_solver == "daqp":
-                self._rescue = DaqpBackend(P, self._A, max_iter=cfg.osqp_max_iter)
+                self._rescue = DaqpBackend(qp.P_dense, qp.A_dense, max_iter=cfg.osqp_max_iter)
             self._backend = OsqpBackend(
                 P,
                 self._A,
@@ -144,24 +134,24 @@ class FormationMpc:
         safe_lo/hi: merged collision bounds, per axis (3,) from ``collision_bounds`` or per
         predicted step (N, 3) from ``neighbour_motion_bounds``.
         """
-        n = self._n
-        F = self.Phi @ xi  # (29)
+        n, nu = self._n, 3 * self._m
+        F = np.dot(self.Phi, xi, out=self._F)  # (29)
         r = ref_enu_m.reshape(3 * n)
-        self._q[: 3 * self._m] = self._GtPhi2eta @ xi - self._Gt2eta @ r
-        lo = np.maximum(self._box_lo, np.broadcast_to(safe_lo_enu_m, (n, 3)).reshape(3 * n))
-        hi = np.minimum(self._box_hi, np.broadcast_to(safe_hi_enu_m, (n, 3)).reshape(3 * n))
+        np.subtract(self._GtPhi2eta @ xi, self._Gt2eta @ r, out=self._q_du)
+        # Soft bounds per predicted output: box and collision rows merged ((n, 3) broadcast).
+        np.maximum(self._box_lo3, safe_lo_enu_m, out=self._lo)
+        np.minimum(self._box_hi3, safe_hi_enu_m, out=self._hi)
+        lo, hi = self._lo_flat, self._hi_flat
+        np.subtract(lo, F, out=self._l_out)  # -G dU <= F - lo (32)-(34), softened by the slack
+        np.subtract(hi, F, out=self._u_out)
         # The slack weight acts only on axes with a bound within reach of the free prediction F
-        # over the horizon: an idle slack with a large weight carries a large multiplier on its
-        # s >= 0 row, which slows ADMM down without changing the solution.
-        gap = np.minimum(F - lo, hi - F).reshape(n, 3)
-        in_reach = (gap < self._reach_m).any(axis=0)
-        self._q[3 * self._m :] = np.where(in_reach, self.cfg.slack_weight_per_m, 0.0)
-        no, nt = self._rows_out, self._rows_thr
-        self._l[:no] = lo - F  # -G dU <= F - lo (32)-(34), softened by the slack
-        self._u[no : 2 * no] = hi - F
-        t_lo, t_hi = self.thrust.bounds(u_prev_enu_m_s2)
-        self._l[2 * no : 2 * no + nt] = t_lo
-        self._u[2 * no : 2 * no + nt] = t_hi
+        # over the horizon (min(F - lo, hi - F) < reach at some step): an idle slack with a large
+        # weight carries a large multiplier on its s >= 0 row, which slows ADMM down without
+        # changing the solution.
+        reach = self._reach_m
+        in_reach = (self._l_out3.max(axis=0) > -reach) | (self._u_out3.min(axis=0) < reach)
+        np.multiply(in_reach, self.cfg.slack_weight_per_m, out=self._q_slack)
+        self.thrust.bounds_into(u_prev_enu_m_s2, self._l_thr_mt, self._u_thr_mt)
         res = self._backend.solve(self._q, self._l, self._u)
         rescued = False
         if self._rescue is not None and res.status is not SolveStatus.SOLVED:
@@ -174,18 +164,20 @@ class FormationMpc:
                 rescued = True
         status = res.status
         x = res.x
-        nu = 3 * self._m
-        if x is None or not np.all(np.isfinite(x[:nu])):
+        if x is None or not np.isfinite(x[:nu]).all():
             status = SolveStatus.FAILED if status.usable else status
             du = np.zeros(nu)
         else:
-            du = self._W @ np.asarray(x[:nu], dtype=np.float64)
-        y = self.G @ du + F
-        t_rows = self.thrust.A @ du
-        hard_viol = float(np.max(np.concatenate([t_lo - t_rows, t_rows - t_hi, [0.0]])))
+            du = self._W @ x[:nu]
+        y = self.G @ du
+        y += F
+        t_rows = np.dot(self.thrust.A, du, out=self._t_rows)
+        hard_viol = max(
+            float((self._l_thr - t_rows).max()), float((t_rows - self._u_thr).max()), 0.0
+        )
         du_max = self.cfg.delta_u_max_m_s2
-        du_viol = float(max(0.0, np.max(np.abs(du)) - du_max)) if du_max > 0 else 0.0
-        viol = float(np.max(np.concatenate([lo - y, y - hi, [0.0]])))
+        du_viol = max(0.0, float(np.abs(du).max()) - du_max) if du_max > 0 else 0.0
+        viol = max(float((lo - y).max()), float((y - hi).max()), 0.0)
         return MpcStep(
             u_enu_m_s2=u_prev_enu_m_s2 + du[:3],
             delta_u=du,
@@ -198,3 +190,65 @@ class FormationMpc:
             delta_u_violation_m_s2=du_viol,
             predicted_y_enu_m=y.reshape(n, 3),
         )
+
+
+@dataclass(frozen=True)
+class _QpMatrices:
+    """Everything of the QP that depends on the config only (arrays read-only)."""
+
+    G: F64
+    Phi: F64
+    thrust: ThrustRows
+    GtG2: F64
+    W: F64
+    Gt2eta: F64
+    GtPhi2eta: F64
+    P: sp.csc_matrix
+    A: sp.csc_matrix
+    P_dense: F64  # for DAQP (dense; shared, never written)
+    A_dense: F64
+
+
+@functools.lru_cache(maxsize=16)
+def _qp_matrices(cfg: MpcConfig) -> _QpMatrices:
+    """Prediction (28)-(29), cost (35) and rows of the QP, built once per config: a swarm's
+    vehicles share one copy (less setup, and one copy in cache instead of one per vehicle)."""
+    n, m = cfg.horizon_n, cfg.control_horizon_m
+    G, Phi = prediction_matrices(cfg.ts_s, n, m)
+    phi_max = math.radians(cfg.phi_max_deg)
+    thrust = thrust_rows(
+        m, cfg.pyramid_faces, phi_max, cfg.f_min_n, cfg.f_max_n, cfg.mass_kg, cfg.g_m_s2
+    )
+    nu = 3 * m
+    # Cost (35) with Q = eta I, R = rho I, as 1/2 z'Pz + q'z.
+    GtG2 = 2.0 * cfg.eta * (G.T @ G)
+    P_u = GtG2 + 2.0 * cfg.rho * np.eye(nu)
+    # Whitened variables w = L^T Delta U (P_u = L L^T): the same QP with an identity Hessian,
+    # which ADMM converges on in far fewer iterations than on the ill-conditioned G^T G.
+    L = np.linalg.cholesky(P_u)
+    W = np.linalg.inv(L.T)  # Delta U = W w
+    W[np.abs(W) < 1e-14] = 0.0
+    P = sp.block_diag([sp.eye(nu), cfg.slack_quad_weight * sp.eye(3)], format="csc")
+    Gt2eta = W.T @ (2.0 * cfg.eta * G.T)
+    GtPhi2eta = Gt2eta @ Phi
+    # Rows: output lower (3N), output upper (3N), thrust (M (faces + 1)), slack >= 0 (3),
+    # increment bounds |Delta u| <= delta_u_max (3M; +-inf when off).
+    E = np.tile(np.eye(3), (n, 1))  # row r of the outputs -> slack of its axis
+    zeros_t = np.zeros((thrust.A.shape[0], 3))
+    A = np.block(
+        [
+            [G @ W, E],
+            [G @ W, -E],
+            [thrust.A @ W, zeros_t],
+            [np.zeros((3, nu)), np.eye(3)],
+            [W, np.zeros((nu, 3))],
+        ]
+    )
+    A_csc = sp.csc_matrix(A)
+    out = _QpMatrices(
+        G, Phi, thrust, GtG2, W, Gt2eta, GtPhi2eta, P, A_csc,
+        np.ascontiguousarray(P.toarray()), np.ascontiguousarray(A_csc.toarray()),
+    )  # fmt: skip
+    for arr in (G, Phi, thrust.A, GtG2, W, Gt2eta, GtPhi2eta):  # (daqp needs writable buffers)
+        arr.flags.writeable = False
+    return out
