@@ -24,3 +24,15 @@ def _free(port: int) -> bool:
             except OSError:
                 return False
     return True
+
+
+def free_swarm_ports(n: int, start: int) -> dict[str, int]:
+    """SwarmOptions port fields for an n-vehicle swarm, each block free, from ``start`` up."""
+    names = (
+        "api_port_base", "api_local_base", "relay_port_base", "gcs_port", "gcs_local_base",
+        "zenoh_port_base",
+    )  # fmt: skip
+    return {
+        k: free_port_block(1 if k == "gcs_port" else n, start + 100 * i)
+        for i, k in enumerate(names)
+    }

@@ -6,6 +6,7 @@ the file's values; ``tomllib.loads(dumps(doc)) == doc`` is held by tests for eve
 
 from __future__ import annotations
 
+import datetime
 import json
 import math
 import re
@@ -15,11 +16,13 @@ from typing import Any
 _BARE = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
-def _key(k: str) -> str:
-    return k if _BARE.match(k) else json.dumps(k)
+def key(k: str) -> str:
+    """A TOML key: bare when it can be, else a basic string."""
+    return k if _BARE.match(k) else json.dumps(k, ensure_ascii=False)
 
 
-def _value(v: Any) -> str:
+def value(v: Any) -> str:
+    """An inline TOML value of what tomllib returns (nan/inf floats and date/times included)."""
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, int):
@@ -33,9 +36,11 @@ def _value(v: Any) -> str:
     if isinstance(v, str):
         return json.dumps(v, ensure_ascii=False)  # a TOML basic string
     if isinstance(v, list):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
+        return "[" + ", ".join(value(x) for x in v) + "]"
     if isinstance(v, Mapping):
-        return "{" + ", ".join(f"{_key(k)} = {_value(x)}" for k, x in v.items()) + "}"
+        return "{" + ", ".join(f"{key(k)} = {value(x)}" for k, x in v.items()) + "}"
+    if isinstance(v, (datetime.date, datetime.time)):  # datetime is a date
+        return v.isoformat()
     raise TypeError(f"cannot write {type(v).__name__} as TOML")
 
 
@@ -46,9 +51,9 @@ def _is_table_array(v: Any) -> bool:
 def _emit(doc: Mapping[str, Any], path: list[str], out: list[str]) -> None:
     for k, v in doc.items():  # scalars (and inline values) first: they belong to this table
         if not isinstance(v, Mapping) and not _is_table_array(v):
-            out.append(f"{_key(k)} = {_value(v)}")
+            out.append(f"{key(k)} = {value(v)}")
     for k, v in doc.items():
-        name = ".".join(_key(p) for p in [*path, k])
+        name = ".".join(key(p) for p in [*path, k])
         if isinstance(v, Mapping):
             out.extend(["", f"[{name}]"])
             _emit(v, [*path, k], out)

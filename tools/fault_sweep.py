@@ -20,7 +20,7 @@ import numpy as np
 
 from mavformation.config import load_scenario
 from mavformation.faults import FaultSpec
-from mavformation.loopback import free_port_block
+from mavformation.loopback import free_swarm_ports
 from mavformation.swarm import SwarmOptions, run_swarm
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -48,12 +48,7 @@ def fly(mode: str, seed: int, out: Path, faults: bool = True) -> dict[str, objec
     opts = SwarmOptions(
         out_dir=out,
         swarm_name=f"sweep_{mode}_{seed}",
-        api_port_base=free_port_block(n, 27000),
-        api_local_base=free_port_block(n, 27100),
-        relay_port_base=free_port_block(n, 27200),
-        gcs_port=free_port_block(1, 27300),
-        gcs_local_base=free_port_block(n, 27400),
-        zenoh_port_base=free_port_block(n, 27500),
+        **free_swarm_ports(n, 27000),
         progress=False,
         mavlink_faults=FaultSpec(loss=0.10) if faults else None,
         zenoh_faults=FaultSpec(loss=0.20, jitter_ms=50.0) if faults else None,

@@ -249,18 +249,23 @@ def test_merged_bounds_equal_the_per_neighbour_rows(
 # ---------------------------------------------------------------- moving neighbours (extension)
 
 
-@settings(max_examples=100, deadline=None)
-@given(
-    own=st.tuples(_coord, _coord, _coord),
-    nbs=st.lists(
+def _moving_neighbours(max_size: int) -> st.SearchStrategy[list[Any]]:
+    """(position, D, velocity, age) of up to max_size neighbours."""
+    return st.lists(
         st.tuples(
             st.tuples(_coord, _coord, _coord),
             st.tuples(_dist, _dist, _dist),
             st.tuples(*(st.floats(-3.0, 3.0),) * 3),
             st.floats(0.0, 2.0),
         ),
-        max_size=4,
-    ),
+        max_size=max_size,
+    )
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    own=st.tuples(_coord, _coord, _coord),
+    nbs=_moving_neighbours(4),
     rule=st.sampled_from(["ignore", "order"]),
     max_extrap=st.floats(0.0, 2.0),
 )
@@ -319,15 +324,7 @@ def test_neighbour_motion_bounds_extrapolate_the_held_bounds(
 @settings(max_examples=200, deadline=None)
 @given(
     own=st.tuples(_coord, _coord, _coord),
-    nbs=st.lists(
-        st.tuples(
-            st.tuples(_coord, _coord, _coord),
-            st.tuples(_dist, _dist, _dist),
-            st.tuples(*(st.floats(-3.0, 3.0),) * 3),
-            st.floats(0.0, 2.0),
-        ),
-        max_size=6,
-    ),
+    nbs=_moving_neighbours(6),
     rule=st.sampled_from(["ignore", "order"]),
     max_extrap=st.floats(0.0, 2.0),
 )

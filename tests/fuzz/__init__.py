@@ -25,6 +25,8 @@ from hypothesis import HealthCheck, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from mavformation import toml_out  # noqa: E402
+
 # --------------------------------------------------------------------------- budget
 
 BUDGET_ENV = "MAVFORMATION_FUZZ_SECONDS"
@@ -212,28 +214,4 @@ def to_toml(doc: dict[str, Any]) -> str:
     """A TOML document of ``doc``: one ``key = <inline value>`` line per top-level key
     (inline tables and arrays of inline tables are TOML too). Values: what tomllib returns,
     plus nan/inf floats."""
-    return "".join(f"{_toml_key(k)} = {_toml_value(v)}\n" for k, v in doc.items())
-
-
-def _toml_key(k: str) -> str:
-    return '"' + k.replace("\\", "\\\\").replace('"', '\\"') + '"'
-
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        return repr(v)
-    if isinstance(v, str):
-        return _toml_key(v)
-    if isinstance(v, list):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + "}"
-    return v.isoformat()  # datetime, date, time
+    return "".join(f"{toml_out.key(k)} = {toml_out.value(v)}\n" for k, v in doc.items())

@@ -15,7 +15,7 @@ import pytest
 
 from mavformation.config import load_scenario
 from mavformation.faults import FaultSpec
-from mavformation.loopback import free_port_block
+from mavformation.loopback import free_swarm_ports
 from mavformation.swarm import SwarmOptions, run_swarm
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "tools" / "scenarios"
@@ -55,12 +55,7 @@ def test_fig10_real_time_under_zenoh_and_mavlink_faults(tmp_path: Path) -> None:
     opts = SwarmOptions(
         out_dir=tmp_path / "run",
         swarm_name="faults_sil",
-        api_port_base=free_port_block(n, 26000),
-        api_local_base=free_port_block(n, 26100),
-        relay_port_base=free_port_block(n, 26200),
-        gcs_port=free_port_block(1, 26300),
-        gcs_local_base=free_port_block(n, 26400),
-        zenoh_port_base=free_port_block(n, 26500),
+        **free_swarm_ports(n, 26000),
         progress=False,
         mavlink_faults=FaultSpec(loss=0.10),
         zenoh_faults=FaultSpec(loss=0.20, jitter_ms=50.0),
