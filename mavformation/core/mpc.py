@@ -157,6 +157,11 @@ class FormationMpc:
         if self._rescue is not None and res.status is not SolveStatus.SOLVED:
             again = self._rescue.solve(self._q, self._l, self._u)
             if again.status is SolveStatus.SOLVED:
+                # OSQP's next solve starts from the exact solution, not from its stopped
+                # iterate (else one stop leads to the next: 80 % of Fig 9(b)'s rule-on steps
+                # were rescued; from DAQP's x and multipliers, 9 %).
+                if isinstance(self._backend, OsqpBackend) and again.x is not None:
+                    self._backend.warm_start(again.x, again.y)
                 res = QpResult(
                     again.x, again.status, res.iterations + again.iterations,
                     res.solve_time_us + again.solve_time_us,

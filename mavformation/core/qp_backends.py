@@ -40,6 +40,7 @@ class QpResult:
     status: SolveStatus
     iterations: int
     solve_time_us: float
+    y: F64 | None = None  # the rows' multipliers in OSQP's sign convention, if given
 
 
 class QpBackend(Protocol):
@@ -104,6 +105,14 @@ class OsqpBackend:
         return QpResult(x, status, int(info.iter), float(info.solve_time) * 1e6)
 
 
+    def warm_start(self, x: F64, y: F64 | None = None) -> None:
+        """Start the next solve from ``x`` (and duals ``y``; else OSQP's own are kept)."""
+        if y is None:
+            self._solver.warm_start(x=x)
+        else:
+            self._solver.warm_start(x=x, y=y)
+
+
 class DaqpBackend:
     """DAQP (dual active-set, dense): exact on this small QP; needs the optional `daqp` package."""
 
@@ -136,4 +145,6 @@ class DaqpBackend:
         else:
             status = SolveStatus.FAILED
         iters = int(info["iterations"]) if isinstance(info, dict) else 0
-        return QpResult(np.asarray(x, dtype=np.float64), status, iters, dt_us)
+        lam = info.get("lam") if isinstance(info, dict) else None  # l <= Ax <= u: OSQP's y
+        y = None if lam is None else np.asarray(lam, dtype=np.float64)
+        return QpResult(np.asarray(x, dtype=np.float64), status, iters, dt_us, y)
