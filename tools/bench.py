@@ -206,11 +206,14 @@ def bench_qp(out: dict[str, object], quick: bool) -> None:
     }
     try:
         sys.path.insert(0, str(ROOT / "tools"))
-        from bench_cvxpy import time_cvxpy
+        from bench_cvxpy import time_cvxpy, time_cvxpy_rebuilt
 
         qp["cvxpy_osqp"] = time_cvxpy(MpcConfig(), inst)
         ratio = qp["cvxpy_osqp"]["p50"] / qp["osqp_only"]["p50"]  # type: ignore[index]
         qp["cvxpy_over_osqp_p50"] = round(ratio, 1)
+        qp["cvxpy_rebuilt_each_step"] = time_cvxpy_rebuilt(MpcConfig(), inst)
+        ratio = qp["cvxpy_rebuilt_each_step"]["p50"] / qp["osqp_only"]["p50"]  # type: ignore[index]
+        qp["cvxpy_rebuilt_over_osqp_p50"] = round(ratio, 1)
     except ImportError:
         qp["cvxpy_osqp"] = "cvxpy not installed (pip install .[bench])"
     for k, v in qp.items():
