@@ -104,7 +104,6 @@ class OsqpBackend:
         status = _OSQP_STATUS.get(int(info.status_val), SolveStatus.FAILED)
         return QpResult(x, status, int(info.iter), float(info.solve_time) * 1e6)
 
-
     def warm_start(self, x: F64, y: F64 | None = None) -> None:
         """Start the next solve from ``x`` (and duals ``y``; else OSQP's own are kept)."""
         if y is None:
