@@ -22,11 +22,13 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Literal
+from typing import Literal, TextIO
 
 import numpy as np
+import zenoh
 
 from mavformation.adapters.mavlink_config import MavlinkLinkConfig
 from mavformation.adapters.mavlink_link import MavlinkVehicleLink
@@ -117,89 +119,124 @@ class AgentProcess:
         # one while solving (gaps of the vehicle's clock, in controller periods ts_s).
         self.own_missed = 0
         self._last_own_t_s: float | None = None
+        self._next_status = 0.0
+        self.last_rep: StepReport | None = None
+        self.bus: ZenohNeighbourBus | None = None
+        self.writer: TelemetryWriter | None = None
 
     def _mission_state(self, own: OwnState) -> OwnState:
         t = own.t_s - self.opts.mission_start_s
         return replace(own, t_s=max(t, 0.0))
 
-    def run(self) -> int:
+    def link_config(self) -> MavlinkLinkConfig:
         o, sc = self.opts, self.opts.scenario
-        w = sc.world
-        link = MavlinkVehicleLink(
-            MavlinkLinkConfig(
-                mass_kg=sc.controller.mass_kg,
-                g_m_s2=sc.controller.g_m_s2,
-                world_ref=w,
-                listen_port=o.api_port,
-                vehicle_sysid=o.vehicle_id,
-                autopilot=o.autopilot,
-                hover_thrust_norm=o.hover_thrust_norm,
-                signing_key=o.signing_key,
-                # Commands are retried: under 10 % loss each way a try fails ~19 % of the time.
-                command_retries=5,
-            )
+        return MavlinkLinkConfig(
+            mass_kg=sc.controller.mass_kg,
+            g_m_s2=sc.controller.g_m_s2,
+            world_ref=sc.world,
+            listen_port=o.api_port,
+            vehicle_sysid=o.vehicle_id,
+            autopilot=o.autopilot,
+            hover_thrust_norm=o.hover_thrust_norm,
+            signing_key=o.signing_key,
+            # Commands are retried: under 10 % loss each way a try fails ~19 % of the time.
+            command_retries=5,
         )
-        writer = None
-        bus = None
+
+    def open_bus(self, session: zenoh.Session | None = None) -> ZenohNeighbourBus:
+        """This agent's bus: its own session (``opts.zenoh``), or ``session`` shared."""
+        o = self.opts
+        return ZenohNeighbourBus(
+            o.vehicle_id,
+            o.swarm,
+            o.zenoh,
+            self.clock,
+            faults=o.zenoh_faults,
+            fault_seed=o.fault_seed,
+            session=session,
+        )
+
+    def run(
+        self,
+        make_link: Callable[[MavlinkLinkConfig], MavlinkVehicleLink] = MavlinkVehicleLink,
+        make_bus: Callable[[], ZenohNeighbourBus] | None = None,
+    ) -> int:
+        """The whole life of the agent, blocking (one agent per thread): set up, fly, hand back."""
+        link = make_link(self.link_config())
         try:
-            try:
-                info = link.connect(o.connect_timeout_s)
-            except LinkError as exc:
-                print(f"agent {o.vehicle_id}: vehicle not reached: {exc}", file=sys.stderr)
-                return EXIT_VEHICLE
-            log.info("vehicle %d: %s, max thrust %.2f N", info.sysid, info.kind, info.max_thrust_n)
-            bus = ZenohNeighbourBus(
-                o.vehicle_id,
-                o.swarm,
-                o.zenoh,
-                self.clock,
-                faults=o.zenoh_faults,
-                fault_seed=o.fault_seed,
-            )
-            if self.rule_ids and not bus.wait_present(self.rule_ids, o.neighbour_wait_s):
-                print(
-                    f"agent {o.vehicle_id}: neighbours {self.rule_ids} not present after "
-                    f"{o.neighbour_wait_s} s",
-                    file=sys.stderr,
-                )
-                return EXIT_NEIGHBOURS
-            if o.out_dir is not None:
-                o.out_dir.mkdir(parents=True, exist_ok=True)
-                writer = TelemetryWriter(o.out_dir / f"agent_{o.vehicle_id}.csv", flush_every=50)
-            if sc.start == "ground":
-                try:  # climb to the start position with the vehicle's own takeoff
-                    link.takeoff(sc.world.alt_m + float(self._start_enu_m[2]))
-                except LinkError as exc:
-                    print(f"agent {o.vehicle_id}: takeoff refused: {exc}", file=sys.stderr)
-                    return EXIT_VEHICLE
-            if not o.lockstep:
-                at_start = self._wait_mission_start(link)
-                if self.stop.is_set():
-                    return EXIT_OK
-                if not at_start:
-                    log.warning(
-                        "mission starts with vehicle %d off its start position", o.vehicle_id
-                    )
-            try:
-                link.start_offboard(self._hover)
-                link.arm(self._hover)
-            except LinkError as exc:
-                print(f"agent {o.vehicle_id}: vehicle refused offboard/arm: {exc}", file=sys.stderr)
-                return EXIT_VEHICLE
-            return self._loop(link, bus, writer)
+            ready = self.setup(link, make_bus or self.open_bus)
+            if isinstance(ready, int):
+                return ready
+            return self._loop(link, ready)
         finally:
-            if writer is not None:
-                writer.close()
-            try:
-                if link.info is not None and link.vehicle_alive():
-                    (link.land if o.end_action == "land" else link.hold)()
+            self.teardown(link)
+
+    def setup(
+        self, link: MavlinkVehicleLink, make_bus: Callable[[], ZenohNeighbourBus]
+    ) -> ZenohNeighbourBus | int:
+        """Connect, open the bus, wait for the rule neighbours, (take off,) wait for the mission
+        start (real time), take offboard and arm: the bus to fly with, or an exit status (the
+        caller then calls ``teardown``, as after the flight)."""
+        o = self.opts
+        try:
+            info = link.connect(o.connect_timeout_s)
+        except LinkError as exc:
+            self.err(f"agent {o.vehicle_id}: vehicle not reached: {exc}")
+            return EXIT_VEHICLE
+        log.info("vehicle %d: %s, max thrust %.2f N", info.sysid, info.kind, info.max_thrust_n)
+        self.bus = bus = make_bus()
+        if self.rule_ids and not bus.wait_present(self.rule_ids, o.neighbour_wait_s):
+            self.err(
+                f"agent {o.vehicle_id}: neighbours {self.rule_ids} not present after "
+                f"{o.neighbour_wait_s} s"
+            )
+            return EXIT_NEIGHBOURS
+        if o.out_dir is not None:
+            o.out_dir.mkdir(parents=True, exist_ok=True)
+            self.writer = TelemetryWriter(o.out_dir / f"agent_{o.vehicle_id}.csv", flush_every=50)
+        if o.scenario.start == "ground":
+            try:  # climb to the start position with the vehicle's own takeoff
+                link.takeoff(o.scenario.world.alt_m + float(self._start_enu_m[2]))
             except LinkError as exc:
-                log.warning("hand-back failed: %s", exc)
-            link.close()
-            if bus is not None:
-                counters = bus.counters()
-                bus.close()
-                print(json.dumps({"vehicle": o.vehicle_id, "bus": counters}), flush=True)
+                self.err(f"agent {o.vehicle_id}: takeoff refused: {exc}")
+                return EXIT_VEHICLE
+        if not o.lockstep:
+            at_start = self._wait_mission_start(link)
+            if self.stop.is_set():
+                return EXIT_OK
+            if not at_start:
+                log.warning("mission starts with vehicle %d off its start position", o.vehicle_id)
+        try:
+            link.start_offboard(self._hover)
+            link.arm(self._hover)
+        except LinkError as exc:
+            self.err(f"agent {o.vehicle_id}: vehicle refused offboard/arm: {exc}")
+            return EXIT_VEHICLE
+        return bus
+
+    def teardown(self, link: MavlinkVehicleLink) -> None:
+        """Flush the telemetry, hand the vehicle back (hold or land), close link and bus."""
+        o = self.opts
+        if self.writer is not None:
+            self.writer.close()
+        try:
+            if link.info is not None and link.vehicle_alive():
+                (link.land if o.end_action == "land" else link.hold)()
+        except LinkError as exc:
+            log.warning("hand-back failed: %s", exc)
+        link.close()
+        bus = self.bus
+        if bus is not None:
+            counters = bus.counters()
+            bus.close()
+            self.out(json.dumps({"vehicle": o.vehicle_id, "bus": counters}))
+
+    def out(self, line: str) -> None:
+        """One line on stdout, in one write (agents of a host share the stream)."""
+        _write_line(sys.stdout, line)
+
+    def err(self, line: str) -> None:
+        _write_line(sys.stderr, line)
 
     def _count_own_missed(self, t_s: float) -> None:
         last, self._last_own_t_s = self._last_own_t_s, t_s
@@ -221,59 +258,75 @@ class AgentProcess:
                 return False
         return at_start
 
-    def _loop(
-        self, link: MavlinkVehicleLink, bus: ZenohNeighbourBus, writer: TelemetryWriter | None
-    ) -> int:
+    def _loop(self, link: MavlinkVehicleLink, bus: ZenohNeighbourBus) -> int:
         o = self.opts
-        vid = o.vehicle_id
-        next_status = 0.0
-        last_rep: StepReport | None = None
         while not self.stop.is_set():
             raw = link.wait_state(0.5)
             if raw is None:
                 if not link.vehicle_alive():
-                    print(f"agent {vid}: vehicle lost (no heartbeat)", file=sys.stderr)
+                    self.err(f"agent {o.vehicle_id}: vehicle lost (no heartbeat)")
                     return EXIT_VEHICLE
                 continue
-            own = self._mission_state(raw)
-            self._count_own_missed(raw.t_s)
-            self.clock.t_s = own.t_s
-            bus.publish(NeighbourState(vid, own.t_s, own.pos_enu_m, own.vel_enu_m_s, own.seq))
-            if raw.t_s < o.mission_start_s:
-                # Offboard taken just before t = 0: hover in place until the mission starts (the
-                # MPC would already chase the moving reference), nothing recorded.
-                link.send_setpoint(replace(self._hover, t_s=own.t_s, answers_seq=own.seq))
+            own = self.begin_step(link, bus, raw)
+            if own is None:
                 continue
             if o.lockstep and self.rule_ids:
                 if not self._wait_step(bus, own):
                     self.misses += 1
-            nbs = bus.neighbours_at(own.seq) if o.lockstep else bus.neighbours()
-            sp, rep = self.agent.step(own, nbs)
-            link.send_setpoint(sp)
-            self.steps += 1
-            if rep.stale:
-                self.stale_steps += 1
-            last_rep = rep
-            if writer is not None:
-                writer.write(vid, rep)
-            if own.t_s >= next_status:
-                next_status = own.t_s + o.status_period_s
-                extra: dict[str, object] = {
-                    "stale": list(rep.stale),
-                    "misses": self.misses,
-                    "stale_steps": self.stale_steps,
-                    "own_missed": self.own_missed,
-                }
-                print(_status_line(vid, rep, "offboard", extra), flush=True)
-            if own.t_s >= o.scenario.duration_s - 1e-9:
+            if self.finish_step(link, bus, own):
                 break
-        if last_rep is not None:
-            stats = link.latency_stats()
-            print(json.dumps({"vehicle": vid, "done": True, "steps": self.steps,
-                              "misses": self.misses, "stale_steps": self.stale_steps,
-                              "own_missed": self.own_missed, "latency_ms": stats}),
-                  flush=True)  # fmt: skip
+        self.report_done(link)
         return EXIT_OK
+
+    def begin_step(
+        self, link: MavlinkVehicleLink, bus: ZenohNeighbourBus, raw: OwnState
+    ) -> OwnState | None:
+        """A new own state: count gaps, publish it; before the mission, hover (None: no step)."""
+        own = self._mission_state(raw)
+        self._count_own_missed(raw.t_s)
+        self.clock.t_s = own.t_s
+        bus.publish(
+            NeighbourState(self.opts.vehicle_id, own.t_s, own.pos_enu_m, own.vel_enu_m_s, own.seq)
+        )
+        if raw.t_s < self.opts.mission_start_s:
+            # Offboard taken just before t = 0: hover in place until the mission starts (the
+            # MPC would already chase the moving reference), nothing recorded.
+            link.send_setpoint(replace(self._hover, t_s=own.t_s, answers_seq=own.seq))
+            return None
+        return own
+
+    def finish_step(self, link: MavlinkVehicleLink, bus: ZenohNeighbourBus, own: OwnState) -> bool:
+        """Solve and answer the step (neighbours: lockstep's of this step, else the latest);
+        record it; whether the mission is over."""
+        o = self.opts
+        nbs = bus.neighbours_at(own.seq) if o.lockstep else bus.neighbours()
+        sp, rep = self.agent.step(own, nbs)
+        link.send_setpoint(sp)
+        self.steps += 1
+        if rep.stale:
+            self.stale_steps += 1
+        self.last_rep = rep
+        if self.writer is not None:
+            self.writer.write(o.vehicle_id, rep)
+        if own.t_s >= self._next_status:
+            self._next_status = own.t_s + o.status_period_s
+            extra: dict[str, object] = {
+                "stale": list(rep.stale),
+                "misses": self.misses,
+                "stale_steps": self.stale_steps,
+                "own_missed": self.own_missed,
+            }
+            self.out(_status_line(o.vehicle_id, rep, "offboard", extra))
+        return own.t_s >= o.scenario.duration_s - 1e-9
+
+    def report_done(self, link: MavlinkVehicleLink) -> None:
+        """The ``done`` line (steps, misses, latency), if any step was flown."""
+        if self.last_rep is None:
+            return
+        stats = link.latency_stats()
+        self.out(json.dumps({"vehicle": self.opts.vehicle_id, "done": True, "steps": self.steps,
+                             "misses": self.misses, "stale_steps": self.stale_steps,
+                             "own_missed": self.own_missed, "latency_ms": stats}))  # fmt: skip
 
     def _wait_step(self, bus: ZenohNeighbourBus, own: OwnState) -> bool:
         """Lockstep: every rule neighbour's state of this step; re-publish meanwhile (a put made
@@ -291,6 +344,15 @@ class AgentProcess:
                 )
             )
         return False
+
+
+_OUTPUT_LOCK = threading.Lock()
+
+
+def _write_line(stream: TextIO, line: str) -> None:
+    with _OUTPUT_LOCK:
+        stream.write(line + "\n")
+        stream.flush()
 
 
 def _watch_parent(stop: threading.Event) -> None:

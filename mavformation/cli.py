@@ -62,6 +62,26 @@ def _cmd_router(args: argparse.Namespace) -> int:
     return run_router(list(args.listen), args.config)
 
 
+def _positive_int(text: str) -> int:
+    try:
+        k = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"an integer >= 1, got {text!r}") from None
+    if k < 1:
+        raise argparse.ArgumentTypeError(f"an integer >= 1, got {k}")
+    return k
+
+
+def _id_list(flag: str, text: str) -> list[int]:
+    try:
+        out = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"{flag}: a comma-separated list of integers, got {text!r}") from None
+    if not out:
+        raise ValueError(f"{flag}: empty list")
+    return out
+
+
 def _cmd_agent(args: argparse.Namespace) -> int:
     import logging
 
@@ -71,23 +91,54 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(message)s")
     scenario = load_scenario(args.scenario)
     ids = [v.vehicle_id for v in scenario.vehicles]
-    if args.vehicle_id not in ids:
+    try:
+        vids = (
+            [args.vehicle_id]
+            if args.vehicle_ids is None
+            else _id_list("--vehicle-ids", args.vehicle_ids)
+        )
+        if args.api_ports is not None:
+            ports = _id_list("--api-ports", args.api_ports)
+            if args.api_port is not None:
+                raise ValueError("--api-port and --api-ports: give one of them")
+        elif args.api_port is not None:
+            ports = [args.api_port]
+        else:
+            ports = []
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    for vid in vids:
+        if vid not in ids:
+            flag = "--vehicle-id" if args.vehicle_ids is None else "--vehicle-ids"
+            print(
+                f"error: {args.scenario}: {flag} {vid}: not a vehicle of the "
+                f"scenario (vehicles are: {', '.join(map(str, ids))})",
+                file=sys.stderr,
+            )
+            return EXIT_CONFIG
+    if len(set(vids)) != len(vids):
+        print(f"error: --vehicle-ids: {args.vehicle_ids}: an id given twice", file=sys.stderr)
+        return EXIT_CONFIG
+    if ports and len(ports) != len(vids):
+        print(f"error: --api-ports: {len(ports)} ports for {len(vids)} vehicles", file=sys.stderr)
+        return EXIT_CONFIG
+    configs = list(args.zenoh_config)
+    if len(configs) not in (0, 1, len(vids)):
         print(
-            f"error: {args.scenario}: --vehicle-id {args.vehicle_id}: not a vehicle of the "
-            f"scenario (vehicles are: {', '.join(map(str, ids))})",
+            f"error: --zenoh-config: give one (a session shared by the agents) or one per "
+            f"vehicle ({len(vids)}), got {len(configs)}",
             file=sys.stderr,
         )
         return EXIT_CONFIG
     if args.hover_thrust is not None and not 0.0 < args.hover_thrust < 1.0:
         print(f"error: --hover-thrust: must be in (0, 1), got {args.hover_thrust}", file=sys.stderr)
         return EXIT_CONFIG
-    if args.api_port is not None and not 1 <= args.api_port <= 65535:
-        print(
-            f"error: --api-port: must be a UDP port (1..65535), got {args.api_port}",
-            file=sys.stderr,
-        )
-        return EXIT_CONFIG
-    port = args.api_port if args.api_port else instance_port(ids.index(args.vehicle_id))
+    for port in ports:
+        if not 1 <= port <= 65535:
+            flag = "--api-port" if args.api_ports is None else "--api-ports"
+            print(f"error: {flag}: must be a UDP port (1..65535), got {port}", file=sys.stderr)
+            return EXIT_CONFIG
     try:
         zenoh_faults = fault_spec_from_args(args, "zenoh-")
     except ValueError as exc:
@@ -102,30 +153,47 @@ def _cmd_agent(args: argparse.Namespace) -> int:
         except SigningKeyError as exc:
             print(f"error: --signing-key: {exc}", file=sys.stderr)
             return EXIT_CONFIG
-    zenoh = ZenohSessionConfig(
-        mode=args.zenoh_mode,
-        listen=tuple(args.zenoh_listen),
-        connect=tuple(args.zenoh_connect),
-        config_file=args.zenoh_config,
+    agents = []
+    for j, vid in enumerate(vids):
+        zenoh = ZenohSessionConfig(
+            mode=args.zenoh_mode,
+            listen=tuple(args.zenoh_listen),
+            connect=tuple(args.zenoh_connect),
+            config_file=configs[j] if len(configs) > 1 else (configs[0] if configs else None),
+        )
+        seed = args.fault_seed
+        agents.append(
+            AgentOptions(
+                scenario=scenario,
+                vehicle_id=vid,
+                api_port=ports[j] if ports else instance_port(ids.index(vid)),
+                zenoh=zenoh,
+                swarm=args.swarm,
+                lockstep=args.lockstep,
+                mission_start_s=args.mission_start_s,
+                out_dir=Path(args.out) if args.out else None,
+                end_action=args.end_action,
+                autopilot=args.autopilot,
+                hover_thrust_norm=args.hover_thrust,
+                exit_with_parent=args.exit_with_parent,
+                zenoh_faults=zenoh_faults if zenoh_faults.active else None,
+                # hosted agents: the launcher's seed + vehicle index, as one agent per process
+                fault_seed=None if seed is None else seed + j,
+                signing_key=signing_key,
+            )
+        )
+    if args.vehicle_ids is None:
+        return run_agent(agents[0])
+    from mavformation.agent_host import HostOptions, run_host
+
+    return run_host(
+        HostOptions(
+            agents=tuple(agents),
+            shared_session=len(configs) <= 1 or len(vids) == 1,
+            drive=args.host_drive,
+            exit_with_parent=args.exit_with_parent,
+        )
     )
-    opts = AgentOptions(
-        scenario=scenario,
-        vehicle_id=args.vehicle_id,
-        api_port=port,
-        zenoh=zenoh,
-        swarm=args.swarm,
-        lockstep=args.lockstep,
-        mission_start_s=args.mission_start_s,
-        out_dir=Path(args.out) if args.out else None,
-        end_action=args.end_action,
-        autopilot=args.autopilot,
-        hover_thrust_norm=args.hover_thrust,
-        exit_with_parent=args.exit_with_parent,
-        zenoh_faults=zenoh_faults if zenoh_faults.active else None,
-        fault_seed=args.fault_seed,
-        signing_key=signing_key,
-    )
-    return run_agent(opts)
 
 
 def _cmd_swarm(args: argparse.Namespace) -> int:
@@ -154,6 +222,8 @@ def _cmd_swarm(args: argparse.Namespace) -> int:
         fault_seed=args.fault_seed,
         signing_key=args.signing_key,
         secure=args.secure,
+        vehicles_per_process=args.vehicles_per_process,
+        host_drive=args.host_drive,
     )
     return run_swarm(scenario, opts)
 
@@ -186,13 +256,32 @@ def build_parser() -> argparse.ArgumentParser:
 
     ag = sub.add_parser("agent", help="one vehicle's MPC agent (MAVLink + Zenoh), a process")
     ag.add_argument("scenario", help="scenario TOML: controller, formation, this vehicle's rules")
-    ag.add_argument("--vehicle-id", type=int, required=True, help="its MAVLink system id")
+    who = ag.add_mutually_exclusive_group(required=True)
+    who.add_argument("--vehicle-id", type=int, help="its MAVLink system id")
+    who.add_argument(
+        "--vehicle-ids",
+        metavar="ID,ID,...",
+        help="host several agents in this process (docs/agent_host.md), each its own link",
+    )
     ag.add_argument("--api-port", type=int, help="UDP port to listen on (default 14540 + index)")
+    ag.add_argument("--api-ports", metavar="PORT,...", help="with --vehicle-ids: one per vehicle")
+    ag.add_argument(
+        "--host-drive",
+        choices=("loop", "threads"),
+        default="loop",
+        help="with --vehicle-ids: one loop serves every agent, or one thread per agent",
+    )
     ag.add_argument("--swarm", default="default", help="Zenoh key space name")
     ag.add_argument("--zenoh-mode", choices=("peer", "client"), default="peer")
     ag.add_argument("--zenoh-listen", action="append", default=[], help="endpoint, repeatable")
     ag.add_argument("--zenoh-connect", action="append", default=[], help="endpoint, repeatable")
-    ag.add_argument("--zenoh-config", help="Zenoh JSON5 config file (endpoints, TLS, ...)")
+    ag.add_argument(
+        "--zenoh-config",
+        action="append",
+        default=[],
+        help="Zenoh JSON5 config file (endpoints, TLS, ...); with --vehicle-ids, once per "
+        "vehicle for a session each (per-agent certificates), else one shared session",
+    )
     ag.add_argument("--lockstep", action="store_true", help="lockstep (docs/lockstep.md)")
     ag.add_argument("--mission-start-s", type=float, default=0.0, help="vehicle time of t = 0")
     ag.add_argument("--out", help="directory for agent_<id>.csv")
@@ -250,6 +339,20 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="Zenoh over TLS through a router, one certificate per agent, access control "
         "(each agent may put only its own state; docs/zenoh.md)",
+    )
+    sw.add_argument(
+        "--vehicles-per-process",
+        type=_positive_int,
+        default=1,
+        metavar="K",
+        help="agents per process: ceil(n/K) agent hosts of K vehicles, one Zenoh session "
+        "each (default 1: one process per agent; docs/agent_host.md)",
+    )
+    sw.add_argument(
+        "--host-drive",
+        choices=("loop", "threads"),
+        default="loop",
+        help="with K > 1: one loop serves a host's agents, or one thread per agent",
     )
     sw.set_defaults(func=_cmd_swarm)
 

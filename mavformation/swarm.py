@@ -59,6 +59,17 @@ class SwarmOptions:
     fault_seed: int = 0
     signing_key: str | None = None  # a key FILE, or "generate" (a fresh key in the run directory)
     secure: bool = False  # Zenoh over TLS through a router with per-agent access control
+    # Agents per process (docs/agent_host.md): 1 = one `mavformation agent` process per vehicle;
+    # K > 1 = ceil(n / K) `mavformation agent --vehicle-ids ...` hosts of K consecutive vehicles,
+    # each host one Zenoh session (secured mode: one session per agent, its own certificate).
+    vehicles_per_process: int = 1
+    host_drive: str = "loop"  # hosts: "loop" (one loop serves all) or "threads" (one each)
+
+    def __post_init__(self) -> None:
+        if self.vehicles_per_process < 1:
+            raise ValueError(f"vehicles_per_process must be >= 1, got {self.vehicles_per_process}")
+        if self.host_drive not in ("loop", "threads"):
+            raise ValueError(f"host_drive must be 'loop' or 'threads', got {self.host_drive!r}")
 
 
 def fault_flags(prefix: str, spec: FaultSpec) -> list[str]:
@@ -116,12 +127,15 @@ def vehicle_spec(scenario: Scenario, mission_start_s: float) -> dict[str, Any]:
 
 @dataclass
 class _Child:
+    """A child process; an agent (or agent host) child's JSON lines, by vehicle id."""
+
     name: str
     proc: subprocess.Popen[str]
+    vehicle_ids: tuple[int, ...] = ()
     lines: list[str] = field(default_factory=list)
-    status: dict[str, Any] = field(default_factory=dict)
-    done: dict[str, Any] = field(default_factory=dict)
-    bus: dict[str, Any] = field(default_factory=dict)
+    status: dict[int, dict[str, Any]] = field(default_factory=dict)
+    done: dict[int, dict[str, Any]] = field(default_factory=dict)
+    bus: dict[int, dict[str, Any]] = field(default_factory=dict)
     relay: dict[str, Any] = field(default_factory=dict)
 
 
@@ -135,14 +149,17 @@ def _pump(child: _Child, stream: IO[str], log_fh: IO[str]) -> None:
                 msg = json.loads(line)
             except json.JSONDecodeError:
                 continue
-            if msg.get("done"):
-                child.done = msg
-            elif "bus" in msg:
-                child.bus = msg["bus"]
-            elif "relay" in msg:
+            vid = msg.get("vehicle")
+            if "relay" in msg:
                 child.relay = msg["relay"]
+            elif not isinstance(vid, int):
+                continue
+            elif msg.get("done"):
+                child.done[vid] = msg
+            elif "bus" in msg:
+                child.bus[vid] = msg["bus"]
             elif "t_s" in msg:
-                child.status = msg
+                child.status[vid] = msg
         else:
             child.lines.append(line)
 
@@ -182,14 +199,15 @@ def _progress_line(children: list[_Child], t0: float) -> str:
     parts = []
     pos = {}
     for c in children:
-        s = c.status
-        if s:
-            pos[s["vehicle"]] = s["pos_enu_m"]
-            parts.append(
-                f"v{s['vehicle']} t={s['t_s']:.1f} err={s['pos_err_m']:.2f}m qp={s['qp_us']:.0f}us"
-            )
-        else:
-            parts.append(f"{c.name}: starting")
+        for vid in c.vehicle_ids:
+            s = c.status.get(vid)
+            if s:
+                pos[vid] = s["pos_enu_m"]
+                parts.append(
+                    f"v{vid} t={s['t_s']:.1f} err={s['pos_err_m']:.2f}m qp={s['qp_us']:.0f}us"
+                )
+            else:
+                parts.append(f"v{vid}: starting")
     sep = ""
     ids = sorted(pos)
     if len(ids) > 1:
@@ -208,11 +226,15 @@ def _write_fault_report(
         "zenoh": dataclasses.asdict(opts.zenoh_faults) if opts.zenoh_faults else None,
         "relays": {str(ids[i]): r.relay for i, r in enumerate(relays)},
         "agents": {
-            a.name: {
-                "bus": a.bus,
-                **{k: a.done.get(k) for k in ("steps", "misses", "stale_steps", "own_missed")},
+            f"agent_{vid}": {
+                "bus": a.bus.get(vid, {}),
+                **{
+                    k: a.done.get(vid, {}).get(k)
+                    for k in ("steps", "misses", "stale_steps", "own_missed")
+                },
             }
             for a in agents
+            for vid in a.vehicle_ids
         },
     }
     path.write_text(json.dumps(doc, indent=2) + "\n")
@@ -275,13 +297,13 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
     logs: list[IO[str]] = []
     threads: list[threading.Thread] = []
 
-    def start(name: str, cmd: list[str]) -> _Child:
+    def start(name: str, cmd: list[str], vehicle_ids: tuple[int, ...] = ()) -> _Child:
         log_fh = (out / f"{name}.log").open("w")
         logs.append(log_fh)
         proc = subprocess.Popen(
             cmd, stdout=subprocess.PIPE, stderr=log_fh, text=True, env=env, start_new_session=True
         )
-        child = _Child(name, proc)
+        child = _Child(name, proc, vehicle_ids)
         assert proc.stdout is not None
         t = threading.Thread(target=_pump, args=(child, proc.stdout, log_fh), daemon=True)
         t.start()
@@ -343,18 +365,33 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
                           file=sys.stderr)  # fmt: skip
                     return 1
                 time.sleep(0.05)
-        for i, v in enumerate(scenario.vehicles):
-            acmd = [
-                py, "-m", "mavformation.cli", "agent", str(src), "--vehicle-id", str(v.vehicle_id),
-                "--api-port", str(opts.api_port_base + i), "--swarm", opts.swarm_name,
-                "--out", str(agents_dir), "--mission-start-s", str(lead), "--exit-with-parent",
-            ]  # fmt: skip
-            if sec is not None:
-                acmd += security.agent_zenoh_args(sec, v.vehicle_id)
+        k = opts.vehicles_per_process
+        groups = [list(range(n))[g : g + k] for g in range(0, n, k)]
+        if k > 1:  # one Zenoh session per host: host h listens on zenoh_port_base + h
+            endpoints = [f"tcp/127.0.0.1:{opts.zenoh_port_base + h}" for h in range(len(groups))]
+        for h, group in enumerate(groups):
+            vs = [scenario.vehicles[i] for i in group]
+            vids = tuple(v.vehicle_id for v in vs)
+            i = group[0]
+            acmd = [py, "-m", "mavformation.cli", "agent", str(src)]
+            if k == 1:
+                acmd += ["--vehicle-id", str(vids[0]), "--api-port", str(opts.api_port_base + i)]
             else:
-                acmd += ["--zenoh-listen", endpoints[i]]
+                acmd += ["--vehicle-ids", ",".join(map(str, vids)), "--api-ports",
+                         ",".join(str(opts.api_port_base + j) for j in group),
+                         "--host-drive", opts.host_drive]  # fmt: skip
+            acmd += [
+                "--swarm", opts.swarm_name, "--out", str(agents_dir),
+                "--mission-start-s", str(lead), "--exit-with-parent",
+            ]  # fmt: skip
+            if sec is not None:  # one session per agent, each with its own certificate
+                for vid in vids:
+                    acmd += security.agent_zenoh_args(sec, vid)
+            else:
+                me = h if k > 1 else i
+                acmd += ["--zenoh-listen", endpoints[me]]
                 acmd += [
-                    a for j, ep in enumerate(endpoints) if j != i for a in ("--zenoh-connect", ep)
+                    a for j, ep in enumerate(endpoints) if j != me for a in ("--zenoh-connect", ep)
                 ]
             if key_path is not None:
                 acmd += ["--signing-key", str(key_path)]
@@ -363,7 +400,8 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
             if opts.zenoh_faults and opts.zenoh_faults.active:
                 acmd += fault_flags("zenoh-", opts.zenoh_faults)
                 acmd += ["--fault-seed", str(opts.fault_seed + i)]
-            agents.append(start(f"agent_{v.vehicle_id}", acmd))
+            name = f"agent_{vids[0]}" if k == 1 else f"agents_{vids[0]}-{vids[-1]}"
+            agents.append(start(name, acmd, vids))
         last_print = 0.0
         tty = sys.stderr.isatty()
         while any(a.proc.poll() is None for a in agents):

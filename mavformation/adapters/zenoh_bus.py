@@ -85,10 +85,16 @@ class ZenohNeighbourBus:
         stale_after_s: float = 0.5,
         faults: FaultSpec | None = None,
         fault_seed: int | None = None,
+        session: zenoh.Session | None = None,
     ) -> None:
         """``faults``: applied to every received state sample before decoding (tests and
         ``mavformation agent --zenoh-loss ...``): drop, delay with jitter, reorder, duplicate,
-        corrupt one byte; each counted as ``fault_*`` in ``counters()``."""
+        corrupt one byte; each counted as ``fault_*`` in ``counters()``.
+
+        ``session``: an open session shared with other buses of the same process (an agent
+        host); ``session_config`` is then unused and ``close`` leaves the session open. Zenoh
+        does not deliver a session's own puts to this bus (remote origin only): the host hands
+        them over with ``deliver``."""
         if not 1 <= own_id <= wire.MAX_VEHICLE_ID:
             raise ValueError(f"own_id must be in 1..{wire.MAX_VEHICLE_ID}, got {own_id}")
         if not stale_after_s > 0.0:
@@ -121,7 +127,10 @@ class ZenohNeighbourBus:
             )
             self._fault_thread.start()
 
-        self._session: zenoh.Session = _open_session(session_config)
+        self._owns_session = session is None
+        self._session: zenoh.Session = (
+            session if session is not None else _open_session(session_config)
+        )
         try:
             self._publisher: zenoh.Publisher = self._session.declare_publisher(
                 wire.state_key(swarm, own_id), express=True
@@ -137,7 +146,8 @@ class ZenohNeighbourBus:
             )
             self._token = liveliness.declare_token(wire.alive_key(swarm, own_id))
         except Exception:
-            self._session.close()  # type: ignore[no-untyped-call]  # stub has no annotation
+            if self._owns_session:
+                self._session.close()  # type: ignore[no-untyped-call]  # stub has no annotation
             self._stop_faults()
             raise
 
@@ -194,6 +204,14 @@ class ZenohNeighbourBus:
             )
 
     # --- extras -------------------------------------------------------------------------------
+
+    def deliver(self, key: str, payload: bytes) -> None:
+        """A state put by another bus of our shared session (same process), on the same receive
+        path as a sample from the network (faults included)."""
+        if self._injector is None:
+            self._receive(key, payload)
+        else:
+            self._inject(key, payload)
 
     @property
     def own_id(self) -> int:
@@ -423,6 +441,8 @@ class ZenohNeighbourBus:
                 getattr(self, name).undeclare()
             except Exception as exc:  # already gone with the session: nothing left to release
                 log.debug("undeclaring %s: %s", name, exc)
+        if not self._owns_session:
+            return
         try:
             self._session.close()  # type: ignore[no-untyped-call]  # stub has no annotation
         except Exception as exc:
