@@ -1,0 +1,222 @@
+"""Agent hosts (``mavformation swarm --vehicles-per-process K``, docs/agent_host.md).
+
+Real processes on 127.0.0.1: one sim-vehicles, ceil(n / K) ``mavformation agent --vehicle-ids``
+hosts, each agent with its own MAVLink link (own port, own signing) and, by default, one Zenoh
+session per host shared by its agents.
+
+1. Lockstep paper_fig9b with all three agents in one process (K = 3) equals the offline run
+   within the lockstep bound of test_swarm_lockstep.py (0.72 mm: float32 MAVLink fields and the
+   frame through GPS_GLOBAL_ORIGIN); lockstep is deterministic, so hosting changes nothing. The
+   same with K = 2, MAVLink signing and the secured Zenoh mode (each agent its own session and
+   certificate inside the host).
+2. Real time with K = 2 (hosts {1, 2} and {3}): the 14 s fig9b variant of
+   test_swarm_realtime.py flies, keeps its constraint (same 3 cm tolerance) and exits 0.
+3. ``kill -9`` of the host of vehicles 1 and 2 mid-flight: both vehicles fail safe (offboard
+   loss, COM_OF_LOSS_T = 1 s, then AUTO.LOITER), the other host's agent flies on and reports
+   them stale, and the launcher exits non-zero naming the host.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from mavformation.config import load_scenario
+from mavformation.swarm import run_swarm
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
+
+LOCKSTEP_EQUAL_M = 0.72e-3  # test_swarm_lockstep.py: 0.715 mm measured, whatever the hosting
+SEP_TOL_M = 0.03  # test_swarm_realtime.py
+COM_OF_LOSS_T_S, STEP_S, WALL_SLACK_S = 1.0, 0.02, 0.3
+
+
+def _host_logs(out: Path) -> dict[int, SimpleNamespace]:
+    """Per vehicle: its done and bus lines and status lines, from the hosts' logs."""
+    per: dict[int, SimpleNamespace] = {}
+    for log in sorted(out.glob("agents_*.log")):
+        for line in log.read_text(errors="replace").splitlines():
+            if not line.startswith("{"):
+                continue
+            msg = json.loads(line)
+            vid = msg.get("vehicle")
+            if not isinstance(vid, int):
+                continue
+            rec = per.setdefault(vid, SimpleNamespace(done=None, bus=None, status=[], log=log))
+            if msg.get("done"):
+                rec.done = msg
+            elif "bus" in msg:
+                rec.bus = msg["bus"]
+            elif "t_s" in msg:
+                rec.status.append(msg)
+    return per
+
+
+@pytest.mark.parametrize(
+    ("k", "secure"), [(3, False), (2, True)], ids=["K3-one-process", "K2-signed-secure"]
+)
+def test_lockstep_hosts_equal_offline(
+    k: int, secure: bool, tmp_path: Path, offline_fig9b: Path, sil: SimpleNamespace
+) -> None:
+    ports = sil.port_block(10 + k)
+    out = tmp_path / "sil"
+    cmd, _ = sil.swarm_cli_cmd(sil.FIG9B, out, ports, f"it-host{k}", lockstep=True)
+    cmd += ["--vehicles-per-process", str(k)]
+    if secure:
+        cmd += ["--secure", "--signing-key", "generate"]
+    rc, wall_s = sil.run_bounded(cmd, tmp_path / "swarm.log", timeout_s=180)
+    assert rc == 0, (tmp_path / "swarm.log").read_text()
+    hosts = sorted(p.name for p in out.glob("agent*.log"))
+    expected = ["agents_1-3.log"] if k == 3 else ["agents_1-2.log", "agents_3-3.log"]
+    assert hosts == expected  # ceil(3 / K) host processes, no one-agent processes
+    diff_m, only = sil.compare_runs(offline_fig9b, out / "telemetry.csv")
+    rows = len(sil.read_tracks(out / "telemetry.csv")[1])
+    print(
+        f"K = {k}{' signed + mTLS' if secure else ''}: exit {rc} after {wall_s:.1f} s wall;"
+        f" lockstep vs offline over {3 * rows} rows: max {diff_m * 1e3:.3f} mm"
+    )
+    assert not only, f"rows in one run only: {sorted(only)[:10]}"
+    assert diff_m <= LOCKSTEP_EQUAL_M
+    logs = _host_logs(out)
+    for vid in (1, 2, 3):
+        done, bus = logs[vid].done, logs[vid].bus
+        assert done is not None and done["misses"] == 0 and done["steps"] == rows, done
+        assert bus is not None and bus["own_id"] == 0 and bus["out_of_order"] == 0, bus
+        assert (out / "agents" / f"agent_{vid}.csv").is_file()
+
+
+def test_realtime_k2_flies_and_keeps_the_constraint(tmp_path: Path, sil: SimpleNamespace) -> None:
+    src = sil.scenario_variant(sil.FIG9B, tmp_path / "fig9b_14s.toml", duration_s=14.0)
+    ports = sil.port_block(14)
+    out = tmp_path / "sil"
+    opts = ports.swarm_options(out, "it-host-rt", progress=False, vehicles_per_process=2)
+    t0 = time.monotonic()
+    rc = run_swarm(load_scenario(src), opts)
+    print(f"real time, K = 2: exit {rc} after {time.monotonic() - t0:.1f} s wall")
+    assert rc == 0, [p.read_text()[-2000:] for p in sorted(out.glob("*.log"))]
+    assert sorted(p.name for p in out.glob("agent*.log")) == ["agents_1-2.log", "agents_3-3.log"]
+    logs = _host_logs(out)
+    for vid in (1, 2, 3):
+        done = logs[vid].done
+        assert done is not None, vid
+        lat = done["latency_ms"]
+        print(
+            f"agent {vid} ({logs[vid].log.name}): {done['steps']} steps, own states missed"
+            f" {done['own_missed']}, latency p50 {lat['p50_ms']:.2f} ms p99 {lat['p99_ms']:.2f} ms"
+        )
+        assert done["steps"] >= 0.9 * 14.0 * 50
+    tracks = sil.read_tracks(out / "telemetry.csv")
+    _, i1, i2 = np.intersect1d(tracks[1][:, 0], tracks[2][:, 0], return_indices=True)
+    assert len(i1) >= 0.8 * (14.0 * 50 + 1)  # steps both answered
+    t1, t2 = tracks[1][i1], tracks[2][i2]
+    on = t2[:, 0] >= 5.0  # vehicle 2's rule against vehicle 1 is on from 5 s
+    gap = np.abs(t2[on, 2] - t1[on, 2])
+    print(f"|y2 - y1| while the rule is on: min {gap.min():.4f} m (D = 1.45 m)")
+    assert gap.min() >= 1.45 - SEP_TOL_M
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(d.name))
+    return out
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+def test_killed_host_fails_its_vehicles_safe_and_the_launcher_exits_non_zero(
+    tmp_path: Path, sil: SimpleNamespace, capsys: pytest.CaptureFixture[str]
+) -> None:
+    src = sil.hover_toml(tmp_path / "hover_line3.toml", spacing_m=1.1, d_m=1.0, duration_s=12.0)
+    ports = sil.port_block(15)
+    out = tmp_path / "run"
+    killed: dict[str, float] = {}
+    stop = threading.Event()
+    gcs = sil.GcsListener(ports.gcs_port)
+
+    def kill_host() -> None:
+        """Once vehicle 1 reports mission t >= 3 s, kill -9 the host of vehicles 1 and 2."""
+        while not stop.wait(0.05):
+            log = out / "agents_1-2.log"
+            st = [
+                json.loads(ln)
+                for ln in (log.read_text().splitlines() if log.exists() else [])
+                if ln.startswith('{"vehicle": 1, "t_s"')
+            ]
+            if st and st[-1]["t_s"] >= 3.0:
+                for pid in _children(os.getpid()):
+                    cmd = _cmdline(pid)
+                    if "--vehicle-ids 1,2 " in cmd and str(out) in cmd:
+                        os.kill(pid, signal.SIGKILL)
+                        killed["t"] = time.monotonic()
+                        return
+
+    killer = threading.Thread(target=kill_host, daemon=True)
+    killer.start()
+    try:
+        opts = ports.swarm_options(out, "it-host-kill", progress=False, vehicles_per_process=2)
+        rc = run_swarm(load_scenario(src), opts)
+    finally:
+        stop.set()
+        killer.join(timeout=5)
+        gcs.close()
+    err = capsys.readouterr()
+    print(err.out + err.err)
+    assert "t" in killed, "the host was never killed"
+    for vid in (1, 2):
+        failsafe = [
+            h
+            for h in gcs.messages(vid, "STATUSTEXT", killed["t"])
+            if h.msg.text.startswith("Failsafe")
+        ]
+        assert failsafe, f"vehicle {vid}: no failsafe after its host was killed"
+        delay_s = failsafe[0].t_s - killed["t"]
+        after = gcs.messages(vid, "HEARTBEAT", failsafe[0].t_s)
+        mode = sil.px4_main_mode(after[0].msg.custom_mode) if after else None
+        print(f"vehicle {vid}: {failsafe[0].msg.text!r} {delay_s * 1e3:.0f} ms after the kill;"
+              f" then mode {mode}")  # fmt: skip
+        assert delay_s <= COM_OF_LOSS_T_S + STEP_S + WALL_SLACK_S
+        assert mode == (sil.PX4_AUTO, sil.PX4_LOITER)
+    v3 = _host_logs(out)[3]
+    assert v3.done is not None and v3.done["steps"] > 0
+    last = v3.status[-1]
+    print(f"vehicle 3 (other host) at the end: t = {last['t_s']} s, stale {last['stale']}")
+    assert last["t_s"] >= 10.0 and last["stale"] == [2]
+    assert rc != 0
+    assert "agents_1-2 failed (exit -9)" in err.err
+
+
+def test_agent_cli_refuses_bad_host_arguments(tmp_path: Path, sil: SimpleNamespace) -> None:
+    base = [sil.PY, "-m", "mavformation.cli", "agent", str(sil.FIG9B)]
+    cases = {
+        "--vehicle-ids 1,9": "--vehicle-ids 9: not a vehicle of the scenario",
+        "--vehicle-ids 1,2 --api-ports 25001": "--api-ports: 1 ports for 2 vehicles",
+        "--vehicle-ids 1,1": "an id given twice",
+        "--vehicle-ids 1,x": "a comma-separated list of integers",
+        "--vehicle-ids 1,2 --zenoh-config a --zenoh-config b --zenoh-config c": "one per vehicle",
+    }
+    for args, message in cases.items():
+        r = subprocess.run(
+            base + args.split(), capture_output=True, text=True, timeout=60, cwd=tmp_path
+        )
+        assert r.returncode == 2 and message in r.stderr, (args, r.stderr)
