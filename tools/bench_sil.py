@@ -1,19 +1,25 @@
 """SIL capacity and soak: real processes (sim-vehicles, one agent per vehicle, Zenoh) in real time.
 
     .venv/bin/python tools/bench_sil.py --sizes 3 6 10 15 20 --seconds 12   # capacity
+    .venv/bin/python tools/bench_sil.py --sizes 10 20 -k 1 5 10               # agents per process
     .venv/bin/python tools/bench_sil.py --soak 120 --sizes 10                 # soak + memory
 
 For each size: a grid formation (tools/make_formation.py) flies in real time at 50 Hz; a control
 step is missed when the agent never solved for that vehicle state (lost, or overtaken by a newer
 one while solving: agents' own_missed). Capacity = the largest size with < 1 % missed steps.
 Memory: every child's resident set sampled each second; the growth over the second half of the
-run (after start-up) is reported per process.
+run (after start-up) is reported per process. CPU: every child's user + system time over the
+mission (vehicle time 0 to the end, from the agents' status lines), as cores busy, by kind
+(sim-vehicles, agent processes) and the machine's own busy cores (/proc/stat, all processes:
+other work on a shared machine shows up there). ``-k``: agents per process
+(``--vehicles-per-process``, docs/agent_host.md).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import threading
@@ -49,26 +55,106 @@ def _rss_mib(out_dir: Path) -> dict[int, float]:
     return res
 
 
-def fly(n: int, seconds: float, port: int, tmp: Path) -> dict[str, object]:
+def _cpu_s(out_dir: Path) -> dict[str, float]:
+    """CPU seconds (user + system) so far of every process naming this run directory, by kind,
+    and of the whole machine ("machine": busy, all cores; "wall": its clock)."""
+    tick = float(os.sysconf("SC_CLK_TCK"))
+    res = {"sim-vehicles": 0.0, "agents": 0.0}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            if str(out_dir) not in cmd:
+                continue
+            f = (d / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        kind = "sim-vehicles" if "sim_vehicles" in cmd else "agents"
+        res[kind] += (int(f[11]) + int(f[12])) / tick
+    cpu = Path("/proc/stat").read_text().splitlines()[0].split()[1:]
+    ticks = [int(x) for x in cpu]
+    res["machine"] = (sum(ticks) - ticks[3] - ticks[4]) / tick  # all but idle and iowait
+    res["wall"] = time.monotonic()
+    return res
+
+
+def _mission_t(out_dir: Path) -> float:
+    """The newest mission time any agent has reported (status lines), or -1."""
+    best = -1.0
+    for log in out_dir.glob("agent*.log"):
+        try:
+            tail = log.read_bytes()[-4000:].decode(errors="replace").splitlines()
+        except OSError:
+            continue
+        for line in reversed(tail):
+            if line.startswith('{"vehicle"') and '"t_s"' in line:
+                try:
+                    best = max(best, float(json.loads(line)["t_s"]))
+                except (ValueError, KeyError):
+                    pass
+                break
+    return best
+
+
+def _qp_stats(agent_dir: Path) -> dict[str, float]:
+    """Mean QP iterations and solve time (wall, so preemption included) over every step."""
+    import csv
+
+    its, us = [], []
+    for f in agent_dir.glob("agent_*.csv"):
+        with f.open(newline="") as fh:
+            for row in csv.DictReader(fh):
+                its.append(float(row["qp_iterations"]))
+                us.append(float(row["qp_solve_us"]))
+    if not its:
+        return {}
+    return {
+        "iterations_mean": round(float(np.mean(its)), 1),
+        "iterations_p50": float(np.median(its)),
+        "solve_ms_mean": round(float(np.mean(us)) / 1e3, 3),
+    }
+
+
+def fly(
+    n: int,
+    seconds: float,
+    port: int,
+    tmp: Path,
+    per_process: int = 1,
+    drive: str = "loop",
+    solver: str | None = None,
+) -> dict[str, object]:
     ns = argparse.Namespace(
         shape="grid", count=n, spacing=2.5, d=1.0, radius=3.0, speed=0.3,
         straight_s=max(seconds - 2.0, 1.0), turn_deg=0.0, turn_s=1.0,
     )  # fmt: skip
     text = scenario_text(ns).replace("yaw_rate_rad_s = 0.000000", "yaw_rate_rad_s = 0.0")
+    if solver is not None:
+        text = text.replace("[controller]\n", f'[controller]\nsolver = "{solver}"\n', 1)
     src = tmp / f"grid_{n}.toml"
     src.write_text(text)
     sc = loads_scenario(text, str(src))
-    out = tmp / f"run_{n}"
+    out = tmp / f"run_{n}_k{per_process}_{drive}"
     opts = SwarmOptions(
         out_dir=out, api_port_base=port, api_local_base=port + 200, gcs_port=port + 400,
         gcs_local_base=port + 500, zenoh_port_base=port + 700, progress=False,
+        vehicles_per_process=per_process, host_drive=drive,
     )  # fmt: skip
     samples: list[dict[int, float]] = []
+    cpu: list[dict[str, float]] = []  # at mission t >= 1 s, and the last before the end
     stop = threading.Event()
 
     def sample() -> None:
         while not stop.wait(1.0):
             samples.append(_rss_mib(out))
+            t = _mission_t(out)
+            if 1.0 <= t < seconds - 0.5:
+                c = _cpu_s(out)
+                if cpu and len(cpu) == 2:
+                    cpu[1] = c
+                else:
+                    cpu.append(c)
 
     th = threading.Thread(target=sample, daemon=True)
     th.start()
@@ -77,12 +163,13 @@ def fly(n: int, seconds: float, port: int, tmp: Path) -> dict[str, object]:
     wall = time.perf_counter() - t0
     stop.set()
     th.join(timeout=2)
-    steps = missed = 0
+    steps = missed = flown = 0
     p50, p99 = [], []
-    for log in sorted(out.glob("agent_*.log")):
+    for log in sorted(out.glob("agent*.log")):  # agent_<id>.log, agents_<a>-<b>.log (hosts)
         for line in log.read_text().splitlines():
             if '"done": true' in line:
                 d = json.loads(line)
+                flown += 1
                 steps += d["steps"]
                 missed += d["own_missed"]
                 if d["latency_ms"].get("n"):
@@ -96,16 +183,30 @@ def fly(n: int, seconds: float, port: int, tmp: Path) -> dict[str, object]:
         for pid in half[0]:
             if pid in half[-1]:
                 growth[pid] = round(half[-1][pid] - half[0][pid], 2)
+    busy: dict[str, float] = {}
+    if len(cpu) == 2 and cpu[1]["wall"] > cpu[0]["wall"]:
+        dt = cpu[1]["wall"] - cpu[0]["wall"]
+        busy = {
+            k: round((cpu[1][k] - cpu[0][k]) / dt, 2) for k in ("sim-vehicles", "agents", "machine")
+        }
+        if steps:  # agents' CPU per solved step, over the mission's steady part
+            busy["agent_ms_per_step"] = round(1e3 * busy["agents"] * seconds / steps, 2)
     return {
         "vehicles": n,
+        "per_process": per_process,
+        "drive": drive,
+        "processes": -(-n // per_process),
         "rc": rc,
         "wall_s": round(wall, 1),
+        "agents_done": flown,  # agents that flew to the end (a done line): all n, or a failure
         "steps": steps,
         "missed_pct": round(100.0 * missed / max(steps + missed, 1), 3),
         "latency_p50_ms": round(float(np.median(p50)), 2) if p50 else None,
         "latency_p99_ms": round(float(np.max(p99)), 2) if p99 else None,
         "rss_mib_max": round(max((max(s.values()) for s in samples if s), default=0.0), 1),
         "rss_growth_mib_second_half": growth,
+        "cpu_cores_busy": busy,
+        "qp": _qp_stats(out / "agents"),
     }
 
 
@@ -114,25 +215,51 @@ def main() -> int:
     ap.add_argument("--sizes", type=int, nargs="+", default=[3, 6, 10, 15, 20])
     ap.add_argument("--seconds", type=float, default=12.0, help="mission length per size")
     ap.add_argument("--soak", type=float, default=None, help="one long run of this many seconds")
+    ap.add_argument(
+        "-k",
+        "--vehicles-per-process",
+        type=int,
+        nargs="+",
+        default=[1],
+        help="agents per process (each value flies every size)",
+    )
+    ap.add_argument("--host-drive", choices=("loop", "threads"), default="loop")
+    ap.add_argument("--solver", choices=("osqp", "daqp"), help="the QP solver (default: osqp)")
+    ap.add_argument("--repeat", type=int, default=1, help="fly every point this many times")
     ap.add_argument("--port", type=int, default=31000)
     ap.add_argument("--out", default="bench_sil.json")
     args = ap.parse_args()
     seconds = args.soak if args.soak else args.seconds
     results = []
     with tempfile.TemporaryDirectory() as d:
-        for k, n in enumerate(args.sizes):
-            r = fly(n, seconds, args.port + 1000 * k, Path(d))
+        points = [
+            (n, kp)
+            for n in args.sizes
+            for kp in args.vehicles_per_process
+            for _ in range(args.repeat)
+        ]
+        for i, (n, kp) in enumerate(points):
+            r = fly(
+                n, seconds, args.port + 1000 * (i % 20), Path(d), kp, args.host_drive, args.solver
+            )
             results.append(r)
             growth = r["rss_growth_mib_second_half"]
             worst = max(growth.values(), default=None) if isinstance(growth, dict) else None
             print(
-                f"{n:>3} vehicles: missed {r['missed_pct']} % of {r['steps']} steps, latency "
-                f"p50 {r['latency_p50_ms']} ms p99 {r['latency_p99_ms']} ms, RSS max "
-                f"{r['rss_mib_max']} MiB, worst growth {worst} MiB (rc {r['rc']})",
+                f"{n:>3} vehicles, {kp:>2} per process ({r['processes']} agent processes): "
+                f"{r['agents_done']}/{n} flew, missed {r['missed_pct']} % of {r['steps']} steps, "
+                f"latency p50 {r['latency_p50_ms']} ms p99 {r['latency_p99_ms']} ms, RSS max "
+                f"{r['rss_mib_max']} MiB, worst growth {worst} MiB, cores busy "
+                f"{r['cpu_cores_busy']}, qp {r['qp']} (rc {r['rc']})",
                 flush=True,
             )
-    ok = [r["vehicles"] for r in results if r["rc"] == 0 and float(str(r["missed_pct"])) < 1.0]
-    print(f"capacity (< 1 % missed at 50 Hz): {max(ok) if ok else 0} vehicles")
+    for kp in args.vehicles_per_process:
+        ok = [
+            r["vehicles"]
+            for r in results
+            if r["per_process"] == kp and r["rc"] == 0 and float(str(r["missed_pct"])) < 1.0
+        ]
+        print(f"capacity at {kp} per process (< 1 % missed at 50 Hz): {max(ok) if ok else 0}")
     Path(args.out).write_text(json.dumps(results, indent=2) + "\n")
     return 0
 
