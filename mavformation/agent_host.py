@@ -36,7 +36,7 @@ import zenoh
 
 from mavformation import wire
 from mavformation.adapters.mavlink_config import MavlinkLinkConfig
-from mavformation.adapters.mavlink_link import MavlinkVehicleLink
+from mavformation.adapters.mavlink_link import MavlinkVehicleLink, VehicleInfo
 from mavformation.adapters.mavlink_session import LinkError
 from mavformation.adapters.zenoh_bus import BusError, ZenohNeighbourBus, zenoh_error_text
 from mavformation.agent_process import (
@@ -65,11 +65,25 @@ class HostOptions:
 
 
 class _HostLink(MavlinkVehicleLink):
-    """The agent's link, waking the host's loop whenever a LOCAL_POSITION_NED arrives."""
+    """The agent's link, waking the host's loop whenever a LOCAL_POSITION_NED arrives.
+
+    ``connect`` retries the handshake until its whole timeout is spent: a host's agents shake
+    hands together, and on a loaded machine one step (a 3 s parameter read) can time out while
+    the vehicle is merely slow (measured: 20 vehicles, 4 hosts, every agent of two hosts)."""
 
     def __init__(self, cfg: MavlinkLinkConfig, wake: threading.Event) -> None:
         self._host_wake = wake  # before the receive thread starts
         super().__init__(cfg)
+
+    def connect(self, timeout_s: float = 10.0) -> VehicleInfo:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                return super().connect(max(0.5, deadline - time.monotonic()))
+            except LinkError as exc:
+                if deadline - time.monotonic() < 1.0:
+                    raise
+                log.warning("vehicle %s: %s; trying again", self.cfg.vehicle_sysid, exc)
 
     def _on_local_position(self, m: Any, now: float) -> None:
         super()._on_local_position(m, now)

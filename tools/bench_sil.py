@@ -207,6 +207,11 @@ def fly(
         "rss_growth_mib_second_half": growth,
         "cpu_cores_busy": busy,
         "qp": _qp_stats(out / "agents"),
+        # vehicles that failed safe (setpoint stream lost > COM_OF_LOSS_T, 1 s): a missed
+        # deadline the agents' own counters cannot see (the vehicle's STATUSTEXT, in its tlog)
+        "failsafe_vehicles": sum(
+            b"Failsafe" in f.read_bytes() for f in (out / "tlog").glob("*.tlog")
+        ),
     }
 
 
@@ -228,10 +233,13 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=1, help="fly every point this many times")
     ap.add_argument("--port", type=int, default=31000)
     ap.add_argument("--out", default="bench_sil.json")
+    ap.add_argument("--keep", help="keep every run directory under this directory")
     args = ap.parse_args()
     seconds = args.soak if args.soak else args.seconds
     results = []
-    with tempfile.TemporaryDirectory() as d:
+    with tempfile.TemporaryDirectory() as tmp:
+        d = args.keep or tmp
+        Path(d).mkdir(parents=True, exist_ok=True)
         points = [
             (n, kp)
             for n in args.sizes
@@ -247,7 +255,8 @@ def main() -> int:
             worst = max(growth.values(), default=None) if isinstance(growth, dict) else None
             print(
                 f"{n:>3} vehicles, {kp:>2} per process ({r['processes']} agent processes): "
-                f"{r['agents_done']}/{n} flew, missed {r['missed_pct']} % of {r['steps']} steps, "
+                f"{r['agents_done']}/{n} flew, {r['failsafe_vehicles']} failed safe, "
+                f"missed {r['missed_pct']} % of {r['steps']} steps, "
                 f"latency p50 {r['latency_p50_ms']} ms p99 {r['latency_p99_ms']} ms, RSS max "
                 f"{r['rss_mib_max']} MiB, worst growth {worst} MiB, cores busy "
                 f"{r['cpu_cores_busy']}, qp {r['qp']} (rc {r['rc']})",
