@@ -213,7 +213,7 @@ class AgentHost:
 
         def one(i: int, proc: AgentProcess) -> None:
             try:
-                rcs[i] = proc.run(MavlinkVehicleLink, self._bus_factory(proc))
+                rcs[i] = proc.run(lambda cfg: _HostLink(cfg, self.wake), self._bus_factory(proc))
             except (LinkError, BusError) as exc:
                 proc.err(f"agent {proc.opts.vehicle_id}: {exc}")
                 rcs[i] = EXIT_VEHICLE if isinstance(exc, LinkError) else EXIT_HOST

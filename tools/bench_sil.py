@@ -231,7 +231,7 @@ def main() -> int:
     ap.add_argument("--host-drive", choices=("loop", "threads"), default="loop")
     ap.add_argument("--solver", choices=("osqp", "daqp"), help="the QP solver (default: osqp)")
     ap.add_argument("--repeat", type=int, default=1, help="fly every point this many times")
-    ap.add_argument("--port", type=int, default=31000)
+    ap.add_argument("--port", type=int, default=30000)
     ap.add_argument("--out", default="bench_sil.json")
     ap.add_argument("--keep", help="keep every run directory under this directory")
     args = ap.parse_args()
@@ -247,9 +247,11 @@ def main() -> int:
             for _ in range(args.repeat)
         ]
         for i, (n, kp) in enumerate(points):
-            r = fly(
-                n, seconds, args.port + 1000 * (i % 20), Path(d), kp, args.host_drive, args.solver
-            )
+            # Two blocks in turn (a run's ports are free again once its processes are gone),
+            # below the kernel's ephemeral range (32768-): a busy port there is often some
+            # process's outgoing connection (seen: a host's Zenoh listen port taken).
+            port = args.port + 1000 * (i % 2)
+            r = fly(n, seconds, port, Path(d), kp, args.host_drive, args.solver)
             results.append(r)
             growth = r["rss_growth_mib_second_half"]
             worst = max(growth.values(), default=None) if isinstance(growth, dict) else None
