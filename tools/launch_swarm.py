@@ -1,4 +1,8 @@
-"""Launch the SIL swarm: the same as `mavformation swarm SCENARIO.toml [options]`."""
+"""Launch the SIL swarm: the same as `mavformation swarm SCENARIO.toml [options]`.
+
+Every option of the CLI applies, e.g. ``--lockstep`` or ``--vehicles-per-process K`` (K agents
+in each process, docs/agent_host.md).
+"""
 
 from __future__ import annotations
 
