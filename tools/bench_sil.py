@@ -184,7 +184,8 @@ def fly(
             if pid in half[-1]:
                 growth[pid] = round(half[-1][pid] - half[0][pid], 2)
     busy: dict[str, float] = {}
-    if len(cpu) == 2 and cpu[1]["wall"] > cpu[0]["wall"]:
+    # (only with every agent flying: an agent process that exits takes its CPU time with it)
+    if len(cpu) == 2 and cpu[1]["wall"] > cpu[0]["wall"] and flown == n:
         dt = cpu[1]["wall"] - cpu[0]["wall"]
         busy = {
             k: round((cpu[1][k] - cpu[0][k]) / dt, 2) for k in ("sim-vehicles", "agents", "machine")

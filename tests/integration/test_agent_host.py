@@ -14,6 +14,9 @@ session per host shared by its agents.
 3. ``kill -9`` of the host of vehicles 1 and 2 mid-flight: both vehicles fail safe (offboard
    loss, COM_OF_LOSS_T = 1 s, then AUTO.LOITER), the other host's agent flies on and reports
    them stale, and the launcher exits non-zero naming the host.
+4. ``kill -9`` of sim-vehicles under a host of three agents: each agent reports its vehicle lost
+   and closes its bus, and the host exits 3 (the highest of its agents' statuses).
+5. ``mavformation agent --vehicle-ids`` refuses bad arguments with exit 2 and a message.
 """
 
 from __future__ import annotations
@@ -220,3 +223,47 @@ def test_agent_cli_refuses_bad_host_arguments(tmp_path: Path, sil: SimpleNamespa
             base + args.split(), capture_output=True, text=True, timeout=60, cwd=tmp_path
         )
         assert r.returncode == 2 and message in r.stderr, (args, r.stderr)
+
+
+def test_host_agents_say_vehicle_lost_and_the_host_exits_3(
+    tmp_path: Path, sil: SimpleNamespace
+) -> None:
+    """kill -9 of sim-vehicles under one host of three agents: each agent notices on its own
+    (heartbeat timeout 3 s), says so, closes its bus; the host exits with status 3."""
+    src = sil.hover_toml(tmp_path / "hover_line3.toml", spacing_m=1.1, d_m=1.0, duration_s=60.0)
+    sc = load_scenario(src)
+    ports = sil.port_block(16)
+    lead_s = 5.5
+    spec = sil.write_spec(sc, tmp_path / "vehicles.json", lead_s)
+    procs = sil.Procs()
+    try:
+        vehicles = procs.start(
+            "sim-vehicles", sil.vehicles_cmd(spec, ports), tmp_path / "sim.log", tier=1
+        )
+        sil.wait_ready(vehicles)
+        cmd = [
+            sil.PY, "-m", "mavformation.cli", "agent", str(src), "--vehicle-ids", "1,2,3",
+            "--api-ports", ",".join(str(ports.api_port_base + i) for i in range(3)),
+            "--swarm", "it-host-lost", "--out", str(tmp_path / "agents"),
+            "--mission-start-s", str(lead_s), "--zenoh-listen", ports.zenoh_endpoint(0),
+        ]  # fmt: skip
+        host = procs.start("host", cmd, tmp_path / "host.log")
+
+        def flying() -> bool:
+            st = [ln for ln in host.text().splitlines() if '"t_s"' in ln and ln.startswith("{")]
+            return len(st) >= 3 and json.loads(st[-1])["t_s"] >= 2.0
+
+        sil.wait_until(flying, 60, "the host's agents at mission t = 2 s")
+        os.kill(vehicles.pid, signal.SIGKILL)
+        killed = time.monotonic()
+        rc = host.popen.wait(timeout=20)
+        took = time.monotonic() - killed
+    finally:
+        procs.stop_all()
+    text = host.text()
+    print(f"host exit {rc} {took:.1f} s after kill -9 sim-vehicles")
+    assert rc == sil.EXIT_VEHICLE
+    assert took <= 3.0 + 3.0 + 3.0  # heartbeat timeout + state wait + bus closes
+    for vid in (1, 2, 3):
+        assert f"agent {vid}: vehicle lost (no heartbeat)" in text
+        assert f'{{"vehicle": {vid}, "bus":' in text  # each closed its bus and reported
