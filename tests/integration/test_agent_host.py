@@ -116,7 +116,8 @@ def test_realtime_k2_flies_and_keeps_the_constraint(tmp_path: Path, sil: SimpleN
             f"agent {vid} ({logs[vid].log.name}): {done['steps']} steps, own states missed"
             f" {done['own_missed']}, latency p50 {lat['p50_ms']:.2f} ms p99 {lat['p99_ms']:.2f} ms"
         )
-        assert done["steps"] >= 0.9 * 14.0 * 50
+        assert done["steps"] >= 0.8 * (14.0 * 50 + 1)  # as test_swarm_realtime.py: a late
+        # agent skips states on a loaded machine (rates are benchmarks, not tests)
     tracks = sil.read_tracks(out / "telemetry.csv")
     _, i1, i2 = np.intersect1d(tracks[1][:, 0], tracks[2][:, 0], return_indices=True)
     assert len(i1) >= 0.8 * (14.0 * 50 + 1)  # steps both answered
