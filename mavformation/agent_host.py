@@ -344,7 +344,7 @@ class AgentHost:
             s.parked = None
             if p.finish_step(link, bus, own):
                 p.report_done(link)
-                return EXIT_OK
+                return p.end_status()
         raw = link.latest_state()
         if raw is None:
             if now - s.last_state_s >= ALIVE_CHECK_S:
@@ -363,7 +363,7 @@ class AgentHost:
             return None
         if p.finish_step(link, bus, own_state):
             p.report_done(link)
-            return EXIT_OK
+            return p.end_status()
         return None
 
 

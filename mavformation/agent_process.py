@@ -10,7 +10,8 @@ the neighbours named by this vehicle's collision rules, then
 The mission clock is vehicle time minus the mission start; states on the bus carry it. At the end
 of the mission, on SIGINT/SIGTERM, or when the vehicle is lost, the agent hands the vehicle back
 (hold, or land) and flushes its telemetry. Exit status: 0 done, 2 bad configuration, 3 vehicle
-lost or refused, 4 neighbours never appeared.
+lost or refused, 4 neighbours never appeared, 5 the vehicle left offboard by itself (its failsafe,
+or a pilot/GCS mode change): the agent stops commanding and does not re-engage.
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ from mavformation.telemetry import TelemetryWriter
 
 log = logging.getLogger("mavformation.agent")
 
-EXIT_OK, EXIT_CONFIG, EXIT_VEHICLE, EXIT_NEIGHBOURS = 0, 2, 3, 4
+EXIT_OK, EXIT_CONFIG, EXIT_VEHICLE, EXIT_NEIGHBOURS, EXIT_LEFT_OFFBOARD = 0, 2, 3, 4, 5
 
 
 @dataclass(frozen=True)
@@ -121,6 +122,7 @@ class AgentProcess:
         self._last_own_t_s: float | None = None
         self._next_status = 0.0
         self.last_rep: StepReport | None = None
+        self.left_offboard = False  # the vehicle left offboard without our asking
         self.bus: ZenohNeighbourBus | None = None
         self.writer: TelemetryWriter | None = None
 
@@ -215,12 +217,13 @@ class AgentProcess:
         return bus
 
     def teardown(self, link: MavlinkVehicleLink) -> None:
-        """Flush the telemetry, hand the vehicle back (hold or land), close link and bus."""
+        """Flush the telemetry, hand the vehicle back (hold or land; not if it left us), close
+        link and bus."""
         o = self.opts
         if self.writer is not None:
             self.writer.close()
         try:
-            if link.info is not None and link.vehicle_alive():
+            if link.info is not None and link.vehicle_alive() and not self.left_offboard:
                 (link.land if o.end_action == "land" else link.hold)()
         except LinkError as exc:
             log.warning("hand-back failed: %s", exc)
@@ -276,7 +279,7 @@ class AgentProcess:
             if self.finish_step(link, bus, own):
                 break
         self.report_done(link)
-        return EXIT_OK
+        return self.end_status()
 
     def begin_step(
         self, link: MavlinkVehicleLink, bus: ZenohNeighbourBus, raw: OwnState
@@ -299,6 +302,17 @@ class AgentProcess:
         """Solve and answer the step (neighbours: lockstep's of this step, else the latest);
         record it; whether the mission is over."""
         o = self.opts
+        if link.in_offboard() is False:
+            # The vehicle left the mode we fly in without our asking: its failsafe (our setpoints
+            # stalled) or a pilot or GCS took over. Never fight that by re-engaging: stop
+            # commanding, say so, and leave the vehicle in the mode it chose.
+            st = link.status()
+            self.left_offboard = True
+            self.err(
+                f"agent {o.vehicle_id}: the vehicle left offboard at t = {own.t_s:.2f} s "
+                f"(custom_mode 0x{st.custom_mode:08x}); not re-engaging, stopping"
+            )
+            return True
         nbs = bus.neighbours_at(own.seq) if o.lockstep else bus.neighbours()
         sp, rep = self.agent.step(own, nbs)
         link.send_setpoint(sp)
@@ -318,6 +332,10 @@ class AgentProcess:
             }
             self.out(_status_line(o.vehicle_id, rep, "offboard", extra))
         return own.t_s >= o.scenario.duration_s - 1e-9
+
+    def end_status(self) -> int:
+        """The exit status of a flight that ended by itself: done, or the vehicle left us."""
+        return EXIT_LEFT_OFFBOARD if self.left_offboard else EXIT_OK
 
     def report_done(self, link: MavlinkVehicleLink) -> None:
         """The ``done`` line (steps, misses, latency), if any step was flown."""
