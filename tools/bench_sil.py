@@ -34,25 +34,8 @@ sys.path.insert(0, str(ROOT / "tools"))
 from make_formation import scenario_text  # noqa: E402
 
 from mavformation.config import loads_scenario  # noqa: E402
+from mavformation.procstat import rss_mib  # noqa: E402
 from mavformation.swarm import SwarmOptions, run_swarm  # noqa: E402
-
-
-def _rss_mib(out_dir: Path) -> dict[int, float]:
-    """Resident set (MiB) of every process whose command line names this run directory."""
-    res = {}
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            if str(out_dir) not in cmd:
-                continue
-            for line in (d / "status").read_text().splitlines():
-                if line.startswith("VmRSS:"):
-                    res[int(d.name)] = int(line.split()[1]) / 1024.0
-        except OSError:
-            continue
-    return res
 
 
 def _cpu_s(out_dir: Path) -> dict[str, float]:
@@ -147,7 +130,7 @@ def fly(
 
     def sample() -> None:
         while not stop.wait(1.0):
-            samples.append(_rss_mib(out))
+            samples.append(rss_mib(str(out)))
             t = _mission_t(out)
             if 1.0 <= t < seconds - 0.5:
                 c = _cpu_s(out)
