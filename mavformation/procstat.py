@@ -21,3 +21,25 @@ def rss_mib(cmdline_contains: str) -> dict[int, float]:
         except OSError:  # the process ended meanwhile
             continue
     return res
+
+
+def children(pid: int) -> list[int]:
+    """Pids whose parent is ``pid``."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(d.name))
+    return out
+
+
+def cmdline(pid: int) -> str:
+    """The command line of ``pid``, space-separated ("" once it has ended)."""
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""

@@ -34,6 +34,7 @@ import numpy as np
 import pytest
 
 from mavformation.config import load_scenario
+from mavformation.procstat import children, cmdline
 from mavformation.swarm import run_swarm
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
@@ -128,26 +129,6 @@ def test_realtime_k2_flies_and_keeps_the_constraint(tmp_path: Path, sil: SimpleN
     assert gap.min() >= 1.45 - SEP_TOL_M
 
 
-def _children(pid: int) -> list[int]:
-    out = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                stat = (d / "stat").read_text()
-            except OSError:
-                continue
-            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
-                out.append(int(d.name))
-    return out
-
-
-def _cmdline(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-    except OSError:
-        return ""
-
-
 def test_killed_host_fails_its_vehicles_safe_and_the_launcher_exits_non_zero(
     tmp_path: Path, sil: SimpleNamespace, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -168,8 +149,8 @@ def test_killed_host_fails_its_vehicles_safe_and_the_launcher_exits_non_zero(
                 if ln.startswith('{"vehicle": 1, "t_s"')
             ]
             if st and st[-1]["t_s"] >= 3.0:
-                for pid in _children(os.getpid()):
-                    cmd = _cmdline(pid)
+                for pid in children(os.getpid()):
+                    cmd = cmdline(pid)
                     if "--vehicle-ids 1,2 " in cmd and str(out) in cmd:
                         os.kill(pid, signal.SIGKILL)
                         killed["t"] = time.monotonic()

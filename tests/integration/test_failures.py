@@ -45,6 +45,7 @@ import pytest
 
 from mavformation.config import load_scenario
 from mavformation.faults import FaultSpec
+from mavformation.procstat import children, cmdline
 from mavformation.swarm import run_swarm
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
@@ -342,8 +343,8 @@ def test_launcher_reports_the_vehicles_lost(
             log = out / "agent_1.log"
             st = sil.read_agent_log(log).status if log.exists() else []
             if st and st[-1]["t_s"] >= 2.0:
-                for pid in _children(os.getpid()):
-                    if "sim_vehicles.cli" in _cmdline(pid) and str(ports.gcs_port) in _cmdline(pid):
+                for pid in children(os.getpid()):
+                    if "sim_vehicles.cli" in cmdline(pid) and str(ports.gcs_port) in cmdline(pid):
                         os.kill(pid, signal.SIGKILL)
                         killed["t"] = time.monotonic()
                         return
@@ -364,23 +365,3 @@ def test_launcher_reports_the_vehicles_lost(
     assert rc != 0
     assert "sim-vehicles exited during the mission" in err.err
     assert (out / "telemetry.csv").is_file()  # the run directory is still collected
-
-
-def _children(pid: int) -> list[int]:
-    out = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                stat = (d / "stat").read_text()
-            except OSError:
-                continue
-            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
-                out.append(int(d.name))
-    return out
-
-
-def _cmdline(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-    except OSError:
-        return ""
