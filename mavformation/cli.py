@@ -62,6 +62,24 @@ def _cmd_router(args: argparse.Namespace) -> int:
     return run_router(list(args.listen), args.config)
 
 
+def _cmd_bench(args: argparse.Namespace) -> int:
+    """tools/bench.py of this source checkout (the benchmarks are not part of the package)."""
+    import runpy
+
+    script = Path(__file__).resolve().parents[1] / "tools" / "bench.py"
+    if not script.is_file():
+        print(f"error: {script}: not found (benchmarks need a source checkout)", file=sys.stderr)
+        return EXIT_CONFIG
+    argv, sys.argv = sys.argv, [str(script), *args.bench_args]
+    try:
+        runpy.run_path(str(script), run_name="__main__")
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    finally:
+        sys.argv = argv
+    return 0
+
+
 def _positive_int(text: str) -> int:
     try:
         k = int(text)
@@ -368,6 +386,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sw.set_defaults(func=_cmd_swarm)
 
+    be = sub.add_parser(
+        "bench", help="benchmarks (tools/bench.py): MPC step, QP vs CVXPY, offline, Zenoh, SIL"
+    )
+    be.set_defaults(func=_cmd_bench, bench_args=[])  # main() hands it its flags unparsed
     rt = sub.add_parser("router", help="run a Zenoh router from this package (no extra binary)")
     rt.add_argument(
         "--listen", action="append", default=[], help="endpoint, e.g. tcp/127.0.0.1:7447"
@@ -378,6 +400,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["bench"]:  # every flag after it is the benchmark's own (tools/bench.py)
+        return _cmd_bench(argparse.Namespace(bench_args=argv[1:]))
     args = build_parser().parse_args(argv)
     try:
         rc: int = args.func(args)

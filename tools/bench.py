@@ -151,14 +151,14 @@ def offline_rtf(name: str, solver: str, duration_s: float | None = None) -> floa
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser()
+    ap = argparse.ArgumentParser(description="benchmarks: a table on stdout, bench.json")
     ap.add_argument("--quick", action="store_true", help="fewer steps (a smoke run)")
     ap.add_argument("--out", default="bench.json")
     ap.add_argument(
         "--only",
         nargs="+",
-        choices=("step", "qp", "offline", "zenoh"),
-        default=("step", "qp", "offline", "zenoh"),
+        choices=("step", "qp", "offline", "zenoh", "sil"),
+        default=("step", "qp", "offline", "zenoh", "sil"),
         help="run only these sections (default: all)",
     )
     args = ap.parse_args()
@@ -180,9 +180,37 @@ def main() -> int:
         z = zenoh_latency(100 if args.quick else 500)
         out["zenoh_round_trip"] = z
         print(f"  {z}")
+    if "sil" in args.only:
+        bench_sil_capacity(out, args.quick)
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
     print(f"\nwritten: {args.out}")
     return 0
+
+
+def bench_sil_capacity(out: dict[str, object], quick: bool) -> None:
+    """The real-time SIL swarm (separate processes, real MAVLink and Zenoh) at growing sizes:
+    the largest with < 1 % of control steps missed at 50 Hz (tools/bench_sil.py for more)."""
+    sys.path.insert(0, str(ROOT / "tools"))
+    from bench_sil import fly
+
+    sizes = (3, 10) if quick else (10, 20, 30)
+    print("\nSIL capacity: real time, 50 Hz, one agent process per vehicle (grid, 12 s)")
+    runs = []
+    with tempfile.TemporaryDirectory(prefix="bench_sil_") as tmp:
+        for n in sizes:
+            r = fly(n, 6.0 if quick else 12.0, 30000, Path(tmp))
+            runs.append(r)
+            print(f"  {n:3d} vehicles: missed {r['missed_pct']} % of {r['steps']} steps, "
+                  f"latency p50 {r['latency_p50_ms']} ms p99 {r['latency_p99_ms']} ms, "
+                  f"failed safe {r.get('failsafe_vehicles')}, rc {r['rc']}")  # fmt: skip
+    ok = [
+        int(r["vehicles"])  # type: ignore[call-overload]
+        for r in runs
+        if r["rc"] == 0 and float(r["missed_pct"]) < 1.0 and not r.get("failsafe_vehicles")  # type: ignore[arg-type]
+    ]
+    cap = max(ok, default=0)
+    print(f"  capacity (largest size tried with < 1 % missed): {cap}")
+    out["sil_capacity"] = {"vehicles": cap, "runs": runs}
 
 
 def bench_steps(out: dict[str, object], steps: int) -> None:
