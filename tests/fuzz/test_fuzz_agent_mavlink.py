@@ -163,6 +163,12 @@ def test_link_survives_fuzzed_datagrams(linked: MavlinkVehicleLink) -> None:
     t0 = time.monotonic()
     with udp_sender() as s:
         run_rounds(_round(s, link.cfg.listen_port, link, tally))
+        # The random draws reach a well-framed non-finite state from the vehicle's own id only
+        # now and then: one of each kind of non-finite field, so that its counter is checked.
+        mav = mavlink.MAVLink(None, srcSystem=VEH, srcComponent=COMP)
+        for bad in (math.nan, math.inf, -math.inf):
+            msg = mav.local_position_ned_encode(0, bad, 0.0, 0.0, 0.0, 0.0, 0.0)
+            s.sendto(msg.pack(mav), ("127.0.0.1", link.cfg.listen_port))
     elapsed = time.monotonic() - t0
     own = fresh_true_state(link)
     after = link.counters()
