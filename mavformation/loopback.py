@@ -9,15 +9,16 @@ def free_port_block(n: int, start: int, stop: int = 60000) -> int:
     """The first base >= start with n consecutive ports free for both UDP and TCP on loopback."""
     base = start
     while base + n <= stop:
-        bad = next((p for p in range(base, base + n) if not _free(p)), None)
+        bad = next((p for p in range(base, base + n) if not port_free(p)), None)
         if bad is None:
             return base
         base = bad + 1
     raise RuntimeError(f"no {n} consecutive free ports in [{start}, {stop})")
 
 
-def _free(port: int) -> bool:
-    for kind in (socket.SOCK_DGRAM, socket.SOCK_STREAM):
+def port_free(port: int, tcp: bool = True) -> bool:
+    """Whether ``port`` can be bound on 127.0.0.1 for UDP (and, with ``tcp``, for TCP)."""
+    for kind in (socket.SOCK_DGRAM, socket.SOCK_STREAM) if tcp else (socket.SOCK_DGRAM,):
         with socket.socket(socket.AF_INET, kind) as s:
             try:
                 s.bind(("127.0.0.1", port))

@@ -38,6 +38,7 @@ from mavformation.adapters.mavlink_link import (  # noqa: E402
 from mavformation.adapters.mavlink_session import decode_param, encode_param  # noqa: E402
 from mavformation.core.frames import quat_mul  # noqa: E402
 from mavformation.geo import GeoPoint, enu_from_geodetic, geodetic_from_enu  # noqa: E402
+from mavformation.loopback import port_free
 from mavformation.ports import AttitudeThrustSetpoint, OwnState  # noqa: E402
 
 pytestmark = pytest.mark.integration
@@ -63,21 +64,10 @@ class Ports:
                 "--gcs-port", str(self.gcs), "--gcs-local-base", str(self.gcs_local)]  # fmt: skip
 
 
-def _free(port: int) -> bool:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("127.0.0.1", port))
-        return True
-    except OSError:
-        return False
-    finally:
-        s.close()
-
-
 def free_ports() -> Ports:
     for _ in range(200):
         base = random.randrange(24000, 29900, 10)
-        if all(_free(base + k) for k in range(4)):
+        if all(port_free(base + k, tcp=False) for k in range(4)):
             return Ports(base, base + 1, base + 2, base + 3)
     raise RuntimeError("no free UDP port block in 24000-29999")
 

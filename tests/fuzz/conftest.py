@@ -18,25 +18,16 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from mavformation.loopback import port_free
+
 REPO = Path(__file__).resolve().parents[2]
-
-
-def _bindable(port: int, kind: int = socket.SOCK_DGRAM) -> bool:
-    s = socket.socket(socket.AF_INET, kind)
-    try:
-        s.bind(("127.0.0.1", port))
-        return True
-    except OSError:
-        return False
-    finally:
-        s.close()
 
 
 def free_block(n: int, lo: int = 28000, hi: int = 33000) -> int:
     """The first port of ``n`` consecutive free UDP (and TCP) ports on 127.0.0.1 in [lo, hi)."""
     for _ in range(300):
         base = random.randrange(lo, hi - n, 10)
-        if all(_bindable(base + k) and _bindable(base + k, socket.SOCK_STREAM) for k in range(n)):
+        if all(port_free(base + k) for k in range(n)):
             return base
     raise RuntimeError(f"no block of {n} free ports in {lo}..{hi}")
 

@@ -7,7 +7,6 @@ from __future__ import annotations
 import contextlib
 import os
 import random
-import socket
 import subprocess
 import sys
 import threading
@@ -22,6 +21,7 @@ os.environ.setdefault("MAVLINK20", "1")  # mavutil speaks MAVLink 2 like the veh
 import pytest  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
+from mavformation.loopback import port_free
 from sim_vehicles.geo import GeoPoint  # noqa: E402
 from sim_vehicles.runner import Runner  # noqa: E402
 from sim_vehicles.vehicle import SimVehicle, VehicleConfig  # noqa: E402
@@ -49,22 +49,11 @@ class Ports:
         ]  # fmt: skip
 
 
-def _bindable(port: int) -> bool:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("127.0.0.1", port))
-        return True
-    except OSError:
-        return False
-    finally:
-        s.close()
-
-
 def allocate_ports(n_vehicles: int = 3) -> Ports:
     """Four blocks of 10 free ports each, well away from PX4's defaults."""
     for _ in range(200):
         base = random.randrange(30000, 60000, 50)
-        if all(_bindable(base + off) for off in range(40)):
+        if all(port_free(base + off, tcp=False) for off in range(40)):
             return Ports(base, base + 10, base + 20, base + 30)
     raise RuntimeError("no free UDP port block found")
 
