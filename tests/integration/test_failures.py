@@ -288,8 +288,10 @@ def test_other_agents_keep_flying_clear_of_the_dead_vehicle(
             f" {real.min():.4f} m"
         )
         assert sep.min() >= D_M - SEP_TOL_M
-        if vid == 1:  # the rule is what keeps it there: its reference is inside the band,
-            assert ref_sep.max() <= D_M - 0.05
+        if vid == 1:  # the rule is what keeps it there: its reference is inside the band by
+            # more than the tolerance, so tracking alone could not pass the check above (under
+            # faults vehicle 2 was once killed 6 cm off its slot: reference 0.963 m from it)
+            assert ref_sep.max() < D_M - SEP_TOL_M
             # and a silent neighbour's D grows with its silence (agent.py, stale_margin_max_m
             # = 1 m): vehicle 1 backs off beyond D, never more than D + the cap
             assert D_M + 0.03 < sep.max() <= D_M + 1.0 + SEP_TOL_M
