@@ -56,6 +56,7 @@ KILL_AGENT_AT_S, KILL_VEHICLES_AT_S = 4.0, 11.0
 COM_OF_LOSS_T_S, STEP_S = 1.0, 0.02
 WALL_SLACK_S = 0.15  # kill -> STATUSTEXT on the wall clock: scheduling + UDP on a busy machine
 SEP_TOL_M = 0.03
+FAULTS_EXTRA_TOL_M = 0.03  # late neighbour states under issue 5's faults (see the assertion)
 HEARTBEAT_TIMEOUT_S, EXIT_MARGIN_S = 3.0, 3.0  # agent: MavlinkLinkConfig.heartbeat_timeout_s
 
 
@@ -287,7 +288,9 @@ def test_other_agents_keep_flying_clear_of_the_dead_vehicle(
             f" {np.median(sep):.4f} m, max {sep.max():.4f} m; vs vehicle 2's real position: min"
             f" {real.min():.4f} m"
         )
-        assert sep.min() >= D_M - SEP_TOL_M
+        # Under faults the neighbour states are up to ~150 ms old (test_faults_sil.py's budget),
+        # ~3 cm more at the speeds here; measured 0.964 m once (CI), 0.991-0.997 m otherwise.
+        assert sep.min() >= D_M - SEP_TOL_M - (FAULTS_EXTRA_TOL_M if r.faults else 0.0)
         if vid == 1:  # the rule is what keeps it there: its reference is inside the band by
             # more than the tolerance, so tracking alone could not pass the check above (under
             # faults vehicle 2 was once killed 6 cm off its slot: reference 0.963 m from it)
