@@ -29,6 +29,7 @@ from mavformation.config_schema import (
     WorldReference,
 )
 from sim_vehicles.params import VehicleParams
+from sim_vehicles.profiles import DEFAULT_PROFILE, ProfileName, get_profile
 
 __all__ = [
     "ConfigError",
@@ -41,6 +42,7 @@ __all__ = [
 ]
 
 _VEHICLE_DEFAULTS = "vehicle_defaults"  # the one top-level key that is not a Scenario field
+_PROFILE = "profile"  # in [vehicle_defaults] (every vehicle's) and in [[vehicles]] (its own)
 _NOT_IN_FILE = frozenset({"source", "overrides"})  # Scenario fields the loader fills in itself
 
 T = TypeVar("T")
@@ -173,18 +175,27 @@ def _scenario(doc: dict[str, Any], source: str) -> Scenario:
 def _vehicle_defaults(value: object) -> dict[str, Any]:
     if not isinstance(value, dict):
         raise _Refusal(_VEHICLE_DEFAULTS, f"must be a table, got {_kind(value)}")
-    return _convert_fields(VehicleParams, value, _VEHICLE_DEFAULTS)
+    table = dict(value)
+    profile = table.pop(_PROFILE, DEFAULT_PROFILE)
+    out = _convert_fields(VehicleParams, table, _VEHICLE_DEFAULTS)
+    out[_PROFILE] = _convert(profile, ProfileName, f"{_VEHICLE_DEFAULTS}.{_PROFILE}")
+    return out
 
 
-def _vehicle(table: dict[str, Any], path: str, defaults: dict[str, Any]) -> VehicleSpec:
-    """One [[vehicles]] entry; its ``params`` table is merged over [vehicle_defaults]."""
+def _vehicle(table: dict[str, Any], path: str, all_defaults: dict[str, Any]) -> VehicleSpec:
+    """One [[vehicles]] entry: its profile (own, else [vehicle_defaults]'s) gives the airframe,
+    [vehicle_defaults] is merged over it and the vehicle's ``params`` over both."""
     _check_keys(VehicleSpec, table, path)
     table = dict(table)
+    defaults = {k: v for k, v in all_defaults.items() if k != _PROFILE}
+    profile = table.pop(_PROFILE, all_defaults[_PROFILE])
+    profile = _convert(profile, ProfileName, _join(path, _PROFILE))
     own = table.pop("params", {})
     if not isinstance(own, dict):
         raise _Refusal(f"{path}.params", f"must be a table, got {_kind(own)}")
     own_values = _convert_fields(VehicleParams, own, f"{path}.params")
-    merged = {**defaults, **own_values}
+    base = dataclasses.asdict(get_profile(profile).airframe)
+    merged = {**base, **defaults, **own_values}
 
     def where(name: str) -> str:
         if name in own_values or name not in defaults:
@@ -192,7 +203,7 @@ def _vehicle(table: dict[str, Any], path: str, defaults: dict[str, Any]) -> Vehi
         return f"{_VEHICLE_DEFAULTS}.{name} (merged into {path}.params)"
 
     params = _construct(VehicleParams, merged, f"{path}.params", where)
-    return _build(VehicleSpec, table, path, prebuilt={"params": params})
+    return _build(VehicleSpec, table, path, prebuilt={"params": params, _PROFILE: profile})
 
 
 # --- generic dataclass builder -------------------------------------------------------------------

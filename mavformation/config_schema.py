@@ -15,6 +15,7 @@ from typing import Literal
 
 from mavformation.core.params import CollisionRule, Formation, MpcConfig
 from sim_vehicles.params import VehicleParams
+from sim_vehicles.profiles import ProfileName
 
 Triple = tuple[float, float, float]
 DisturbanceKind = Literal["step", "ramp", "gust"]
@@ -83,6 +84,7 @@ class VehicleSpec:
     start_enu_m: Triple  # initial position in the world ENU frame [m]
     params: VehicleParams = field(default_factory=VehicleParams)
     collision: tuple[CollisionRule, ...] = ()  # this vehicle's rules against its neighbours
+    profile: ProfileName = "ideal"  # inner loop + airframe (sim_vehicles/profiles.py)
 
     def __post_init__(self) -> None:
         _vehicle_id("vehicle_id", self.vehicle_id)

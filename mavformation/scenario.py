@@ -33,9 +33,10 @@ from mavformation.core.frames import (
 from mavformation.ports import AttitudeThrustSetpoint, InMemoryBus, NeighbourState, OwnState
 from mavformation.report import build_report
 from mavformation.telemetry import TelemetryWriter
-from sim_vehicles.airframe import Airframe, step_many
+from sim_vehicles.airframe import Airframe, profile_airframe, step_many
 from sim_vehicles.attitude_control import AttitudeThrustCmd
 from sim_vehicles.disturbance import Disturbance, GustForce, RampForce, StepForce, force_at
+from sim_vehicles.profiles import advertised_hover_thrust
 
 
 def to_plant_disturbance(d: DisturbanceSpec) -> Disturbance:
@@ -72,8 +73,11 @@ class InMemoryVehicleLink:
     def __init__(self, airframe: Airframe, mass_kg: float, g_m_s2: float, ts_s: float) -> None:
         self.airframe = airframe
         self._step_ms = int(round(ts_s * 1000))
-        # The agent learns the thrust scale from the vehicle's hover thrust (PX4 MPC_THR_HOVER).
-        hover_wire = float(np.float32(airframe.params.hover_thrust_norm))
+        # The agent learns the thrust scale from the vehicle's hover thrust (PX4 MPC_THR_HOVER),
+        # as the vehicle's profile advertises it.
+        loop = airframe.inner_loop
+        hover = advertised_hover_thrust(None if loop is None else loop.gains, airframe.params)
+        hover_wire = float(np.float32(hover))
         self.max_thrust_n = max_thrust_from_hover(mass_kg, g_m_s2, hover_wire)
         self.seq = 0
         self._fresh = True
@@ -175,7 +179,7 @@ def run_scenario(
     for v in scenario.vehicles:
         # Start facing the controller's chosen heading (ENU yaw psi is NED yaw pi/2 - psi).
         yaw_ned = math.pi / 2 - scenario.controller.heading_enu_rad
-        air = Airframe(v.params, enu_to_ned(v.start_enu_m), yaw_rad=yaw_ned)
+        air = profile_airframe(v.profile, v.params, enu_to_ned(v.start_enu_m), yaw_rad=yaw_ned)
         c = scenario.controller
         link = InMemoryVehicleLink(air, c.mass_kg, c.g_m_s2, c.ts_s)
         agent = FormationAgent(agent_config(scenario, v), structure)

@@ -112,6 +112,7 @@ def vehicle_spec(scenario: Scenario, mission_start_s: float) -> dict[str, Any]:
                 "instance": i,
                 "start_ned_m": [float(x) for x in enu_to_ned(v.start_enu_m)],
                 "yaw_rad": yaw_ned,
+                "profile": v.profile,
                 "params": params,
                 "disturbances": dist,
             }

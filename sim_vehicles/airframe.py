@@ -34,7 +34,9 @@ from sim_vehicles.attitude_control import (
     control_consts,
 )
 from sim_vehicles.dynamics import RigidBodyState, _inputs, _rk4, _rotor_ft, plant_consts
+from sim_vehicles.inner_loops import InnerLoop, make_inner_loop
 from sim_vehicles.params import VehicleParams
+from sim_vehicles.profiles import advertised_hover_thrust, get_profile
 
 
 def _vec3(name: str, value: ArrayLike) -> tuple[float, float, float]:
@@ -82,12 +84,23 @@ class Airframe:
         vel_ned_m_s: ArrayLike = (0.0, 0.0, 0.0),
         *,
         ground_z_ned_m: float | None = 0.0,
+        inner_loop: InnerLoop | None = None,
+        angular_damping_n_m_s: float = 0.0,
     ) -> None:
         """Start level with heading ``yaw_rad`` [rad] and rotors at hover speed, at t_s = 0.
 
         A vehicle above the ground hovers; one placed exactly on it rests there (its velocity
         must then be zero). Positions below the ground are refused.
+        ``inner_loop`` (sim_vehicles.inner_loops, a realistic profile) replaces the PD loop and
+        mixer: it sets each rotor's thrust fraction u = (w / w_max)^2, lagged by
+        motor_time_constant_s; ``angular_damping_n_m_s`` adds the torque -c omega (PX4 SIH).
         """
+        if not (math.isfinite(angular_damping_n_m_s) and angular_damping_n_m_s >= 0.0):
+            raise ValueError(
+                f"angular_damping_n_m_s: must be finite and >= 0, got {angular_damping_n_m_s!r}"
+            )
+        self.inner_loop = inner_loop
+        self.angular_damping_n_m_s = angular_damping_n_m_s
         if ground_z_ned_m is not None and not math.isfinite(ground_z_ned_m):
             raise ValueError(f"ground_z_ned_m: must be finite or None, got {ground_z_ned_m!r}")
         self.params = params
@@ -154,6 +167,9 @@ class Airframe:
         c, s = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
         self._s = [px, py, pz, vx, vy, vz, c, 0.0, 0.0, s, 0.0, 0.0, 0.0]
         self._w = [rotor_rad_s] * 4
+        self._u = [(rotor_rad_s / self.params.rotor_speed_max_rad_s) ** 2] * 4
+        if self.inner_loop is not None:
+            self.inner_loop.reset()
         self._on_ground = gz is not None and pz == gz
         self._accel = (0.0, 0.0, -self.params.g_m_s2)
         self._state = None
@@ -199,6 +215,9 @@ class Airframe:
             attitude, ref = False, cmd.rates_frd_rad_s
         else:
             raise TypeError(f"cmd: expected AttitudeThrustCmd or RatesThrustCmd, got {cmd!r}")
+        if self.inner_loop is not None:
+            self._step_profile(self.inner_loop, attitude, ref, cmd.thrust_norm, dt_s, fd)
+            return
         pc, cc = self._pc, self._cc
         thrust_cmd_n = cmd.thrust_norm * cc.max_thrust_n
         h = self.params.physics_dt_s
@@ -239,6 +258,50 @@ class Airframe:
         self._state = None
         self._accel = self._specific_force(s, u)
 
+    def _step_profile(
+        self,
+        loop: InnerLoop,
+        attitude: bool,
+        ref: Sequence[float],
+        thrust_norm: float,
+        dt_s: float,
+        fd: tuple[float, float, float],
+    ) -> None:
+        """``step`` with a profile's inner loop: controller -> actuator lag on u -> RK4."""
+        pc = self._pc
+        h = self.params.physics_dt_s
+        n = max(1, round(dt_s / h))
+        last = h
+        if abs(dt_s - n * h) > 1e-9 * h:
+            n = math.ceil(dt_s / h)
+            last = dt_s - (n - 1) * h
+        gz = self.ground_z_ned_m
+        weight_accel = pc.g + fd[2] * pc.inv_m
+        w_max, kdw = self.params.rotor_speed_max_rad_s, self.angular_damping_n_m_s
+        s, uu = self._s, self._u
+        u = _inputs(pc, _rotor_ft(pc, self._w), fd)
+        for i in range(n):
+            hi = h if i < n - 1 else last
+            alpha = self._alpha if hi == h else self._lag_factor(hi)
+            uc = loop.actuators(s, ref, attitude, thrust_norm, hi)
+            uu = [uu[j] + alpha * (uc[j] - uu[j]) for j in range(4)]
+            ft = _rotor_ft(pc, [w_max * math.sqrt(v) for v in uu])
+            ft = (ft[0], ft[1] - kdw * s[10], ft[2] - kdw * s[11], ft[3] - kdw * s[12])
+            u = _inputs(pc, ft, fd)
+            if self._on_ground:
+                if weight_accel - u[0] >= 0.0:
+                    continue
+                self._on_ground = False
+            s = _rk4(pc, s, u, hi)
+            if gz is not None and s[2] >= gz:
+                s = self._touchdown(s, gz)
+                self._on_ground = True
+        self._s, self._u = s, uu
+        self._w = [w_max * math.sqrt(v) for v in uu]
+        self.t_s += dt_s
+        self._state = None
+        self._accel = self._specific_force(s, u)
+
     @staticmethod
     def _touchdown(s: list[float], gz: float) -> list[float]:
         qw, qx, qy, qz = s[6], s[7], s[8], s[9]
@@ -258,6 +321,30 @@ class Airframe:
             -a_t * 2.0 * (qy * qz - qw * qx) + u[5] - dm * s[4],
             -a_t * (1.0 - 2.0 * (qx * qx + qy * qy)) + (u[6] - g) - dm * s[5],
         )
+
+
+def profile_airframe(
+    profile: str,
+    params: VehicleParams,
+    pos_ned_m: ArrayLike = (0.0, 0.0, 0.0),
+    yaw_rad: float = 0.0,
+    *,
+    ground_z_ned_m: float | None = 0.0,
+) -> Airframe:
+    """An Airframe of ``params`` flying the inner loop of the profile named ``profile``
+    (sim_vehicles.profiles; ``ideal``: exactly ``Airframe(params, ...)``)."""
+    prof = get_profile(profile)
+    if prof.gains is None:
+        return Airframe(params, pos_ned_m, yaw_rad, ground_z_ned_m=ground_z_ned_m)
+    loop = make_inner_loop(prof.gains, advertised_hover_thrust(prof.gains, params))
+    return Airframe(
+        params,
+        pos_ned_m,
+        yaw_rad,
+        ground_z_ned_m=ground_z_ned_m,
+        inner_loop=loop,
+        angular_damping_n_m_s=prof.angular_damping_n_m_s,
+    )
 
 
 MIN_BATCH = 40
@@ -284,7 +371,7 @@ def step_many(
         raise ValueError(f"dt_s: must be finite and >= 0, got {dt_s!r}")
     groups: dict[VehicleParams, list[tuple[int, AttitudeThrustCmd]]] = {}
     for i, (a, c) in enumerate(zip(airframes, cmds, strict=True)):
-        if isinstance(c, AttitudeThrustCmd) and dt_s > 0.0:
+        if isinstance(c, AttitudeThrustCmd) and dt_s > 0.0 and a.inner_loop is None:
             groups.setdefault(a.params, []).append((i, c))
     batched: set[int] = set()
     for members in groups.values():

@@ -65,8 +65,17 @@ class Autopilot:
     text) after each call to forward them as STATUSTEXT."""
 
     def __init__(
-        self, vparams: VehicleParams, table: ParamTable, state: Kinematics, in_air: bool
+        self,
+        vparams: VehicleParams,
+        table: ParamTable,
+        state: Kinematics,
+        in_air: bool,
+        *,
+        thrust_rescale: bool = True,
     ) -> None:
+        """``thrust_rescale``: offboard thrust is scaled by true hover / MPC_THR_HOVER (the ideal
+        vehicle); False applies it as the normalised collective, as PX4 and ArduCopter do."""
+        self._thrust_rescale = thrust_rescale
         self._vp = vparams
         self._table = table
         self._pc = PositionController(vparams.mass_kg, vparams.g_m_s2, vparams.max_thrust_n)
@@ -209,6 +218,8 @@ class Autopilot:
             f = self._pc.thrust_vector_n(vel_sp, state.vel_ned_m_s, dt_s, use_xy=False)
             cos_tilt = max(0.2, body_z_in_ned(q_ned_frd)[2])
             return min(1.0, -f[2] / cos_tilt / self._vp.max_thrust_n)
+        if not self._thrust_rescale:
+            return min(1.0, max(0.0, raw))
         scale = self._vp.hover_thrust_norm / self._table.get("MPC_THR_HOVER")
         return min(1.0, max(0.0, raw * scale))
 

@@ -21,6 +21,7 @@ from sim_vehicles import signing
 from sim_vehicles.disturbance import Disturbance
 from sim_vehicles.geo import GeoPoint
 from sim_vehicles.params import VehicleParams
+from sim_vehicles.profiles import DEFAULT_PROFILE, PROFILE_NAMES
 from sim_vehicles.runner import Runner
 from sim_vehicles.spec import RunSpec, SpecError, load_spec
 from sim_vehicles.vehicle import (
@@ -127,6 +128,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="HEARTBEAT autopilot field and mode numbering (default px4; ardupilot: ArduCopter "
         "mode numbers, GUIDED_NOGPS = 20)",
     )
+    p.add_argument(
+        "--profile",
+        choices=PROFILE_NAMES,
+        default=DEFAULT_PROFILE,
+        help="inner loop and airframe of every vehicle (default ideal; px4: PX4 1.18 controllers "
+        "on the SIH quad; arducopter: ArduCopter on its SITL quad; docs/vehicle_profiles.md). "
+        'With --spec: the profile of vehicles whose entry has no "profile"',
+    )
     p.add_argument("--bind-host", default="127.0.0.1", help="local address of every socket")
     p.add_argument("--api-host", default="127.0.0.1")
     p.add_argument("--api-port-base", type=int, default=14540)
@@ -164,6 +173,7 @@ def _vehicle_config(
     params: VehicleParams | None = None,
     disturbances: tuple[Disturbance, ...] = (),
     mission_start_s: float = 0.0,
+    profile: str | None = None,
 ) -> VehicleConfig:
     if a.in_air and pos[2] == 0.0:
         pos = (pos[0], pos[1], -a.in_air_height)
@@ -188,6 +198,7 @@ def _vehicle_config(
         tlog_dir=a.tlog,
         yaw_rad=yaw_rad,
         params=params,
+        profile=a.profile if profile is None else profile,
         disturbances=disturbances,
         mission_start_s=mission_start_s,
         signing_key=getattr(a, "signing_key_bytes", None),
@@ -213,7 +224,7 @@ def build_configs(a: argparse.Namespace) -> list[VehicleConfig]:
             opts = ", ".join("--" + o.replace("_", "-") for o in given)
             raise UsageError(f"--spec replaces {opts}: give the vehicles in the spec file only")
         try:
-            spec = load_spec(a.spec)
+            spec = load_spec(a.spec, a.profile)
         except SpecError as exc:
             raise UsageError(str(exc)) from None
         return build_spec_configs(a, spec)
@@ -273,6 +284,7 @@ def build_spec_configs(a: argparse.Namespace, spec: RunSpec) -> list[VehicleConf
             spec.world,
             yaw_rad=v.yaw_rad,
             params=v.params,
+            profile=v.profile,
             disturbances=v.disturbances,
             mission_start_s=spec.mission_start_s,
         )
@@ -324,7 +336,8 @@ def main(argv: list[str] | None = None) -> int:
             f"{c.api_remote[0]}:{c.api_remote[1]}, "
             f"gcs {c.gcs_local[1]} -> {c.gcs_remote[0]}:{c.gcs_remote[1]}"
             f"{', lockstep' if c.lockstep else ''}{', in air' if c.in_air else ''}"
-            f"{', signed' if c.signing_key is not None else ''}",
+            f"{', signed' if c.signing_key is not None else ''}"
+            f"{f', profile {c.profile}' if c.profile != DEFAULT_PROFILE else ''}",
             flush=True,
         )
     print("READY", flush=True)

@@ -8,6 +8,7 @@ mavformation.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from collections.abc import Callable, Mapping
@@ -18,6 +19,7 @@ from typing import Any
 from sim_vehicles.disturbance import Disturbance, GustForce, RampForce, StepForce
 from sim_vehicles.geo import GeoPoint
 from sim_vehicles.params import VehicleParams
+from sim_vehicles.profiles import DEFAULT_PROFILE, PROFILE_NAMES, get_profile
 
 SPEC_VERSION = 1
 Vec3 = tuple[float, float, float]
@@ -29,6 +31,7 @@ _VEHICLE_KEYS = {
     "instance": False,
     "start_ned_m": True,
     "yaw_rad": False,
+    "profile": False,
     "params": False,
     "disturbances": False,
 }
@@ -63,8 +66,10 @@ class VehicleSpec:
     """Start relative to the world reference [m, NED], z <= 0."""
     yaw_rad: float
     """Initial NED yaw [rad]."""
+    profile: str
+    """Inner loop + airframe (sim_vehicles/profiles.py); default: the command line's."""
     params: VehicleParams
-    """Defaults overridden by the file's ``params``."""
+    """The profile's airframe overridden by the file's ``params``."""
     disturbances: tuple[Disturbance, ...]
     """Scheduled plant-input forces, times in mission seconds."""
 
@@ -155,8 +160,9 @@ def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def load_spec(path: str | Path) -> RunSpec:
-    """Read and validate a spec file (raises SpecError)."""
+def load_spec(path: str | Path, default_profile: str = DEFAULT_PROFILE) -> RunSpec:
+    """Read and validate a spec file (raises SpecError); ``default_profile`` is the profile of
+    vehicles without a ``profile`` key."""
     source = str(path)
     try:
         text = Path(path).read_text(encoding="utf-8")
@@ -170,10 +176,12 @@ def load_spec(path: str | Path) -> RunSpec:
         ) from None
     except ValueError as exc:
         raise SpecError(f"{source}: invalid JSON: {exc}") from None
-    return parse_spec(data, source)
+    return parse_spec(data, source, default_profile)
 
 
-def parse_spec(data: Any, source: str = "<spec>") -> RunSpec:
+def parse_spec(
+    data: Any, source: str = "<spec>", default_profile: str = DEFAULT_PROFILE
+) -> RunSpec:
     """Validate already-decoded JSON (raises SpecError)."""
     c = _Checker(source)
     top = c.obj(data, "", _TOP_KEYS)
@@ -193,7 +201,9 @@ def parse_spec(data: Any, source: str = "<spec>") -> RunSpec:
     raw = top["vehicles"]
     if not isinstance(raw, list) or not raw:
         raise c.fail("vehicles", f"must be a non-empty list, got {_kind(raw)}")
-    vehicles = tuple(_vehicle(c, v, f"vehicles[{i}]", i) for i, v in enumerate(raw))
+    vehicles = tuple(
+        _vehicle(c, v, f"vehicles[{i}]", i, default_profile) for i, v in enumerate(raw)
+    )
     for attr in ("sysid", "instance"):
         seen: dict[int, int] = {}
         for i, v in enumerate(vehicles):
@@ -208,7 +218,7 @@ def parse_spec(data: Any, source: str = "<spec>") -> RunSpec:
     return RunSpec(source, world, mission_start_s, vehicles)
 
 
-def _vehicle(c: _Checker, value: Any, path: str, index: int) -> VehicleSpec:
+def _vehicle(c: _Checker, value: Any, path: str, index: int, default_profile: str) -> VehicleSpec:
     v = c.obj(value, path, _VEHICLE_KEYS)
     sysid = c.integer(v["sysid"], f"{path}.sysid")
     if not 1 <= sysid <= 254:
@@ -220,15 +230,20 @@ def _vehicle(c: _Checker, value: Any, path: str, index: int) -> VehicleSpec:
     if start[2] > 0.0:
         raise c.fail(f"{path}.start_ned_m", f"z = {start[2]!r} > 0 is below ground (NED)")
     yaw = c.number(v.get("yaw_rad", 0.0), f"{path}.yaw_rad")
-    params = _params(c, v.get("params", {}), f"{path}.params")
+    profile = v.get("profile", default_profile)
+    if profile not in PROFILE_NAMES:
+        raise c.fail(
+            f"{path}.profile", f"must be one of {', '.join(PROFILE_NAMES)}, got {_kind(profile)}"
+        )
+    params = _params(c, v.get("params", {}), f"{path}.params", get_profile(profile).airframe)
     raw = v.get("disturbances", [])
     if not isinstance(raw, list):
         raise c.fail(f"{path}.disturbances", f"must be a list, got {_kind(raw)}")
     dist = tuple(_disturbance(c, d, f"{path}.disturbances[{j}]") for j, d in enumerate(raw))
-    return VehicleSpec(sysid, instance, start, yaw, params, dist)
+    return VehicleSpec(sysid, instance, start, yaw, profile, params, dist)
 
 
-def _params(c: _Checker, value: Any, path: str) -> VehicleParams:
+def _params(c: _Checker, value: Any, path: str, base: VehicleParams) -> VehicleParams:
     p = c.obj(value, path, dict.fromkeys(sorted(_PARAM_FIELDS), False))
     kw: dict[str, Any] = {}
     for name, raw in p.items():
@@ -241,7 +256,7 @@ def _params(c: _Checker, value: Any, path: str) -> VehicleParams:
             kw[name] = c.vec3(raw, key)
         else:
             kw[name] = c.number(raw, key)
-    params: VehicleParams = c.build(path, lambda: VehicleParams(**kw))
+    params: VehicleParams = c.build(path, lambda: dataclasses.replace(base, **kw))
     return params
 
 

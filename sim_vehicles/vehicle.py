@@ -4,6 +4,8 @@ control step (real time), ``poll`` for wall-clock duties (heartbeats, lockstep w
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import logging
 import math
 import os
@@ -13,16 +15,22 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from sim_vehicles import commands, params_protocol, signing, telemetry
-from sim_vehicles.airframe import Airframe
+from sim_vehicles.airframe import profile_airframe
 from sim_vehicles.attitude_control import AttitudeThrustCmd
 from sim_vehicles.autopilot import Autopilot, Kinematics
 from sim_vehicles.disturbance import Disturbance, force_at
 from sim_vehicles.geo import GeoPoint, offset
 from sim_vehicles.mavlink_endpoint import Address, Counters, MavLink, TlogWriter
 from sim_vehicles.params import VehicleParams
+from sim_vehicles.profiles import DEFAULT_PROFILE, advertised_hover_thrust, get_profile
 from sim_vehicles.px4_modes import encode_arducopter_mode, encode_custom_mode
 from sim_vehicles.setpoints import RATES_IGNORE, SetpointRejected, validate_attitude_target
-from sim_vehicles.vehicle_params_table import ParamTable, default_param_specs
+from sim_vehicles.vehicle_params_table import (
+    PX4_LIVE_PARAMS,
+    ParamTable,
+    default_param_specs,
+    profile_param_specs,
+)
 
 log = logging.getLogger("sim_vehicles")
 
@@ -57,7 +65,10 @@ class VehicleConfig:
     mission_start_s: float = 0.0
     """Vehicle time [s] of mission time 0: a disturbance acts when active at t - this."""
     params: VehicleParams | None = None
-    """Plant parameters (None: defaults); the ``vparams`` argument of SimVehicle wins."""
+    """Plant parameters (None: the profile's airframe); the ``vparams`` argument of SimVehicle
+    wins."""
+    profile: str = DEFAULT_PROFILE
+    """Inner loop and airframe (sim_vehicles/profiles.py: ideal, px4, arducopter)."""
     signing_key: bytes | None = field(default=None, repr=False)
     """MAVLink 2 signing key (32 bytes; None: no signing). See sim_vehicles/signing.py."""
 
@@ -69,7 +80,8 @@ class SimVehicle:
         self, cfg: VehicleConfig, wall_now_s: float, vparams: VehicleParams | None = None
     ) -> None:
         self.cfg = cfg
-        self.vp = vparams or cfg.params or VehicleParams()
+        prof = get_profile(cfg.profile)
+        self.vp = vparams or cfg.params or prof.airframe
         n, e, d = cfg.start_world_ned_m
         if not cfg.in_air:
             d = 0.0
@@ -80,17 +92,21 @@ class SimVehicle:
             self.origin = offset(cfg.world_ref, n, e, 0.0)
             start = (0.0, 0.0, d)
         self.home_ned_m = (start[0], start[1], 0.0)
-        self.airframe = Airframe(self.vp, start, cfg.yaw_rad)
+        self.airframe = profile_airframe(cfg.profile, self.vp, start, cfg.yaw_rad)
         self.counters = Counters(name=f"vehicle {cfg.sysid}")
         self.table = ParamTable(
             default_param_specs(
                 cfg.sysid,
-                self.vp.hover_thrust_norm,
+                advertised_hover_thrust(prof.gains, self.vp),
                 self.origin.lat_deg,
                 self.origin.lon_deg,
                 self.origin.alt_m,
             )
+            + profile_param_specs(prof.gains)
         )
+        for name in PX4_LIVE_PARAMS:
+            if name in self.table:
+                self.table.on_change(name, functools.partial(self._set_gain, name))
         self.table.set("SIM_LOCKSTEP", 1 if cfg.lockstep else 0, internal=True)
         self.table.set("SIM_STEP_MS", round(cfg.step_s * 1000), internal=True)
         self.table.on_change("MPC_THR_HOVER", lambda v: self._alias("MOT_THST_HOVER", v))
@@ -100,7 +116,9 @@ class SimVehicle:
         for name in ("SIM_RATE_LPOS", "SIM_RATE_ATT", "SIM_RATE_GPOS", "SIM_RATE_GCS"):
             self.table.on_change(name, lambda _v: self._rates_from_params())
         self.kin = self._kinematics()
-        self.autopilot = Autopilot(self.vp, self.table, self.kin, cfg.in_air)
+        self.autopilot = Autopilot(
+            self.vp, self.table, self.kin, cfg.in_air, thrust_rescale=prof.gains is None
+        )
         self.disturbances: list[Disturbance] = list(cfg.disturbances)
         self.dist_until_s = math.inf
         tlog = None
@@ -157,6 +175,13 @@ class SimVehicle:
         if self.table.get(name) != value:
             self.table.set(name, value)
             params_protocol.broadcast_param(self, name)
+
+    def _set_gain(self, name: str, value: float) -> None:
+        """A live PX4 inner-loop parameter (PARAM_SET) into the running controller."""
+        loop = self.airframe.inner_loop
+        assert loop is not None
+        field, per_unit, _, _ = PX4_LIVE_PARAMS[name]
+        loop.gains = dataclasses.replace(loop.gains, **{field: value * per_unit})  # type: ignore[arg-type]
 
     def _origin_from_params(self) -> None:
         t = self.table

@@ -13,6 +13,8 @@ import struct
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from sim_vehicles.profiles import InnerLoopGains, Px4Gains, advertised_params
+
 PARAM_TYPE_INT32 = 6  # MAV_PARAM_TYPE_INT32
 PARAM_TYPE_REAL32 = 9  # MAV_PARAM_TYPE_REAL32
 
@@ -198,3 +200,40 @@ def default_param_specs(
         ParamSpec("SIM_LOCKSTEP", i, 0, 0, 1, "1 if this vehicle runs in lockstep", True),
         ParamSpec("SIM_STEP_MS", i, 20, 1, 1000, "Control step [ms]", True),
     ]
+
+
+# PX4 parameters that map one to one onto a Px4Gains field: name -> (field, field per unit, min,
+# max), ranges from PX4's parameter files (lower bounds > 0 where the controller divides).
+PX4_LIVE_PARAMS: dict[str, tuple[str, float, float, float]] = {
+    "MC_ROLL_P": ("roll_p_1_s", 1.0, 0.01, 12.0),
+    "MC_PITCH_P": ("pitch_p_1_s", 1.0, 0.01, 12.0),
+    "MC_YAW_P": ("yaw_p_1_s", 1.0, 0.01, 5.0),
+    "MC_YAW_WEIGHT": ("yaw_weight", 1.0, 0.01, 1.0),
+    "MC_ROLLRATE_MAX": ("roll_rate_max_rad_s", math.pi / 180.0, 1.0, 1800.0),
+    "MC_PITCHRATE_MAX": ("pitch_rate_max_rad_s", math.pi / 180.0, 1.0, 1800.0),
+    "MC_YAWRATE_MAX": ("yaw_rate_max_rad_s", math.pi / 180.0, 1.0, 1800.0),
+    "MC_ROLLRATE_P": ("roll_rate_p", 1.0, 0.0, 0.5),
+    "MC_ROLLRATE_I": ("roll_rate_i", 1.0, 0.0, 1.0),
+    "MC_ROLLRATE_D": ("roll_rate_d", 1.0, 0.0, 0.01),
+    "MC_PITCHRATE_P": ("pitch_rate_p", 1.0, 0.0, 0.6),
+    "MC_PITCHRATE_I": ("pitch_rate_i", 1.0, 0.0, 1.0),
+    "MC_PITCHRATE_D": ("pitch_rate_d", 1.0, 0.0, 0.01),
+    "MC_YAWRATE_P": ("yaw_rate_p", 1.0, 0.0, 0.6),
+    "MC_YAWRATE_I": ("yaw_rate_i", 1.0, 0.0, 1.0),
+}
+
+
+def profile_param_specs(gains: InnerLoopGains | None) -> list[ParamSpec]:
+    """The inner-loop parameters a real autopilot of the profile's kind lists (PX4: settable,
+    live, see PX4_LIVE_PARAMS; MC_AIRMODE and every ArduCopter one read-only: the model has no
+    other setting of them)."""
+    out = []
+    for name, value in advertised_params(gains).items():
+        live = isinstance(gains, Px4Gains) and name in PX4_LIVE_PARAMS
+        if live:
+            _, _, lo, hi = PX4_LIVE_PARAMS[name]
+        else:
+            lo, hi = value, value
+        ptype = PARAM_TYPE_INT32 if name in ("MC_AIRMODE", "ATC_ANGLE_BOOST") else PARAM_TYPE_REAL32
+        out.append(ParamSpec(name, ptype, value, lo, hi, "inner loop (profile)", not live))
+    return out

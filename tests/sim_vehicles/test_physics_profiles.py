@@ -1,0 +1,250 @@
+"""Vehicle profiles (sim_vehicles/profiles.py, inner_loops.py): each inner loop's step response
+against the figures its structure implies, rate limits, thrust priority under saturation, and
+the ideal profile's identity with today's airframe."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+
+from sim_vehicles.airframe import Airframe, profile_airframe
+from sim_vehicles.attitude_control import AttitudeThrustCmd, RatesThrustCmd
+from sim_vehicles.inner_loops import (
+    ARDU_MIX_ROLL,
+    PX4_MIX_ROLL,
+    ArduCopterInnerLoop,
+    Px4InnerLoop,
+    ardu_mix,
+    ardu_throttle_boosted,
+    px4_allocate,
+    px4_attitude_rate_setpoint,
+)
+from sim_vehicles.params import VehicleParams
+from sim_vehicles.profiles import (
+    PROFILE_NAMES,
+    ArduCopterGains,
+    Px4Gains,
+    advertised_hover_thrust,
+    get_profile,
+)
+from sim_vehicles.step_response import attitude_step, figures, roll_deg, thrust_step
+
+PX4 = get_profile("px4")
+ARDU = get_profile("arducopter")
+
+
+def _px4_airframe(gains: Px4Gains) -> Airframe:
+    return Airframe(
+        PX4.airframe,
+        (0.0, 0.0, -10.0),
+        ground_z_ned_m=None,
+        inner_loop=Px4InnerLoop(gains),
+        angular_damping_n_m_s=PX4.angular_damping_n_m_s,
+    )
+
+
+# ------------------------------------------------------------------------------ ideal
+
+
+def test_ideal_profile_is_todays_airframe_bit_for_bit() -> None:
+    p = VehicleParams()
+    assert get_profile("ideal").airframe == p and get_profile("ideal").gains is None
+    a = Airframe(p, (1.0, 2.0, -3.0), 0.3)
+    b = profile_airframe("ideal", p, (1.0, 2.0, -3.0), 0.3)
+    assert b.inner_loop is None
+    half = math.radians(8.0) / 2
+    cmds = [
+        AttitudeThrustCmd((math.cos(half), math.sin(half), 0.0, 0.0), 0.45),
+        RatesThrustCmd((0.3, -0.2, 0.1), 0.40),
+        AttitudeThrustCmd((1.0, 0.0, 0.0, 0.0), 0.39),
+    ]
+    for k in range(150):
+        cmd = cmds[k // 50]
+        a.step(cmd, 0.02, (0.1, -0.2, 0.0))
+        b.step(cmd, 0.02, (0.1, -0.2, 0.0))
+        assert a.state.to_vector().tolist() == b.state.to_vector().tolist()
+        assert a.state.rotor_speed_rad_s.tolist() == b.state.rotor_speed_rad_s.tolist()
+
+
+def test_unknown_profile_is_refused_with_the_choices() -> None:
+    with pytest.raises(ValueError, match="profile: must be one of ideal, px4, arducopter"):
+        get_profile("px5")
+    assert PROFILE_NAMES == ("ideal", "px4", "arducopter")
+
+
+# ------------------------------------------------------------------------------ px4
+
+
+def test_px4_airframe_is_sih_and_advertises_pxs_hover_thrust() -> None:
+    p = PX4.airframe
+    assert p.mass_kg == 1.0 and p.inertia_kg_m2 == (0.025, 0.025, 0.03)
+    assert p.max_thrust_n == pytest.approx(20.0)  # 4 SIH_T_MAX
+    assert p.hover_thrust_norm == pytest.approx(9.81 / 20.0)  # the true hover: 0.4905
+    assert advertised_hover_thrust(PX4.gains, p) == 0.5  # MPC_THR_HOVER default, as PX4 SIH
+
+
+@pytest.mark.parametrize("roll_p", [4.0, 12.0])
+def test_px4_attitude_mean_lag_is_one_over_mc_roll_p(roll_p: float) -> None:
+    """A P attitude loop (rate_sp = P e) around any rate loop R(s) with R(0) = 1 (PX4's has an
+    integrator) closes to T = P R / (s + P R), whose first moment -T'(0) is exactly 1 / P. The
+    model evaluates the controllers once per substep h (zero-order hold), so it may differ by
+    up to one substep."""
+    gains = dataclasses.replace(Px4Gains(), roll_p_1_s=roll_p)
+    f = attitude_step("px4", 5.0, 4.0, airframe=_px4_airframe(gains))
+    assert abs(f.mean_lag_s - 1.0 / roll_p) <= PX4.airframe.physics_dt_s, f
+    # the issue's measurement on PX4 SIH: ~260 ms late at MC_ROLL_P = 4, ~140 ms at 12
+    if roll_p == 4.0:
+        assert f.overshoot_pct < 1.0 and 0.2 < f.rise_63_s < 0.3, f
+    else:
+        assert f.overshoot_pct > 10.0 and 0.1 < f.rise_63_s < 0.16, f
+
+
+def test_px4_thrust_follows_sih_t_tau() -> None:
+    """Thrust is linear in u and u lags its command by SIH_T_TAU: a first-order lag of 50 ms
+    (mean lag = tau; the exact exponential is sampled per substep)."""
+    f = thrust_step("px4")
+    tau = PX4.airframe.motor_time_constant_s
+    assert tau == 0.05
+    assert abs(f.mean_lag_s - tau) <= PX4.airframe.physics_dt_s / 2, f
+    assert abs(f.rise_63_s - tau) <= PX4.airframe.physics_dt_s, f
+
+
+def test_px4_rate_setpoint_is_clamped_to_mc_rollrate_max() -> None:
+    g = Px4Gains()
+    half = math.radians(90.0) / 2
+    sp = px4_attitude_rate_setpoint(g, (1.0, 0, 0, 0), (math.cos(half), math.sin(half), 0, 0))
+    assert 2 * math.sin(half) * g.roll_p_1_s > g.roll_rate_max_rad_s  # so the clamp binds
+    assert sp[0] == g.roll_rate_max_rad_s and sp[1] == 0.0
+    # small errors: P times 2 sin(alpha / 2), tilt before yaw (MC_YAW_P / MC_YAW_WEIGHT)
+    half = math.radians(2.0) / 2
+    sp = px4_attitude_rate_setpoint(g, (1.0, 0, 0, 0), (math.cos(half), 0, math.sin(half), 0))
+    assert sp[1] == pytest.approx(2 * math.sin(half) * g.pitch_p_1_s) and sp[0] == 0.0
+    sp = px4_attitude_rate_setpoint(g, (1.0, 0, 0, 0), (math.cos(half), 0, 0, math.sin(half)))
+    assert sp[2] == pytest.approx(2 * math.sin(half * g.yaw_weight) * g.yaw_p_1_s / g.yaw_weight)
+
+
+def test_px4_large_step_flies_at_the_rate_limit() -> None:
+    """With MC_ROLL_P = 12 a 60 deg step asks 12 rad/s, clamped to 220 deg/s: the vehicle rolls
+    at the limit, exceeding it only by the rate loop's own overshoot for a step of that size."""
+    g = dataclasses.replace(Px4Gains(), roll_p_1_s=12.0)
+    a = _px4_airframe(g)
+    h = a.params.physics_dt_s
+    half = math.radians(60.0) / 2
+    cmd = AttitudeThrustCmd((math.cos(half), math.sin(half), 0.0, 0.0), 0.6)
+    loop = a.inner_loop
+    assert isinstance(loop, Px4InnerLoop)
+    rates, sps = [], []
+    for _ in range(round(1.0 / h)):
+        a.step(cmd, h)
+        rates.append(float(a.state.omega_frd_rad_s[0]))
+        sps.append(loop.rate_sp[0])
+    lim = g.roll_rate_max_rad_s
+    assert max(sps) == lim
+    # the rate loop alone, stepped to the limit from rest
+    b = _px4_airframe(g)
+    own = []
+    for _ in range(round(1.0 / h)):
+        b.step(RatesThrustCmd((lim, 0.0, 0.0), 0.6), h)
+        own.append(float(b.state.omega_frd_rad_s[0]))
+    assert 0.9 * lim < max(rates) <= max(own) + 1e-9, (max(rates), max(own), lim)
+
+
+def test_px4_mixer_reduces_thrust_never_raises_it_for_roll_pitch() -> None:
+    """mixAirmodeDisabled: at high thrust the collective is lowered so the full roll torque fits;
+    near idle it may not be raised, so the roll torque is cut instead."""
+    roll = 0.4
+    u = px4_allocate((roll, 0.0, 0.0), 0.95)
+    realised = sum(m * v for m, v in zip(PX4_MIX_ROLL, u, strict=True)) / sum(
+        m * m for m in PX4_MIX_ROLL
+    )
+    assert all(0.0 <= v <= 1.0 for v in u)
+    assert realised == pytest.approx(roll)
+    assert sum(u) / 4 < 0.95
+    u = px4_allocate((roll, 0.0, 0.0), 0.05)
+    realised = sum(m * v for m, v in zip(PX4_MIX_ROLL, u, strict=True)) / sum(
+        m * m for m in PX4_MIX_ROLL
+    )
+    assert sum(u) / 4 <= 0.05 + 1e-12
+    assert 0.0 < realised < roll
+
+
+# ------------------------------------------------------------------------------ arducopter
+
+
+def test_arducopter_attitude_mean_lag_is_its_input_time_constant() -> None:
+    """The input shaper moves the target as a first-order lag of ATC_INPUT_TC (sqrt controller,
+    linear below accel / P^2 = 0.43 rad), its rate ramped at ATC_ACCEL_R_MAX; the angle loop
+    feeds the shaped rate forward, so T = (P + s) G / (s + P G) for the inner G(s) with
+    G(0) = 1, and -T'(0) = 0: the attitude adds no mean lag of its own. So the mean lag lies in
+    [tc, tc + the ramp time (step / tc) / accel_max], +- one substep."""
+    g = ArduCopterGains()
+    step = 5.0
+    f = attitude_step("arducopter", step, 4.0)
+    ramp_s = math.radians(step) / g.input_tc_s / g.accel_rp_max_rad_s2
+    h = ARDU.airframe.physics_dt_s
+    assert g.input_tc_s - h <= f.mean_lag_s <= g.input_tc_s + ramp_s + h, (f, ramp_s)
+    assert f.overshoot_pct < 5.0, f
+
+
+def test_arducopter_angle_boost_divides_by_cos_tilt() -> None:
+    half = math.radians(30.0) / 2
+    q = (math.cos(half), math.sin(half), 0.0, 0.0)
+    assert ardu_throttle_boosted(0.4, q) == pytest.approx(0.4 / math.cos(math.radians(30.0)))
+    assert ardu_throttle_boosted(0.4, (1.0, 0.0, 0.0, 0.0)) == pytest.approx(0.4)
+    # and in flight: a 20 deg attitude held at a commanded 0.39 makes 0.39 / cos 20 of thrust
+    a = profile_airframe("arducopter", ARDU.airframe, (0, 0, -10), ground_z_ned_m=None)
+    half = math.radians(20.0) / 2
+    cmd = AttitudeThrustCmd((math.cos(half), math.sin(half), 0.0, 0.0), 0.39)
+    for _ in range(100):
+        a.step(cmd, 0.02)
+    tilt = math.radians(abs(roll_deg(tuple(float(v) for v in a.state.q_ned_frd))))  # type: ignore[arg-type]
+    p = a.params
+    thrust = p.thrust_factor_n_s2 * sum(float(w) ** 2 for w in a.state.rotor_speed_rad_s)
+    assert thrust / p.max_thrust_n == pytest.approx(0.39 / math.cos(tilt), rel=1e-3)
+
+
+def test_arducopter_mixer_moves_throttle_to_keep_roll_pitch() -> None:
+    """output_armed_stabilizing: at low throttle the mixer raises the throttle (up to the
+    ATC_THR_MIX_MAX way to hover) for roll; at full throttle it lowers it, keeping all the roll."""
+    g = ArduCopterGains()
+    hover = ARDU.airframe.hover_thrust_norm
+    roll = 0.3
+
+    def realised(u: tuple[float, ...]) -> float:
+        return sum(m * v for m, v in zip(ARDU_MIX_ROLL, u, strict=True)) / sum(
+            m * m for m in ARDU_MIX_ROLL
+        )
+
+    u = ardu_mix((roll, 0.0, 0.0), 0.02, hover, g)
+    assert sum(u) / 4 > 0.02 and realised(u) == pytest.approx(roll)
+    assert sum(u) / 4 <= 0.02 * (1 - g.thr_mix_max) + hover * g.thr_mix_max + 1e-12
+    u = ardu_mix((roll, 0.0, 0.0), 1.0, hover, g)
+    assert sum(u) / 4 < 1.0 and realised(u) == pytest.approx(roll)
+    assert all(0.0 <= v <= 1.0 for v in u)
+    # PX4 at the same low thrust keeps the thrust and cuts the roll instead
+    assert sum(px4_allocate((roll * 0.5 / 0.7071, 0, 0), 0.02)) / 4 <= 0.02 + 1e-12
+
+
+def test_inner_loops_hold_hover() -> None:
+    """Each profile hovers level at its true hover thrust (no drift beyond 1 mm in 2 s)."""
+    for name in ("px4", "arducopter"):
+        prof = get_profile(name)
+        a = profile_airframe(name, prof.airframe, (0, 0, -10), ground_z_ned_m=None)
+        cmd = AttitudeThrustCmd((1.0, 0.0, 0.0, 0.0), prof.airframe.hover_thrust_norm)
+        for _ in range(100):
+            a.step(cmd, 0.02)
+        assert max(abs(float(v)) for v in a.state.pos_ned_m - (0, 0, -10)) < 1e-3, name
+        assert isinstance(a.inner_loop, Px4InnerLoop | ArduCopterInnerLoop)
+
+
+def test_figures_of_a_first_order_lag() -> None:
+    """The figure extraction itself, on an exact first-order lag sampled at 1 ms."""
+    tau, dt = 0.1, 0.001
+    ys = [1.0 - math.exp(-(k + 1) * dt / tau) for k in range(2000)]
+    f = figures(ys, 1.0, dt, [])
+    assert f.mean_lag_s == pytest.approx(tau, rel=1e-3)
+    assert f.rise_63_s == pytest.approx(tau, abs=dt)
+    assert f.delay_s == pytest.approx(-tau * math.log(0.9), abs=dt)
+    assert f.overshoot_pct == 0.0
