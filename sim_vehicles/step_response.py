@@ -50,9 +50,8 @@ def figures(samples: list[float], y_ref: float, dt_s: float, rates: list[float])
     err = [1.0] + [1.0 - y / y_ref for y in samples]
     lag = sum(0.5 * (a + b) for a, b in zip(err[:-1], err[1:], strict=True)) * dt_s
     peak = max(samples) / y_ref - 1.0
-    return StepFigures(
-        first(0.1), first(0.632), lag, max(0.0, 100.0 * peak), max((abs(r) for r in rates), default=0.0)
-    )  # fmt: skip
+    peak_rate = max((abs(r) for r in rates), default=0.0)
+    return StepFigures(first(0.1), first(0.632), lag, max(0.0, 100.0 * peak), peak_rate)
 
 
 def _airframe(profile: str, params: VehicleParams | None) -> Airframe:
