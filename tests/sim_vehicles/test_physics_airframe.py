@@ -228,7 +228,7 @@ def test_state_arrays_are_read_only_snapshots() -> None:
 
 def test_importing_airframe_loads_neither_pymavlink_nor_zenoh() -> None:
     code = (
-        "import sys, sim_vehicles.airframe; "
+        "import sys, sim_vehicles.airframe, sim_vehicles.step_response; "
         "assert 'pymavlink' not in sys.modules and 'zenoh' not in sys.modules, "
         "sorted(m for m in sys.modules if 'mav' in m or 'zenoh' in m)"
     )
