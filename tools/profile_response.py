@@ -113,10 +113,11 @@ def flight_table(scenario_path: Path, profiles: tuple[str, ...]) -> str:
             run_scenario(sc, Path(tmp), record_timing=False, plots=False)
             figs = flight_figures(Path(tmp) / "telemetry.csv", sc.settle_time_s, sc.controller.ts_s)
         for vid, f in figs.items():
+            moving = f["sway_p2p_m"] >= 1e-3  # below: no sway, its frequency is noise
+            sway = f"{f['sway_p2p_m']:.3f} | {f['sway_hz']:.2f}" if moving else "< 0.001 | -"
             rows.append(
                 f"| `{name}` | {vid} | {f['tilt_mean_deg']:.1f} / {f['tilt_max_deg']:.1f} "
-                f"| {f['sway_p2p_m']:.3f} | {f['sway_hz']:.2f} | {f['err_max_m']:.3f} "
-                f"| {f['rescued_pct']:.0f} |"
+                f"| {sway} | {f['err_max_m']:.3f} | {f['rescued_pct']:.0f} |"
             )
     return head + "\n".join(rows) + "\n"
 

@@ -248,3 +248,34 @@ def test_figures_of_a_first_order_lag() -> None:
     assert f.rise_63_s == pytest.approx(tau, abs=dt)
     assert f.delay_s == pytest.approx(-tau * math.log(0.9), abs=dt)
     assert f.overshoot_pct == 0.0
+
+
+def test_docs_step_table_is_the_tools_output() -> None:
+    """docs/vehicle_profiles.md shows what tools/profile_response.py measures now."""
+    import importlib.util
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    spec = importlib.util.spec_from_file_location(
+        "profile_response", root / "tools/profile_response.py"
+    )
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    doc = (root / "docs/vehicle_profiles.md").read_text(encoding="utf-8")
+    block = doc.split("<!-- profile_response:steps -->\n", 1)[1].split("<!-- /profile_response")[0]
+    assert block == mod.steps_table()
+
+
+def test_step_many_steps_profile_vehicles_with_their_own_inner_loop() -> None:
+    """step_many batches only ideal vehicles; MIN_BATCH px4 vehicles fly their PX4 loop."""
+    from sim_vehicles.airframe import MIN_BATCH, step_many
+
+    half = math.radians(5.0) / 2
+    cmd = AttitudeThrustCmd((math.cos(half), math.sin(half), 0.0, 0.0), 0.5)
+    many = [profile_airframe("px4", PX4.airframe, (0.0, 2.0 * i, -3.0)) for i in range(MIN_BATCH)]
+    one = profile_airframe("px4", PX4.airframe, (0.0, 0.0, -3.0))
+    for _ in range(10):
+        step_many(many, [cmd] * MIN_BATCH, 0.02, [(0.0, 0.0, 0.0)] * MIN_BATCH)
+        one.step(cmd, 0.02)
+    assert many[0].state.q_ned_frd.tolist() == one.state.q_ned_frd.tolist()
