@@ -26,7 +26,7 @@ def test_lockstep_swarm_on_the_px4_profile_is_the_offline_run(
     from mavformation.scenario import run_scenario
 
     fig8 = sil.scenario_variant(sil.SCENARIOS / "paper_fig8.toml", tmp_path / "fig8.toml",
-                                duration_s=6.0)  # fmt: skip
+                                duration_s=6.0, settle_time_s=3.0)  # fmt: skip
     sets = (*sil.EXACT, *PX4)
     offline = tmp_path / "offline"
     sc = load_scenario(fig8, sets)
