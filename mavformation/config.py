@@ -29,7 +29,7 @@ from mavformation.config_schema import (
     WorldReference,
 )
 from sim_vehicles.params import VehicleParams
-from sim_vehicles.profiles import DEFAULT_PROFILE, ProfileName, get_profile
+from sim_vehicles.profiles import DEFAULT_PROFILE, ProfileName, check_params, get_profile
 
 __all__ = [
     "ConfigError",
@@ -203,6 +203,11 @@ def _vehicle(table: dict[str, Any], path: str, all_defaults: dict[str, Any]) -> 
         return f"{_VEHICLE_DEFAULTS}.{name} (merged into {path}.params)"
 
     params = _construct(VehicleParams, merged, f"{path}.params", where)
+    try:
+        check_params(profile, params)
+    except ValueError as err:
+        field, _, rule = str(err).partition(": ")
+        raise _Refusal(where(field), rule) from None
     return _build(VehicleSpec, table, path, prebuilt={"params": params, _PROFILE: profile})
 
 

@@ -36,7 +36,7 @@ from sim_vehicles.attitude_control import (
 from sim_vehicles.dynamics import RigidBodyState, _inputs, _rk4, _rotor_ft, plant_consts
 from sim_vehicles.inner_loops import InnerLoop, make_inner_loop
 from sim_vehicles.params import VehicleParams
-from sim_vehicles.profiles import advertised_hover_thrust, get_profile
+from sim_vehicles.profiles import advertised_hover_thrust, check_params, get_profile
 
 
 def _vec3(name: str, value: ArrayLike) -> tuple[float, float, float]:
@@ -334,6 +334,7 @@ def profile_airframe(
     """An Airframe of ``params`` flying the inner loop of the profile named ``profile``
     (sim_vehicles.profiles; ``ideal``: exactly ``Airframe(params, ...)``)."""
     prof = get_profile(profile)
+    check_params(profile, params)
     if prof.gains is None:
         return Airframe(params, pos_ned_m, yaw_rad, ground_z_ned_m=ground_z_ned_m)
     loop = make_inner_loop(prof.gains, advertised_hover_thrust(prof.gains, params))

@@ -236,6 +236,13 @@ def get_profile(name: str) -> VehicleProfile:
     raise ValueError(f"profile: must be one of {', '.join(PROFILE_NAMES)}, got {name!r}")
 
 
+def check_params(name: str, params: VehicleParams) -> None:
+    """Refuse parameters the profile ``name`` cannot fly (ValueError ``"<field>: <rule>"``):
+    the realistic inner loops mix for a quad X only."""
+    if get_profile(name).gains is not None and params.frame != "quad_x":
+        raise ValueError(f"frame: the {name} profile flies quad_x only, got {params.frame!r}")
+
+
 def advertised_hover_thrust(gains: InnerLoopGains | None, params: VehicleParams) -> float:
     """Hover thrust the autopilot reports (MPC_THR_HOVER / MOT_THST_HOVER) [-].
 

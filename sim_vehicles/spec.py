@@ -19,7 +19,7 @@ from typing import Any
 from sim_vehicles.disturbance import Disturbance, GustForce, RampForce, StepForce
 from sim_vehicles.geo import GeoPoint
 from sim_vehicles.params import VehicleParams
-from sim_vehicles.profiles import DEFAULT_PROFILE, PROFILE_NAMES, get_profile
+from sim_vehicles.profiles import DEFAULT_PROFILE, PROFILE_NAMES, check_params, get_profile
 
 SPEC_VERSION = 1
 Vec3 = tuple[float, float, float]
@@ -236,6 +236,7 @@ def _vehicle(c: _Checker, value: Any, path: str, index: int, default_profile: st
             f"{path}.profile", f"must be one of {', '.join(PROFILE_NAMES)}, got {_kind(profile)}"
         )
     params = _params(c, v.get("params", {}), f"{path}.params", get_profile(profile).airframe)
+    c.build(f"{path}.params", lambda: check_params(profile, params))
     raw = v.get("disturbances", [])
     if not isinstance(raw, list):
         raise c.fail(f"{path}.disturbances", f"must be a list, got {_kind(raw)}")

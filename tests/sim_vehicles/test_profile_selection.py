@@ -92,6 +92,18 @@ def test_vehicle_profile_over_defaults_and_params_over_profile() -> None:
         ("", 'profile = "PX4"', "vehicles[0].profile", "got 'PX4'"),
         ("", "profile = true", "vehicles[0].profile", "must be one of"),
         ("", "[vehicles.params]\nprofile = 'px4'", "vehicles[0].params.profile", "unknown key"),
+        (
+            'profile = "px4"\nframe = "quad_plus"',
+            "",
+            "vehicle_defaults.frame (merged into vehicles[0].params)",
+            "the px4 profile flies quad_x only",
+        ),
+        (
+            "",
+            'profile = "arducopter"\n[vehicles.params]\nframe = "quad_plus"',
+            "vehicles[0].params.frame",
+            "the arducopter profile flies quad_x only",
+        ),
     ],
 )
 def test_bad_profile_is_refused_with_file_key_and_rule(
@@ -159,6 +171,10 @@ def test_spec_profile_and_cli_default(tmp_path: Path) -> None:
 
 def test_spec_bad_profile(tmp_path: Path, capsys: Any) -> None:
     data = copy.deepcopy(SPEC)
+    data["vehicles"][0]["params"] = {"frame": "quad_plus"}
+    with pytest.raises(SpecError, match="vehicles\\[0\\].params.frame: the px4 profile flies"):
+        load_spec(_write(tmp_path, data))
+    data["vehicles"][0]["params"] = {}
     data["vehicles"][1]["profile"] = "betaflight"
     path = _write(tmp_path, data)
     with pytest.raises(SpecError, match="vehicles\\[1\\].profile: must be one of ideal, px4"):
