@@ -169,7 +169,7 @@ class Airframe:
         self._w = [rotor_rad_s] * 4
         self._u = [(rotor_rad_s / self.params.rotor_speed_max_rad_s) ** 2] * 4
         if self.inner_loop is not None:
-            self.inner_loop.reset()
+            self.inner_loop.reset((c, 0.0, 0.0, s))
         self._on_ground = gz is not None and pz == gz
         self._accel = (0.0, 0.0, -self.params.g_m_s2)
         self._state = None
@@ -196,12 +196,19 @@ class Airframe:
 
     # ------------------------------------------------------------------ simulation
     def step(
-        self, cmd: Command, dt_s: float, force_dist_ned_n: ArrayLike = (0.0, 0.0, 0.0)
+        self,
+        cmd: Command,
+        dt_s: float,
+        force_dist_ned_n: ArrayLike = (0.0, 0.0, 0.0),
+        *,
+        new_setpoint: bool = True,
     ) -> None:
         """Advance by ``dt_s`` [s] under ``cmd`` and an external force [N, NED] held over the step.
 
         Uses substeps of ``params.physics_dt_s``, the last one shortened to end exactly at
-        ``dt_s``; ``dt_s = 0`` does nothing.
+        ``dt_s``; ``dt_s = 0`` does nothing. ``new_setpoint``: ``cmd`` arrived at the start of
+        this step (a profile's inner loop may act on arrivals: PX4's reference model); False
+        holds the last one, as between two setpoints of a slower stream.
         """
         if not (math.isfinite(dt_s) and dt_s >= 0.0):
             raise ValueError(f"dt_s: must be finite and >= 0, got {dt_s!r}")
@@ -216,6 +223,8 @@ class Airframe:
         else:
             raise TypeError(f"cmd: expected AttitudeThrustCmd or RatesThrustCmd, got {cmd!r}")
         if self.inner_loop is not None:
+            if new_setpoint:
+                self.inner_loop.setpoint(ref, attitude)
             self._step_profile(self.inner_loop, attitude, ref, cmd.thrust_norm, dt_s, fd)
             return
         pc, cc = self._pc, self._cc

@@ -5,7 +5,8 @@ setpoint + collective thrust -> per-rotor actuator outputs u_i in [0, 1], each t
 that rotor's maximum thrust (thrust linear in u, as SIH and ArduCopter's linearised motors).
 Rotor order and geometry: dynamics.ROTOR_LAYOUT (PX4 numbering, quad_x).
 
-- ``Px4InnerLoop``: PX4 AttitudeControl::update (reduced attitude, MC_YAW_WEIGHT, rate limits),
+- ``Px4InnerLoop``: PX4 AttitudeControl's reference model (MC_REF_W_N, stepped on each new
+  setpoint) and update (reduced attitude, MC_YAW_WEIGHT, rate limits),
   RateControl::update (P + I + D on the measured angular acceleration, K), and
   ControlAllocationSequentialDesaturation::mixAirmodeDisabled with its normalised quad-X mix.
 - ``ArduCopterInnerLoop``: AC_AttitudeControl input shaping (input_shaping_angle: sqrt
@@ -97,8 +98,38 @@ def _clamp(v: float, lo: float, hi: float) -> float:
 # ------------------------------------------------------------------------------------ PX4
 
 
-def px4_attitude_rate_setpoint(g: Px4Gains, q: Quat, qd: Quat) -> Vec3:
-    """PX4 AttitudeControl::update: body-rate setpoint [rad/s, FRD] towards ``qd``.
+def px4_reference_step(
+    g: Px4Gains, q_ref: Quat, omega_c: Vec3, qd: Quat, dt_s: float
+) -> tuple[Quat, Vec3]:
+    """AttitudeControl::propagateReferenceModel on a new setpoint ``qd``, ``dt_s`` after the
+    previous one: a critically damped 2nd-order model (MC_REF_W_N), exact ZOH over dt, in the
+    tangent space of q_ref (no yaw-rate command: SET_ATTITUDE_TARGET's rates are ignored).
+    Returns the new (q_ref, omega_correction [rad/s, q_ref body])."""
+    wn = g.ref_w_n_rad_s
+    qe = _canonical(_qmul(_qinv(q_ref), qd))
+    e = (2.0 * qe[1], 2.0 * qe[2], 2.0 * qe[3])
+    w_dt = wn * dt_s
+    emt = math.exp(-w_dt)
+    a, b = (1.0 + w_dt) * emt, dt_s * emt
+    gamma, delta = wn * wn * dt_s * emt, (1.0 - w_dt) * emt
+    dphi = (
+        (1.0 - a) * e[0] + b * omega_c[0],
+        (1.0 - a) * e[1] + b * omega_c[1],
+        (1.0 - a) * e[2] + b * omega_c[2],
+    )
+    omega = (
+        gamma * e[0] + delta * omega_c[0],
+        gamma * e[1] + delta * omega_c[1],
+        gamma * e[2] + delta * omega_c[2],
+    )
+    return _qnormalize(_qmul(q_ref, _from_rotation_vector(dphi))), omega
+
+
+def px4_attitude_rate_setpoint(
+    g: Px4Gains, q: Quat, qd: Quat, omega_c: Vec3 = (0.0, 0.0, 0.0)
+) -> Vec3:
+    """PX4 AttitudeControl::update: body-rate setpoint [rad/s, FRD] towards ``qd`` (the
+    reference model's attitude), plus its rate ``omega_c`` fed forward by MC_REF_FF.
 
     Tilt first: the reduced attitude turns the body z axis onto the desired one by the
     shortest rotation; yaw is then mixed in with weight MC_YAW_WEIGHT (and MC_YAW_P divided by
@@ -127,10 +158,15 @@ def px4_attitude_rate_setpoint(g: Px4Gains, q: Quat, qd: Quat) -> Vec3:
     qe = _canonical(_qmul(_qinv(q), qd_w))
     gains = (g.roll_p_1_s, g.pitch_p_1_s, g.yaw_p_1_s / w)
     limits = (g.roll_rate_max_rad_s, g.pitch_rate_max_rad_s, g.yaw_rate_max_rad_s)
+    ff: Vec3 = (0.0, 0.0, 0.0)
+    if g.ref_ff > 0.0:  # rotate the model's rate from q_ref's body into the current body
+        f = _rotate(_qmul(_qinv(q), qd), omega_c)
+        cap = g.ref_ff_max_rad_s if g.ref_ff_max_rad_s > 0.0 else math.inf
+        ff = tuple(_clamp(g.ref_ff * v, -cap, cap) for v in f)  # type: ignore[assignment]
     return (
-        _clamp(2.0 * qe[1] * gains[0], -limits[0], limits[0]),
-        _clamp(2.0 * qe[2] * gains[1], -limits[1], limits[1]),
-        _clamp(2.0 * qe[3] * gains[2], -limits[2], limits[2]),
+        _clamp(2.0 * qe[1] * gains[0] + ff[0], -limits[0], limits[0]),
+        _clamp(2.0 * qe[2] * gains[1] + ff[1], -limits[1], limits[1]),
+        _clamp(2.0 * qe[3] * gains[2] + ff[2], -limits[2], limits[2]),
     )
 
 
@@ -198,6 +234,10 @@ def px4_allocate(torque_n: Vec3, thrust_norm: float) -> U4:
     )
 
 
+STREAM_PERIOD_S = 0.02
+"""Period of the setpoint stream assumed before a reset (the agent's 50 Hz)."""
+
+
 class Px4InnerLoop:
     """PX4 attitude -> rate -> allocation (see module docstring); state: rate integrators and
     the gyro / angular-acceleration filters."""
@@ -206,12 +246,33 @@ class Px4InnerLoop:
         self.gains = gains
         self.reset()
 
-    def reset(self) -> None:
+    def reset(self, q_ned_frd: Quat | None = None) -> None:
+        """Forget the loop's state. ``q_ned_frd``: the vehicle's attitude, taken as the
+        reference model's state as if it had been hovering under a setpoint stream of it with
+        the agent's period (so the next setpoint propagates the model, as in a running stream);
+        None: the first setpoint snaps the model, as PX4's first ever."""
         self._int = [0.0, 0.0, 0.0]
         self._rate_f: list[float] | None = None
         self._accel_f = [0.0, 0.0, 0.0]
         self._rate_prev = [0.0, 0.0, 0.0]
         self.rate_sp: Vec3 = (0.0, 0.0, 0.0)
+        self.q_ref: Quat | None = q_ned_frd
+        self._omega_c: Vec3 = (0.0, 0.0, 0.0)
+        self._since_sp_s = STREAM_PERIOD_S if q_ned_frd is not None else 0.0
+
+    def setpoint(self, ref: Sequence[float], attitude: bool) -> None:
+        """A new setpoint arrived (mc_att_control: vehicle_attitude_setpoint updated): the
+        reference model moves over the time since the previous one (the first one snaps)."""
+        if not attitude:
+            return
+        qd = (ref[0], ref[1], ref[2], ref[3])
+        if self.q_ref is None or self._since_sp_s <= 0.0:
+            self.q_ref, self._omega_c = qd, (0.0, 0.0, 0.0)
+        else:
+            self.q_ref, self._omega_c = px4_reference_step(
+                self.gains, self.q_ref, self._omega_c, qd, self._since_sp_s
+            )
+        self._since_sp_s = 0.0
 
     def actuators(
         self, s: Sequence[float], ref: Sequence[float], attitude: bool, thrust: float, h: float
@@ -220,8 +281,12 @@ class Px4InnerLoop:
         g = self.gains
         q = (s[6], s[7], s[8], s[9])
         rate = (s[10], s[11], s[12])
+        self._since_sp_s += h
         if attitude:
-            self.rate_sp = px4_attitude_rate_setpoint(g, q, (ref[0], ref[1], ref[2], ref[3]))
+            if self.q_ref is None:
+                self.setpoint(ref, attitude)
+            assert self.q_ref is not None
+            self.rate_sp = px4_attitude_rate_setpoint(g, q, self.q_ref, self._omega_c)
         else:
             self.rate_sp = (ref[0], ref[1], ref[2])
         if self._rate_f is None:
@@ -337,14 +402,18 @@ class ArduCopterInnerLoop:
         self._target: Quat | None = None
         self.reset()
 
-    def reset(self) -> None:
-        self._target = None
+    def reset(self, q_ned_frd: Quat | None = None) -> None:
+        """Forget the loop's state; the shaped target restarts from the attitude."""
+        self._target = q_ned_frd
         self._ang_vel_t = [0.0, 0.0, 0.0]
         self._int = [0.0, 0.0, 0.0]
         self._err_prev: list[float] | None = None
         self._d_f = [0.0, 0.0, 0.0]
         self._rate_t_f: list[float] | None = None
         self.rate_sp: Vec3 = (0.0, 0.0, 0.0)
+
+    def setpoint(self, ref: Sequence[float], attitude: bool) -> None:
+        """A new setpoint arrived: nothing to do, the shaping runs every cycle."""
 
     def actuators(
         self, s: Sequence[float], ref: Sequence[float], attitude: bool, thrust: float, h: float

@@ -45,6 +45,13 @@ def _check_fields(obj: object, positive: tuple[str, ...], non_negative: tuple[st
 class Px4Gains:
     """PX4 mc_att_control / mc_rate_control defaults (release/1.18 parameter files)."""
 
+    ref_w_n_rad_s: float = 50.0
+    """MC_REF_W_N: natural frequency of the critically damped reference model that smooths each
+    new attitude setpoint [rad/s]."""
+    ref_ff: float = 0.0
+    """MC_REF_FF: gain of the reference model's rate feed-forward [-], in [0, 1] (default off)."""
+    ref_ff_max_rad_s: float = math.radians(100.0)
+    """MC_REF_FF_MAX: per-axis cap on that feed-forward (100 deg/s)."""
     roll_p_1_s: float = 4.0
     """MC_ROLL_P: roll rate setpoint per rad of attitude error [1/s]."""
     pitch_p_1_s: float = 4.0
@@ -92,15 +99,18 @@ class Px4Gains:
             positive=(
                 "roll_p_1_s", "pitch_p_1_s", "yaw_p_1_s", "yaw_weight", "roll_rate_max_rad_s",
                 "pitch_rate_max_rad_s", "yaw_rate_max_rad_s", "rate_k", "gyro_cutoff_hz",
-                "dgyro_cutoff_hz", "hover_thrust_param",
+                "dgyro_cutoff_hz", "hover_thrust_param", "ref_w_n_rad_s",
             ),
             non_negative=(
-                "roll_rate_p", "roll_rate_i", "roll_rate_d", "pitch_rate_p", "pitch_rate_i",
-                "pitch_rate_d", "yaw_rate_p", "yaw_rate_i", "rate_int_lim",
+                "ref_ff", "ref_ff_max_rad_s", "roll_rate_p", "roll_rate_i", "roll_rate_d",
+                "pitch_rate_p", "pitch_rate_i", "pitch_rate_d", "yaw_rate_p", "yaw_rate_i",
+                "rate_int_lim",
             ),
         )  # fmt: skip
         if self.yaw_weight > 1.0:
             raise ValueError(f"yaw_weight: must be in (0, 1], got {self.yaw_weight!r}")
+        if self.ref_ff > 1.0:
+            raise ValueError(f"ref_ff: must be in [0, 1], got {self.ref_ff!r}")
         if self.hover_thrust_param >= 1.0:
             raise ValueError(f"hover_thrust_param: must be < 1, got {self.hover_thrust_param!r}")
 
@@ -261,6 +271,9 @@ def advertised_params(gains: InnerLoopGains | None) -> dict[str, float]:
     if isinstance(gains, Px4Gains):
         g = gains
         return {
+            "MC_REF_W_N": g.ref_w_n_rad_s,
+            "MC_REF_FF": g.ref_ff,
+            "MC_REF_FF_MAX": math.degrees(g.ref_ff_max_rad_s),
             "MC_ROLL_P": g.roll_p_1_s,
             "MC_PITCH_P": g.pitch_p_1_s,
             "MC_YAW_P": g.yaw_p_1_s,

@@ -59,6 +59,10 @@ def _airframe(profile: str, params: VehicleParams | None) -> Airframe:
     return profile_airframe(profile, p, (0.0, 0.0, -10.0), 0.0, ground_z_ned_m=None)
 
 
+SETPOINT_PERIOD_S = 0.02
+"""The setpoint stream's period (the agent's 50 Hz)."""
+
+
 def attitude_step(
     profile: str,
     step_deg: float = 5.0,
@@ -66,7 +70,8 @@ def attitude_step(
     params: VehicleParams | None = None,
     airframe: Airframe | None = None,
 ) -> StepFigures:
-    """Roll step of ``step_deg`` from level hover; y = roll [deg]."""
+    """Roll step of ``step_deg`` from level hover, the setpoint re-sent every 20 ms from t = 0
+    (as the agent streams it); y = roll [deg], sampled every physics substep."""
     a = airframe if airframe is not None else _airframe(profile, params)
     h = a.params.physics_dt_s
     half = math.radians(step_deg) / 2.0
@@ -74,8 +79,9 @@ def attitude_step(
     cmd = AttitudeThrustCmd((math.cos(half), math.sin(half), 0.0, 0.0), thrust)
     ys: list[float] = []
     rates: list[float] = []
-    for _ in range(round(window_s / h)):
-        a.step(cmd, h)
+    every = max(1, round(SETPOINT_PERIOD_S / h))
+    for k in range(round(window_s / h)):
+        a.step(cmd, h, new_setpoint=k % every == 0)
         s = a.state
         q = s.q_ned_frd
         ys.append(roll_deg((float(q[0]), float(q[1]), float(q[2]), float(q[3]))))

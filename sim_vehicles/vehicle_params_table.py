@@ -205,6 +205,9 @@ def default_param_specs(
 # PX4 parameters that map one to one onto a Px4Gains field: name -> (field, field per unit, min,
 # max), ranges from PX4's parameter files (lower bounds > 0 where the controller divides).
 PX4_LIVE_PARAMS: dict[str, tuple[str, float, float, float]] = {
+    "MC_REF_W_N": ("ref_w_n_rad_s", 1.0, 1.0, 200.0),
+    "MC_REF_FF": ("ref_ff", 1.0, 0.0, 1.0),
+    "MC_REF_FF_MAX": ("ref_ff_max_rad_s", math.pi / 180.0, 0.0, 1800.0),
     "MC_ROLL_P": ("roll_p_1_s", 1.0, 0.01, 12.0),
     "MC_PITCH_P": ("pitch_p_1_s", 1.0, 0.01, 12.0),
     "MC_YAW_P": ("yaw_p_1_s", 1.0, 0.01, 5.0),

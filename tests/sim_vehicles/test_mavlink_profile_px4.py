@@ -9,12 +9,13 @@ state after one 20 ms step: the setpoint stamped with step k's time_boot_ms acts
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
 import pytest
 
-from sim_vehicles.profiles import get_profile
+from sim_vehicles.profiles import Px4Gains, get_profile
 from sim_vehicles.step_response import figures
 
 pytestmark = pytest.mark.timeout(120)
@@ -24,6 +25,7 @@ MASK_ATTITUDE_THRUST = 0b0000_0111
 STEP_MS = 20
 STEP_DEG = 5.0
 PX4 = get_profile("px4")
+PX4_GAINS = Px4Gains()
 # PX4 applies SET_ATTITUDE_TARGET thrust as the normalised collective: this is the SIH hover.
 HOVER = PX4.airframe.hover_thrust_norm
 
@@ -84,8 +86,11 @@ def test_px4_profile_vehicle_lags_as_px4(ports: Any, mh: Any) -> None:
                 assert echo is not None and echo.param_value == pytest.approx(roll_p)
             y_ref, ys = _roll_step(ls, 3.0)
             f = figures(ys, y_ref, STEP_MS / 1000.0, [])
-            # Bound from the profile (test_physics_profiles): the mean lag of a P attitude loop
-            # around PX4's rate loop is 1 / MC_ROLL_P, to within one physics substep of the
-            # model's zero-order hold. Sampling at 20 ms adds nothing to first order: the
-            # trapezoid's error is dt^2 / 12 times the response's initial slope, which is 0.
-            assert abs(f.mean_lag_s - 1.0 / roll_p) <= PX4.airframe.physics_dt_s, (roll_p, f)
+            # Bound from the profile's structure (test_physics_profiles.px4_mean_lag_s): 1 /
+            # MC_ROLL_P + 2 / MC_REF_W_N - T_sp / 2 with one setpoint per 20 ms step, to within
+            # one physics substep of the model's zero-order hold. Sampling at 20 ms adds nothing
+            # to first order: the trapezoid's error is dt^2 / 12 times the response's initial
+            # slope, which is 0.
+            gains = dataclasses.replace(PX4_GAINS, roll_p_1_s=roll_p)
+            expected = 1.0 / roll_p + 2.0 / gains.ref_w_n_rad_s - STEP_MS / 1000.0 / 2.0
+            assert abs(f.mean_lag_s - expected) <= PX4.airframe.physics_dt_s, (roll_p, f)
