@@ -60,6 +60,47 @@ def steps_table() -> str:
     return head + "\n".join(rows) + "\n"
 
 
+# PX4 SIH (release/1.18 @ 6a1c5329, SIH quadx defaults) as measured by the "sitl" helper with
+# `tools/real_autopilots.py measure --autopilot px4 --tilt-deg 5|3` (branch sitl; its table in
+# /work/coord/measurements.md, runs of 09:05 and 09:10 UTC): first-order + delay fits of
+# command -> acceleration, tau + d with 95 % intervals [s]; linear drag [1/s]; true hover.
+REAL_PX4 = {
+    "attitude_5deg": "0.26 (0.22-0.305)",
+    "attitude_3deg": "0.29 (0.185-0.405)",
+    "thrust_5deg": "0.15 (0.14-0.16)",
+    "thrust_3deg": "0.165 (0.16-0.17)",
+    "drag": "0.94-1.00",
+    "hover": "0.489-0.490",
+    "mpc_thr_hover": "0.5",
+}
+
+
+def real_table() -> str:
+    """The px4 profile's figures beside PX4 SIH's as measured (REAL_PX4)."""
+    from sim_vehicles.profiles import advertised_hover_thrust
+
+    prof = get_profile("px4")
+    p = prof.airframe
+    a5, a3, t = attitude_step("px4", 5.0, 4.0), attitude_step("px4", 3.0, 4.0), thrust_step("px4")
+    r = REAL_PX4
+    thrust_real = f"{r['thrust_5deg']}; {r['thrust_3deg']} at 3°"
+    hover_adv = advertised_hover_thrust(prof.gains, p)
+    rows = [
+        ("roll/pitch command -> acceleration, tau + d (5°)", f"{a5.mean_lag_s:.3f}",
+         r["attitude_5deg"]),
+        ("the same at 3°", f"{a3.mean_lag_s:.3f}", r["attitude_3deg"]),
+        ("thrust -> vertical acceleration, tau + d", f"{t.mean_lag_s:.3f}", thrust_real),
+        ("linear drag [1/s]", f"{p.linear_drag_n_s_m / p.mass_kg:.2f}", r["drag"]),
+        ("true hover thrust", f"{p.hover_thrust_norm:.4f}", r["hover"]),
+        ("MPC_THR_HOVER advertised", f"{hover_adv:.1f}", r["mpc_thr_hover"]),
+    ]  # fmt: skip
+    head = (
+        "| quantity [s unless stated] | `px4` profile (mean lag) | PX4 SIH measured (fit, 95 %) |\n"
+        "| --- | --- | --- |\n"
+    )
+    return head + "\n".join(f"| {a} | {b} | {c} |" for a, b, c in rows) + "\n"
+
+
 def _px4_roll_p(roll_p: float) -> Airframe:
     """The px4 profile's airframe, hovering, with MC_ROLL_P = MC_PITCH_P = ``roll_p``."""
     prof = get_profile("px4")
@@ -134,7 +175,7 @@ def write_block(path: Path, name: str, text: str) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("what", choices=("steps", "flight", "all"))
+    p.add_argument("what", choices=("steps", "real", "flight", "all"))
     p.add_argument("scenario", nargs="?", default=str(ROOT / "tools/scenarios/paper_fig8.toml"))
     p.add_argument("--profiles", nargs="+", choices=PROFILE_NAMES, default=list(PROFILE_NAMES))
     p.add_argument("--write", default=None, metavar="FILE", help="replace the tables in FILE")
@@ -142,6 +183,8 @@ def main(argv: list[str] | None = None) -> int:
     blocks: dict[str, str] = {}
     if a.what in ("steps", "all"):
         blocks["steps"] = steps_table()
+    if a.what in ("real", "all"):
+        blocks["real"] = real_table()
     if a.what in ("flight", "all"):
         blocks["flight"] = flight_table(Path(a.scenario).resolve(), tuple(a.profiles))
     for name, text in blocks.items():
