@@ -101,6 +101,95 @@ def real_table() -> str:
     return head + "\n".join(f"| {a} | {b} | {c} |" for a, b, c in rows) + "\n"
 
 
+def _quat_ned_frd_from_rpy(r: float, p: float, y: float) -> tuple[float, float, float, float]:
+    cr, sr, cp, sp = math.cos(r / 2), math.sin(r / 2), math.cos(p / 2), math.sin(p / 2)
+    cy, sy = math.cos(y / 2), math.sin(y / 2)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+
+
+def _shifted(t: np.ndarray, t_src: np.ndarray, y_src: np.ndarray, shift_s: float) -> np.ndarray:
+    """y_src(t - shift_s), linearly interpolated."""
+    return np.interp(t - shift_s, t_src, y_src)
+
+
+def replay_table(real_json: Path, profiles: tuple[str, ...]) -> str:
+    """Replay a real autopilot's recorded commands (tools/real_autopilots.py measure, branch
+    sitl: ``record`` = the commanded ENU accelerations at the vehicle times they were sent,
+    ``truth`` = the simulator's ground-truth attitude) open loop through each profile, started
+    from the truth's attitude and velocity; roll and pitch compared at the truth's times."""
+    import json
+
+    from mavformation.core.frames import q_ned_frd_from_q_enu_flu
+    from mavformation.core.thrust import attitude_from_input
+    from sim_vehicles.attitude_control import AttitudeThrustCmd
+    from sim_vehicles.profiles import advertised_hover_thrust
+    from sim_vehicles.step_response import roll_deg
+
+    data = json.loads(real_json.read_text())
+    rec, truth = data["record"], data["truth"]
+    t_rec = np.array(rec["t_s"])
+    t_tr = np.array(truth["t_s"])
+    rpy = np.array(truth["rpy_rad"])
+    vel = np.array(truth["vel_ned_m_s"])
+    keep = (t_tr >= t_rec[0]) & (t_tr <= t_rec[-1])
+    k0 = int(np.searchsorted(t_tr, t_rec[0]))
+    yaw0 = float(rpy[k0, 2])
+    heading_enu = math.pi / 2 - yaw0
+    out = []
+    for name in profiles:
+        prof = get_profile(name)
+        p = prof.airframe
+        from sim_vehicles.airframe import profile_airframe
+
+        a = profile_airframe(name, p, (0.0, 0.0, -10.0), yaw0, ground_z_ned_m=None)
+        a._s[6:10] = list(_quat_ned_frd_from_rpy(*(float(v) for v in rpy[k0])))  # noqa: SLF001
+        a._s[3:6] = [float(v) for v in vel[k0]]  # noqa: SLF001
+        if a.inner_loop is not None:
+            a.inner_loop.reset(tuple(a._s[6:10]))  # type: ignore[arg-type]  # noqa: SLF001
+        max_thrust = p.mass_kg * p.g_m_s2 / advertised_hover_thrust(prof.gains, p)
+        ours = []
+        for i in range(len(t_rec) - 1):
+            ta = attitude_from_input(rec["u_enu_m_s2"][i], p.mass_kg, p.g_m_s2, heading_enu)
+            q = q_ned_frd_from_q_enu_flu(ta.q_enu_flu)
+            thrust = min(1.0, ta.thrust_n / max_thrust)
+            cmd = AttitudeThrustCmd(tuple(float(v) for v in q), thrust)  # type: ignore[arg-type]
+            a.step(cmd, float(t_rec[i + 1] - t_rec[i]))
+            s = a.state.q_ned_frd
+            w, x, y, z = (float(v) for v in s)
+            pitch = math.degrees(math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))))
+            ours.append((roll_deg((w, x, y, z)), pitch))
+        o = np.array(ours)
+        tt = t_tr[keep]
+        cells = []
+        for j in (0, 1):  # roll, pitch
+            real = np.degrees(rpy[keep, j])
+            e0 = _shifted(tt, t_rec[1:], o[:, j], 0.0) - real
+            shifts = np.arange(-0.4, 0.4001, 0.01)
+            spread = [float(np.std(_shifted(tt, t_rec[1:], o[:, j], s) - real)) for s in shifts]
+            best = float(shifts[int(np.argmin(spread))])
+            cells.append(
+                f"{math.sqrt(float(np.mean(e0**2))):.2f} | {float(np.std(e0)):.2f} "
+                f"| {1000 * best:+.0f}"
+            )
+        out.append(f"| `{name}` | {' | '.join(cells)} |")
+    head = (
+        f"Replay of `{real_json.name}` ({len(t_rec)} commands over {t_rec[-1] - t_rec[0]:.0f} s)."
+        " Per axis: RMS difference to the real attitude, the same without its mean (the real "
+        "vehicle holds its EKF's attitude, whose tilt error is a slowly varying bias), and the "
+        "time shift of the profile's response that best matches the real one (+: the profile "
+        "is early):\n\n"
+        "| profile | roll RMS ° | roll RMS, bias removed ° | roll best shift ms | pitch RMS ° "
+        "| pitch RMS, bias removed ° | pitch best shift ms |\n"
+        "| --- | --- | --- | --- | --- | --- | --- |\n"
+    )
+    return head + "\n".join(out) + "\n"
+
+
 def _px4_roll_p(roll_p: float) -> Airframe:
     """The px4 profile's airframe, hovering, with MC_ROLL_P = MC_PITCH_P = ``roll_p``."""
     prof = get_profile("px4")
@@ -175,9 +264,12 @@ def write_block(path: Path, name: str, text: str) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("what", choices=("steps", "real", "flight", "all"))
+    p.add_argument("what", choices=("steps", "real", "replay", "flight", "all"))
     p.add_argument("scenario", nargs="?", default=str(ROOT / "tools/scenarios/paper_fig8.toml"))
     p.add_argument("--profiles", nargs="+", choices=PROFILE_NAMES, default=list(PROFILE_NAMES))
+    p.add_argument(
+        "--real-json", nargs="+", default=None, help="replay: real_autopilots.py records"
+    )
     p.add_argument("--write", default=None, metavar="FILE", help="replace the tables in FILE")
     a = p.parse_args(argv)
     blocks: dict[str, str] = {}
@@ -185,6 +277,10 @@ def main(argv: list[str] | None = None) -> int:
         blocks["steps"] = steps_table()
     if a.what in ("real", "all"):
         blocks["real"] = real_table()
+    if a.what == "replay":
+        if a.real_json is None:
+            raise SystemExit("replay needs --real-json FILE (tools/real_autopilots.py measure)")
+        blocks["replay"] = "\n".join(replay_table(Path(f), tuple(a.profiles)) for f in a.real_json)
     if a.what in ("flight", "all"):
         blocks["flight"] = flight_table(Path(a.scenario).resolve(), tuple(a.profiles))
     for name, text in blocks.items():
