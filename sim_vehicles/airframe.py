@@ -169,7 +169,7 @@ class Airframe:
         self._w = [rotor_rad_s] * 4
         self._u = [(rotor_rad_s / self.params.rotor_speed_max_rad_s) ** 2] * 4
         if self.inner_loop is not None:
-            self.inner_loop.reset((c, 0.0, 0.0, s))
+            self.inner_loop.reset((c, 0.0, 0.0, s), self._u[0])
         self._on_ground = gz is not None and pz == gz
         self._accel = (0.0, 0.0, -self.params.g_m_s2)
         self._state = None

@@ -19,6 +19,7 @@ Frames: NED / FRD, quaternions (w, x, y, z). Pure: imports only the standard lib
 
 from __future__ import annotations
 
+import collections
 import math
 from collections.abc import Sequence
 
@@ -246,11 +247,12 @@ class Px4InnerLoop:
         self.gains = gains
         self.reset()
 
-    def reset(self, q_ned_frd: Quat | None = None) -> None:
+    def reset(self, q_ned_frd: Quat | None = None, thrust_norm: float | None = None) -> None:
         """Forget the loop's state. ``q_ned_frd``: the vehicle's attitude, taken as the
         reference model's state as if it had been hovering under a setpoint stream of it with
         the agent's period (so the next setpoint propagates the model, as in a running stream);
-        None: the first setpoint snaps the model, as PX4's first ever."""
+        None: the first setpoint snaps the model, as PX4's first ever. ``thrust_norm``: the
+        thrust commanded until now (fills the thrust delay); None: the first command's."""
         self._int = [0.0, 0.0, 0.0]
         self._rate_f: list[float] | None = None
         self._accel_f = [0.0, 0.0, 0.0]
@@ -259,6 +261,10 @@ class Px4InnerLoop:
         self.q_ref: Quat | None = q_ned_frd
         self._omega_c: Vec3 = (0.0, 0.0, 0.0)
         self._since_sp_s = STREAM_PERIOD_S if q_ned_frd is not None else 0.0
+        self._clock_s = 0.0
+        self._thrust_fifo: collections.deque[tuple[float, float]] = collections.deque()
+        if thrust_norm is not None:
+            self._thrust_fifo.append((-math.inf, thrust_norm))
 
     def setpoint(self, ref: Sequence[float], attitude: bool) -> None:
         """A new setpoint arrived (mc_att_control: vehicle_attitude_setpoint updated): the
@@ -309,7 +315,17 @@ class Px4InnerLoop:
             self._int[k] = _clamp(
                 self._int[k] + i_factor * g.rate_k * i_gain[k] * err * h, -lim, lim
             )
-        return px4_allocate((torque[0], torque[1], torque[2]), thrust)
+        return px4_allocate((torque[0], torque[1], torque[2]), self._delayed_thrust(thrust, h))
+
+    def _delayed_thrust(self, thrust: float, h: float) -> float:
+        """The thrust command of ``thrust_delay_s`` ago (the oldest known before that)."""
+        self._clock_s += h
+        fifo = self._thrust_fifo
+        fifo.append((self._clock_s, thrust))
+        due = self._clock_s - self.gains.thrust_delay_s
+        while len(fifo) > 1 and fifo[1][0] <= due + 1e-12:
+            fifo.popleft()
+        return fifo[0][1]
 
 
 # ------------------------------------------------------------------------------ ArduCopter
@@ -402,7 +418,7 @@ class ArduCopterInnerLoop:
         self._target: Quat | None = None
         self.reset()
 
-    def reset(self, q_ned_frd: Quat | None = None) -> None:
+    def reset(self, q_ned_frd: Quat | None = None, thrust_norm: float | None = None) -> None:
         """Forget the loop's state; the shaped target restarts from the attitude."""
         self._target = q_ned_frd
         self._ang_vel_t = [0.0, 0.0, 0.0]

@@ -92,6 +92,11 @@ class Px4Gains:
     """IMU_DGYRO_CUTOFF: angular-acceleration low-pass for the D term [Hz] (first order here)."""
     hover_thrust_param: float = 0.5
     """MPC_THR_HOVER as PX4 advertises it (its default; SIH's true hover is m g / 20 N)."""
+    thrust_delay_s: float = 0.1
+    """Pure delay of the collective thrust command [s], >= 0. Not from PX4's source: measured on
+    PX4 SIH (docs/vehicle_profiles.md: thrust -> vertical acceleration takes SIH_T_TAU plus
+    0.10-0.14 s, while roll/pitch show no transport delay), so it is applied to the thrust only,
+    outside the attitude loop."""
 
     def __post_init__(self) -> None:
         _check_fields(
@@ -102,9 +107,9 @@ class Px4Gains:
                 "dgyro_cutoff_hz", "hover_thrust_param", "ref_w_n_rad_s",
             ),
             non_negative=(
-                "ref_ff", "ref_ff_max_rad_s", "roll_rate_p", "roll_rate_i", "roll_rate_d",
-                "pitch_rate_p", "pitch_rate_i", "pitch_rate_d", "yaw_rate_p", "yaw_rate_i",
-                "rate_int_lim",
+                "ref_ff", "ref_ff_max_rad_s", "thrust_delay_s", "roll_rate_p", "roll_rate_i",
+                "roll_rate_d", "pitch_rate_p", "pitch_rate_i", "pitch_rate_d", "yaw_rate_p",
+                "yaw_rate_i", "rate_int_lim",
             ),
         )  # fmt: skip
         if self.yaw_weight > 1.0:

@@ -141,14 +141,17 @@ def test_px4_reference_model_is_critically_damped_and_exact_over_any_dt() -> Non
     assert max(rolls) <= 10.0
 
 
-def test_px4_thrust_follows_sih_t_tau() -> None:
-    """Thrust is linear in u and u lags its command by SIH_T_TAU: a first-order lag of 50 ms
-    (mean lag = tau; the exact exponential is sampled per substep)."""
+def test_px4_thrust_follows_sih_t_tau_after_the_measured_delay() -> None:
+    """Thrust is linear in u and u lags its command by SIH_T_TAU (a first-order lag of 50 ms),
+    after the thrust command's pure delay (Px4Gains.thrust_delay_s, measured on PX4 SIH): mean
+    lag tau + d, 63 % rise at d + tau (the exact exponential is sampled per substep)."""
     f = thrust_step("px4")
-    tau = PX4.airframe.motor_time_constant_s
-    assert tau == 0.05
-    assert abs(f.mean_lag_s - tau) <= PX4.airframe.physics_dt_s / 2, f
-    assert abs(f.rise_63_s - tau) <= PX4.airframe.physics_dt_s, f
+    tau, d = PX4.airframe.motor_time_constant_s, Px4Gains().thrust_delay_s
+    assert tau == 0.05 and d > 0.0
+    h = PX4.airframe.physics_dt_s
+    assert abs(f.mean_lag_s - (tau + d)) <= h / 2, f
+    assert abs(f.rise_63_s - (tau + d)) <= h, f
+    assert f.delay_s >= d, f  # nothing moves before the delay has passed
 
 
 def test_px4_rate_setpoint_is_clamped_to_mc_rollrate_max() -> None:
