@@ -110,6 +110,8 @@ def px4_attitude_rate_setpoint(
 
 def _px4_desat_gain(sp: list[float], vec: Sequence[float], hi: float) -> float:
     """ControlAllocationSequentialDesaturation::computeDesaturationGain, outputs in [0, hi]."""
+    if min(sp) >= 0.0 and max(sp) <= hi:  # the usual case: nothing saturated, gain 0
+        return 0.0
     k_min = k_max = 0.0
     for s, v in zip(sp, vec, strict=True):
         if abs(v) < 0.2:
@@ -127,7 +129,7 @@ def _px4_desaturate(
     sp: list[float], vec: Sequence[float], increase_only: bool = False, hi: float = 1.0
 ) -> None:
     gain = _px4_desat_gain(sp, vec, hi)
-    if increase_only and gain < 0.0:
+    if (increase_only and gain < 0.0) or gain == 0.0:  # 0: the second pass would find 0 too
         return
     for i in range(4):
         sp[i] += gain * vec[i]
