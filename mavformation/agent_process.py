@@ -41,6 +41,7 @@ from mavformation.core.formation import VirtualStructure
 from mavformation.core.thrust import attitude_from_input
 from mavformation.faults import FaultSpec
 from mavformation.ports import AttitudeThrustSetpoint, NeighbourState, OwnState
+from mavformation.readiness import ready_line
 from mavformation.telemetry import TelemetryWriter
 
 log = logging.getLogger("mavformation.agent")
@@ -187,6 +188,7 @@ class AgentProcess:
             return EXIT_VEHICLE
         log.info("vehicle %d: %s, max thrust %.2f N", info.sysid, info.kind, info.max_thrust_n)
         self.bus = bus = make_bus()
+        self.out(ready_line("agent", vehicle=o.vehicle_id))  # mavformation/readiness.py
         if self.rule_ids and not bus.wait_present(self.rule_ids, o.neighbour_wait_s):
             self.err(
                 f"agent {o.vehicle_id}: neighbours {self.rule_ids} not present after "

@@ -13,6 +13,7 @@ from types import FrameType
 import zenoh
 
 from mavformation.adapters.zenoh_bus import BusError, build_zenoh_config, zenoh_error_text
+from mavformation.readiness import emit_ready
 
 DEFAULT_LISTEN = ("tcp/127.0.0.1:7447",)
 READY_PREFIX = "zenoh router listening on "
@@ -28,10 +29,11 @@ def run_router(
 
     Without ``listen``, it uses the config file's listen endpoints, else tcp/127.0.0.1:7447.
 
-    Multicast scouting is off. Prints one ``zenoh router listening on ...`` line to stderr when
-    ready. Returns 0 after a clean shutdown, 1 if the router could not start (message on
-    stderr). Signal handlers are installed only when called from the main thread; ``stop``
-    (optional) ends it from another thread.
+    Multicast scouting is off. When ready, prints the ready line (mavformation/readiness.py) on
+    stdout and one ``zenoh router listening on ...`` line, for people, on stderr. Returns 0
+    after a clean shutdown, 1 if the router could not start (message on stderr). Signal
+    handlers are installed only when called from the main thread; ``stop`` (optional) ends it
+    from another thread.
     """
     # With a config file and no explicit endpoints, the file's listen endpoints are used.
     endpoints = list(listen) if listen or config_file else list(DEFAULT_LISTEN)
@@ -53,6 +55,7 @@ def run_router(
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, _on_signal)
     try:
+        emit_ready("router", listen=endpoints)
         print(f"{READY_PREFIX}{where}", file=sys.stderr, flush=True)
         while not stop_event.wait(0.2):  # short waits: signal handlers run between them
             pass

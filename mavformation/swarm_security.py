@@ -31,7 +31,3 @@ def prepare_zenoh(
     return zenoh_secure.prepare_secure_run(
         out_dir / "zenoh", swarm, vehicle_ids, router_listen=[f"tls/127.0.0.1:{port}"]
     )
-
-
-def agent_zenoh_args(sec: zenoh_secure.SecureRun, vehicle_id: int) -> list[str]:
-    return ["--zenoh-mode", "client", "--zenoh-config", str(sec.agent_configs[vehicle_id])]

@@ -28,6 +28,7 @@ import time
 from dataclasses import dataclass, field
 
 from mavformation.faults import FaultInjector, FaultSpec
+from mavformation.readiness import emit_ready
 
 Address = tuple[str, int]
 
@@ -234,7 +235,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     with relay:
-        print(f"READY {relay.listen_addr[0]}:{relay.listen_addr[1]}", flush=True)
+        (host, port), (fhost, fport) = relay.listen_addr, relay.forward_addr
+        emit_ready("relay", listen=f"{host}:{port}", forward=f"{fhost}:{fport}")
         stop.wait(args.duration)
     print(json.dumps({"relay": relay.counters()}), flush=True)
     return 0

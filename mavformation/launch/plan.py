@@ -1,0 +1,261 @@
+"""The swarm as a plan: every child's command line, ports and files, from the scenario (pure).
+
+``plan_swarm`` writes nothing and starts nothing; the supervisor starts the plan's children in
+its order (relays, vehicles, router, agents), each group once the previous one is ready, and
+stops them in ``STOP_ORDER``. Ports follow PX4's multi-vehicle SITL layout: vehicle instance i
+streams its API to 14540 + i (through a fault relay on 14640 + i when there are MAVLink faults)
+and its GCS link to 14550; agent (or host) j listens for Zenoh on 7450 + j.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from mavformation.config_schema import Scenario
+from mavformation.core.frames import enu_to_ned
+from mavformation.faults import FaultSpec
+from mavformation.launch.options import SwarmOptions
+
+Role = Literal["relay", "vehicles", "router", "agent"]
+START_ORDER: tuple[Role, ...] = ("relay", "vehicles", "router", "agent")
+# Agents first: they hand their vehicles back (HOLD) and flush; then the vehicles; then what
+# only carries traffic.
+STOP_ORDER: tuple[tuple[Role, ...], ...] = (("agent",), ("vehicles",), ("router", "relay"))
+
+
+class PlanError(ValueError):
+    """Options that cannot fly this scenario (a message for a person, naming the rule)."""
+
+
+@dataclass(frozen=True)
+class ChildSpec:
+    """One child process: its log is ``<name>.log``; ready after its ready line(s)
+    (mavformation/readiness.py): one per vehicle for an agent (host), else one."""
+
+    name: str
+    role: Role
+    cmd: tuple[str, ...]
+    vehicle_ids: tuple[int, ...] = ()
+    await_ready: bool = True  # the next group starts only once this child is ready
+
+    @property
+    def ready_count(self) -> int:
+        return len(self.vehicle_ids) if self.role == "agent" else 1
+
+
+@dataclass(frozen=True)
+class RunFiles:
+    """The files a plan refers to, made before it by ``launch.run.prepare_files``."""
+
+    out_dir: Path
+    scenario_file: Path  # the scenario as flown
+    spec_file: Path  # sim-vehicles --spec (the plan's ``vehicle_spec``)
+    signing_key: Path | None = None
+    router_config: Path | None = None  # secured mode
+    agent_zenoh_configs: Mapping[int, Path] = field(default_factory=dict)  # secured mode
+
+    @property
+    def agents_dir(self) -> Path:
+        return self.out_dir / "agents"
+
+
+@dataclass(frozen=True)
+class SwarmPlan:
+    children: tuple[ChildSpec, ...]
+    vehicle_spec: dict[str, Any]  # the document to write to RunFiles.spec_file
+    lead_s: float  # vehicle time of the mission's t = 0
+    wall_bound_s: float  # every vehicle and relay ends by itself after this
+
+    def of(self, *roles: Role) -> tuple[ChildSpec, ...]:
+        return tuple(c for c in self.children if c.role in roles)
+
+
+def fault_flags(prefix: str, spec: FaultSpec) -> list[str]:
+    """``--{prefix}loss ...`` flags that rebuild ``spec`` (the agent's and the CLI's flags)."""
+    out = []
+    for f in ("loss", "delay_ms", "jitter_ms", "duplicate", "reorder", "corrupt"):
+        v = getattr(spec, f)
+        if v:
+            out += [f"--{prefix}{f.replace('_', '-')}", repr(v)]
+    return out
+
+
+def vehicle_spec(scenario: Scenario, mission_start_s: float) -> dict[str, Any]:
+    """The sim-vehicles --spec document (docs/mavlink.md) for a scenario."""
+    yaw_ned = math.pi / 2 - scenario.controller.heading_enu_rad
+    vehicles = []
+    for i, v in enumerate(scenario.vehicles):
+        dist = []
+        for d in scenario.disturbances:
+            if d.vehicle_id != v.vehicle_id:
+                continue
+            f = [float(x) for x in enu_to_ned(d.force_enu_n)]
+            item: dict[str, Any] = {"kind": d.kind, "start_s": d.start_s}
+            if d.kind == "gust":
+                item.update(amplitude_ned_n=f, frequency_hz=d.frequency_hz)
+            else:
+                item["force_ned_n"] = f
+            if d.kind == "ramp":
+                item["ramp_s"] = d.ramp_s
+            if math.isfinite(d.end_s):
+                item["end_s"] = d.end_s
+            dist.append(item)
+        params = {
+            k: (list(val) if isinstance(val, tuple) else val)
+            for k, val in dataclasses.asdict(v.params).items()
+        }
+        vehicles.append(
+            {
+                "sysid": v.vehicle_id,
+                "instance": i,
+                "start_ned_m": [float(x) for x in enu_to_ned(v.start_enu_m)],
+                "yaw_rad": yaw_ned,
+                "params": params,
+                "disturbances": dist,
+            }
+        )
+    w = scenario.world
+    return {
+        "version": 1,
+        "world": {"lat_deg": w.lat_deg, "lon_deg": w.lon_deg, "alt_m": w.alt_m},
+        "mission_start_s": mission_start_s,
+        "vehicles": vehicles,
+    }
+
+
+def check_options(scenario: Scenario, opts: SwarmOptions) -> None:
+    """PlanError if these options cannot fly this scenario (before any file is written)."""
+    if scenario.start == "ground" and opts.lockstep:
+        raise PlanError(
+            f"{scenario.source}: start: a ground start needs real time (the vehicles' own "
+            'takeoff runs on their clock); use start = "air" for --lockstep'
+        )
+
+
+def mission_lead_s(scenario: Scenario, opts: SwarmOptions) -> float:
+    """Vehicle seconds before t = 0: real time, for the agents to connect (and, from the ground,
+    to take off to their start positions: 2 m at the vehicles' climb rate takes ~5 s)."""
+    if opts.lockstep:
+        return 0.0
+    if opts.lead_s is not None:
+        return opts.lead_s
+    return 4.0 + 0.5 * len(scenario.vehicles) + (10.0 if scenario.start == "ground" else 0.0)
+
+
+def wall_bound_s(scenario: Scenario, opts: SwarmOptions, lead_s: float) -> float:
+    """A bound on the vehicles' and relays' wall time, so that they end by themselves even if
+    the launcher is killed with SIGKILL (the agents end with the mission, or with their parent)."""
+    if opts.lockstep:
+        return 3.0 * scenario.duration_s + 120.0
+    return 2.0 * (lead_s + scenario.duration_s) + 60.0  # a loaded machine runs them slow
+
+
+def plan_swarm(
+    scenario: Scenario, opts: SwarmOptions, files: RunFiles, python: str = sys.executable
+) -> SwarmPlan:
+    """Every child of the swarm, in start order; PlanError for options that cannot fly."""
+    check_options(scenario, opts)
+    if opts.secure and files.router_config is None:
+        raise PlanError("secure: the plan needs the router's config (RunFiles.router_config)")
+    lead = mission_lead_s(scenario, opts)
+    bound = wall_bound_s(scenario, opts, lead)
+    n = len(scenario.vehicles)
+    ids = [v.vehicle_id for v in scenario.vehicles]
+    mav_faults = opts.active_mavlink_faults
+    children: list[ChildSpec] = []
+    if mav_faults is not None:
+        # One relay process per vehicle (its own interpreter: a relay thread sharing the
+        # launcher's GIL adds tens of ms of jitter on a loaded machine).
+        for i, vid in enumerate(ids):
+            rcmd = (
+                python, "-m", "mavformation.udp_relay",
+                "--listen", f"127.0.0.1:{opts.relay_base + i}",
+                "--forward", f"127.0.0.1:{opts.api_port_base + i}",
+                "--seed", str(2 * (opts.fault_seed + i)), "--duration", f"{bound:.0f}",
+                *fault_flags("", mav_faults),
+            )  # fmt: skip
+            children.append(ChildSpec(f"relay_{vid}", "relay", rcmd, (vid,)))
+    vcmd = _vehicles_cmd(scenario, opts, files, python, bound)
+    children.append(ChildSpec("sim-vehicles", "vehicles", vcmd, tuple(ids)))
+    if opts.secure:
+        rcmd = (python, "-m", "mavformation.cli", "router", "--config", str(files.router_config))
+        children.append(ChildSpec("zenoh-router", "router", rcmd))
+    k = opts.vehicles_per_process
+    groups = [list(range(n))[g : g + k] for g in range(0, n, k)]
+    # Peers: agent i (k = 1) or host h (k > 1, one Zenoh session each) listens on base + i / h.
+    endpoints = [f"tcp/127.0.0.1:{opts.zenoh_port_base + j}" for j in range(len(groups))]
+    for h, group in enumerate(groups):
+        vids = tuple(ids[i] for i in group)
+        acmd = _agent_cmd(opts, files, python, lead, group, vids, h, endpoints)
+        name = f"agent_{vids[0]}" if k == 1 else f"agents_{vids[0]}-{vids[-1]}"
+        # Agents are not awaited: each connects and waits for its neighbours by itself.
+        children.append(ChildSpec(name, "agent", acmd, vids, await_ready=False))
+    return SwarmPlan(tuple(children), vehicle_spec(scenario, lead), lead, bound)
+
+
+def _vehicles_cmd(
+    scenario: Scenario, opts: SwarmOptions, files: RunFiles, python: str, bound_s: float
+) -> tuple[str, ...]:
+    api_base = opts.relay_base if opts.active_mavlink_faults else opts.api_port_base
+    cmd = [python, "-m", "sim_vehicles.cli", "--spec", str(files.spec_file)]
+    if scenario.start != "ground":
+        cmd.append("--in-air")
+    cmd += [
+        "--api-port-base", str(api_base), "--api-local-base", str(opts.api_local_base),
+        "--gcs-port", str(opts.gcs_port), "--gcs-local-base", str(opts.gcs_local_base),
+        "--tlog", str(files.out_dir / "tlog"),
+        "--duration", f"{bound_s:.0f}", "--exit-with-parent",
+    ]  # fmt: skip
+    if opts.lockstep:
+        cmd += ["--lockstep", "--lockstep-timeout", "2.0"]
+    if opts.lockstep if opts.common_origin is None else opts.common_origin:
+        cmd.append("--common-origin")
+    cmd += list(opts.extra_vehicle_args)
+    if files.signing_key is not None:
+        cmd += ["--signing-key", str(files.signing_key)]
+    return tuple(cmd)
+
+
+def _agent_cmd(
+    opts: SwarmOptions,
+    files: RunFiles,
+    python: str,
+    lead_s: float,
+    group: list[int],
+    vids: tuple[int, ...],
+    me: int,
+    endpoints: list[str],
+) -> tuple[str, ...]:
+    """The agent (one vehicle) or agent host (``--vehicle-ids``) of vehicle indices ``group``;
+    ``me``: its index among the Zenoh peers."""
+    cmd = [python, "-m", "mavformation.cli", "agent", str(files.scenario_file)]
+    if opts.vehicles_per_process == 1:
+        cmd += ["--vehicle-id", str(vids[0]), "--api-port", str(opts.api_port_base + group[0])]
+    else:
+        cmd += ["--vehicle-ids", ",".join(map(str, vids)), "--api-ports",
+                ",".join(str(opts.api_port_base + j) for j in group),
+                "--host-drive", opts.host_drive]  # fmt: skip
+    cmd += [
+        "--swarm", opts.swarm_name, "--out", str(files.agents_dir),
+        "--mission-start-s", str(lead_s), "--exit-with-parent",
+    ]  # fmt: skip
+    if opts.secure:  # one session per agent, each with its own certificate
+        for vid in vids:
+            cmd += ["--zenoh-mode", "client", "--zenoh-config", str(files.agent_zenoh_configs[vid])]
+    else:
+        cmd += ["--zenoh-listen", endpoints[me]]
+        cmd += [a for j, ep in enumerate(endpoints) if j != me for a in ("--zenoh-connect", ep)]
+    if files.signing_key is not None:
+        cmd += ["--signing-key", str(files.signing_key)]
+    if opts.lockstep:
+        cmd.append("--lockstep")
+    zf = opts.active_zenoh_faults
+    if zf is not None:
+        cmd += [*fault_flags("zenoh-", zf), "--fault-seed", str(opts.fault_seed + group[0])]
+    return tuple(cmd)

@@ -1,0 +1,138 @@
+"""``run_swarm``: prepare the run's files, plan, supervise, collect."""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from mavformation import swarm_security as security
+from mavformation.config import write_scenario_copy
+from mavformation.config_schema import Scenario
+from mavformation.launch.collect import collect
+from mavformation.launch.options import SwarmOptions
+from mavformation.launch.plan import ChildSpec, PlanError, RunFiles, check_options, plan_swarm
+from mavformation.launch.supervisor import Child, StartFailed, Supervisor
+
+_WATCH_S = 0.1  # the longest the watch goes without looking at Ctrl-C and the progress line
+_STARTING = {
+    "relay": "the MAVLink fault relays did not start",
+    "vehicles": "sim-vehicles failed to start",
+    "router": "zenoh router failed to start",
+}
+
+
+def prepare_files(scenario: Scenario, opts: SwarmOptions) -> RunFiles:
+    """The run directory and every file the plan refers to but the vehicle spec (SigningKeyError,
+    a ValueError, for a bad --signing-key)."""
+    out = opts.out_dir
+    (out / "agents").mkdir(parents=True, exist_ok=True)
+    key = security.signing_key_path(opts.signing_key, out)
+    src = out / "scenario.toml"
+    if not write_scenario_copy(scenario, src):
+        src = Path(scenario.source)  # flown as written
+    router_config, agent_configs = None, {}
+    if opts.secure:
+        ids = [v.vehicle_id for v in scenario.vehicles]
+        sec = security.prepare_zenoh(out, opts.swarm_name, ids, opts.zenoh_port_base)
+        router_config, agent_configs = sec.router_config, dict(sec.agent_configs)
+    return RunFiles(out, src, out / "vehicles.json", key, router_config, agent_configs)
+
+
+def progress_line(agents: list[Child], t0: float) -> str:
+    parts = []
+    pos = {}
+    for c in agents:
+        ready = {m.get("vehicle") for m in c.ready}
+        for vid in c.spec.vehicle_ids:
+            s = c.status.get(vid)
+            if s:
+                pos[vid] = s["pos_enu_m"]
+                parts.append(
+                    f"v{vid} t={s['t_s']:.1f} err={s['pos_err_m']:.2f}m qp={s['qp_us']:.0f}us"
+                )
+            else:
+                parts.append(f"v{vid}: {'starting' if vid in ready else 'connecting'}")
+    sep = ""
+    ids = sorted(pos)
+    if len(ids) > 1:
+        d = min(math.dist(pos[a], pos[b]) for i, a in enumerate(ids) for b in ids[i + 1 :])
+        sep = f" | min sep {d:.2f} m"
+    return f"[{time.monotonic() - t0:5.1f}s] " + "  ".join(parts) + sep
+
+
+def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
+    """The SIL swarm of ``scenario``; the exit status (0 ok, 1 a child failed, 2 bad options,
+    130 interrupted)."""
+    try:
+        check_options(scenario, opts)
+    except PlanError as exc:
+        print(str(exc), file=sys.stderr)
+        return 2
+    try:
+        files = prepare_files(scenario, opts)
+    except ValueError as exc:  # SigningKeyError is a ValueError
+        print(f"error: --signing-key: {exc}", file=sys.stderr)
+        return 2
+    plan = plan_swarm(scenario, opts, files)
+    files.spec_file.write_text(json.dumps(plan.vehicle_spec, indent=2) + "\n")
+    interrupted = threading.Event()
+    old = signal.signal(signal.SIGINT, lambda *_: interrupted.set())
+    rc = 0
+    try:
+        with Supervisor(opts.out_dir, stop_timeout_s=opts.stop_timeout_s) as sup:
+            rc = _supervise(sup, plan.children, opts, interrupted)
+            sup.stop_all()
+            relays, agents = sup.of("relay"), sup.of("agent")
+        # Leaving the supervisor joined every reader: the records are final.
+    finally:
+        signal.signal(signal.SIGINT, old)
+    return collect(scenario, opts, relays, agents, rc)
+
+
+def _supervise(
+    sup: Supervisor, specs: tuple[ChildSpec, ...], opts: SwarmOptions, interrupted: threading.Event
+) -> int:
+    """Start the groups in order, then watch the agents until they end (or a vehicle does, or
+    Ctrl-C); the exit status so far."""
+    t0 = time.monotonic()
+    for role in ("relay", "vehicles", "router"):
+        group = [s for s in specs if s.role == role]
+        if not group:
+            continue
+        try:
+            sup.start_group(group, opts.ready_timeout_s, interrupted.is_set)
+        except StartFailed as exc:
+            print(f"{_STARTING[role]}: {exc}", file=sys.stderr)
+            return 130 if interrupted.is_set() else 1
+    agents = [sup.start(s) for s in specs if s.role == "agent"]
+    vehicles = sup.of("vehicles")
+    last_print = 0.0
+    tty = sys.stderr.isatty()
+    rc = 0
+    while not all(a.eof for a in agents):
+        if interrupted.is_set():
+            print("\ninterrupted: stopping agents, then vehicles", file=sys.stderr)
+            rc = 130
+            break
+        if any(v.eof or not v.running() for v in vehicles):
+            print("sim-vehicles exited during the mission", file=sys.stderr)
+            rc = 1
+            break
+        now = time.monotonic()
+        if opts.progress and now - last_print >= (0.5 if tty else 5.0):
+            last_print = now
+            line = sup.snapshot(lambda: progress_line(agents, t0))
+            sys.stderr.write(("\r" + line[:200]) if tty else line + "\n")
+            sys.stderr.flush()
+        sup.wait_for(lambda: all(a.eof for a in agents) or any(v.eof for v in vehicles), _WATCH_S)
+    if opts.progress and tty:
+        sys.stderr.write("\n")
+    for a in agents:  # those that closed their output are exiting by themselves: reap them
+        if a.eof and rc == 0:
+            sup.reap(a, opts.stop_timeout_s)
+    return rc
