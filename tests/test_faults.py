@@ -10,6 +10,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavformation.faults import FaultInjector, FaultSpec
+from mavformation.readiness import parse_ready
 from mavformation.udp_relay import UdpRelay, parse_address
 
 N = 10_000
@@ -330,7 +331,7 @@ def test_relay_command_line_runs_and_reports(pair: _Pair) -> None:
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout is not None
-        assert proc.stdout.readline().startswith("READY")
+        assert parse_ready(proc.stdout.readline())["ready"] == "relay"  # type: ignore[index]
         for i in range(200):
             pair.vehicle.sendto(b"%d" % i, ("127.0.0.1", port))
         got = _recv_all(pair.agent, 0.5)

@@ -9,6 +9,7 @@ still running (in ``STOP_ORDER``), joins the readers and closes every log.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -160,6 +161,8 @@ class Supervisor:
                     return
                 for c in pending:
                     if c.eof or not c.running():
+                        with contextlib.suppress(subprocess.TimeoutExpired):
+                            c.proc.wait(timeout=1.0)  # its status, once it has closed stdout
                         raise StartFailed(
                             f"{c.name} exited before it was ready (status {c.proc.poll()}; "
                             f"see {c.log.name})"

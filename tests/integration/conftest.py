@@ -1,11 +1,11 @@
 """Shared pieces of the integration tests: real processes (sim-vehicles, agents, Zenoh routers),
 real UDP and real Zenoh, on 127.0.0.1 (or in network namespaces the test makes itself).
 
-Every test takes its own block of 100 ports (``port_block(k)``: 25000 + 100 k unless busy), never
-the PX4 defaults, so the tests neither clash with each other nor with a running ``make swarm``.
-Every process a test starts goes through ``Procs``, whose ``stop_all`` the test calls in a
-``finally``: SIGTERM to the process group (agents first, so they hand their vehicles back, then
-vehicles and routers), a 5 s wait, then SIGKILL.
+Every test takes its own block of 100 ports (tests/support/ports.py, ``port_block(k)``: 25000 +
+100 k unless busy), never the PX4 defaults, so the tests neither clash with each other nor with a
+running ``make swarm``. Every process a test starts goes through ``Procs`` (tests/support/
+procs.py), whose ``stop_all`` the test calls in a ``finally``: SIGTERM to the process group (agents
+first, so they hand their vehicles back, then vehicles and routers), a 5 s wait, then SIGKILL.
 """
 
 from __future__ import annotations
@@ -18,11 +18,9 @@ import os
 import signal
 import socket
 import subprocess
-import sys
 import threading
 import time
 import types
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,183 +34,20 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from mavformation import wire  # noqa: E402
 from mavformation.config import load_scenario  # noqa: E402
 from mavformation.config_schema import Scenario  # noqa: E402
-from mavformation.swarm import SwarmOptions, vehicle_spec  # noqa: E402
+from mavformation.swarm import vehicle_spec  # noqa: E402
+from tests.support import ports as support_ports  # noqa: E402
+from tests.support import procs as support_procs  # noqa: E402
+from tests.support.ports import PortBlock, bindable  # noqa: E402
+from tests.support.procs import PY, REPO, STOP_WAIT_S  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[2]
 SCENARIOS = REPO / "tools" / "scenarios"
 FIG9B = SCENARIOS / "paper_fig9b.toml"
-PY = sys.executable
-STOP_WAIT_S = 5.0
 PX4_OFFBOARD = 6  # PX4 main mode in HEARTBEAT.custom_mode >> 16
 PX4_AUTO, PX4_LOITER = 4, 3  # AUTO.LOITER: the offboard-loss hold (COM_OBL_ACT = 0)
 EXIT_VEHICLE = 3  # mavformation agent: vehicle lost or refused (agent_process.py)
 
 
-# --- ports ------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class PortBlock:
-    """100 ports from ``base``: API, API-local, GCS, GCS-local (UDP), Zenoh (TCP)."""
-
-    base: int
-
-    @property
-    def api_port_base(self) -> int:
-        return self.base
-
-    @property
-    def api_local_base(self) -> int:
-        return self.base + 10
-
-    @property
-    def gcs_port(self) -> int:
-        return self.base + 20
-
-    @property
-    def gcs_local_base(self) -> int:
-        return self.base + 30
-
-    @property
-    def zenoh_port_base(self) -> int:
-        return self.base + 40
-
-    def zenoh_endpoint(self, i: int, host: str = "127.0.0.1") -> str:
-        return f"tcp/{host}:{self.zenoh_port_base + i}"
-
-    def swarm_options(self, out_dir: Path, swarm: str, **kw: Any) -> SwarmOptions:
-        return SwarmOptions(
-            out_dir=out_dir,
-            swarm_name=swarm,
-            api_port_base=self.api_port_base,
-            api_local_base=self.api_local_base,
-            gcs_port=self.gcs_port,
-            gcs_local_base=self.gcs_local_base,
-            zenoh_port_base=self.zenoh_port_base,
-            **kw,
-        )
-
-    def vehicle_args(self) -> list[str]:
-        return [
-            "--api-port-base", str(self.api_port_base),
-            "--api-local-base", str(self.api_local_base),
-            "--gcs-port", str(self.gcs_port),
-            "--gcs-local-base", str(self.gcs_local_base),
-        ]  # fmt: skip
-
-
-def bindable(port: int, kind: int = socket.SOCK_DGRAM, host: str = "127.0.0.1") -> bool:
-    s = socket.socket(socket.AF_INET, kind)
-    try:
-        s.bind((host, port))
-        return True
-    except OSError:
-        return False
-    finally:
-        s.close()
-
-
-def port_block(k: int) -> PortBlock:
-    """Test k's ports: 25000 + 100 k .. +99 if all are free (UDP and TCP), else a free block
-    further up (25000 + 100 k + 2000 j)."""
-    for j in range(10):
-        base = 25000 + 100 * k + 2000 * j
-        if all(bindable(p) and bindable(p, socket.SOCK_STREAM) for p in range(base, base + 100)):
-            return PortBlock(base)
-    raise RuntimeError(f"no free block of 100 ports for test {k}")
-
-
-# --- processes --------------------------------------------------------------------------------
-
-
-@dataclass
-class Proc:
-    name: str
-    popen: subprocess.Popen[bytes]
-    log: Path
-    tier: int  # stop order: 0 first (agents), then 1 (vehicles, routers)
-    started_s: float
-
-    @property
-    def pid(self) -> int:
-        return self.popen.pid
-
-    def alive(self) -> bool:
-        return self.popen.poll() is None
-
-    def text(self) -> str:
-        return self.log.read_text(errors="replace") if self.log.exists() else ""
-
-
-class Procs:
-    """The processes one test started; ``stop_all`` always leaves none running."""
-
-    def __init__(self) -> None:
-        self.procs: list[Proc] = []
-
-    def start(
-        self,
-        name: str,
-        cmd: list[str],
-        log: Path,
-        *,
-        tier: int = 0,
-        env: dict[str, str] | None = None,
-    ) -> Proc:
-        log.parent.mkdir(parents=True, exist_ok=True)
-        with log.open("wb") as fh:
-            popen = subprocess.Popen(
-                cmd,
-                stdout=fh,
-                stderr=subprocess.STDOUT,
-                stdin=subprocess.DEVNULL,
-                cwd=REPO,
-                env=dict(os.environ, PYTHONUNBUFFERED="1", **(env or {})),
-                start_new_session=True,
-            )
-        p = Proc(name, popen, log, tier, time.monotonic())
-        self.procs.append(p)
-        return p
-
-    def stop_all(self) -> None:
-        for tier in sorted({p.tier for p in self.procs}):
-            group = [p for p in self.procs if p.tier == tier and p.alive()]
-            for p in group:
-                with contextlib.suppress(ProcessLookupError, PermissionError):
-                    os.killpg(p.pid, signal.SIGTERM)
-            deadline = time.monotonic() + STOP_WAIT_S
-            for p in group:
-                try:
-                    p.popen.wait(timeout=max(0.1, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    with contextlib.suppress(ProcessLookupError, PermissionError):
-                        os.killpg(p.pid, signal.SIGKILL)
-                    p.popen.wait(timeout=STOP_WAIT_S)
-
-
-def wait_until(pred: Callable[[], Any], timeout_s: float, what: str, poll_s: float = 0.02) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        v = pred()
-        if v:
-            return v
-        if time.monotonic() >= deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(poll_s)
-
-
-def wait_ready(p: Proc, timeout_s: float = 20.0) -> float:
-    """Wait for a READY line (sim-vehicles: "READY", a relay: "READY host:port"); returns the
-    time it was seen (monotonic)."""
-
-    def ready() -> bool:
-        if not p.alive():
-            raise AssertionError(f"{p.name} exited with {p.popen.returncode}:\n{p.text()}")
-        return any(ln.split(" ")[0] == "READY" for ln in p.text().splitlines())
-
-    wait_until(ready, timeout_s, f"{p.name} READY", poll_s=0.01)
-    return time.monotonic()
-
+# --- ports and processes: tests/support -------------------------------------------------------
 
 # --- commands ---------------------------------------------------------------------------------
 
@@ -639,10 +474,14 @@ def sil() -> types.SimpleNamespace:
     names = (
         "FIG9B", "SCENARIOS", "PY", "EXACT", "EXACT_EQUAL_M", "OSQP_EQUAL_M", "PX4_OFFBOARD",
         "PX4_AUTO", "PX4_LOITER", "EXIT_VEHICLE",
-        "PortBlock", "port_block", "bindable", "Procs", "wait_until", "wait_ready", "write_spec",
-        "vehicles_cmd", "agent_cmd", "cli_offers", "swarm_cli_cmd", "run_bounded", "read_rows",
-        "read_tracks", "compare_runs", "read_agent_log", "scenario_variant", "hover_toml",
-        "GcsListener", "px4_main_mode", "ZenohTap",
+        "write_spec", "vehicles_cmd", "agent_cmd", "cli_offers", "swarm_cli_cmd", "run_bounded",
+        "read_rows", "read_tracks", "compare_runs", "read_agent_log", "scenario_variant",
+        "hover_toml", "GcsListener", "px4_main_mode", "ZenohTap",
     )  # fmt: skip
+    shared = {
+        "PortBlock": support_ports.PortBlock, "port_block": support_ports.port_block,
+        "bindable": support_ports.bindable, "Procs": support_procs.Procs,
+        "wait_until": support_procs.wait_until, "wait_ready": support_procs.wait_ready,
+    }  # fmt: skip
     g = globals()
-    return types.SimpleNamespace(**{n: g[n] for n in names})
+    return types.SimpleNamespace(**shared, **{n: g[n] for n in names})

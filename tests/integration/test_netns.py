@@ -35,6 +35,7 @@ import numpy as np
 import pytest
 
 from mavformation.config import load_scenario
+from tests.support.procs import ready_lines
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
@@ -128,11 +129,11 @@ def test_formation_flies_across_hosts_through_a_router(
         def all_ready() -> bool:
             for vid, p in sims.items():
                 assert p.alive(), p.text()
-                if vid not in ready and "READY" in p.text().splitlines():
+                if vid not in ready and ready_lines(p.text()):
                     ready[vid] = time.monotonic()
             return len(ready) == len(sims)
 
-        sil.wait_until(all_ready, 30, "every host's sim-vehicles READY", poll_s=0.005)
+        sil.wait_until(all_ready, 30, "every host's sim-vehicles ready", poll_s=0.005)
         spread_s = max(ready.values()) - min(ready.values())
         agents = {}
         for vid, ns in hosts.vehicles.items():
