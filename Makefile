@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test lint swarm scenario bench bench-sil soak fault-sweep fuzz clean
+.PHONY: setup test lint swarm scenario bench bench-sil soak fault-sweep fuzz docs-tables clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -49,6 +49,11 @@ fault-sweep: $(STAMP)
 # A longer fuzzing run than the CI share in tests/fuzz (MINUTES=10 by default).
 fuzz: $(STAMP)
 	$(BIN)/python tools/fuzz.py --minutes $(or $(MINUTES),10)
+
+# README's generated sections (paper table from reproducible offline runs, layout from the tree);
+# tests/test_docs_tables.py checks that the committed ones are what this writes.
+docs-tables: $(STAMP)
+	$(BIN)/python tools/docs_tables.py
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .mypy_cache .ruff_cache

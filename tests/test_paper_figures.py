@@ -15,8 +15,6 @@ Each constrained scenario is checked against its unconstrained twin, so that a c
 
 from __future__ import annotations
 
-import csv
-import functools
 from pathlib import Path
 
 import numpy as np
@@ -28,25 +26,11 @@ from mavformation.scenario import run_scenario
 SCENARIOS = Path(__file__).resolve().parent.parent / "tools" / "scenarios"
 
 
-@functools.cache
-def _run(name: str, tmp_root: str) -> dict[int, np.ndarray]:
-    """Run a scenario once per session; per vehicle rows (t, x, y, z, ref_x, ref_y, ref_z)."""
-    sc = load_scenario(SCENARIOS / f"{name}.toml")
-    out = Path(tmp_root) / name
-    run_scenario(sc, out, record_timing=False, plots=False)
-    rows: dict[int, list[list[float]]] = {}
-    with (out / "telemetry.csv").open() as fh:
-        for r in csv.DictReader(fh):
-            rows.setdefault(int(r["vehicle"]), []).append(
-                [float(r[k]) for k in ("t_s", "x_m", "y_m", "z_m", "ref_x_m", "ref_y_m", "ref_z_m")]
-            )
-    return {k: np.array(v) for k, v in rows.items()}
-
-
 @pytest.fixture(scope="session")
-def run(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-def]
-    root = str(tmp_path_factory.mktemp("paper"))
-    return lambda name: _run(name, root)
+def run(paper_runs, docs_tables):  # type: ignore[no-untyped-def]
+    """Scenario name -> per vehicle rows (t, x, y, z, ref_x, ref_y, ref_z), each scenario run
+    once per session (tests/conftest.py: shared with tests/test_docs_tables.py)."""
+    return lambda name: docs_tables.read_tracks(paper_runs(name))
 
 
 def _after(tr: np.ndarray, t0: float) -> np.ndarray:

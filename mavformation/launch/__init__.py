@@ -1,2 +1,6 @@
-"""The SIL swarm launcher: a pure plan (``plan``), one supervisor for every child
-(``supervisor``), and the collect step (``collect``); ``run.run_swarm`` puts them together."""
+"""The SIL swarm launcher: a pure plan, one supervisor for every child, the collect step.
+
+``plan.plan_swarm`` (the children's command lines, pure), ``supervisor.Supervisor`` (start,
+readiness, stop order), ``collect`` (faults.json, merged telemetry, report); ``run.run_swarm``
+puts them together.
+"""
