@@ -21,7 +21,8 @@ from datetime import date, datetime, time
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
-from mavformation import toml_out
+import tomli_w
+
 from mavformation.config_schema import (
     DisturbanceSpec,
     Scenario,
@@ -145,7 +146,7 @@ def effective_toml(scenario: Scenario) -> str:
         f"# {Path(scenario.source).name} with --set {' '.join(scenario.overrides)}"
         " (written by mavformation; the file's comments are not kept)\n"
     )
-    return head + toml_out.dumps(doc)
+    return head + tomli_w.dumps(doc)
 
 
 def write_scenario_copy(scenario: Scenario, dest: Path) -> bool:

@@ -900,10 +900,10 @@ def test_mutations_load_or_raise_config_error(text: str) -> None:
 
 @pytest.mark.parametrize("path", sorted(SCENARIOS.glob("*.toml")), ids=lambda p: p.stem)
 def test_the_toml_writer_round_trips_every_scenario_file(path: Path) -> None:
-    from mavformation import toml_out
+    import tomli_w  # what writes the run directory's scenario.toml (config.effective_toml)
 
     doc = tomllib.loads(path.read_text())
-    assert tomllib.loads(toml_out.dumps(doc)) == doc
+    assert tomllib.loads(tomli_w.dumps(doc)) == doc
 
 
 def test_set_overrides_values_and_the_copy_is_the_scenario_as_flown(tmp_path: Path) -> None:

@@ -21,11 +21,10 @@ from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")
 
+import tomli_w  # noqa: E402
 from hypothesis import HealthCheck, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
-
-from mavformation import toml_out  # noqa: E402
 
 # --------------------------------------------------------------------------- budget
 
@@ -211,7 +210,5 @@ def raw_header_frame(draw: st.DrawFn) -> bytes:
 
 
 def to_toml(doc: dict[str, Any]) -> str:
-    """A TOML document of ``doc``: one ``key = <inline value>`` line per top-level key
-    (inline tables and arrays of inline tables are TOML too). Values: what tomllib returns,
-    plus nan/inf floats."""
-    return "".join(f"{toml_out.key(k)} = {toml_out.value(v)}\n" for k, v in doc.items())
+    """A TOML document of ``doc`` (values: what tomllib returns, plus nan/inf floats)."""
+    return tomli_w.dumps(doc)
