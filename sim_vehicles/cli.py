@@ -329,7 +329,6 @@ def main(argv: list[str] | None = None) -> int:
         )
     # Ready: the launcher's one protocol (mavformation/readiness.py), a JSON line on stdout.
     print(json.dumps({"ready": "sim-vehicles", "vehicles": [c.sysid for c in configs]}), flush=True)
-    print("READY", flush=True)  # transition: the former ready line, while anything waits for it
     try:
         stats = runner.run(a.duration)
     finally:

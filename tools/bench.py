@@ -157,8 +157,8 @@ def main() -> int:
     ap.add_argument(
         "--only",
         nargs="+",
-        choices=("step", "qp", "offline", "zenoh", "sil"),
-        default=("step", "qp", "offline", "zenoh", "sil"),
+        choices=("step", "qp", "offline", "zenoh", "lockstep", "sil"),
+        default=("step", "qp", "offline", "zenoh", "lockstep", "sil"),
         help="run only these sections (default: all)",
     )
     args = ap.parse_args()
@@ -180,6 +180,13 @@ def main() -> int:
         z = zenoh_latency(100 if args.quick else 500)
         out["zenoh_round_trip"] = z
         print(f"  {z}")
+    if "lockstep" in args.only:
+        sys.path.insert(0, str(ROOT / "tools"))
+        from bench_lockstep import lockstep_timing
+
+        print("\nLockstep: one sim-vehicles --lockstep process, an agent answering at once")
+        out["lockstep"] = lk = lockstep_timing(200 if args.quick else 500)
+        print(f"  {lk}")
     if "sil" in args.only:
         bench_sil_capacity(out, args.quick)
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")

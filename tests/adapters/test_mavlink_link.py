@@ -40,6 +40,7 @@ from mavformation.core.frames import quat_mul  # noqa: E402
 from mavformation.geo import GeoPoint, enu_from_geodetic, geodetic_from_enu  # noqa: E402
 from mavformation.loopback import port_free
 from mavformation.ports import AttitudeThrustSetpoint, OwnState  # noqa: E402
+from tests.support.procs import read_ready
 
 pytestmark = pytest.mark.integration
 
@@ -74,17 +75,13 @@ def free_ports() -> Ports:
 
 @contextlib.contextmanager
 def sim(ports: Ports, *extra: str) -> Iterator[subprocess.Popen[str]]:
-    """A real ``sim-vehicles --count 1`` process, READY awaited; stopped in a finally."""
+    """A real ``sim-vehicles --count 1`` process, its ready line awaited; stopped in a finally."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "sim_vehicles.cli", "--count", "1", *ports.args(), *extra],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
-        assert proc.stdout is not None
-        deadline = time.monotonic() + 20.0
-        while "READY" not in (line := proc.stdout.readline()):
-            if not line or time.monotonic() > deadline:
-                raise RuntimeError(f"sim-vehicles did not start: {proc.stderr.read()}")  # type: ignore[union-attr]
+        read_ready(proc, 20.0)
         yield proc
     finally:
         stop(proc)

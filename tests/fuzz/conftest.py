@@ -1,14 +1,12 @@
 """Fixtures of the fuzz targets: free loopback ports (28000+), a raw UDP sender, a minimal MAVLink
-client, and a real ``sim-vehicles`` subprocess. Everything opened here is closed in a finally."""
+client (raw frames, no mavutil), and a real ``sim-vehicles`` subprocess (tests/support). Everything
+opened here is closed in a finally."""
 
 from __future__ import annotations
 
 import contextlib
 import os
-import random
 import socket
-import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -18,18 +16,18 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from mavformation.loopback import port_free
+from tests.support.ports import random_block
+from tests.support.procs import sim_vehicles  # noqa: F401  (the fuzz targets' vehicles)
 
 REPO = Path(__file__).resolve().parents[2]
 
 
 def free_block(n: int, lo: int = 28000, hi: int = 33000) -> int:
-    """The first port of ``n`` consecutive free UDP (and TCP) ports on 127.0.0.1 in [lo, hi)."""
-    for _ in range(300):
-        base = random.randrange(lo, hi - n, 10)
-        if all(port_free(base + k) for k in range(n)):
-            return base
-    raise RuntimeError(f"no block of {n} free ports in {lo}..{hi}")
+    """The first port of ``n`` (<= 100) consecutive free UDP and TCP ports on 127.0.0.1 in
+    [lo, hi) (tests/support/ports.py)."""
+    if n > 100:
+        raise ValueError(f"a port block holds 100 ports, not {n}")
+    return random_block(lo, hi).base
 
 
 @contextlib.contextmanager
@@ -96,30 +94,3 @@ def mini_client(port: int, **kw: Any) -> Iterator[MiniClient]:
         yield c
     finally:
         c.close()
-
-
-@contextlib.contextmanager
-def sim_vehicles(*args: str, ready_timeout_s: float = 30.0) -> Iterator[subprocess.Popen[str]]:
-    """A real ``sim-vehicles`` process; READY awaited; SIGTERM, then kill, on exit."""
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "sim_vehicles.cli", *args],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    try:
-        assert proc.stdout is not None
-        deadline = time.monotonic() + ready_timeout_s
-        while "READY" not in (line := proc.stdout.readline()):
-            if not line or time.monotonic() > deadline:
-                raise RuntimeError(f"sim-vehicles did not start: {proc.stderr.read()}")  # type: ignore[union-attr]
-        yield proc
-    finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(timeout=5.0)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=5.0)
-        for f in (proc.stdout, proc.stderr):
-            if f is not None:
-                f.close()

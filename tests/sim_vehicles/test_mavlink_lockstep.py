@@ -1,5 +1,6 @@
 """Lockstep (docs/lockstep.md): no advance without an answer, exactly one step per answer,
-a counted miss on timeout; in-process and as a real subprocess."""
+a counted miss on timeout; in-process and as a real subprocess. Its timings (steps per second,
+the re-send period, the delay to a miss) are benchmarks: tools/bench_lockstep.py."""
 
 from __future__ import annotations
 
@@ -28,15 +29,16 @@ def test_lockstep_inprocess(ports: Any, mh: Any) -> None:
     cfg = mh.make_config(0, ports, lockstep=True, lockstep_timeout_s=0.3)
     with mh.run_inprocess([cfg]) as vehicles, mh.client(ports.api_port_base) as c:
         v = vehicles[0]
-        # no agent yet: time does not move; step 0 re-sent every 100 ms; params/heartbeat work
+        # no agent yet: time does not move; step 0 is re-sent; params/heartbeat work
         times = _lpos_times(c, 0.55)
-        assert set(times) == {0} and 4 <= len(times) <= 7
+        assert set(times) == {0} and len(times) >= 2
         assert c.get_param(1, "SIM_LOCKSTEP").param_value != 0.0
         assert c.wait_heartbeat() is not None
         assert v.k == 0
         _answer(c, 999)  # wrong time: becomes the latest command but releases nothing
-        time.sleep(0.2)
-        assert v.k == 0 and v.autopilot.last_setpoint is not None
+        mh.wait_until(lambda: v.autopilot.last_setpoint is not None, 2.0, "the setpoint taken")
+        assert c.recv("LOCAL_POSITION_NED", 1.0, time_boot_ms=0) is not None  # still step 0
+        assert v.k == 0
         # each answer releases exactly one step
         t_ms = 0
         for _ in range(10):
@@ -59,22 +61,19 @@ def test_lockstep_subprocess(ports: Any, mh: Any) -> None:
         m = c.recv("LOCAL_POSITION_NED", 3.0)
         assert m is not None and m.time_boot_ms == 0
         t_ms = 0
-        t0 = time.monotonic()
         for _ in range(100):
             _answer(c, t_ms, 0.0)  # disarmed on the ground: thrust irrelevant
             m = c.recv("LOCAL_POSITION_NED", 1.0, time_boot_ms=t_ms + 20)
             assert m is not None, f"no state for {t_ms + 20} ms"
             t_ms += 20
-        steps_per_s = 100 / (time.monotonic() - t0)
-        assert steps_per_s > 50  # faster than real time when the agent answers at once
-        t_stop = time.monotonic()
+        # No answer: after the timeout the vehicle steps once on its last command and says so.
         text = None
-        while time.monotonic() - t_stop < 2.0:
-            text = c.recv("STATUSTEXT", 2.0)
-            if text is not None and "Lockstep" in text.text:
+        for _ in range(20):  # other STATUSTEXTs may come first
+            text = c.recv("STATUSTEXT", 3.0)
+            if text is None or "Lockstep" in text.text:
                 break
         assert text is not None and "miss" in text.text
-        assert 0.4 < time.monotonic() - t_stop < 1.5
+        assert c.recv("LOCAL_POSITION_NED", 3.0, time_boot_ms=t_ms + 20) is not None
         proc.terminate()
         out, _ = proc.communicate(timeout=10)
         assert '"lockstep_miss": ' in out

@@ -25,6 +25,7 @@ from sim_vehicles.geo import GeoPoint, offset
 from sim_vehicles.params import VehicleParams
 from sim_vehicles.setpoints import AttitudeSetpoint, validate_attitude_target
 from sim_vehicles.spec import SpecError, load_spec
+from tests.support.procs import ready_lines
 
 MASK = 0b0000_0111  # attitude + thrust, body rates ignored
 EXAMPLE: dict[str, Any] = {
@@ -217,7 +218,7 @@ def test_spec_errors_subprocess(tmp_path: Path, mh: Any) -> None:
     bad_param["vehicles"][0]["params"]["rotor_speed_max_rad_s"] = 100.0
     p1 = _write(tmp_path, bad_param, "bad_param.json")
     r = _run_cli(mh, "--spec", str(p1), "--duration", "5")
-    assert r.returncode == 2 and "READY" not in r.stdout
+    assert r.returncode == 2 and not ready_lines(r.stdout)
     assert f"{p1}: vehicles[0].params.rotor_speed_max_rad_s: hover impossible" in r.stderr
     unknown = copy.deepcopy(EXAMPLE)
     unknown["vehicles"][0]["start"] = [0, 0, 0]

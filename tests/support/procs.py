@@ -10,11 +10,9 @@ from __future__ import annotations
 
 import contextlib
 import os
-import queue
 import signal
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -124,34 +122,20 @@ def wait_ready(p: Proc, timeout_s: float = 20.0, count: int = 1) -> float:
 
 
 def read_ready(proc: subprocess.Popen[str], timeout_s: float) -> dict[str, Any]:
-    """Read ``proc``'s stdout (a text pipe) up to its ready line; a thread keeps draining it
-    afterwards (and dropped). RuntimeError (with its stderr, when piped) if it ends,
-    or says nothing ready, within timeout_s."""
+    """Read ``proc``'s stdout (a text pipe) up to its ready line, leaving the rest to the
+    caller; RuntimeError (with its stderr, when piped) if it ends first, or is not ready after
+    timeout_s (checked between lines: a silent hang is pytest-timeout's)."""
     assert proc.stdout is not None
-    lines: queue.Queue[str | None] = queue.Queue()
-
-    def drain() -> None:
-        assert proc.stdout is not None
-        with contextlib.suppress(OSError, ValueError):
-            for line in proc.stdout:
-                lines.put(line)
-        lines.put(None)
-
-    threading.Thread(target=drain, name="drain-stdout", daemon=True).start()
     deadline = time.monotonic() + timeout_s
     while True:
-        try:
-            line = lines.get(timeout=max(0.0, deadline - time.monotonic()))
-        except queue.Empty:
-            line = None
-        msg = None if line is None else parse_ready(line)
+        line = proc.stdout.readline()
+        msg = parse_ready(line)
         if msg is not None:
             return msg
-        if line is None:
-            err = ""
-            if proc.stderr is not None and proc.poll() is not None:
-                err = proc.stderr.read()
-            raise RuntimeError(f"{proc.args!r} not ready (exit {proc.poll()}): {err}")
+        if not line or time.monotonic() > deadline:
+            proc.poll()
+            err = proc.stderr.read() if proc.stderr is not None and not line else ""
+            raise RuntimeError(f"{proc.args!r} not ready (exit {proc.returncode}): {err}")
 
 
 def stop(proc: subprocess.Popen[Any]) -> None:
