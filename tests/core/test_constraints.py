@@ -279,9 +279,7 @@ def test_neighbour_motion_bounds_extrapolate_the_held_bounds(
     otherwise row s holds the neighbour at r_j + v_j clip(age + s Ts, 0, max_extrapolation)."""
     from mavformation.core import constraints
 
-    motion = getattr(constraints, "neighbour_motion_bounds", None)
-    if motion is None:
-        pytest.skip("this core has no neighbour_motion_bounds")
+    motion = constraints.neighbour_motion_bounds
     own_a = np.array(own)
     horizon = 0.02 * np.arange(1, 81)
     moving = [

@@ -5,7 +5,6 @@ Backend-agnostic properties run on OSQP (the default) and on DAQP when it is ins
 
 from __future__ import annotations
 
-import dataclasses
 import importlib.util
 import math
 from typing import Any
@@ -46,8 +45,6 @@ def _osqp(mpc: FormationMpc) -> Any:
 def _cfg(solver: str, **kw: Any) -> MpcConfig:
     """MpcConfig with the chosen QP backend; OSQP is given room to converge from a cold start."""
     if solver != "osqp":
-        if "solver" not in {f.name for f in dataclasses.fields(MpcConfig)}:
-            pytest.skip("this core has no solver choice")
         if importlib.util.find_spec(solver) is None:
             pytest.skip(f"{solver} not installed")
         kw["solver"] = solver

@@ -51,7 +51,7 @@ def _u_in_cone(tilt: float, az: float, mag: float) -> np.ndarray:
     return f / MASS - np.array([0.0, 0.0, G])
 
 
-# Tilts in (0, 1e-3) rad are left to test_round_trip_at_tiny_tilt (an xfail'd acos precision bug).
+# Tilts in (0, 1e-3) rad, where acos loses precision, are test_round_trip_at_tiny_tilt's.
 _tilt = st.one_of(st.just(0.0), st.floats(1e-3, PHI_MAX))
 _az = st.floats(-math.pi, math.pi)
 _mag = st.floats(F_MIN, F_MAX)
@@ -108,7 +108,7 @@ def test_attitude_command_eq_38(tilt: float, az: float, mag: float, heading: flo
     u = _u_in_cone(tilt, az, mag)
     f = thrust_vector_n(u, MASS, G)
     att = attitude_from_input(u, MASS, G, heading)
-    # tilt (2) and |f| (37); 1e-12 rad: acos at tilts >= 1e-3 rad (see the xfail below it)
+    # tilt (2) and |f| (37); 1e-12 rad: acos at tilts >= 1e-3 rad (below: the tiny-tilt test)
     assert att.thrust_n == pytest.approx(np.linalg.norm(f), rel=1e-14)
     assert att.tilt_rad == pytest.approx(tilt, abs=1e-12)
     # Source: paper eq (38): e = Z x f_xy / |Z x f_xy|, a unit axis orthogonal to Z and f_xy

@@ -37,7 +37,7 @@ from mavformation.config_schema import Scenario  # noqa: E402
 from mavformation.swarm import vehicle_spec  # noqa: E402
 from tests.support import ports as support_ports  # noqa: E402
 from tests.support import procs as support_procs  # noqa: E402
-from tests.support.ports import PortBlock, bindable  # noqa: E402
+from tests.support.ports import PortBlock  # noqa: E402
 from tests.support.procs import PY, REPO, STOP_WAIT_S  # noqa: E402
 
 SCENARIOS = REPO / "tools" / "scenarios"
@@ -100,17 +100,6 @@ def agent_cmd(
     return cmd
 
 
-def cli_offers(subcommand: str, flag: str) -> bool:
-    out = subprocess.run(
-        [PY, "-m", "mavformation.cli", subcommand, "--help"],
-        capture_output=True,
-        text=True,
-        cwd=REPO,
-        timeout=60,
-    )
-    return flag in out.stdout
-
-
 def swarm_cli_cmd(
     scenario: Path,
     out: Path,
@@ -120,44 +109,19 @@ def swarm_cli_cmd(
     lockstep: bool,
     sets: tuple[str, ...] = (),
 ) -> tuple[list[str], str]:
-    """``mavformation swarm`` on this test's ports, and a note on how it was run.
-
-    The CLI takes --api-port-base/--gcs-port/--zenoh-port-base; the vehicles' own (local) ports
-    default to PX4's 14580+i / 18570+i unless the CLI offers --api-local-base/--gcs-local-base.
-    When it does not and those ports are taken (a ``make swarm`` is running), the same launcher is
-    run through ``run_swarm`` with the whole port block instead of failing on a busy port.
-    """
-    n = len(load_scenario(scenario).vehicles)
+    """``mavformation swarm`` on every port of this test's block, and a note on how it was run."""
     cmd = [
         PY, "-m", "mavformation.cli", "swarm", str(scenario), "--out", str(out), "--quiet",
         "--swarm", swarm, "--api-port-base", str(ports.api_port_base),
-        "--gcs-port", str(ports.gcs_port), "--zenoh-port-base", str(ports.zenoh_port_base),
+        "--api-local-base", str(ports.api_local_base), "--gcs-port", str(ports.gcs_port),
+        "--gcs-local-base", str(ports.gcs_local_base),
+        "--zenoh-port-base", str(ports.zenoh_port_base),
     ]  # fmt: skip
     if lockstep:
         cmd.append("--lockstep")
     for item in sets:
         cmd += ["--set", item]
-    if cli_offers("swarm", "--api-local-base") and cli_offers("swarm", "--gcs-local-base"):
-        cmd += ["--api-local-base", str(ports.api_local_base)]
-        cmd += ["--gcs-local-base", str(ports.gcs_local_base)]
-        return cmd, "mavformation swarm CLI, every port of the test's block"
-    defaults = [14580 + i for i in range(n)] + [18570 + i for i in range(n)]
-    if all(bindable(p) for p in defaults):
-        return (
-            cmd,
-            "mavformation swarm CLI (vehicles' local ports: the CLI's defaults 14580+/18570+)",
-        )
-    code = (
-        "import sys; from pathlib import Path; from mavformation.config import load_scenario; "
-        "from mavformation.swarm import SwarmOptions, run_swarm; "
-        f"sys.exit(run_swarm(load_scenario({str(scenario)!r}, {list(sets)!r}), "
-        f"SwarmOptions(lockstep={lockstep}, "
-        f"out_dir=Path({str(out)!r}), swarm_name={swarm!r}, api_port_base={ports.api_port_base}, "
-        f"api_local_base={ports.api_local_base}, gcs_port={ports.gcs_port}, "
-        f"gcs_local_base={ports.gcs_local_base}, zenoh_port_base={ports.zenoh_port_base}, "
-        "progress=False)))"
-    )
-    return [PY, "-c", code], "run_swarm in a subprocess (CLI defaults 14580+/18570+ busy)"
+    return cmd, "mavformation swarm CLI, every port of the test's block"
 
 
 def run_bounded(cmd: list[str], log: Path, timeout_s: float) -> tuple[int, float]:
@@ -474,7 +438,7 @@ def sil() -> types.SimpleNamespace:
     names = (
         "FIG9B", "SCENARIOS", "PY", "EXACT", "EXACT_EQUAL_M", "OSQP_EQUAL_M", "PX4_OFFBOARD",
         "PX4_AUTO", "PX4_LOITER", "EXIT_VEHICLE",
-        "write_spec", "vehicles_cmd", "agent_cmd", "cli_offers", "swarm_cli_cmd", "run_bounded",
+        "write_spec", "vehicles_cmd", "agent_cmd", "swarm_cli_cmd", "run_bounded",
         "read_rows", "read_tracks", "compare_runs", "read_agent_log", "scenario_variant",
         "hover_toml", "GcsListener", "px4_main_mode", "ZenohTap",
     )  # fmt: skip

@@ -10,7 +10,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +17,8 @@ import pytest
 
 from mavformation.config import load_scenario
 from mavformation.scenario import run_scenario
+from tests.support.ports import PortBlock, port_block
+from tests.support.procs import wait_until
 
 ROOT = Path(__file__).resolve().parents[2]
 FIG9B = ROOT / "tools" / "scenarios" / "paper_fig9b.toml"
@@ -25,12 +26,27 @@ EXACT = "controller.solver=daqp"
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 
 
-def _swarm(out: Path, base: int, *extra: str) -> list[str]:
+def _swarm(out: Path, ports: PortBlock, *extra: str) -> list[str]:
+    """``mavformation swarm`` on every port of the test's block."""
     return [
         sys.executable, "-m", "mavformation.cli", "swarm", str(FIG9B), "--out", str(out),
-        "--api-port-base", str(base), "--gcs-port", str(base + 10),
-        "--zenoh-port-base", str(base + 3000), "--quiet", *extra,
+        "--api-port-base", str(ports.api_port_base), "--api-local-base", str(ports.api_local_base),
+        "--gcs-port", str(ports.gcs_port), "--gcs-local-base", str(ports.gcs_local_base),
+        "--zenoh-port-base", str(ports.zenoh_port_base), "--quiet", *extra,
     ]  # fmt: skip
+
+
+def _last_t_s(csv_path: Path) -> float:
+    """The mission time of the last complete row of an agent's CSV (-1 if none yet)."""
+    if not csv_path.is_file():
+        return -1.0
+    lines = csv_path.read_text().splitlines()
+    for line in reversed(lines[1:]):
+        try:
+            return float(line.split(",")[0])
+        except ValueError:
+            continue
+    return -1.0
 
 
 def _rows(path: Path) -> dict[tuple[float, int], np.ndarray]:
@@ -59,26 +75,16 @@ def _children_of(run_dir: Path) -> list[int]:
 
 def test_kill_9_of_the_launcher_leaves_a_readable_run_and_no_process(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    proc = subprocess.Popen(_swarm(out, 25840), stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    cmd = _swarm(out, port_block(18))
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.monotonic() + 60
         csv1 = out / "agents" / "agent_1.csv"
-        # fly until at least 3 s of mission are on disk (rows flushed once a second)
-        while time.monotonic() < deadline:
-            if csv1.is_file() and len(csv1.read_text().splitlines()) > 150:
-                break
-            time.sleep(0.2)
-        else:
-            pytest.fail("the swarm never wrote telemetry")
-        time.sleep(2.0)
+        # fly until 4.5 s of mission are on disk (rows flushed once a second)
+        wait_until(lambda: _last_t_s(csv1) >= 4.5, 90, "4.5 s of mission in agent_1.csv")
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
         # every child notices its parent is gone, hands back and exits by itself
-        deadline = time.monotonic() + 20
-        while _children_of(out) and time.monotonic() < deadline:
-            time.sleep(0.2)
-        left = _children_of(out)
-        assert not left, f"processes outlived the launcher: {left}"
+        wait_until(lambda: not _children_of(out), 20, "every child to end by itself", 0.2)
     finally:
         for pid in _children_of(out):
             os.kill(pid, signal.SIGKILL)
@@ -100,7 +106,8 @@ def test_kill_9_of_the_launcher_leaves_a_readable_run_and_no_process(tmp_path: P
 def test_signed_and_secured_lockstep_swarm_equals_offline(tmp_path: Path) -> None:
     out = tmp_path / "sec"
     r = subprocess.run(
-        _swarm(out, 25940, "--lockstep", "--secure", "--signing-key", "generate", "--set", EXACT),
+        _swarm(out, port_block(19), "--lockstep", "--secure", "--signing-key", "generate", "--set",
+               EXACT),  # fmt: skip
         capture_output=True, text=True, timeout=200,
     )  # fmt: skip
     assert r.returncode == 0, r.stdout + r.stderr

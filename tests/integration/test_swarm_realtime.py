@@ -101,8 +101,9 @@ def test_realtime_formation_converges_before_the_push(
         assert err.max() <= CONVERGED_M
 
 
-def test_realtime_step_latency(realtime_run: Path, sil: SimpleNamespace) -> None:
-    """LOCAL_POSITION_NED arrival -> SET_ATTITUDE_TARGET sent, from each agent's done line."""
+def test_realtime_agents_report_their_steps(realtime_run: Path, sil: SimpleNamespace) -> None:
+    """Each agent's done line: steps answered and their latency (LOCAL_POSITION_NED arrival ->
+    SET_ATTITUDE_TARGET sent), printed; the latency's figures are benchmarks (make bench-sil)."""
     for vid in (1, 2, 3):
         log = sil.read_agent_log(realtime_run / f"agent_{vid}.log")
         assert log.done is not None, log.text[-10:]
@@ -117,9 +118,6 @@ def test_realtime_step_latency(realtime_run: Path, sil: SimpleNamespace) -> None
             f" own states missed: {log.done.get('own_missed', 'n/a')}"
         )
         assert lat["n"] >= 0.9 * steps  # late agents skip states rather than queue them
-        # Printed, not a timing claim (DESIGN.md: those live in benchmarks); a p50 above one
-        # control step would mean the agent is not keeping up at all.
-        assert lat["p50_ms"] < 20.0
 
 
 def test_realtime_telemetry_starts_at_the_start_positions(
