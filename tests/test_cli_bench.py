@@ -13,6 +13,7 @@ def test_bench_subcommand_hands_its_flags_to_the_benchmark() -> None:
     )  # fmt: skip
     assert p.returncode == 0, p.stderr
     assert "--only" in p.stdout and "sil" in p.stdout  # tools/bench.py's own options
+    assert "lockstep" in p.stdout  # tools/bench_lockstep.py: the lockstep timings
 
 
 def test_bench_subcommand_refuses_an_unknown_section() -> None:

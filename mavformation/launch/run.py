@@ -91,6 +91,8 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
         # Leaving the supervisor joined every reader: the records are final.
     finally:
         signal.signal(signal.SIGINT, old)
+    if not agents:  # a child failed to start: there is no flight to collect
+        return rc
     return collect(scenario, opts, relays, agents, rc)
 
 

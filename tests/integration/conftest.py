@@ -192,6 +192,7 @@ def compare_runs(a: Path, b: Path) -> tuple[float, set[tuple[str, int]]]:
 
 @dataclass
 class AgentLog:
+    ready: list[dict[str, Any]] = field(default_factory=list)  # mavformation/readiness.py
     status: list[dict[str, Any]] = field(default_factory=list)
     done: dict[str, Any] | None = None
     bus: dict[str, int] | None = None
@@ -208,7 +209,9 @@ def read_agent_log(path: Path) -> AgentLog:
             except json.JSONDecodeError:
                 log.text.append(s)
                 continue
-            if msg.get("done"):
+            if "ready" in msg:
+                log.ready.append(msg)
+            elif msg.get("done"):
                 log.done = msg
             elif "bus" in msg:
                 log.bus = msg["bus"]

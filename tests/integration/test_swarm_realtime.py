@@ -106,6 +106,7 @@ def test_realtime_agents_report_their_steps(realtime_run: Path, sil: SimpleNames
     SET_ATTITUDE_TARGET sent), printed; the latency's figures are benchmarks (make bench-sil)."""
     for vid in (1, 2, 3):
         log = sil.read_agent_log(realtime_run / f"agent_{vid}.log")
+        assert log.ready == [{"ready": "agent", "vehicle": vid}]  # the launcher's protocol
         assert log.done is not None, log.text[-10:]
         lat = log.done["latency_ms"]
         print(

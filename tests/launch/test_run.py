@@ -71,6 +71,7 @@ def test_a_relay_that_cannot_bind(tmp_path: Path, capsys: pytest.CaptureFixture[
     for i in range(3):
         assert running_with(f"127.0.0.1:{opts.relay_base + i}") == []
     assert not (out / "sim-vehicles.log").exists()
+    assert not (out / "telemetry.csv").exists() and not (out / "faults.json").exists()
     assert held_open(out) == []
 
 
