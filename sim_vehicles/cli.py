@@ -340,7 +340,8 @@ def main(argv: list[str] | None = None) -> int:
             f"{f', profile {c.profile}' if c.profile != DEFAULT_PROFILE else ''}",
             flush=True,
         )
-    print("READY", flush=True)
+    # Ready: the launcher's one protocol (mavformation/readiness.py), a JSON line on stdout.
+    print(json.dumps({"ready": "sim-vehicles", "vehicles": [c.sysid for c in configs]}), flush=True)
     try:
         stats = runner.run(a.duration)
     finally:
