@@ -30,6 +30,7 @@ from numpy.typing import NDArray
 
 from mavformation.core.constraints import dominant_axes, merged_bounds, merged_motion_bounds
 from mavformation.core.formation import VirtualStructure
+from mavformation.core.inner_loop import InnerLoopObserver
 from mavformation.core.model import incremental_state
 from mavformation.core.mpc import FormationMpc, MpcStep, SolveStatus
 from mavformation.core.params import CollisionRule, MpcConfig
@@ -45,6 +46,9 @@ from mavformation.ports import (
 F64 = NDArray[np.float64]
 HARD_TOL_N = 1e-2  # tolerated thrust-row violation of a solution, N
 DELTA_U_TOL_M_S2 = 1e-3  # tolerated excess of |Delta u| over delta_u_max, m/s^2
+# Missed steps the inner-loop observer replays with the held command: past ~5 s of silence every
+# lag of the presets has settled to the held command, so more steps change nothing.
+MAX_HELD_STEPS = 250
 
 
 @dataclass(frozen=True)
@@ -102,6 +106,11 @@ class FormationAgent:
         self._u_prev = np.zeros(3)  # u*(k-1): hover (f = m g e3) before the first step
         self._prev: OwnState | None = None
         self._plan: list[F64] = []  # remaining planned increments Delta u(k+1..k+M-1)
+        # The inner loop's states of the augmented x (lagged accelerations, delayed commands),
+        # from this agent's own commands (none for the paper's model).
+        self.inner_loop = InnerLoopObserver(
+            cfg.mpc.ts_s, cfg.mpc.inner_loop_tau_s, cfg.mpc.inner_loop_delay_steps
+        )
         self.failures = 0
 
     def _stale_margin_m(self, vel_enu_m_s: F64, age_s: float) -> F64:
@@ -194,7 +203,12 @@ class FormationAgent:
                 f = cfg.ts_s / gap_s
                 prev_pos = own.pos_enu_m - f * (own.pos_enu_m - prev.pos_enu_m)
                 prev_vel = own.vel_enu_m_s - f * (own.vel_enu_m_s - prev.vel_enu_m_s)
-        xi = incremental_state(own.pos_enu_m, own.vel_enu_m_s, prev_pos, prev_vel)  # (23)
+                # The vehicle flew u(k-1) through the missed steps; so does the observer.
+                missed = min(int(round(gap_s / cfg.ts_s)) - 1, MAX_HELD_STEPS)
+                self.inner_loop.hold(missed, self._u_prev)
+        xi = incremental_state(
+            own.pos_enu_m, own.vel_enu_m_s, prev_pos, prev_vel, self.inner_loop.increment()
+        )  # (23)
         refs = self._references(own.t_s)
         ref = refs[1:]
         lo, hi, ids, stale, missing = self._collision_rows(own, neighbours)
@@ -226,6 +240,7 @@ class FormationAgent:
         )
         att = attitude_from_input(u, cfg.mass_kg, cfg.g_m_s2, cfg.heading_enu_rad)  # (36)-(38)
         self._u_prev = u  # u*(k) = u*(k-1) + Delta u*(k)
+        self.inner_loop.advance(u)
         self._prev = own
         sp = AttitudeThrustSetpoint(own.t_s, att.thrust_n, att.q_enu_flu, own.seq)
         report = StepReport(

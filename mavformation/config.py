@@ -28,6 +28,8 @@ from mavformation.config_schema import (
     VehicleSpec,
     WorldReference,
 )
+from mavformation.core.inner_loop import INNER_LOOP_PRESETS
+from mavformation.core.params import MpcConfig
 from sim_vehicles.params import VehicleParams
 
 __all__ = [
@@ -42,6 +44,7 @@ __all__ = [
 
 _VEHICLE_DEFAULTS = "vehicle_defaults"  # the one top-level key that is not a Scenario field
 _NOT_IN_FILE = frozenset({"source", "overrides"})  # Scenario fields the loader fills in itself
+_INNER_LOOP = "inner_loop"  # the one [controller] key that is not an MpcConfig field
 
 T = TypeVar("T")
 
@@ -160,6 +163,8 @@ def _scenario(doc: dict[str, Any], source: str) -> Scenario:
     table = dict(doc)
     extra = frozenset({_VEHICLE_DEFAULTS})
     _check_keys(Scenario, table, "", extra=extra, skip=_NOT_IN_FILE)
+    if "controller" in table:
+        table["controller"] = _controller(table["controller"])
     defaults = _vehicle_defaults(table.pop(_VEHICLE_DEFAULTS, {}))
     vehicles = table.pop("vehicles")
     if not isinstance(vehicles, list) or not all(isinstance(v, dict) for v in vehicles):
@@ -168,6 +173,31 @@ def _scenario(doc: dict[str, Any], source: str) -> Scenario:
         )
     built = tuple(_vehicle(v, f"vehicles[{i}]", defaults) for i, v in enumerate(vehicles))
     return _build(Scenario, table, "", prebuilt={"source": source, "vehicles": built})
+
+
+def _controller(value: object) -> object:
+    """[controller] before MpcConfig is built: the preset ``inner_loop`` fills
+    ``inner_loop_tau_s`` and ``inner_loop_delay_steps`` where they are not given, and a scalar
+    ``inner_loop_tau_s`` stands for every axis."""
+    if not isinstance(value, dict):
+        return value  # _build names the error
+    _check_keys(MpcConfig, value, "controller", extra=frozenset({_INNER_LOOP}), partial=True)
+    table = dict(value)
+    if _INNER_LOOP in table:
+        name = table.pop(_INNER_LOOP)
+        if not isinstance(name, str) or name not in INNER_LOOP_PRESETS:
+            choices = ", ".join(repr(k) for k in INNER_LOOP_PRESETS)
+            raise _Refusal(
+                f"controller.{_INNER_LOOP}", f"must be one of {choices}, got {_show(name)}"
+            )
+        preset = INNER_LOOP_PRESETS[name]
+        table.setdefault("inner_loop_tau_s", list(preset.tau_s))
+        ts_s = _float(table.get("ts_s", MpcConfig.ts_s), "controller.ts_s")
+        table.setdefault("inner_loop_delay_steps", preset.delay_steps(ts_s))
+    tau = table.get("inner_loop_tau_s")
+    if isinstance(tau, int | float) and not isinstance(tau, bool):
+        table["inner_loop_tau_s"] = [tau, tau, tau]
+    return table
 
 
 def _vehicle_defaults(value: object) -> dict[str, Any]:

@@ -130,7 +130,8 @@ class FormationMpc:
     ) -> MpcStep:
         """Solve (35) s.t. (32) and Problem 1's rows.
 
-        xi: incremental state (9,) of (23); ref_enu_m: (N, 3) references [r_d]_N for k+1..k+N;
+        xi: incremental state of (23), (9,) for the paper's model, more with the inner loop's
+        states (``core.inner_loop``); ref_enu_m: (N, 3) references [r_d]_N for k+1..k+N;
         safe_lo/hi: merged collision bounds, per axis (3,) from ``collision_bounds`` or per
         predicted step (N, 3) from ``neighbour_motion_bounds``.
         """
@@ -219,7 +220,7 @@ def _qp_matrices(cfg: MpcConfig) -> _QpMatrices:
     """Prediction (28)-(29), cost (35) and rows of the QP, built once per config: a swarm's
     vehicles share one copy (less setup, and one copy in cache instead of one per vehicle)."""
     n, m = cfg.horizon_n, cfg.control_horizon_m
-    G, Phi = prediction_matrices(cfg.ts_s, n, m)
+    G, Phi = prediction_matrices(cfg.ts_s, n, m, cfg.inner_loop_tau_s, cfg.inner_loop_delay_steps)
     phi_max = math.radians(cfg.phi_max_deg)
     thrust = thrust_rows(
         m, cfg.pyramid_faces, phi_max, cfg.f_min_n, cfg.f_max_n, cfg.mass_kg, cfg.g_m_s2

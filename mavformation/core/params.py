@@ -71,6 +71,11 @@ class MpcConfig:
     reference_preview: bool = True
     # The chosen heading for (38); 0 = the paper's zero heading (body x East).
     heading_enu_rad: float = 0.0
+    # The vehicle's inner loop in the prediction (docs/mpc.md): the realised acceleration of each
+    # ENU axis (x, y, z) follows the command through a first-order lag of this time constant, s,
+    # after a pure delay of inner_loop_delay_steps control steps. 0 and 0: the paper's model.
+    inner_loop_tau_s: Triple = (0.0, 0.0, 0.0)
+    inner_loop_delay_steps: int = 0
     osqp_eps_abs: float = 1.0e-4
     osqp_eps_rel: float = 1.0e-4
     osqp_max_iter: int = 1000  # ~8.5 ms worst case here (without a rescue solver)
@@ -147,6 +152,23 @@ class MpcConfig:
         if self.delta_u_max_m_s2 < 0:
             raise ValueError(
                 f"delta_u_max_m_s2: must be >= 0 (0 = off), got {self.delta_u_max_m_s2}"
+            )
+        n_tau = len(self.inner_loop_tau_s)
+        if n_tau != 3:
+            raise ValueError(f"inner_loop_tau_s: must have 3 components (x, y, z), got {n_tau}")
+        _finite("inner_loop_tau_s", *self.inner_loop_tau_s)
+        t_h = self.horizon_n * self.ts_s
+        for a, tau in enumerate(self.inner_loop_tau_s):
+            if not 0.0 <= tau < t_h:
+                raise ValueError(
+                    f"inner_loop_tau_s: component {a} must be in [0, horizon_n ts_s = {t_h:g}) s "
+                    f"(the prediction must see the response settle), got {tau}"
+                )
+        d = self.inner_loop_delay_steps
+        if not 0 <= d < self.horizon_n - self.control_horizon_m:
+            raise ValueError(
+                f"inner_loop_delay_steps: must be in [0, horizon_n - control_horizon_m = "
+                f"{self.horizon_n - self.control_horizon_m}) steps, got {d}"
             )
         for name in ("osqp_eps_abs", "osqp_eps_rel"):
             if not getattr(self, name) > 0:

@@ -1,0 +1,88 @@
+"""The vehicle's inner loop as the MPC models it: presets, and the observer of its states.
+
+The model (mavformation/core/model.py): per ENU axis a first-order lag tau_s from the commanded
+acceleration u to the realised one, and a pure delay of d control steps. The MPC's augmented
+state holds the lagged accelerations and the delayed commands; neither is measured. They follow
+from the agent's own commands through the model's own Ad, Bd (:class:`InnerLoopObserver`), so
+the observer is exact for the model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mavformation.core.model import lagged_model
+
+F64 = NDArray[np.float64]
+Triple = tuple[float, float, float]
+InnerLoopName = Literal["ideal", "px4", "arducopter"]
+
+
+@dataclass(frozen=True)
+class InnerLoopPreset:
+    tau_s: Triple  # first-order lag per ENU axis (x, y, z), s
+    delay_s: float  # pure delay, s (rounded to control steps)
+
+    def delay_steps(self, ts_s: float) -> int:
+        return int(round(self.delay_s / ts_s))
+
+
+# The one table of inner loops, `[controller] inner_loop = "..."`.
+# ideal: our sim_vehicles' loop (60 rad/s, 10 ms motors, measured bandwidth 79 rad/s,
+#   docs/inner_loop.md) is taken as instantaneous: the paper's model.
+# px4: PX4 release/1.18 SIH (MC_ROLL_P = MC_PITCH_P = 4): its attitude follows SET_ATTITUDE_TARGET
+#   about 260 ms late (/work/shared/SITL.md); thrust goes to the mixer directly (z: no lag).
+# arducopter: ArduCopter SITL, GUIDED_NOGPS: attitude ~0.14 s late, ATC_INPUT_TC 0.15
+#   (/work/shared/SITL.md); thrust as thrust (GUID_OPTIONS 8), z: no lag.
+INNER_LOOP_PRESETS: dict[str, InnerLoopPreset] = {
+    "ideal": InnerLoopPreset((0.0, 0.0, 0.0), 0.0),
+    "px4": InnerLoopPreset((0.26, 0.26, 0.0), 0.0),
+    "arducopter": InnerLoopPreset((0.14, 0.14, 0.0), 0.0),
+}
+
+
+class InnerLoopObserver:
+    """z = [lagged accelerations; u(k-d) .. u(k-1)], the part of the augmented x beyond
+    [r v], propagated with the model: z(k+1) = Ad_zz z(k) + Bd_z u(k) (Ad_zr = 0: the inner loop
+    does not depend on position or velocity). Starts at hover (z = 0, as u*(-1) = 0).
+
+    Per step: ``increment()`` gives z(k) - z(k-1) for xi(k) of (23); ``advance(u)`` records the
+    command u(k) as sent. ``hold(g, u)`` advances g steps with u held (steps the agent missed, in
+    which the vehicle kept flying its last command).
+    """
+
+    def __init__(self, ts_s: float, tau_s: Triple, delay_steps: int) -> None:
+        Ad, Bd, _ = lagged_model(ts_s, tau_s, delay_steps)
+        self._A = np.ascontiguousarray(Ad[6:, 6:])
+        self._B = np.ascontiguousarray(Bd[6:, :])
+        assert not Ad[6:, :6].any(), "inner-loop states must not depend on r, v"
+        self._z = np.zeros(self._A.shape[0])
+        self._z_prev = np.zeros(self._A.shape[0])
+
+    @property
+    def size(self) -> int:
+        """Number of inner-loop states (0 for the paper's model)."""
+        return int(self._z.shape[0])
+
+    def state(self) -> F64:
+        """z(k), read-only copy."""
+        return self._z.copy()
+
+    def increment(self) -> F64:
+        """z(k) - z(k-1), the inner-loop part of Delta x(k) in (23)."""
+        return self._z - self._z_prev
+
+    def advance(self, u_enu_m_s2: F64) -> None:
+        """z(k+1) from z(k) and the command u(k) sent at step k."""
+        if self.size == 0:
+            return
+        self._z_prev = self._z
+        self._z = self._A @ self._z + self._B @ u_enu_m_s2
+
+    def hold(self, steps: int, u_enu_m_s2: F64) -> None:
+        for _ in range(steps):
+            self.advance(u_enu_m_s2)
