@@ -10,7 +10,6 @@ the observer is exact for the model.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -19,19 +18,27 @@ from mavformation.core.model import lagged_model
 
 F64 = NDArray[np.float64]
 Triple = tuple[float, float, float]
-InnerLoopName = Literal["ideal", "px4", "arducopter"]
 
 
 @dataclass(frozen=True)
 class InnerLoopPreset:
+    """An inner loop and the MPC settings re-derived for it (docs/mpc.md, "Weights")."""
+
     tau_s: Triple  # first-order lag per ENU axis (x, y, z), s
     delay_s: float  # pure delay, s (rounded to control steps)
+    rho: float  # input-increment weight R = rho I (35): the smallest with the margins below
+    delta_u_max_m_s2: float  # bound on |Delta u| per step, 0 = off
 
     def delay_steps(self, ts_s: float) -> int:
         return int(round(self.delay_s / ts_s))
 
 
-# The one table of inner loops, `[controller] inner_loop = "..."`.
+# The one table of inner loops, `[controller] inner_loop = "..."`; it fills the four settings
+# where the scenario does not set them. rho: the smallest of 0.01, 0.03, 0.1, 0.3, 1 whose
+# small-signal loop keeps a delay margin of >= 3 steps and is stable against a second-order loop
+# of the same time constant (zeta 0.7 and 0.9): tools/lag_margins.py. delta_u_max: off, as the
+# lag itself keeps the realised tilt rate (u - a) / tau / g <= 2 tan(phi_max) / tau below the
+# autopilot's rate limit (PX4 MC_ROLLRATE_MAX 220 deg/s) for tau >= 0.09 s (docs/mpc.md).
 # ideal: our sim_vehicles' loop (60 rad/s, 10 ms motors, measured bandwidth 79 rad/s,
 #   docs/inner_loop.md) is taken as instantaneous: the paper's model.
 # px4: PX4 release/1.18 SIH (MC_ROLL_P = MC_PITCH_P = 4): its attitude follows SET_ATTITUDE_TARGET
@@ -39,9 +46,9 @@ class InnerLoopPreset:
 # arducopter: ArduCopter SITL, GUIDED_NOGPS: attitude ~0.14 s late, ATC_INPUT_TC 0.15
 #   (/work/shared/SITL.md); thrust as thrust (GUID_OPTIONS 8), z: no lag.
 INNER_LOOP_PRESETS: dict[str, InnerLoopPreset] = {
-    "ideal": InnerLoopPreset((0.0, 0.0, 0.0), 0.0),
-    "px4": InnerLoopPreset((0.26, 0.26, 0.0), 0.0),
-    "arducopter": InnerLoopPreset((0.14, 0.14, 0.0), 0.0),
+    "ideal": InnerLoopPreset((0.0, 0.0, 0.0), 0.0, 0.01, 0.2),  # the paper's, MpcConfig's defaults
+    "px4": InnerLoopPreset((0.26, 0.26, 0.0), 0.0, 0.3, 0.0),
+    "arducopter": InnerLoopPreset((0.14, 0.14, 0.0), 0.0, 0.1, 0.0),
 }
 
 

@@ -1,7 +1,7 @@
 """The paper's incremental-input MPC (27)-(35) as one OSQP problem, built once per flight.
 
 Decision variable z = [Delta U (3M); s (3)]: the input increments of (27) and one slack per axis
-for the soft rows (position box + collision avoidance), penalised linearly (an exact L-inf
+(two with an inner loop in the model: ``early_steps``) for the soft rows (position box + collision avoidance), penalised linearly (an exact L-inf
 penalty: with a weight above the rows' multipliers the soft optimum equals the hard one whenever
 the hard problem is feasible, and a command always comes out when it is not). Thrust rows stay
 hard. Only q, l and u change from step to step; the sparsity of P and A never does.
@@ -64,12 +64,13 @@ class FormationMpc:
         nu = 3 * m
         # The slack weight enters q only on axes with a finite soft bound (see solve()), so that an
         # idle slack does not carry a huge multiplier that slows ADMM down.
-        self._q = np.zeros(nu + 3)
+        ns = qp.n_slack
+        self._q = np.zeros(nu + ns)
         n_rows = self._A.shape[0]
         self._l = np.full(n_rows, -np.inf)
         self._u = np.full(n_rows, np.inf)
         du_max = cfg.delta_u_max_m_s2 if cfg.delta_u_max_m_s2 > 0 else np.inf
-        self._l[-nu - 3 : -nu] = 0.0
+        self._l[-nu - ns : -nu] = 0.0
         self._l[-nu:] = -du_max
         self._u[-nu:] = du_max
         self._rows_out = 3 * n
@@ -85,7 +86,7 @@ class FormationMpc:
         nt = self._rows_thr
         self._l_out, self._u_out = self._l[: 3 * n], self._u[3 * n : 6 * n]
         self._l_thr, self._u_thr = self._l[6 * n : 6 * n + nt], self._u[6 * n : 6 * n + nt]
-        self._q_du, self._q_slack = self._q[:nu], self._q[nu:]
+        self._q_du, self._q_slack = self._q[:nu], self._q[nu:].reshape(-1, 3)
         self._t_rows = np.empty(nt)
         self._box_lo3, self._box_hi3 = self._box_lo.reshape(n, 3), self._box_hi.reshape(n, 3)
         self._lo_flat, self._hi_flat = self._lo.reshape(3 * n), self._hi.reshape(3 * n)
@@ -213,6 +214,24 @@ class _QpMatrices:
     A: sp.csc_matrix
     P_dense: F64  # for DAQP (dense; shared, never written)
     A_dense: F64
+    n_slack: int  # 3 (one per axis), or 6 with the inner loop's early window (see early_steps)
+
+
+def early_steps(cfg: MpcConfig) -> int:
+    """Predicted steps k+1..k+K whose soft rows get their own slack per axis (0: none).
+
+    With an inner loop the first d + tau/Ts predicted outputs hardly respond to Delta U (at
+    t = tau after the delay a lag has moved the vehicle (1/2 - 1/e) / (1/2) = 26 % as far as the
+    paper's model would): a violation predicted there is one the vehicle cannot avoid. Under one
+    L-inf slack per axis it would set s and make every later violation up to s free, so that a
+    neighbour closing in is avoided only once the whole horizon is beyond s. K = d + ceil(tau/Ts)
+    for the slowest axis; 0 for the paper's model.
+    """
+    tau_max = max(cfg.inner_loop_tau_s)
+    if tau_max == 0.0 and cfg.inner_loop_delay_steps == 0:
+        return 0
+    k = cfg.inner_loop_delay_steps + math.ceil(tau_max / cfg.ts_s)
+    return min(k, cfg.horizon_n - 1)
 
 
 @functools.lru_cache(maxsize=16)
@@ -234,26 +253,31 @@ def _qp_matrices(cfg: MpcConfig) -> _QpMatrices:
     L = np.linalg.cholesky(P_u)
     W = np.linalg.inv(L.T)  # Delta U = W w
     W[np.abs(W) < 1e-14] = 0.0
-    P = sp.block_diag([sp.eye(nu), cfg.slack_quad_weight * sp.eye(3)], format="csc")
+    k_early = early_steps(cfg)
+    ns = 3 if k_early == 0 else 6  # slacks: [late (3), early (3)]: the late are the paper's
+    P = sp.block_diag([sp.eye(nu), cfg.slack_quad_weight * sp.eye(ns)], format="csc")
     Gt2eta = W.T @ (2.0 * cfg.eta * G.T)
     GtPhi2eta = Gt2eta @ Phi
-    # Rows: output lower (3N), output upper (3N), thrust (M (faces + 1)), slack >= 0 (3),
+    # Rows: output lower (3N), output upper (3N), thrust (M (faces + 1)), slack >= 0 (ns),
     # increment bounds |Delta u| <= delta_u_max (3M; +-inf when off).
     E = np.tile(np.eye(3), (n, 1))  # row r of the outputs -> slack of its axis
-    zeros_t = np.zeros((thrust.A.shape[0], 3))
+    if ns == 6:  # steps 1..K -> the early slacks (columns 3..5), K+1..N -> the late ones
+        E = np.hstack([E, np.zeros_like(E)])
+        E[: 3 * k_early] = E[: 3 * k_early, [3, 4, 5, 0, 1, 2]]
+    zeros_t = np.zeros((thrust.A.shape[0], ns))
     A = np.block(
         [
             [G @ W, E],
             [G @ W, -E],
             [thrust.A @ W, zeros_t],
-            [np.zeros((3, nu)), np.eye(3)],
-            [W, np.zeros((nu, 3))],
+            [np.zeros((ns, nu)), np.eye(ns)],
+            [W, np.zeros((nu, ns))],
         ]
     )
     A_csc = sp.csc_matrix(A)
     out = _QpMatrices(
         G, Phi, thrust, GtG2, W, Gt2eta, GtPhi2eta, P, A_csc,
-        np.ascontiguousarray(P.toarray()), np.ascontiguousarray(A_csc.toarray()),
+        np.ascontiguousarray(P.toarray()), np.ascontiguousarray(A_csc.toarray()), ns,
     )  # fmt: skip
     for arr in (G, Phi, thrust.A, GtG2, W, Gt2eta, GtPhi2eta):  # (daqp needs writable buffers)
         arr.flags.writeable = False

@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mavformation.agent import AgentConfig, FormationAgent, StepReport
-from mavformation.config import ConfigError, load_scenario
+from mavformation.config import ConfigError, load_scenario, loads_scenario
 from mavformation.core.formation import VirtualStructure
 from mavformation.core.inner_loop import INNER_LOOP_PRESETS, InnerLoopObserver
 from mavformation.core.model import (
@@ -187,10 +187,34 @@ def _load(*sets: str) -> MpcConfig:
     return load_scenario(FIG8, list(sets)).controller
 
 
-def test_preset_fills_tau_and_delay_and_explicit_values_win() -> None:
+MINIMAL = """
+name = "m"
+duration_s = 2.0
+settle_time_s = 1.0
+[controller]
+{controller}
+[formation.trajectory]
+[[formation.slots]]
+vehicle_id = 1
+offset_m = [0.0, 0.0, 0.0]
+[[vehicles]]
+vehicle_id = 1
+start_enu_m = [0.0, 2.0, 2.0]
+"""
+
+
+def test_preset_fills_its_settings_and_explicit_values_win() -> None:
     px4 = INNER_LOOP_PRESETS["px4"]
-    c = _load('controller.inner_loop="px4"')
+    c = loads_scenario(MINIMAL.format(controller='inner_loop = "px4"'), "m.toml").controller
     assert c.inner_loop_tau_s == px4.tau_s and c.inner_loop_delay_steps == px4.delay_steps(TS)
+    assert c.rho == px4.rho and c.delta_u_max_m_s2 == px4.delta_u_max_m_s2
+    assert (
+        MpcConfig()
+        == loads_scenario(MINIMAL.format(controller='inner_loop = "ideal"'), "m").controller
+    )
+    # paper_fig8.toml sets rho = 0.01 itself: that stays.
+    c = _load('controller.inner_loop="px4"')
+    assert c.inner_loop_tau_s == px4.tau_s and c.rho == 0.01
     c = _load('controller.inner_loop="px4"', "controller.inner_loop_tau_s=0.1")
     assert c.inner_loop_tau_s == (0.1, 0.1, 0.1)  # a scalar is every axis
     c = _load('controller.inner_loop="arducopter"', "controller.inner_loop_delay_steps=2")

@@ -1,0 +1,111 @@
+"""Issue 10's targets for the lag-aware MPC on the offline runner's 6-DOF vehicle (docs/mpc.md).
+
+Every case is flown offline (mavformation.scenario.run_scenario) with the plant and controller
+settings given as scenario --set items:
+- "single": paper_fig8's vehicle 2 alone (1.5 m off its slot at t = 0); after 8 s: mean
+  commanded tilt, sway (largest peak-to-peak tracking error on any axis), largest tracking
+  error, share of rescued QPs, QP p50 (wall clock, this machine);
+- Figs 8, 9(b), 10, 11 with the checks and tolerances of tests/test_paper_figures.py.
+
+    .venv/bin/python tools/lag_figures.py --plant vehicle_defaults.att_natural_freq_rad_s=12.4 \
+        vehicle_defaults.att_damping=1.77 --controller 'controller.inner_loop="px4"'
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from mavformation.config import load_scenario
+from mavformation.config_schema import Scenario
+from mavformation.core.params import Formation
+from mavformation.scenario import run_scenario
+
+SCENARIOS = Path(__file__).resolve().parent.parent / "tools" / "scenarios"
+Rows = dict[int, np.ndarray]  # per vehicle: t, x, y, z, ref x, y, z, tilt, rescued, qp_us
+
+
+def _fly(sc: Scenario, out: Path) -> Rows:
+    run_scenario(sc, out, record_timing=True, plots=False)
+    rows: dict[int, list[list[float]]] = {}
+    keys = ("t_s", "x_m", "y_m", "z_m", "ref_x_m", "ref_y_m", "ref_z_m", "tilt_deg", "qp_rescued")
+    with (out / "telemetry.csv").open() as fh:
+        for r in csv.DictReader(fh):
+            qp = float(r["qp_solve_us"]) if r["qp_solve_us"] else np.nan
+            rows.setdefault(int(r["vehicle"]), []).append([float(r[k]) for k in keys] + [qp])
+    return {k: np.array(v) for k, v in rows.items()}
+
+
+def _after(tr: np.ndarray, t0: float) -> np.ndarray:
+    return tr[tr[:, 0] >= t0]
+
+
+def _y_sep(a: np.ndarray, b: np.ndarray, t0: float) -> float:
+    return float(np.min(np.abs(_after(a, t0)[:, 2] - _after(b, t0)[:, 2])))
+
+
+def single(sets: list[str], out: Path) -> str:
+    sc = load_scenario(SCENARIOS / "paper_fig8.toml", sets)
+    v2 = sc.vehicle(2)
+    form = Formation(sc.formation.trajectory, tuple(s for s in sc.formation.slots if s.vehicle_id == 2))
+    sc = dataclasses.replace(sc, vehicles=(dataclasses.replace(v2, collision=()),), formation=form)
+    late = _after(_fly(sc, out)[2], 8.0)
+    e = late[:, 1:4] - late[:, 4:7]
+    return (
+        f"tilt mean {late[:, 7].mean():.2f} deg, sway {np.ptp(e, axis=0).max() * 100:.2f} cm, "
+        f"max err {np.linalg.norm(e, axis=1).max() * 100:.2f} cm, "
+        f"rescued {late[:, 8].mean():.1%}, QP p50 {np.nanmedian(late[:, 9]) / 1000:.3f} ms"
+    )
+
+
+def figures(sets: list[str], out: Path) -> list[str]:
+    def run(name: str) -> Rows:
+        return _fly(load_scenario(SCENARIOS / f"{name}.toml", sets), out / name)
+
+    lines = []
+    f8 = run("paper_fig8")
+    err8 = max(
+        float(np.linalg.norm(_after(t, 15.0)[:, 1:4] - _after(t, 15.0)[:, 4:7], axis=1).max())
+        for t in f8.values()
+    )
+    lines.append(f"fig8: max error after 15 s {err8 * 100:.2f} cm (target < 5 cm)")
+    y9 = float(_after(run("paper_fig9b")[2], 6.0)[:, 2].min())
+    lines.append(f"fig9b: min y {y9:.4f} m (bound 3.45, tolerance 1.5 cm: {y9 >= 3.435})")
+    f10 = run("paper_fig10")
+    s10 = _y_sep(f10[1], f10[2], 6.0)
+    lines.append(f"fig10: 1-2 y separation {s10:.4f} m (D 1.0, tolerance 4 cm: {s10 >= 0.96})")
+    f11 = run("paper_fig11")
+    s11 = {p: _y_sep(f11[p[0]], f11[p[1]], 0.0) for p in ((1, 2), (1, 3), (2, 3))}
+    ok = all(s >= 0.9 for s in s11.values())
+    lines.append(
+        "fig11: y separations "
+        + ", ".join(f"{a}-{b} {s:.3f}" for (a, b), s in s11.items())
+        + f" m (D 0.95, tolerance 5 cm: {ok})"
+    )
+    return lines
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--plant", nargs="*", default=[], help="--set items of the vehicles")
+    ap.add_argument("--controller", nargs="*", default=[], help="--set items of the controller")
+    ap.add_argument("--only", choices=("single", "figures"), default=None)
+    args = ap.parse_args()
+    sets = list(args.plant) + list(args.controller)
+    print(f"plant: {args.plant or 'default vehicle'}; controller: {args.controller or 'paper'}")
+    with tempfile.TemporaryDirectory() as tmp:
+        if args.only != "figures":
+            print("single vehicle, fig 8's slot:", single(sets, Path(tmp) / "single"), flush=True)
+        if args.only != "single":
+            for line in figures(sets, Path(tmp)):
+                print(line, flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
