@@ -52,7 +52,8 @@ def _y_sep(a: np.ndarray, b: np.ndarray, t0: float) -> float:
 def single(sets: list[str], out: Path) -> str:
     sc = load_scenario(SCENARIOS / "paper_fig8.toml", sets)
     v2 = sc.vehicle(2)
-    form = Formation(sc.formation.trajectory, tuple(s for s in sc.formation.slots if s.vehicle_id == 2))
+    slots = tuple(s for s in sc.formation.slots if s.vehicle_id == 2)
+    form = Formation(sc.formation.trajectory, slots)
     sc = dataclasses.replace(sc, vehicles=(dataclasses.replace(v2, collision=()),), formation=form)
     late = _after(_fly(sc, out)[2], 8.0)
     e = late[:, 1:4] - late[:, 4:7]

@@ -47,9 +47,7 @@ def _plant(ts_s: float, tau_s: float, zeta: float) -> tuple[F64, F64]:
     return E[:n, :n], E[:n, n]
 
 
-def spectral_radius(
-    cfg: MpcConfig, tau_true_s: float, delay_true: int, zeta: float = 0.0
-) -> float:
+def spectral_radius(cfg: MpcConfig, tau_true_s: float, delay_true: int, zeta: float = 0.0) -> float:
     """Spectral radius of the closed loop: true plant (x axis) + the agent's memory."""
     tau_m, d_m = cfg.inner_loop_tau_s, cfg.inner_loop_delay_steps
     G, Phi = prediction_matrices(cfg.ts_s, cfg.horizon_n, cfg.control_horizon_m, tau_m, d_m)
