@@ -4,7 +4,8 @@ Decision variable z = [Delta U (3M); s (3)]: the input increments of (27) and on
 (two with an inner loop in the model: ``early_steps``) for the soft rows (position box +
 collision avoidance), penalised linearly (an exact L-inf penalty: with a weight above the rows'
 multipliers the soft optimum equals the hard one whenever the hard problem is feasible, and a
-command always comes out when it is not). Thrust rows stay hard. Only q, l and u change from step to step; the sparsity of P and A never does.
+command always comes out when it is not). Thrust rows stay hard.
+Only q, l and u change from step to step; the sparsity of P and A never does.
 """
 
 from __future__ import annotations
