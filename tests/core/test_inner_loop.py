@@ -24,7 +24,7 @@ from mavformation.core.model import (
     lagged_model,
     prediction_matrices,
 )
-from mavformation.core.mpc import FormationMpc
+from mavformation.core.mpc import FormationMpc, early_steps
 from mavformation.core.params import MpcConfig
 from mavformation.core.thrust import input_from_attitude
 from mavformation.ports import OwnState
@@ -290,3 +290,26 @@ def test_lag_unaware_mpc_limit_cycles_and_the_aware_one_settles(delay: int) -> N
     assert np.linalg.norm(err, axis=1).max() <= 0.08
     assert sum(r.rescued for r in aware) < 0.05 * len(aware)
     assert not any(r.fallback for r in aware)
+
+
+def test_early_window_has_its_own_slack_and_the_papers_qp_is_unchanged() -> None:
+    """With tau or d, the soft rows of steps 1..K (K = d + ceil(tau/Ts)) use slacks 3..5 and the
+    rest slacks 0..2; without, the QP has the paper's 3M + 3 variables (docs/mpc.md)."""
+    n, m = MpcConfig().horizon_n, MpcConfig().control_horizon_m
+    assert early_steps(MpcConfig()) == 0
+    assert FormationMpc(MpcConfig()).n_variables == 3 * m + 3
+    cfg = MpcConfig(inner_loop_tau_s=(0.26, 0.26, 0.0), inner_loop_delay_steps=2)
+    k = early_steps(cfg)
+    assert k == 2 + math.ceil(0.26 / TS)
+    mpc = FormationMpc(cfg)
+    assert mpc.n_variables == 3 * m + 6
+    assert mpc.n_rows == FormationMpc(MpcConfig()).n_rows + 3
+    A = mpc._A.toarray()  # noqa: SLF001 (the row layout is the point of this test)
+    nu = 3 * m
+    for rows in (slice(0, 3 * n), slice(3 * n, 6 * n)):  # output lower, upper
+        slack = np.abs(A[rows, nu : nu + 6])
+        early, late = slack[: 3 * k], slack[3 * k :]
+        np.testing.assert_array_equal(early[:, :3], 0.0)
+        np.testing.assert_array_equal(late[:, 3:], 0.0)
+        np.testing.assert_array_equal(early[:, 3:], np.tile(np.eye(3), (k, 1)))
+        np.testing.assert_array_equal(late[:, :3], np.tile(np.eye(3), (n - k, 1)))
