@@ -5,10 +5,12 @@ Delta u(k) = -K F (R = 0), K = first block row of (G'G + rho/eta I)^-1 G'. Close
 plant on one axis (x) that may differ from the model (an unmodelled delay of e steps, a wrong
 tau, or a second-order loop of the same 2 zeta / omega_n), the loop is one linear map; it is
 stable iff its spectral radius is < 1. Printed per modelled tau and rho: the largest unmodelled
-delay (steps) and the range of true tau / modelled tau that the loop tolerates, and whether
-a second-order loop (zeta 0.7 and 0.9) of the same time constant is stable.
+delay (steps) and the range of true tau / modelled tau that the loop tolerates, whether a
+second-order loop (zeta 0.7 and 0.9) of the same time constant is stable, and (--plants) the
+spectral radius against given true first-order + delay plants (stable below 1).
 
     .venv/bin/python tools/lag_margins.py [--taus 0 0.14 0.26] [--rhos 0.01 0.1 1]
+    .venv/bin/python tools/lag_margins.py --taus 0.1 --delay 8 --plants 0.26:0 0.05:11 0.07:11
 """
 
 from __future__ import annotations
@@ -85,7 +87,15 @@ def main() -> int:
     ap.add_argument("--taus", type=float, nargs="+", default=[0.0, 0.03, 0.14, 0.26])
     ap.add_argument("--rhos", type=float, nargs="+", default=[0.01, 0.03, 0.1, 0.3, 1.0])
     ap.add_argument("--delay", type=int, default=0, help="modelled (and true) delay, steps")
+    ap.add_argument(
+        "--plants",
+        nargs="*",
+        default=[],
+        metavar="TAU:D",
+        help="also print the spectral radius against these true first-order + delay plants",
+    )
     args = ap.parse_args()
+    plants = [(float(p.split(":")[0]), int(p.split(":")[1])) for p in args.plants]
     ratios = [0.25, 0.5, 0.67, 0.8, 1.25, 1.5, 2.0, 3.0]
     print("tau_model[s] rho   delay margin[steps]  true/model tau stable  2nd order z=0.7 z=0.9")
     for tau in args.taus:
@@ -108,9 +118,13 @@ def main() -> int:
                         break
                     hi = r
             so = [spectral_radius(cfg, tau, args.delay, z) < 1.0 for z in (0.7, 0.9)] if tau else []
+            tail = "".join(
+                f"  true {t:g}+{d}: {spectral_radius(cfg, t, d):.3f}" for t, d in plants
+            )
             print(
                 f"{tau:>12.2f} {rho:<6g} {margin:>19d}  {lo:>6g} .. {hi:<6g}        "
-                + "  ".join("stable  " if s else "UNSTABLE" for s in so),
+                + "  ".join("stable  " if s else "UNSTABLE" for s in so)
+                + tail,
                 flush=True,
             )
     return 0

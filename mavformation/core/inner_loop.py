@@ -34,20 +34,25 @@ class InnerLoopPreset:
 
 
 # The one table of inner loops, `[controller] inner_loop = "..."`; it fills the four settings
-# where the scenario does not set them. rho: the smallest of 0.01, 0.03, 0.1, 0.3, 1 whose
-# small-signal loop keeps a delay margin of >= 3 steps and is stable against a second-order loop
-# of the same time constant (zeta 0.7 and 0.9): tools/lag_margins.py. delta_u_max: off, as the
-# lag itself keeps the realised tilt rate (u - a) / tau / g <= 2 tan(phi_max) / tau below the
-# autopilot's rate limit (PX4 MC_ROLLRATE_MAX 220 deg/s) for tau >= 0.09 s (docs/mpc.md).
+# where the scenario does not set them (docs/mpc.md, "Weights and the Delta u bound").
+# rho: the smallest of 0.01, 0.03, 0.1, 0.3, 1 whose small-signal loop keeps a delay margin of
+#   >= 3 steps, is stable against a second-order loop of the same time constant (zeta 0.7, 0.9)
+#   and against every split of the measured lag into tau and delay (tools/lag_margins.py).
+# delta_u_max: off: the lag itself keeps the realised tilt rate <= 2 tan(phi_max) / tau_total,
+#   below the autopilot's rate limit (PX4 MC_ROLLRATE_MAX 220 deg/s) for tau_total >= 0.09 s.
 # ideal: our sim_vehicles' loop (60 rad/s, 10 ms motors, measured bandwidth 79 rad/s,
-#   docs/inner_loop.md) is taken as instantaneous: the paper's model.
-# px4: PX4 release/1.18 SIH (MC_ROLL_P = MC_PITCH_P = 4): its attitude follows SET_ATTITUDE_TARGET
-#   about 260 ms late (/work/shared/SITL.md); thrust goes to the mixer directly (z: no lag).
-# arducopter: ArduCopter SITL, GUIDED_NOGPS: attitude ~0.14 s late, ATC_INPUT_TC 0.15
-#   (/work/shared/SITL.md); thrust as thrust (GUID_OPTIONS 8), z: no lag.
+#   docs/inner_loop.md) taken as instantaneous: the paper's model and the defaults.
+# px4: PX4 release/1.18 SIH, MC_ROLL_P = MC_PITCH_P = 4, measured by the "sitl" helper with
+#   `mavformation identify`'s doublets (/work/coord/measurements.md, 2026-12-17): roll/pitch
+#   command -> acceleration tau + d = 0.26-0.29 s, split poorly determined (best tau 0.05-0.07 s +
+#   d 0.21-0.22 s, +-0.1 s); thrust tau 0.025-0.05 s + d 0.10-0.14 s. One delay serves every axis
+#   here: tau 0.10 s + 8 steps (0.26 s) laterally, the middle of the split (stable for each end:
+#   0.26 + 0 and 0.05 + 0.22), and 0 + 8 steps (0.16 s) on z.
+# arducopter: ArduCopter SITL, GUIDED_NOGPS, thrust as thrust: attitude ~0.14 s late,
+#   ATC_INPUT_TC 0.15 (/work/shared/SITL.md); z: no lag.
 INNER_LOOP_PRESETS: dict[str, InnerLoopPreset] = {
     "ideal": InnerLoopPreset((0.0, 0.0, 0.0), 0.0, 0.01, 0.2),  # the paper's, MpcConfig's defaults
-    "px4": InnerLoopPreset((0.26, 0.26, 0.0), 0.0, 0.3, 0.0),
+    "px4": InnerLoopPreset((0.10, 0.10, 0.0), 0.16, 0.3, 0.0),
     "arducopter": InnerLoopPreset((0.14, 0.14, 0.0), 0.0, 0.1, 0.0),
 }
 

@@ -99,13 +99,16 @@ class _LaggedPointMass:
     """A point mass whose acceleration follows w(k) = u(k - d) through a(t) = w + (a0 - w)
     e^(-t / tau) per axis: integrated in closed form within each step (no model.py code)."""
 
-    def __init__(self, tau: tuple[float, float, float], delay: int) -> None:
-        self.tau, self.buf = tau, [np.zeros(3)] * delay
+    def __init__(self, tau: tuple[float, float, float], delay: int | tuple[int, int, int]) -> None:
+        d = (delay,) * 3 if isinstance(delay, int) else delay
+        self.tau, self.buf = tau, [[0.0] * d[ax] for ax in range(3)]  # per axis
         self.r, self.v, self.a = np.zeros(3), np.zeros(3), np.zeros(3)
 
     def step(self, u: np.ndarray) -> None:
-        self.buf.append(np.array(u, dtype=float))
-        w = self.buf.pop(0)
+        w = np.empty(3)
+        for ax in range(3):
+            self.buf[ax].append(float(u[ax]))
+            w[ax] = self.buf[ax].pop(0)
         for ax in range(3):
             t, tau, a0, wa = TS, self.tau[ax], self.a[ax], w[ax]
             if tau == 0.0:
@@ -247,13 +250,13 @@ def test_bad_inner_loop_settings_name_the_key(setting: str, key: str, rule: str)
 
 
 def _fly_fig8_vehicle2(
-    plant_tau: tuple[float, float, float], delay: int, aware: bool, duration_s: float = 16.0
+    plant_tau: tuple[float, float, float],
+    delay: int | tuple[int, int, int],
+    cfg: MpcConfig,
+    duration_s: float = 16.0,
 ) -> list[StepReport]:
     """Fig 8's vehicle 2 alone (1.5 m off its slot at t = 0) on the lagged point mass."""
     sc = load_scenario(FIG8)
-    cfg = sc.controller
-    if aware:
-        cfg = dataclasses.replace(cfg, inner_loop_tau_s=plant_tau, inner_loop_delay_steps=delay)
     v = sc.vehicles[1]
     agent = FormationAgent(AgentConfig(v.vehicle_id, cfg, ()), VirtualStructure(sc.formation))
     plant = _LaggedPointMass(plant_tau, delay)
@@ -270,20 +273,39 @@ def _after(reports: list[StepReport], t_s: float) -> list[StepReport]:
     return [r for r in reports if r.t_s >= t_s]
 
 
-PX4_LAG = INNER_LOOP_PRESETS["px4"].tau_s
+PX4 = INNER_LOOP_PRESETS["px4"]
+PX4_CFG = dataclasses.replace(
+    load_scenario(FIG8).controller,
+    inner_loop_tau_s=PX4.tau_s,
+    inner_loop_delay_steps=PX4.delay_steps(TS),
+    rho=PX4.rho,
+    delta_u_max_m_s2=PX4.delta_u_max_m_s2,
+)
 
 
-@pytest.mark.parametrize("delay", [0, 2])
-def test_lag_unaware_mpc_limit_cycles_and_the_aware_one_settles(delay: int) -> None:
-    """PX4's attitude lag (px4 preset) on a point mass. The bounds are issue 10's targets for a
-    settled vehicle, after 8 s: mean commanded tilt < 2 deg, sway < 5 cm peak to peak, error
-    <= 8 cm; and a limit cycle is a command that keeps reaching the tilt cap phi_max."""
-    phi_max = MpcConfig().phi_max_deg
-    unaware = _after(_fly_fig8_vehicle2(PX4_LAG, delay, aware=False), 8.0)
+@pytest.mark.parametrize(
+    ("plant_tau", "delay"),
+    [
+        (PX4.tau_s, PX4.delay_steps(TS)),  # the preset's own model
+        ((0.26, 0.26, 0.0), 0),  # the same 0.26 s as a pure first-order lag (PX4's P loop)
+        # The other end of the measured split, mostly delay (0.05 s + 11 steps); thrust with
+        # its measured 0.05 s + 5 steps (/work/coord/measurements.md).
+        ((0.05, 0.05, 0.05), (11, 11, 5)),
+    ],
+)
+def test_lag_unaware_mpc_limit_cycles_and_the_px4_preset_settles(
+    plant_tau: tuple[float, float, float], delay: int | tuple[int, int, int]
+) -> None:
+    """PX4's measured command-to-acceleration lag (tau + d = 0.26-0.29 s, the split uncertain) on
+    a point mass. The bounds are issue 10's targets for a settled vehicle, after 8 s: mean commanded
+    tilt < 2 deg, sway < 5 cm peak to peak, error <= 8 cm, rescued QPs < 5 %; a limit cycle is a
+    command that keeps reaching the tilt cap phi_max."""
+    paper = load_scenario(FIG8).controller
+    unaware = _after(_fly_fig8_vehicle2(plant_tau, delay, paper), 8.0)
     tilt = np.array([r.tilt_deg for r in unaware])
-    assert tilt.max() >= phi_max - 1e-6  # at the cap, long after the start-up transient
+    assert tilt.max() >= paper.phi_max_deg - 1e-6  # at the cap, long after the start-up
     assert tilt.mean() >= 2.0
-    aware = _after(_fly_fig8_vehicle2(PX4_LAG, delay, aware=True), 8.0)
+    aware = _after(_fly_fig8_vehicle2(plant_tau, delay, PX4_CFG), 8.0)
     err = np.array([r.pos_enu_m - r.ref_enu_m for r in aware])
     assert np.mean([r.tilt_deg for r in aware]) < 2.0
     assert (err.max(axis=0) - err.min(axis=0)).max() < 0.05
