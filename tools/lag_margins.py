@@ -118,9 +118,7 @@ def main() -> int:
                         break
                     hi = r
             so = [spectral_radius(cfg, tau, args.delay, z) < 1.0 for z in (0.7, 0.9)] if tau else []
-            tail = "".join(
-                f"  true {t:g}+{d}: {spectral_radius(cfg, t, d):.3f}" for t, d in plants
-            )
+            tail = "".join(f"  true {t:g}+{d}: {spectral_radius(cfg, t, d):.3f}" for t, d in plants)
             print(
                 f"{tau:>12.2f} {rho:<6g} {margin:>19d}  {lo:>6g} .. {hi:<6g}        "
                 + "  ".join("stable  " if s else "UNSTABLE" for s in so)
