@@ -58,7 +58,8 @@ def single(sets: list[str], out: Path) -> str:
     late = _after(_fly(sc, out)[2], 8.0)
     e = late[:, 1:4] - late[:, 4:7]
     return (
-        f"tilt mean {late[:, 7].mean():.2f} deg, sway {np.ptp(e, axis=0).max() * 100:.2f} cm, "
+        f"tilt mean {late[:, 7].mean():.2f} deg (std {late[:, 7].std():.3f}), "
+        f"sway {np.ptp(e, axis=0).max() * 100:.2f} cm, "
         f"max err {np.linalg.norm(e, axis=1).max() * 100:.2f} cm, "
         f"rescued {late[:, 8].mean():.1%}, QP p50 {np.nanmedian(late[:, 9]) / 1000:.3f} ms"
     )
