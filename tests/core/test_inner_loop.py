@@ -335,3 +335,29 @@ def test_early_window_has_its_own_slack_and_the_papers_qp_is_unchanged() -> None
         np.testing.assert_array_equal(late[:, 3:], 0.0)
         np.testing.assert_array_equal(early[:, 3:], np.tile(np.eye(3), (k, 1)))
         np.testing.assert_array_equal(late[:, :3], np.tile(np.eye(3), (n - k, 1)))
+
+
+def test_agent_observer_follows_the_plant_through_lost_states() -> None:
+    """The agent's observer is the plant's own lag when the plant is the model, also after states
+    were lost (the vehicle kept flying the last command; the observer replays it)."""
+    tau, d = (0.26, 0.26, 0.1), 2
+    cfg = dataclasses.replace(
+        load_scenario(FIG8).controller, inner_loop_tau_s=tau, inner_loop_delay_steps=d
+    )
+    sc = load_scenario(FIG8)
+    v = sc.vehicles[1]
+    agent = FormationAgent(AgentConfig(v.vehicle_id, cfg, ()), VirtualStructure(sc.formation))
+    plant = _LaggedPointMass(tau, d)
+    plant.r = np.array(v.start_enu_m, dtype=float)
+    u = np.zeros(3)
+    for k in range(150):
+        if not 60 <= k < 66:  # six states lost: no command, the vehicle holds u
+            sp, _ = agent.step(OwnState(k * TS, plant.r.copy(), plant.v.copy(), k), {})
+            u = input_from_attitude(sp.thrust_n, sp.q_enu_flu, cfg.mass_kg, cfg.g_m_s2)
+        plant.step(u)
+        if k in (59, 70, 149):
+            # The vehicle's realised accelerations and its delayed commands, as the observer
+            # has them after advancing with this step's command (round-off only).
+            z = agent.inner_loop.state()
+            np.testing.assert_allclose(z[:3], plant.a, atol=1e-9)
+            np.testing.assert_allclose(z[3:6], [b[0] for b in plant.buf], atol=1e-9)
