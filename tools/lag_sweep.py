@@ -120,11 +120,9 @@ def main() -> int:
     print(f"controller overrides: {over}; model tau = {args.model_tau_ratio} x true")
     head = ("tau[ms]", "d", "MPC", "tilt[deg]", "sway[m]", "maxerr[m]", "rescued", "QP p50[us]")
     print("{:>8} {:>3} {:>7} {:>10} {:>8} {:>10} {:>8} {:>11}".format(*head))
-    modes = [m for m in ("unaware", "aware") if not getattr(args, f"{m}_only") or True]
-    if args.unaware_only:
-        modes = ["unaware"]
-    if args.aware_only:
-        modes = ["aware"]
+    modes = (
+        ["unaware"] if args.unaware_only else ["aware"] if args.aware_only else ["unaware", "aware"]
+    )
     for tau in args.taus:
         t3 = (tau, tau, 0.0 if args.lateral_only else tau)
         for d in args.delays:
