@@ -43,16 +43,17 @@ class InnerLoopPreset:
 # ideal: our sim_vehicles' loop (60 rad/s, 10 ms motors, measured bandwidth 79 rad/s,
 #   docs/inner_loop.md) taken as instantaneous: the paper's model and the defaults.
 # px4: PX4 release/1.18 SIH, MC_ROLL_P = MC_PITCH_P = 4, measured by the "sitl" helper with
-#   `mavformation identify`'s doublets (/work/coord/measurements.md, 2026-12-17): roll/pitch
-#   command -> acceleration tau + d = 0.26-0.29 s, split poorly determined (best tau 0.05-0.07 s +
-#   d 0.21-0.22 s, +-0.1 s); thrust tau 0.025-0.05 s + d 0.10-0.14 s. One delay serves every axis
-#   here: tau 0.10 s + 8 steps (0.26 s) laterally, the middle of the split (stable for each end:
-#   0.26 + 0 and 0.05 + 0.22), and 0 + 8 steps (0.16 s) on z.
+#   `mavformation identify`'s doublets (/work/coord/measurements.md, 2026-12-17, 09:29 UTC):
+#   roll/pitch command -> acceleration tau + d = 0.255 s (0.24-0.27) from PX4's time-stamped
+#   attitude, split tau 0.10-0.15 s + d 0.11-0.16 s; thrust tau 0.025-0.05 s (SIH_T_TAU 0.05)
+#   plus a delay not established (0.10-0.15 s). One delay serves every axis: tau 0.12 s + 7 steps
+#   (0.14 s) laterally, the middle of the split, stable at both of its ends and at 0.26 s + 0;
+#   0.05 s + 7 steps on z.
 # arducopter: ArduCopter SITL, GUIDED_NOGPS, thrust as thrust: attitude ~0.14 s late,
 #   ATC_INPUT_TC 0.15 (/work/shared/SITL.md); z: no lag.
 INNER_LOOP_PRESETS: dict[str, InnerLoopPreset] = {
     "ideal": InnerLoopPreset((0.0, 0.0, 0.0), 0.0, 0.01, 0.2),  # the paper's, MpcConfig's defaults
-    "px4": InnerLoopPreset((0.10, 0.10, 0.0), 0.16, 0.3, 0.0),
+    "px4": InnerLoopPreset((0.12, 0.12, 0.05), 0.14, 0.3, 0.0),
     "arducopter": InnerLoopPreset((0.14, 0.14, 0.0), 0.0, 0.1, 0.0),
 }
 

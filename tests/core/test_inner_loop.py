@@ -288,16 +288,17 @@ PX4_CFG = dataclasses.replace(
     [
         (PX4.tau_s, PX4.delay_steps(TS)),  # the preset's own model
         ((0.26, 0.26, 0.0), 0),  # the same 0.26 s as a pure first-order lag (PX4's P loop)
-        # The other end of the measured split, mostly delay (0.05 s + 11 steps); thrust with
-        # its measured 0.05 s + 5 steps (/work/coord/measurements.md).
+        # The ends of the measured splits (/work/coord/measurements.md): 0.15 s + 0.11 s, and
+        # the earlier, mostly-delay 0.05 s + 11 steps; thrust 0.025-0.05 s + 0-5 steps.
+        ((0.15, 0.15, 0.025), (5, 5, 0)),
         ((0.05, 0.05, 0.05), (11, 11, 5)),
     ],
 )
 def test_lag_unaware_mpc_limit_cycles_and_the_px4_preset_settles(
     plant_tau: tuple[float, float, float], delay: int | tuple[int, int, int]
 ) -> None:
-    """PX4's measured command-to-acceleration lag (tau + d = 0.26-0.29 s, the split uncertain) on
-    a point mass. The bounds are issue 10's targets for a settled vehicle, after 8 s: mean commanded
+    """PX4's measured command-to-acceleration lag (tau + d = 0.255 s, the split uncertain) on a
+    point mass. The bounds are issue 10's targets for a settled vehicle, after 8 s: mean commanded
     tilt < 2 deg, sway < 5 cm peak to peak, error <= 8 cm, rescued QPs < 5 %; a limit cycle is a
     command that keeps reaching the tilt cap phi_max."""
     paper = load_scenario(FIG8).controller
