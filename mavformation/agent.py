@@ -17,6 +17,11 @@ rows by more than ``HARD_TOL_N``, the agent applies the previous plan's next inp
 next planned increment), or holds u(k-1) when no plan is left; the command is then saturated into
 the true thrust cone. A stopped iterate whose increments exceed the hard Delta u bound is
 clipped to it (reported as saturated). No NaN is ever sent.
+
+Inner loop (docs/mpc.md): with ``inner_loop_tau_s`` / ``inner_loop_delay_steps`` the MPC's state
+also holds the vehicle's lagged accelerations and delayed commands. ``FormationAgent.inner_loop``
+(an ``InnerLoopObserver``) derives them from the commands this agent returned, so it assumes the
+vehicle flew each of them (and held the last one through lost states). It starts at hover.
 """
 
 from __future__ import annotations
