@@ -25,7 +25,7 @@ test: lint
 # The main job: the paper's Fig 9(b) through the real SIL stack (MAVLink + Zenoh), in real time.
 # A GCS (QGroundControl, MAVProxy) listening on UDP 14550 sees the three vehicles.
 swarm: $(STAMP)
-	$(BIN)/mavformation swarm tools/scenarios/paper_fig9b.toml --out runs/paper_fig9b_sil
+	$(BIN)/mavformation swarm tools/scenarios/paper_fig9b.toml --profile px4 --out runs/paper_fig9b_sil
 
 scenario: $(STAMP)
 	$(BIN)/mavformation scenario run $(FILE) --out $(OUT)

@@ -7,16 +7,25 @@ import json
 import sys
 from pathlib import Path
 
-from mavformation.config import ConfigError, load_scenario
+from mavformation.config import ConfigError, load_scenario, profile_overrides
 from mavformation.udp_relay import add_fault_arguments, fault_spec_from_args
 
 EXIT_CONFIG = 2
 
 
+PROFILES = ("ideal", "px4", "arducopter")
+
+
+def _overrides(args: argparse.Namespace) -> list[str]:
+    """``--profile``'s --set items, then the command line's own (which win)."""
+    items = list(profile_overrides(args.profile)) if getattr(args, "profile", None) else []
+    return items + list(args.set)
+
+
 def _cmd_scenario_run(args: argparse.Namespace) -> int:
     from mavformation.scenario import run_scenario, terminal_progress
 
-    scenario = load_scenario(args.file, args.set)
+    scenario = load_scenario(args.file, _overrides(args))
     out = Path(args.out) if args.out else Path("runs") / scenario.name
     result = run_scenario(
         scenario,
@@ -107,7 +116,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     from mavformation.agent_process import AgentOptions, instance_port, run_agent
 
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(message)s")
-    scenario = load_scenario(args.scenario, args.set)
+    scenario = load_scenario(args.scenario, _overrides(args))
     ids = [v.vehicle_id for v in scenario.vehicles]
     try:
         vids = (
@@ -217,7 +226,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
 def _cmd_swarm(args: argparse.Namespace) -> int:
     from mavformation.swarm import SwarmOptions, run_swarm
 
-    scenario = load_scenario(args.scenario, args.set)
+    scenario = load_scenario(args.scenario, _overrides(args))
     out = Path(args.out) if args.out else Path("runs") / (scenario.name + "_sil")
     try:
         mav_faults = fault_spec_from_args(args, "mavlink-")
@@ -261,6 +270,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--set", action="append", default=[], metavar="KEY=VALUE",
         help="override a scenario value, e.g. controller.neighbour_prediction=constant_velocity",
     )  # fmt: skip
+    run.add_argument(
+        "--profile", choices=PROFILES, metavar="NAME",
+        help="fly every vehicle on this profile and model its inner loop in the MPC: "
+        "ideal, px4, arducopter (--set items first; docs/vehicle_profiles.md)",
+    )  # fmt: skip
     run.add_argument("--out", help="run directory (default runs/<name>)")
     run.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     run.add_argument(
@@ -281,6 +295,11 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE",
         help="override a scenario value, e.g. controller.neighbour_prediction=constant_velocity",
+    )  # fmt: skip
+    ag.add_argument(
+        "--profile", choices=PROFILES, metavar="NAME",
+        help="fly every vehicle on this profile and model its inner loop in the MPC: "
+        "ideal, px4, arducopter (--set items first; docs/vehicle_profiles.md)",
     )  # fmt: skip
     who = ag.add_mutually_exclusive_group(required=True)
     who.add_argument("--vehicle-id", type=int, help="its MAVLink system id")
@@ -342,6 +361,11 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE",
         help="override a scenario value, e.g. controller.neighbour_prediction=constant_velocity",
+    )  # fmt: skip
+    sw.add_argument(
+        "--profile", choices=PROFILES, metavar="NAME",
+        help="fly every vehicle on this profile and model its inner loop in the MPC: "
+        "ideal, px4, arducopter (--set items first; docs/vehicle_profiles.md)",
     )  # fmt: skip
     sw.add_argument(
         "--lockstep", action="store_true", help="advance in lockstep, as fast as it can"

@@ -71,6 +71,24 @@ class _Refusal(Exception):
         self.rule = rule
 
 
+def profile_overrides(name: str) -> tuple[str, ...]:
+    """``--profile NAME``: every vehicle flies the ``NAME`` vehicle profile (sim_vehicles) and the
+    MPC models its inner loop with the preset of the same name, the preset's weights winning over
+    the file's (the paper files spell out the paper's rho, which does not suit a lagged loop:
+    docs/mpc.md). Returned as ``--set`` items, so the run's scenario.toml shows them."""
+    if name not in INNER_LOOP_PRESETS:
+        raise ConfigError(
+            "--profile", "<option>", f"must be one of {', '.join(INNER_LOOP_PRESETS)}, got {name!r}"
+        )
+    p = INNER_LOOP_PRESETS[name]
+    return (
+        f'vehicle_defaults.profile="{name}"',
+        f'controller.inner_loop="{name}"',
+        f"controller.rho={p.rho!r}",
+        f"controller.delta_u_max_m_s2={p.delta_u_max_m_s2!r}",
+    )
+
+
 def load_scenario(path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
     """Read and validate the scenario file at ``path``, with ``--set KEY=VALUE`` overrides."""
     source = str(path)
