@@ -144,6 +144,11 @@ class FormationMpc:
         # Soft bounds per predicted output: box and collision rows merged ((n, 3) broadcast).
         np.maximum(self._box_lo3, safe_lo_enu_m, out=self._lo)
         np.minimum(self._box_hi3, safe_hi_enu_m, out=self._hi)
+        band = self.cfg.altitude_band_m
+        if band > 0.0:  # altitude first: r_z - band <= y_z <= r_z + band, soft
+            ref3 = ref_enu_m.reshape(n, 3)
+            np.maximum(self._lo[:, 2], ref3[:, 2] - band, out=self._lo[:, 2])
+            np.minimum(self._hi[:, 2], ref3[:, 2] + band, out=self._hi[:, 2])
         lo, hi = self._lo_flat, self._hi_flat
         np.subtract(lo, F, out=self._l_out)  # -G dU <= F - lo (32)-(34), softened by the slack
         np.subtract(hi, F, out=self._u_out)

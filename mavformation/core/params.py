@@ -58,6 +58,10 @@ class MpcConfig:
     # "dominant" (only the axis where the pair is farthest apart relative to d_a, chosen each
     # step: rotation robust, for large turning formations).
     collision_axes: Literal["all", "dominant"] = "all"
+    # Altitude first (m, 0 = off, the paper): every predicted height is held within this band
+    # of its reference by a soft row (the z slack), so that lateral demand at the thrust cone's
+    # edge cannot buy lateral force with climb (docs/mpc.md, "Altitude first").
+    altitude_band_m: float = 0.0
     # Bound on each input increment |Delta u_a| per step (m/s^2), hard rows on Delta U; 0 = off,
     # the paper's literal problem. Our one departure from it: the paper's high-gain weights drive
     # a limit cycle through the torque-limited attitude loop without it (docs/inner_loop.md).
@@ -107,6 +111,11 @@ class MpcConfig:
             _finite(name, v)
             if v <= 0:
                 raise ValueError(f"{name}: must be > 0, got {v}")
+        _finite("altitude_band_m", self.altitude_band_m)
+        if self.altitude_band_m < 0:
+            raise ValueError(
+                f"altitude_band_m: must be >= 0 m (0 = off), got {self.altitude_band_m}"
+            )
         _finite("rho", self.rho)
         if self.rho < 0:
             raise ValueError(f"rho: must be >= 0, got {self.rho}")
