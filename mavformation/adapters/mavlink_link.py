@@ -375,7 +375,7 @@ class MavlinkVehicleLink:
             if getattr(m, "target_system", 0) not in (0, self.cfg.own_sysid):
                 self._bump("wrong_target", f"{mtype} for sysid {m.target_system}")
                 return
-            self._udp.peer = addr
+            self._udp.heard_from(addr)
             v.frames += 1
             now = self._clock()
             if mtype == "LOCAL_POSITION_NED":

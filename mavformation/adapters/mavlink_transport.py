@@ -1,10 +1,9 @@
-"""One UDP socket speaking MAVLink 2 through pymavlink's generated codec (no mavutil), and the
-per-kind counters of everything it drops.
+"""The agent's MAVLink 2 transport over any byte link (UDP, TCP, serial: mavlink_common), through
+pymavlink's generated codec (no mavutil), and the per-kind counters of everything it drops.
 
-Each datagram is parsed on its own with ``robust_parsing``: bad bytes come back from the codec
-as BAD_DATA / UNKNOWN_<id> messages, which are classified and counted, never raised; bytes left
-in the parser at the end of a datagram are a truncated frame. Sends go to the peer address
-(the vehicle's, once it has spoken), packed under a lock (the codec's sequence number).
+Bad bytes come back from the robust parser as BAD_DATA / UNKNOWN_<id> messages, which are
+classified (mavlink_common.framing) and counted, never raised. Sends go to the link's peer
+(the vehicle's address, once it has spoken, on a udpin link), packed under a lock.
 
 With a signing key (MAVLink 2 signing, see ``sim_vehicles/signing.py`` and docs/mavlink.md,
 "Signing"): every frame sent is signed with our link id, and only validly signed, fresh frames
@@ -15,14 +14,16 @@ the first of each kind logged) and dropped.
 from __future__ import annotations
 
 import logging
-import select
-import socket
 import threading
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavlink_common.framing import FrameParser, classify_bad
+from mavlink_common.links import ByteLink, UdpLink
 from sim_vehicles import signing
+
+__all__ = ["Counters", "MavlinkTransport", "UdpMavlink", "classify_bad"]
 
 log = logging.getLogger(__name__)
 
@@ -50,64 +51,45 @@ class Counters:
             return dict(self._counts)
 
 
-def classify_bad(msg: Any) -> str | None:
-    """Counter kind of a frame the robust parser could not accept, or None if it is valid."""
-    t = msg.get_type()
-    if t == "BAD_DATA":
-        reason = str(getattr(msg, "reason", "")).lower()
-        for word, kind in (
-            ("crc", "bad_crc"),
-            ("prefix", "bad_prefix"),
-            ("length", "bad_length"),
-            ("signature", "bad_signature"),
-            ("incompat", "bad_flags"),
-        ):
-            if word in reason:
-                return kind
-        return "bad_data"
-    if t.startswith("UNKNOWN_"):
-        return "unknown_msgid"
-    return None
-
-
-class UdpMavlink:
-    """A bound UDP socket with a receive codec and a send codec of our own (sysid, compid)."""
+class MavlinkTransport:
+    """A byte link (UDP, TCP, serial: mavlink_common.links) with a receive parser and a send
+    codec of our own (sysid, compid)."""
 
     def __init__(
         self,
-        local: Address,
+        link: ByteLink,
         sysid: int,
         compid: int,
-        peer: Address | None,
         counters: Counters,
         signing_key: bytes | None = None,
         link_id: int = 0,
     ) -> None:
-        self.peer = peer  # where sends go; the caller moves it to the vehicle's address
+        self.link = link
         self._counters = counters
-        self._rx = mavlink.MAVLink(None, sysid, compid)
-        self._rx.robust_parsing = True
+        self._rx = FrameParser(sysid, compid, link.datagram)
         self._tx = mavlink.MAVLink(None, sysid, compid)
         self._verifier: signing.SignatureVerifier | None = None
         if signing_key is not None:  # receive codec stays key-less: we verify (signing.py)
             signing.enable_outgoing(self._tx, signing_key, link_id)
             self._verifier = signing.SignatureVerifier(signing_key)
         self._send_lock = threading.Lock()
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-            self._sock.bind(local)
-        except OSError as exc:
-            self._sock.close()
-            raise OSError(f"cannot bind UDP {local[0]}:{local[1]}: {exc}") from exc
-        self._sock.setblocking(False)
+        self._lost_reported = False
+
+    @property
+    def peer(self) -> Address | None:
+        """Where sends go (None until known: a udpin link learns it from the vehicle)."""
+        return self.link.peer
+
+    def heard_from(self, addr: Address | None) -> None:
+        """A valid frame of the vehicle came from ``addr``: answer there (udpin)."""
+        if addr is not None and isinstance(self.link, UdpLink):
+            self.link.set_peer(addr)
 
     def send(self, msg: Any) -> bool:
-        """Pack (MAVLink 2, next sequence number) and send to ``peer``; False if not sent."""
+        """Pack (MAVLink 2, next sequence number) and send to the peer; False if not sent."""
         error, detail = "", ""
         with self._send_lock:
-            peer = self.peer
-            if peer is None:
+            if self.link.peer is None:
                 error, detail = "send_no_peer", f"{msg.get_type()}: the vehicle has not spoken yet"
             else:
                 if self._verifier is not None:
@@ -118,62 +100,57 @@ class UdpMavlink:
                     buf, error, detail = b"", "pack_error", f"{msg.get_type()}: {exc!r}"
                 if buf:
                     self._tx.seq = (self._tx.seq + 1) % 256
-                    try:
-                        self._sock.sendto(buf, peer)
-                    except OSError as exc:  # nobody listening (ICMP) or buffer full: drop
-                        error, detail = "send_errors", str(exc)
+                    error = self.link.write(buf)
+                    detail = self.link.error or msg.get_type()
         if error:
             self._counters.bump(error, detail)
             return False
         return True
 
     def wait_readable(self, timeout_s: float) -> bool:
-        """True when a datagram is waiting; False on timeout or a closed socket."""
-        try:
-            ready, _, _ = select.select([self._sock], [], [], max(0.0, timeout_s))
-        except (OSError, ValueError):
-            return False
-        return bool(ready)
+        """True when input is waiting; False on timeout or a closed link."""
+        return self.link.wait_readable(timeout_s)
 
     def receive(self) -> list[tuple[Any, Address]]:
-        """Drain the socket: the valid messages with their sender; bad input counted."""
+        """Drain the link: the valid messages with their sender; bad input counted."""
         out: list[tuple[Any, Address]] = []
-        while True:
-            try:
-                data, addr = self._sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                return out
-            except OSError:  # e.g. ICMP port unreachable of an earlier send, or closed
-                if self._sock.fileno() < 0:
-                    return out
-                continue
-            self._counters.bump("rx_datagrams", log_first=False)
+        for data, addr in self.link.read():
+            kind = "rx_datagrams" if self.link.datagram else "rx_chunks"
+            self._counters.bump(kind, log_first=False)
             out.extend((m, addr) for m in self._parse(data))
+        if self.link.closed and not self._lost_reported:
+            self._lost_reported = True
+            self._counters.bump("link_lost", self.link.error)
+        return out
 
     def _parse(self, data: bytes) -> list[Any]:
-        try:
-            msgs = self._rx.parse_buffer(data) or []
-        except Exception as exc:  # robust_parsing should prevent it; never crash on input
-            msgs = []
-            self._counters.bump("parse_error", str(exc))
-        leftover = self._rx.buf_len()
-        if leftover:  # a datagram holds whole frames: the rest is a truncated frame
-            self._counters.bump("truncated_frame", f"{leftover} bytes dropped")
-            self._rx.buf, self._rx.buf_index = bytearray(), 0
-            self._rx.expected_length = mavlink.HEADER_LEN_V1 + 2
+        msgs, bad = self._rx.parse(data)
+        for kind, detail in bad:
+            self._counters.bump(kind, detail)
         good = []
         for m in msgs:
-            kind = classify_bad(m)
-            if kind is None and self._verifier is not None:
+            if self._verifier is not None:
                 verdict = self._verifier.check(m)
                 if verdict is not None:
                     self._counters.bump(verdict, f"{m.get_type()} from {m.get_srcSystem()}")
                     continue
-            if kind is None:
-                good.append(m)
-            else:
-                self._counters.bump(kind, str(getattr(m, "reason", m.get_type())))
+            good.append(m)
         return good
 
     def close(self) -> None:
-        self._sock.close()
+        self.link.close()
+
+
+def UdpMavlink(  # noqa: N802 (the transport over a udpin link, as before URLs)
+    local: Address,
+    sysid: int,
+    compid: int,
+    peer: Address | None,
+    counters: Counters,
+    signing_key: bytes | None = None,
+    link_id: int = 0,
+) -> MavlinkTransport:
+    """A transport bound at ``local`` answering the vehicle (first sending to ``peer``)."""
+    return MavlinkTransport(
+        UdpLink(local, peer, follow_sender=True), sysid, compid, counters, signing_key, link_id
+    )

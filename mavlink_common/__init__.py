@@ -1,0 +1,1 @@
+"""What both sides of a MAVLink link share: connection URLs, byte links, framing."""
