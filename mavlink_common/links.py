@@ -36,6 +36,10 @@ class ByteLink(Protocol):
         ...
 
     def describe(self) -> str: ...
+    def fds(self) -> tuple[int, ...]:
+        """The descriptors to select on for input now (they change when a TCP client comes)."""
+        ...
+
     def wait_readable(self, timeout_s: float) -> bool: ...
     def read(self) -> list[tuple[bytes, Address]]: ...
     def write(self, frame: bytes) -> str:
@@ -83,6 +87,9 @@ class UdpLink:
 
     def describe(self) -> str:
         return f"udp {self.local[0]}:{self.local[1]}"
+
+    def fds(self) -> tuple[int, ...]:
+        return () if self.closed else (self._sock.fileno(),)
 
     def wait_readable(self, timeout_s: float) -> bool:
         return _select([self._sock], timeout_s)
@@ -186,8 +193,13 @@ class TcpLink(_StreamLink):
         side = "tcpin" if self._listen else "tcp"
         return f"{side} {self._addr[0]}:{self._addr[1]}"
 
+    def fds(self) -> tuple[int, ...]:
+        if self.closed:
+            return ()
+        return tuple(s.fileno() for s in (self._server, self._conn) if s is not None)
+
     def wait_readable(self, timeout_s: float) -> bool:
-        fds = [s for s in (self._server, self._conn) if s is not None and not self.closed]
+        fds = list(self.fds())
         if not fds:
             time.sleep(max(0.0, min(timeout_s, 0.1)))
             return False
@@ -269,6 +281,9 @@ class SerialLink(_StreamLink):
 
     def describe(self) -> str:
         return f"serial {self._device}"
+
+    def fds(self) -> tuple[int, ...]:
+        return () if self.closed else (self._port.fileno(),)
 
     def wait_readable(self, timeout_s: float) -> bool:
         if self.closed:

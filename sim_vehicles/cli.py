@@ -17,6 +17,7 @@ import signal
 import sys
 from types import FrameType
 
+from mavlink_common.url import parse_mavlink_url
 from sim_vehicles import signing
 from sim_vehicles.disturbance import Disturbance
 from sim_vehicles.geo import GeoPoint
@@ -131,6 +132,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--api-host", default="127.0.0.1")
     p.add_argument("--api-port-base", type=int, default=14540)
     p.add_argument("--api-local-base", type=int, default=14580)
+    p.add_argument(
+        "--api-url",
+        default=None,
+        metavar="URL",
+        help="the API link of a single vehicle as a connection URL instead of UDP: "
+        "tcpin://HOST:PORT (a TCP server, as ArduPilot SITL's 5760) or serial://DEVICE:BAUD "
+        "(docs/connections.md)",
+    )
     p.add_argument("--gcs-host", default="127.0.0.1")
     p.add_argument("--gcs-port", type=int, default=14550)
     p.add_argument("--gcs-local-base", type=int, default=18570)
@@ -191,12 +200,23 @@ def _vehicle_config(
         disturbances=disturbances,
         mission_start_s=mission_start_s,
         signing_key=getattr(a, "signing_key_bytes", None),
+        api_url=getattr(a, "api_url", None),
     )
 
 
 def _check_common(a: argparse.Namespace) -> None:
     if not 1 <= a.step_ms <= 1000 or a.lockstep_timeout <= 0:
         raise UsageError("--step-ms must be in 1..1000 and --lockstep-timeout > 0")
+    if getattr(a, "api_url", None) is not None:
+        try:
+            url = parse_mavlink_url(a.api_url)
+        except ValueError as exc:
+            raise UsageError(f"--api-url: {exc}") from None
+        if url.scheme not in ("tcpin", "serial", "udpin"):
+            raise UsageError(
+                f"--api-url: a vehicle serves its link: tcpin://, serial:// or udpin://, "
+                f"not {url.scheme}://"
+            )
     a.signing_key_bytes = None
     if getattr(a, "signing_key", None) is not None:
         try:
@@ -239,6 +259,8 @@ def build_configs(a: argparse.Namespace) -> list[VehicleConfig]:
     if bad:
         raise UsageError(f"system ids must be in 1..254 (255 is the GCS), got {bad}")
     _check_common(a)
+    if a.api_url is not None and count != 1:
+        raise UsageError(f"--api-url names one link: give it with a single vehicle, not {count}")
     h = DEFAULT_HOME
     try:
         ref = GeoPoint(
@@ -257,6 +279,10 @@ def build_configs(a: argparse.Namespace) -> list[VehicleConfig]:
 def build_spec_configs(a: argparse.Namespace, spec: RunSpec) -> list[VehicleConfig]:
     """Per-vehicle configs from a validated spec and the remaining options (raises UsageError)."""
     _check_common(a)
+    if a.api_url is not None and len(spec.vehicles) != 1:
+        raise UsageError(
+            f"--api-url names one link: {spec.source} has {len(spec.vehicles)} vehicles, not 1"
+        )
     top = max(v.instance for v in spec.vehicles)
     highest = max(a.api_port_base, a.api_local_base, a.gcs_local_base) + top
     if highest > 65535:
@@ -319,9 +345,9 @@ def main(argv: list[str] | None = None) -> int:
 
         threading.Thread(target=_watch, daemon=True).start()
     for c in configs:
+        api = c.api_url or f"{c.api_local[1]} -> {c.api_remote[0]}:{c.api_remote[1]}"
         print(
-            f"vehicle sysid {c.sysid}: api {c.api_local[1]} -> "
-            f"{c.api_remote[0]}:{c.api_remote[1]}, "
+            f"vehicle sysid {c.sysid}: api {api}, "
             f"gcs {c.gcs_local[1]} -> {c.gcs_remote[0]}:{c.gcs_remote[1]}"
             f"{', lockstep' if c.lockstep else ''}{', in air' if c.in_air else ''}"
             f"{', signed' if c.signing_key is not None else ''}",

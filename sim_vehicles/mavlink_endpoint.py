@@ -1,15 +1,11 @@
-"""One MAVLink 2 link of a simulated vehicle: a UDP socket, pymavlink's generated codec, a
-.tlog recorder, and classification of bad input (no mavutil connection classes).
-
-The codec (``pymavlink.dialects.v20.common.MAVLink``) runs with ``robust_parsing`` so that bad
-bytes come back as BAD_DATA / UNKNOWN_<id> messages instead of exceptions. Each UDP datagram is
-parsed on its own: bytes left in the parser at the end of a datagram are a truncated frame.
+"""One MAVLink 2 link of a simulated vehicle: a byte link (UDP, TCP server, serial), pymavlink's
+generated codec, a .tlog recorder, and the shared classification of bad input
+(mavlink_common.framing; no mavutil connection classes).
 """
 
 from __future__ import annotations
 
 import logging
-import socket
 import struct
 import time
 from collections.abc import Callable
@@ -18,6 +14,8 @@ from typing import Any, BinaryIO
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavlink_common.framing import FrameParser
+from mavlink_common.links import ByteLink, UdpLink, open_link
 from sim_vehicles import signing
 
 log = logging.getLogger("sim_vehicles")
@@ -71,8 +69,9 @@ class _Sink:
 
 
 class MavLink:
-    """A UDP MAVLink endpoint bound at ``local`` sending to ``remote`` (replaced by the
-    address of the last peer that sent a valid frame, as PX4's UDP links do).
+    """A MAVLink endpoint of a vehicle over a byte link (mavlink_common.links): by default UDP
+    bound at ``local`` sending to ``remote`` (replaced by the address of the last peer that sent a
+    valid frame, as PX4's UDP links do); or any link a URL names (``url``: tcpin://, serial://).
 
     With ``signing_key``: every frame sent is signed (link id ``link_id``); received frames must
     be validly signed and fresh (``signing.SignatureVerifier``), except the read-only
@@ -90,34 +89,35 @@ class MavLink:
         tlog: TlogWriter | None = None,
         signing_key: bytes | None = None,
         link_id: int = 0,
+        url: str | None = None,
     ) -> None:
         self.name = name
-        self.remote = remote
         self.counters = counters
         self.tlog = tlog
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         try:
-            self.sock.bind(local)
+            self.link: ByteLink = (
+                UdpLink(local, remote, follow_sender=True) if url is None else open_link(url)
+            )
         except OSError as exc:
-            self.sock.close()
-            raise OSError(f"{name}: cannot bind UDP {local[0]}:{local[1]}: {exc}") from exc
-        self.sock.setblocking(False)
+            raise OSError(f"{name}: {exc}") from exc
         self.codec = mavlink.MAVLink(_Sink(self), srcSystem=sysid, srcComponent=compid)
-        self.codec.robust_parsing = True
-        self.rx_codec = self.codec
+        self._parser = FrameParser(sysid, compid, self.link.datagram)
         self.verifier: signing.SignatureVerifier | None = None
         if signing_key is not None:
             signing.enable_outgoing(self.codec, signing_key, link_id)
+            # the receive parser stays key-less: pymavlink's own check is unsafe (see signing.py)
             self.verifier = signing.SignatureVerifier(signing_key)
-            # parse with a key-less codec: pymavlink's own check is unsafe (see signing.py)
-            self.rx_codec = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-            self.rx_codec.robust_parsing = True
         self.sent = 0
         self.received = 0
+        self._lost_logged = False
+
+    @property
+    def remote(self) -> Address | None:
+        """Where frames go now (None: no peer yet, e.g. a TCP server with no client)."""
+        return self.link.peer
 
     def close(self) -> None:
-        self.sock.close()
+        self.link.close()
 
     # ------------------------------------------------------------------ sending
     def send(self, msg: Any) -> None:
@@ -130,11 +130,9 @@ class MavLink:
         self.sent += 1
         if self.tlog is not None:
             self.tlog.write(frame)
-        try:
-            self.sock.sendto(frame, self.remote)
-        except OSError:
-            # nobody listening (ICMP port unreachable) or buffer full: UDP semantics, drop
-            self.counters.counts["send_errors"] = self.counters.counts.get("send_errors", 0) + 1
+        error = self.link.write(frame)
+        if error and error != "send_no_peer":  # UDP semantics: a frame nobody takes is dropped
+            self.counters.counts[error] = self.counters.counts.get(error, 0) + 1
 
     # ------------------------------------------------------------------ receiving
     def receive(
@@ -142,73 +140,33 @@ class MavLink:
         on_bad: Callable[[str, str], None],
         on_denied: Callable[[str, Any], None] | None = None,
     ) -> list[tuple[Any, Address]]:
-        """Drain the socket; returns the valid messages with their sender. Bad input is
+        """Drain the link; returns the valid messages with their sender. Bad input is
         reported through ``on_bad(kind, detail)``; with a key, frames refused by signing
         through ``on_denied(verdict, msg)`` (default: ``on_bad(verdict, type)``)."""
         out: list[tuple[Any, Address]] = []
-        while True:
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                return out
-            except OSError:  # e.g. ICMP error queued by an earlier sendto: ignore
-                continue
+        for data, addr in self.link.read():
             self.received += 1
             if self.tlog is not None:
                 self.tlog.write(data)
-            for msg in self._parse_datagram(data, on_bad):
-                if self.verifier is None:
-                    out.append((msg, addr))
-                    self.remote = addr
-                    continue
-                verdict = self.verifier.check(msg)
+            msgs, bad = self._parser.parse(data)
+            for kind, detail in bad:
+                on_bad(kind, detail)
+            for msg in msgs:
+                verdict = None if self.verifier is None else self.verifier.check(msg)
                 if verdict is None:
                     out.append((msg, addr))
-                    self.remote = addr
+                    self._heard_from(addr)
                 elif verdict == signing.UNSIGNED and msg.get_type() in signing.UNSIGNED_ALLOWED:
                     out.append((msg, addr))
                 elif on_denied is not None:
                     on_denied(verdict, msg)
                 else:
                     on_bad(verdict, msg.get_type())
+        if self.link.closed and not self._lost_logged:
+            self._lost_logged = True
+            log.warning("%s: %s", self.name, self.link.error)
+        return out
 
-    def _parse_datagram(self, data: bytes, on_bad: Callable[[str, str], None]) -> list[Any]:
-        codec = self.rx_codec
-        try:
-            msgs = codec.parse_buffer(data) or []
-        except Exception as exc:  # robust_parsing should prevent this; never crash on input
-            msgs = []
-            on_bad("parse_error", str(exc))
-        leftover = codec.buf_len()
-        if leftover:
-            on_bad("truncated_frame", f"{leftover} bytes of an incomplete frame dropped")
-            codec.buf = bytearray()
-            codec.buf_index = 0
-            codec.expected_length = mavlink.HEADER_LEN_V1 + 2
-        good = []
-        for m in msgs:
-            kind = classify_bad(m)
-            if kind is None:
-                good.append(m)
-            else:
-                on_bad(kind, getattr(m, "reason", m.get_type()))
-        return good
-
-
-def classify_bad(msg: Any) -> str | None:
-    """Counter kind of a bad message from the robust parser, or None if it is valid."""
-    t = msg.get_type()
-    if t == "BAD_DATA":
-        reason = str(getattr(msg, "reason", ""))
-        if "CRC" in reason:
-            return "bad_crc"
-        if "prefix" in reason:
-            return "bad_prefix"
-        if "length" in reason:
-            return "bad_length"
-        if "signature" in reason:
-            return "bad_signature"
-        return "bad_data"
-    if t.startswith("UNKNOWN_"):
-        return "unknown_msgid"
-    return None
+    def _heard_from(self, addr: Address) -> None:
+        if isinstance(self.link, UdpLink):
+            self.link.set_peer(addr)

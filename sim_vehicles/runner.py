@@ -47,9 +47,24 @@ class Runner:
         self.stats = RunStats()
         self._stop = threading.Event()
         self._sel = selectors.DefaultSelector()
+        self._fds: dict[int, tuple[int, ...]] = {}  # id(link) -> its registered descriptors
         for v in vehicles:
             for link in v.links:
-                self._sel.register(link.sock, selectors.EVENT_READ, (v, link))
+                self._register(v, link)
+
+    def _register(self, v: SimVehicle, link: MavLink) -> None:
+        """Select on the descriptors ``link`` reads from now (a TCP server's change)."""
+        fds = link.link.fds()
+        old = self._fds.get(id(link), ())
+        if fds == old:
+            return
+        for fd in old:
+            if fd not in fds:
+                self._sel.unregister(fd)
+        for fd in fds:
+            if fd not in old:
+                self._sel.register(fd, selectors.EVENT_READ, (v, link))
+        self._fds[id(link)] = fds
 
     def stop(self) -> None:
         """Ask the loop to return (thread-safe; effective within MAX_SLEEP_S)."""
@@ -91,6 +106,7 @@ class Runner:
                     vehicle, link = key.data
                     assert isinstance(link, MavLink)
                     vehicle.on_readable(link, self.clock())
+                    self._register(vehicle, link)
                 if now - load_t >= 1.0:
                     cpu = time.process_time()
                     permille = round(1000 * (cpu - load_cpu) / (now - load_t))

@@ -60,6 +60,8 @@ class VehicleConfig:
     """Plant parameters (None: defaults); the ``vparams`` argument of SimVehicle wins."""
     signing_key: bytes | None = field(default=None, repr=False)
     """MAVLink 2 signing key (32 bytes; None: no signing). See sim_vehicles/signing.py."""
+    api_url: str | None = None
+    """The API link as a connection URL (tcpin://, serial://); None: UDP api_local -> api_remote."""
 
 
 class SimVehicle:
@@ -111,7 +113,7 @@ class SimVehicle:
         key = cfg.signing_key
         self.api = MavLink(
             "api", cfg.sysid, cfg.compid, cfg.api_local, cfg.api_remote, self.counters, tlog,
-            signing_key=key, link_id=0,
+            signing_key=key, link_id=0, url=cfg.api_url,
         )  # fmt: skip
         try:
             self.gcs = MavLink(

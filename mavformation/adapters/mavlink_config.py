@@ -9,6 +9,7 @@ from typing import Any, Literal
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavformation.geo import GeoPoint, LatLonAlt
+from mavlink_common.url import parse_mavlink_url
 
 PX4_API_PORT_BASE = 14540
 
@@ -23,6 +24,8 @@ class MavlinkLinkConfig:
         position given directly [m].
     listen_host/listen_port: our UDP socket. remote: where to send before the vehicle has spoken
         (None: wait for it, as with PX4, which sends to 14540+i).
+    url: or the link as a connection URL (udpin://, udpout://, tcp://, serial://;
+        docs/connections.md), which replaces listen_host/listen_port/remote.
     own_sysid/own_compid: our MAVLink identity (onboard computer). vehicle_sysid: the expected
         vehicle (None: the first autopilot HEARTBEAT); others are counted and ignored.
     autopilot: "auto" (from HEARTBEAT.autopilot; ArduPilot if ARDUPILOTMEGA, else PX4-style),
@@ -58,6 +61,7 @@ class MavlinkLinkConfig:
     ardupilot_hold_mode: int = 5  # LOITER
     ardupilot_land_mode: int = 9  # LAND
     signing_key: bytes | None = field(default=None, repr=False)
+    url: str | None = None
 
     def __post_init__(self) -> None:
         def need(ok: bool, name: str, rule: str) -> None:
@@ -99,9 +103,17 @@ class MavlinkLinkConfig:
         ):
             need(getattr(self, name) > 0, name, "> 0 s")
         need(self.command_retries >= 0, "command_retries", ">= 0")
+        if self.url is not None:
+            parse_mavlink_url(self.url)  # ValueError naming the URL and its rule
         k = self.signing_key
         if k is not None and (not isinstance(k, bytes) or len(k) != 32):
             raise ValueError("signing_key: must be 32 bytes or None")
+
+    def describe_link(self) -> str:
+        """The link for messages: its URL, or the UDP port it listens on."""
+        return (
+            self.url if self.url is not None else f"udpin://{self.listen_host}:{self.listen_port}"
+        )
 
     @classmethod
     def for_instance(cls, i: int, **kw: Any) -> MavlinkLinkConfig:

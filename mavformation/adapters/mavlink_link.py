@@ -39,7 +39,7 @@ from mavformation.adapters.mavlink_session import (
     ardupilot_mode_is,
     px4_mode_is,
 )
-from mavformation.adapters.mavlink_transport import Counters, UdpMavlink
+from mavformation.adapters.mavlink_transport import Counters, MavlinkTransport
 from mavformation.core.frames import (
     ned_to_enu,
     normalized_thrust,
@@ -47,6 +47,7 @@ from mavformation.core.frames import (
     q_ned_frd_from_q_enu_flu,
 )
 from mavformation.ports import AttitudeThrustSetpoint, OwnState
+from mavlink_common.links import ByteLink, UdpLink, open_link
 
 __all__ = [
     "PX4_API_PORT_BASE",
@@ -97,13 +98,14 @@ class MavlinkVehicleLink:
         self._counters = Counters(f"mavlink link :{cfg.listen_port}")
         self._bump = self._counters.bump
         try:
-            self._udp = UdpMavlink(
-                (cfg.listen_host, cfg.listen_port),
-                cfg.own_sysid,
-                cfg.own_compid,
-                cfg.remote,
-                self._counters,
-                signing_key=cfg.signing_key,
+            if cfg.url is None:
+                byte_link: ByteLink = UdpLink(
+                    (cfg.listen_host, cfg.listen_port), cfg.remote, follow_sender=True
+                )
+            else:
+                byte_link = open_link(cfg.url)
+            self._udp = MavlinkTransport(
+                byte_link, cfg.own_sysid, cfg.own_compid, self._counters, cfg.signing_key
             )
         except OSError as exc:
             raise LinkError(str(exc)) from exc

@@ -5,7 +5,6 @@ and MavlinkVehicleLink with a key against a signed simulated vehicle (in-process
 from __future__ import annotations
 
 import contextlib
-import functools
 import random
 import socket
 import stat
@@ -17,9 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mavformation.adapters import mavlink_link
 from mavformation.adapters.mavlink_link import LinkError, MavlinkLinkConfig, MavlinkVehicleLink
-from mavformation.adapters.mavlink_transport import UdpMavlink
 from mavformation.geo import GeoPoint
 from mavformation.ports import AttitudeThrustSetpoint
 from mavformation.signing_keys import SigningKeyError, generate_key_file, load_key
@@ -121,12 +118,7 @@ def vehicle(base: int, key: bytes | None) -> Iterator[SimVehicle]:
 
 
 @contextlib.contextmanager
-def agent_link(
-    base: int, key: bytes | None, monkeypatch: pytest.MonkeyPatch
-) -> Iterator[MavlinkVehicleLink]:
-    # Until mavlink_link.py passes cfg.signing_key to UdpMavlink itself (one line for the lead),
-    # hand the key to the transport here; an explicit signing_key= from the link wins anyway.
-    monkeypatch.setattr(mavlink_link, "UdpMavlink", functools.partial(UdpMavlink, signing_key=key))
+def agent_link(base: int, key: bytes | None) -> Iterator[MavlinkVehicleLink]:
     cfg = MavlinkLinkConfig(mass_kg=1.0, world_ref=WORLD, listen_port=base, signing_key=key)
     link = MavlinkVehicleLink(cfg)
     try:
@@ -135,9 +127,9 @@ def agent_link(
         link.close()
 
 
-def test_signed_agent_link_takes_offboard_and_hovers(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_signed_agent_link_takes_offboard_and_hovers() -> None:
     base = _free_block(4)
-    with vehicle(base, KEY) as v, agent_link(base, KEY, monkeypatch) as link:
+    with vehicle(base, KEY) as v, agent_link(base, KEY) as link:
         link.connect(timeout_s=10.0)
         own = link.wait_state(1.0)
         assert own is not None
@@ -162,20 +154,18 @@ def test_signed_agent_link_takes_offboard_and_hovers(monkeypatch: pytest.MonkeyP
         assert not [k for k in link.counters() if k.startswith("signing_")], link.counters()
 
 
-def test_keyed_agent_ignores_an_unsigned_vehicle(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_keyed_agent_ignores_an_unsigned_vehicle() -> None:
     base = _free_block(4)
-    with vehicle(base, None), agent_link(base, KEY, monkeypatch) as link:
+    with vehicle(base, None), agent_link(base, KEY) as link:
         with pytest.raises(LinkError):
             link.connect(timeout_s=2.0)
         c = link.counters()
         assert c.get("signing_unsigned", 0) > 10, c
 
 
-def test_agent_without_the_key_cannot_fly_a_signed_vehicle(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
+def test_agent_without_the_key_cannot_fly_a_signed_vehicle() -> None:
     base = _free_block(4)
-    with vehicle(base, KEY) as v, agent_link(base, None, monkeypatch) as link:
+    with vehicle(base, KEY) as v, agent_link(base, None) as link:
         with contextlib.suppress(LinkError):  # connects read-only at best; commands are denied
             link.connect(timeout_s=3.0)
         assert v.counters.counts.get("signing_unsigned", 0) > 0

@@ -13,6 +13,7 @@ import threading
 import time
 from typing import Any
 
+from mavlink_common.links import UdpLink
 from sim_vehicles.mavlink_endpoint import Counters, MavLink
 from sim_vehicles.runner import Runner
 
@@ -37,11 +38,7 @@ class SlowVehicle:
 
     def on_readable(self, link: MavLink, wall_now_s: float) -> None:
         self.reads.append(time.monotonic())  # one read of everything queued
-        while True:
-            try:
-                link.sock.recv(2048)
-            except BlockingIOError:
-                break
+        link.link.read()
 
     def close(self) -> None:
         for link in self.links:
@@ -54,7 +51,8 @@ def test_input_is_read_between_ticks_when_ticks_run_late() -> None:
     link = MavLink("api", 1, 1, ("127.0.0.1", 0), probe.getsockname(), Counters())
     v: Any = SlowVehicle(link)
     runner = Runner([v], lockstep=False, step_s=STEP_S)
-    target = link.sock.getsockname()
+    assert isinstance(link.link, UdpLink)
+    target = link.link.local
     try:
         stop = threading.Event()
 
