@@ -31,6 +31,10 @@ class MavlinkLinkConfig:
     autopilot: "auto" (from HEARTBEAT.autopilot; ArduPilot if ARDUPILOTMEGA, else PX4-style),
         "px4" or "ardupilot". hover_thrust_norm: override of the vehicle's hover parameter (0, 1).
     lpos_rate_hz: LOCAL_POSITION_NED rate asked for. Timeouts in seconds (wall clock).
+    origin_timeout_s: how long to wait for the vehicle's origin (its EKF's GPS_GLOBAL_ORIGIN);
+        None: ORIGIN_TIMEOUT_S of its autopilot kind (ArduPilot needs ~20-45 s after boot).
+    max_origin_distance_m: a vehicle whose origin is farther than this from world_ref is refused
+        before anything is commanded (a wrong [world] or home would otherwise be flown) [m].
     signing_key: MAVLink 2 signing key (32 bytes; ``mavformation.signing_keys.load_key``) or
         None: with a key every frame sent is signed and unsigned vehicle frames are dropped.
     """
@@ -55,7 +59,8 @@ class MavlinkLinkConfig:
     command_retries: int = 2
     param_timeout_s: float = 3.0
     optional_param_timeout_s: float = 0.6
-    origin_timeout_s: float = 3.0
+    origin_timeout_s: float | None = None  # None: as long as the autopilot kind needs (below)
+    max_origin_distance_m: float = 1000.0
     mode_timeout_s: float = 3.0
     ardupilot_guided_mode: int = 20  # GUIDED_NOGPS
     ardupilot_hold_mode: int = 5  # LOITER
@@ -98,10 +103,13 @@ class MavlinkLinkConfig:
             "command_timeout_s",
             "param_timeout_s",
             "optional_param_timeout_s",
-            "origin_timeout_s",
             "mode_timeout_s",
         ):
             need(getattr(self, name) > 0, name, "> 0 s")
+        t = self.origin_timeout_s
+        need(t is None or (math.isfinite(t) and t > 0), "origin_timeout_s", "None or > 0 s")
+        d = self.max_origin_distance_m
+        need(math.isfinite(d) and d > 0, "max_origin_distance_m", "> 0 m")
         need(self.command_retries >= 0, "command_retries", ">= 0")
         if self.url is not None:
             parse_mavlink_url(self.url)  # ValueError naming the URL and its rule

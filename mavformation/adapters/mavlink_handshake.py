@@ -15,6 +15,7 @@ Waiting for the first LOCAL_POSITION_NED is the link's part.
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -40,6 +41,12 @@ log = logging.getLogger(__name__)
 GUID_OPTIONS_REAL_THRUST = 8  # ArduCopter GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET thrust is thrust
 SIM_THR_PX4, SIM_THR_REAL = 0, 2  # sim-vehicles SIM_THR_SEMANTIC values
 _SIM_PARAMS = ("SIM_LOCKSTEP", "SIM_STEP_MS", "SIM_THR_SEMANTIC")
+SIM_UID_TAG = 0x53494D  # "SIM": sim-vehicles' AUTOPILOT_VERSION.uid >> 40
+# How long an autopilot kind may take to publish its origin after boot: PX4 SITL's EKF has one
+# within seconds; ArduPilot's needs GPS lock and EKF convergence (~20 s in SITL, more on a
+# loaded machine or outdoors).
+ORIGIN_TIMEOUT_S = {AutopilotKind.PX4: 15.0, AutopilotKind.ARDUPILOT: 90.0}
+ORIGIN_PROGRESS_S = 5.0
 
 
 @dataclass(frozen=True)
@@ -59,6 +66,7 @@ class VehicleInfo:
     origin_source: str  # "GPS_GLOBAL_ORIGIN", "HOME_POSITION" or "config"
     origin_offset_enu_m: tuple[float, float, float]
     param_bytewise: bool  # integer parameters bytewise (PX4) or C-cast (ArduPilot)
+    simulator: bool  # sim-vehicles (AUTOPILOT_VERSION uid tag): its SIM_* parameters were read
     lockstep: bool  # the vehicle advances only on answering setpoints (sim-vehicles)
     step_ms: int | None  # its control step in lockstep [ms]
     lpos_interval_result: str  # MAV_RESULT of SET_MESSAGE_INTERVAL(LOCAL_POSITION_NED)
@@ -110,16 +118,29 @@ def _thrust_semantic(s: Session, kind: AutopilotKind, p: dict[str, float], t_s: 
 
 
 def _origin(
-    s: Session, cfg: MavlinkLinkConfig, left: Callable[[], float]
+    s: Session,
+    cfg: MavlinkLinkConfig,
+    kind: AutopilotKind,
+    clock: Callable[[], float],
+    left: Callable[[], float],
 ) -> tuple[GeoPoint | None, str, tuple[float, float, float]]:
     if cfg.origin_offset_enu_m is not None:
         return None, "config", cfg.origin_offset_enu_m
     assert cfg.world_ref is not None  # the config guarantees one of the two
     v = s.view
-    if v.gps_origin is None:
+    timeout_s = cfg.origin_timeout_s if cfg.origin_timeout_s is not None else ORIGIN_TIMEOUT_S[kind]
+    t0 = clock()
+    t_end = t0 + min(timeout_s, left())
+    while v.gps_origin is None and clock() < t_end:  # asked again each slice: SITL may be booting
         s.request_message(MSG_GPS_GLOBAL_ORIGIN)
         s.request_message(MSG_HOME_POSITION)
-    s.wait(lambda: v.gps_origin is not None, min(cfg.origin_timeout_s, left()))
+        if s.wait(lambda: v.gps_origin is not None, min(ORIGIN_PROGRESS_S, t_end - clock())):
+            break
+        if clock() < t_end:
+            log.info(
+                "vehicle %s: waiting for its origin (GPS_GLOBAL_ORIGIN: EKF origin), %.0f of "
+                "%.0f s%s", v.sysid, clock() - t0, timeout_s, v.last_words(),
+            )  # fmt: skip
     with s.lock:
         origin, home = v.gps_origin, v.home
     if origin is not None:
@@ -132,9 +153,31 @@ def _origin(
     else:
         raise LinkError(
             f"vehicle {v.sysid} sent neither GPS_GLOBAL_ORIGIN nor HOME_POSITION within "
-            f"{cfg.origin_timeout_s:g} s: configure origin_offset_enu_m instead of world_ref"
+            f"{timeout_s:g} s (its EKF has no origin yet: GPS fix?); wait longer "
+            "(origin_timeout_s) or give the origin's world offset (origin_offset_enu_m)"
         )
-    return origin, source, offset_from_origin(cfg.world_ref, origin)
+    offset = offset_from_origin(cfg.world_ref, origin)
+    check_origin_distance(v.sysid, cfg, origin, offset)
+    return origin, source, offset
+
+
+def check_origin_distance(
+    sysid: int | None, cfg: MavlinkLinkConfig, origin: GeoPoint, offset: tuple[float, float, float]
+) -> None:
+    """Refuse a vehicle whose origin is farther than max_origin_distance_m from the world
+    reference: a wrong [world] or home would be flown as a huge position error."""
+    dist_m = math.hypot(*offset)
+    if dist_m > cfg.max_origin_distance_m:
+        ref = cfg.world_ref
+        assert ref is not None
+        where = f"{dist_m / 1000:.1f} km" if dist_m >= 10_000 else f"{dist_m:.0f} m"
+        raise LinkError(
+            f"vehicle {sysid}: its origin ({origin.lat_deg:.6f}, {origin.lon_deg:.6f}, "
+            f"{origin.alt_m:.1f} m) is {where} from the world reference "
+            f"({ref.lat_deg:.6f}, {ref.lon_deg:.6f}, {ref.alt_m:.1f} m), more than "
+            f"max_origin_distance_m = {cfg.max_origin_distance_m:g} m: refusing to fly it. "
+            "Set the scenario's [world] to where the vehicles are (or their home to the world)"
+        )
 
 
 def run_handshake(
@@ -151,8 +194,7 @@ def run_handshake(
         if left() <= 0.0:
             who = "any vehicle" if cfg.vehicle_sysid is None else f"vehicle {cfg.vehicle_sysid}"
             raise LinkError(
-                f"no HEARTBEAT from {who} on udp {cfg.listen_host}:{cfg.listen_port} "
-                f"within {timeout_s:g} s"
+                f"no HEARTBEAT from {who} on {cfg.describe_link()} within {timeout_s:g} s"
             )
         if v.frames > 0:  # the expected vehicle streams already: ask for its HEARTBEAT now
             s.request_message(MSG_HEARTBEAT)
@@ -165,7 +207,13 @@ def run_handshake(
 
     hover_name = "MPC_THR_HOVER" if kind is AutopilotKind.PX4 else "MOT_THST_HOVER"
     required = [hover_name] if cfg.hover_thrust_norm is None else []
-    optional = [*_SIM_PARAMS, *(["GUID_OPTIONS"] if kind is AutopilotKind.ARDUPILOT else [])]
+    # Only sim-vehicles has SIM_* parameters: asking a real autopilot prints errors on its
+    # console and costs the optional-parameter timeout.
+    simulator = v.uid is not None and v.uid >> 40 == SIM_UID_TAG
+    optional = [
+        *(_SIM_PARAMS if simulator else ()),
+        *(["GUID_OPTIONS"] if kind is AutopilotKind.ARDUPILOT else []),
+    ]
     p = s.read_params(
         required, optional, min(cfg.param_timeout_s, left()), cfg.optional_param_timeout_s
     )
@@ -190,7 +238,7 @@ def run_handshake(
             v.last_words(),
         )
 
-    origin, source, offset = _origin(s, cfg, left)
+    origin, source, offset = _origin(s, cfg, kind, clock, left)
     info = VehicleInfo(
         sysid=v.sysid,
         compid=v.compid,
@@ -204,6 +252,7 @@ def run_handshake(
         origin_source=source,
         origin_offset_enu_m=offset,
         param_bytewise=s.bytewise,
+        simulator=simulator,
         lockstep=lockstep,
         step_ms=step_ms,
         lpos_interval_result=result_name(res),

@@ -110,6 +110,7 @@ class VehicleView:
     gps_origin: GeoPoint | None = None
     home: tuple[GeoPoint, tuple[float, float, float]] | None = None  # global, local NED [m]
     capabilities: int | None = None
+    uid: int | None = None  # AUTOPILOT_VERSION.uid (sim-vehicles: SIM_UID_TAG << 40 | sysid)
     q_ned_frd: tuple[float, float, float, float] | None = None  # ATTITUDE_QUATERNION (w,x,y,z)
     statustexts: deque[str] = field(default_factory=lambda: deque(maxlen=10))
 
@@ -145,6 +146,7 @@ class VehicleView:
                 self.q_ned_frd = q
         elif mtype == "AUTOPILOT_VERSION":
             self.capabilities = int(msg.capabilities)
+            self.uid = int(msg.uid)
         elif mtype == "STATUSTEXT":
             text = _text(msg.text)
             self.statustexts.append(text)
