@@ -9,6 +9,7 @@ from typing import Any, Literal
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavformation.geo import GeoPoint, LatLonAlt
+from mavlink_common.url import parse_mavlink_url
 
 PX4_API_PORT_BASE = 14540
 
@@ -23,11 +24,17 @@ class MavlinkLinkConfig:
         position given directly [m].
     listen_host/listen_port: our UDP socket. remote: where to send before the vehicle has spoken
         (None: wait for it, as with PX4, which sends to 14540+i).
+    url: or the link as a connection URL (udpin://, udpout://, tcp://, serial://;
+        docs/connections.md), which replaces listen_host/listen_port/remote.
     own_sysid/own_compid: our MAVLink identity (onboard computer). vehicle_sysid: the expected
         vehicle (None: the first autopilot HEARTBEAT); others are counted and ignored.
     autopilot: "auto" (from HEARTBEAT.autopilot; ArduPilot if ARDUPILOTMEGA, else PX4-style),
         "px4" or "ardupilot". hover_thrust_norm: override of the vehicle's hover parameter (0, 1).
     lpos_rate_hz: LOCAL_POSITION_NED rate asked for. Timeouts in seconds (wall clock).
+    origin_timeout_s: how long to wait for the vehicle's origin (its EKF's GPS_GLOBAL_ORIGIN);
+        None: ORIGIN_TIMEOUT_S of its autopilot kind (ArduPilot needs ~20-45 s after boot).
+    max_origin_distance_m: a vehicle whose origin is farther than this from world_ref is refused
+        before anything is commanded (a wrong [world] or home would otherwise be flown) [m].
     signing_key: MAVLink 2 signing key (32 bytes; ``mavformation.signing_keys.load_key``) or
         None: with a key every frame sent is signed and unsigned vehicle frames are dropped.
     """
@@ -52,12 +59,14 @@ class MavlinkLinkConfig:
     command_retries: int = 2
     param_timeout_s: float = 3.0
     optional_param_timeout_s: float = 0.6
-    origin_timeout_s: float = 3.0
+    origin_timeout_s: float | None = None  # None: as long as the autopilot kind needs (below)
+    max_origin_distance_m: float = 1000.0
     mode_timeout_s: float = 3.0
     ardupilot_guided_mode: int = 20  # GUIDED_NOGPS
     ardupilot_hold_mode: int = 5  # LOITER
     ardupilot_land_mode: int = 9  # LAND
     signing_key: bytes | None = field(default=None, repr=False)
+    url: str | None = None
 
     def __post_init__(self) -> None:
         def need(ok: bool, name: str, rule: str) -> None:
@@ -94,14 +103,25 @@ class MavlinkLinkConfig:
             "command_timeout_s",
             "param_timeout_s",
             "optional_param_timeout_s",
-            "origin_timeout_s",
             "mode_timeout_s",
         ):
             need(getattr(self, name) > 0, name, "> 0 s")
+        t = self.origin_timeout_s
+        need(t is None or (math.isfinite(t) and t > 0), "origin_timeout_s", "None or > 0 s")
+        d = self.max_origin_distance_m
+        need(math.isfinite(d) and d > 0, "max_origin_distance_m", "> 0 m")
         need(self.command_retries >= 0, "command_retries", ">= 0")
+        if self.url is not None:
+            parse_mavlink_url(self.url)  # ValueError naming the URL and its rule
         k = self.signing_key
         if k is not None and (not isinstance(k, bytes) or len(k) != 32):
             raise ValueError("signing_key: must be 32 bytes or None")
+
+    def describe_link(self) -> str:
+        """The link for messages: its URL, or the UDP port it listens on."""
+        return (
+            self.url if self.url is not None else f"udpin://{self.listen_host}:{self.listen_port}"
+        )
 
     @classmethod
     def for_instance(cls, i: int, **kw: Any) -> MavlinkLinkConfig:
