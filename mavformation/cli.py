@@ -396,7 +396,22 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rt.add_argument("--config", help="a Zenoh JSON5 config file")
     rt.set_defaults(func=_cmd_router)
+    swp = sub.add_parser("sweep", help="fly many scenarios offline and tabulate (docs/sweeps.md)")
+    swp.add_argument("spec", help="a sweep spec (TOML), e.g. tools/sweeps/random_1000.toml")
+    swp.add_argument("--out", required=True, help="its directory (a sweep resumes in it)")
+    swp.add_argument("--scheduler", help="an existing Dask scheduler, tcp://HOST:8786")
+    swp.add_argument("--workers", type=int, help="local worker processes (default: every core)")
+    swp.add_argument("--limit", type=int, help="only the first N cases")
+    swp.add_argument("--keep-runs", action="store_true", help="keep each case's run directory")
+    swp.add_argument("--no-plots", action="store_true")
+    swp.set_defaults(func=_cmd_sweep)
     return p
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from mavformation.sweep.run import main as sweep_main
+
+    return sweep_main(args)
 
 
 def main(argv: list[str] | None = None) -> int:

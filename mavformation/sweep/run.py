@@ -1,0 +1,180 @@
+"""``mavformation sweep SPEC --out DIR``: fly every case of a sweep, on every core through
+Dask's LocalCluster (``dask.distributed``), or on an existing Dask cluster (``--scheduler``);
+resume where a stopped sweep left off; write the tables and plots (docs/sweeps.md).
+
+DIR holds ``results.jsonl`` (one record per case, appended as cases finish: the resume point),
+``table.md`` (what the flights determine: the same wherever they ran), ``timing.md``,
+``sweep.png`` and ``spec.toml`` (the spec as given).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib
+import json
+import os
+import shutil
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from mavformation.sweep.cases import Case, FlyOptions, fly_case, sweep_cases
+from mavformation.sweep.spec import SweepSpec, load_sweep_spec
+from mavformation.sweep.table import plot_records, read_records, render_tables
+
+TWO_L_M = 0.6  # the generator's protection radius l = 0.3 m, both ways
+
+
+class SweepError(RuntimeError):
+    """A sweep that cannot start (its message says why)."""
+
+
+@contextmanager
+def dask_client(scheduler: str | None, workers: int) -> Iterator[Any]:
+    """A client of the given scheduler, or of a LocalCluster of ``workers`` processes on
+    127.0.0.1 (no dashboard); closed on the way out."""
+    try:
+        dist: Any = importlib.import_module("distributed")  # untyped: used through Any
+    except ImportError:
+        raise SweepError(
+            "the sweep needs dask.distributed: pip install 'dask[distributed]'"
+        ) from None
+    if scheduler is not None:
+        try:
+            client = dist.Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError) as exc:
+            raise SweepError(
+                f"--scheduler {scheduler}: cannot reach the Dask scheduler: {exc}"
+            ) from None
+        try:
+            yield client
+        finally:
+            client.close()
+        return
+    cluster = dist.LocalCluster(
+        n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+        dashboard_address=None, silence_logs=40,
+    )  # fmt: skip
+    client = dist.Client(cluster)
+    try:
+        yield client
+    finally:
+        client.close()
+        cluster.close()
+
+
+def _progress(name: str, total: int) -> Callable[[int, int], None]:
+    t0 = time.monotonic()
+    tty = sys.stderr.isatty()
+
+    def show(done: int, errors: int) -> None:
+        el = time.monotonic() - t0
+        eta = el / max(done, 1) * (total - done)
+        line = f"sweep {name}: {done}/{total} done, {errors} errors, {el:.0f} s, ETA {eta:.0f} s"
+        sys.stderr.write(("\r" + line) if tty else (line + "\n"))
+        if tty and done == total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+    return show
+
+
+def run_sweep(
+    spec: SweepSpec,
+    out: Path,
+    *,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    keep_runs: bool = False,
+    limit: int | None = None,
+    plots: bool = True,
+) -> list[dict[str, Any]]:
+    """Fly what ``out/results.jsonl`` does not hold yet; returns every record of the sweep."""
+    cases = sweep_cases(spec)
+    if limit is not None:
+        cases = cases[:limit]
+    results = out / "results.jsonl"
+    done = {r["case"] for r in read_records(results)}
+    todo = [c for c in cases if c.case_id not in done]
+    opts = FlyOptions(
+        spec.random, spec.recovery_window_s, spec.recovery_tol_m,
+        str(out / "runs") if keep_runs else None,
+    )  # fmt: skip
+    show = _progress(spec.name, len(cases))
+    n_done, n_err = len(cases) - len(todo), 0
+    n_workers = workers if workers is not None else (os.cpu_count() or 1)
+    local = n_workers == 0 and scheduler is None  # in this process (tests, debugging)
+    with contextlib.ExitStack() as stack:
+        # The cluster first: an unreachable scheduler is refused before anything is written.
+        client = (
+            None if local or not todo else stack.enter_context(dask_client(scheduler, n_workers))
+        )
+        out.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(spec.source, out / "spec.toml")
+        with results.open("a") as fh:
+
+            def record(r: dict[str, Any]) -> None:
+                nonlocal n_done, n_err
+                fh.write(json.dumps(r, sort_keys=True) + "\n")
+                fh.flush()
+                n_done += 1
+                n_err += r["error"] is not None
+                show(n_done, n_err)
+
+            if client is None:
+                for c in todo:
+                    record(fly_case(c, opts))
+            else:
+                _on_dask(client, todo, opts, record)
+    wanted = {c.case_id: i for i, c in enumerate(cases)}
+    records = sorted(
+        (r for r in read_records(results) if r["case"] in wanted), key=lambda r: wanted[r["case"]]
+    )
+    recovery = (
+        f"every vehicle within {spec.recovery_tol_m:g} m of its slot from "
+        f"{spec.recovery_window_s:g} s after the last push on"
+    )
+    table, timing = render_tables(spec.name, records, spec.rule_tol_m, recovery, TWO_L_M)
+    (out / "table.md").write_text(table)
+    (out / "timing.md").write_text(timing)
+    if plots and records:
+        plot_records(records, out, spec.rule_tol_m)
+    return records
+
+
+def _on_dask(
+    client: Any, todo: list[Case], opts: FlyOptions, record: Callable[[dict[str, Any]], None]
+) -> None:
+    futures = client.map(fly_case, todo, opts=opts, pure=False)
+    for fut in importlib.import_module("distributed").as_completed(futures):
+        record(fut.result())
+
+
+def main(args: Any) -> int:
+    """The CLI's ``sweep`` subcommand (arguments from mavformation/cli.py)."""
+    try:
+        spec = load_sweep_spec(args.spec)
+    except ValueError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    if args.workers is not None and args.workers < 0:
+        print("error: --workers: must be >= 0 (0: fly in this process)", file=sys.stderr)
+        return 2
+    if args.scheduler is not None and not args.scheduler.startswith(("tcp://", "tls://")):
+        print(f"error: --scheduler {args.scheduler}: must be tcp://HOST:PORT", file=sys.stderr)
+        return 2
+    try:
+        records = run_sweep(
+            spec, Path(args.out), scheduler=args.scheduler, workers=args.workers,
+            keep_runs=args.keep_runs, limit=args.limit, plots=not args.no_plots,
+        )  # fmt: skip
+    except SweepError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print((Path(args.out) / "table.md").read_text())
+    errors = sum(r["error"] is not None for r in records)
+    print(f"{len(records)} cases, {errors} errors: {args.out}/table.md")
+    return 0
