@@ -30,6 +30,8 @@ from mavformation.core.frames import (
     normalized_thrust,
     q_ned_frd_from_q_enu_flu,
 )
+from mavformation.faults import FaultSpec
+from mavformation.faulty_medium import FaultyMediumBus
 from mavformation.ports import AttitudeThrustSetpoint, InMemoryBus, NeighbourState, OwnState
 from mavformation.report import build_report
 from mavformation.telemetry import TelemetryWriter
@@ -165,12 +167,26 @@ def run_scenario(
     plots: bool = True,
     progress: Callable[[int, int], None] | None = None,
     on_step: Callable[[int, StepReport], None] | None = None,
+    medium_faults: FaultSpec | None = None,
+    fault_seed: int = 0,
 ) -> RunResult:
+    """Fly ``scenario`` offline into ``out_dir``. ``medium_faults``: the neighbour states go
+    through that network fault model (mavformation/faulty_medium.py), seeded per receiver from
+    ``fault_seed``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     write_scenario_copy(scenario, out_dir / "scenario.toml")
     ts = scenario.controller.ts_s
     structure = VirtualStructure(scenario.formation)
     medium: dict[int, NeighbourState] = {}
+    clock_k = [0]
+
+    def bus_for(vid: int) -> Any:
+        if medium_faults is None or not medium_faults.active:
+            return _MediumBus(vid, medium)
+        return FaultyMediumBus(
+            vid, medium, medium_faults, fault_seed * 1000 + vid, lambda: clock_k[0] * ts
+        )
+
     loops: list[tuple[int, AgentLoop, InMemoryVehicleLink, list[Disturbance]]] = []
     for v in scenario.vehicles:
         # Start facing the controller's chosen heading (ENU yaw psi is NED yaw pi/2 - psi).
@@ -182,15 +198,14 @@ def run_scenario(
         dist = [
             to_plant_disturbance(d) for d in scenario.disturbances if d.vehicle_id == v.vehicle_id
         ]
-        loops.append(
-            (v.vehicle_id, AgentLoop(agent, link, _MediumBus(v.vehicle_id, medium)), link, dist)
-        )
+        loops.append((v.vehicle_id, AgentLoop(agent, link, bus_for(v.vehicle_id)), link, dist))
     steps = int(round(scenario.duration_s / ts))
     links = [link for _, _, link, _ in loops]
     dists = [dist for _, _, _, dist in loops]
     writer = TelemetryWriter(out_dir / "telemetry.csv", record_timing=record_timing)
     try:
         for k in range(steps + 1):
+            clock_k[0] = k
             for _, loop, _, _ in loops:
                 loop.sense()
             for vid, loop, _, _ in loops:

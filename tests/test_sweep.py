@@ -251,3 +251,17 @@ def test_same_table_in_process_on_a_local_cluster_and_on_a_started_scheduler(
                 p.wait()
     assert tables[0] == tables[1] == tables[2], tables
     assert "| random | 3 | 0 |" in tables[0]
+
+
+def test_a_sweep_under_network_faults(tmp_path: Path) -> None:
+    text = (
+        SMALL.replace("seeds = [1, 3]", "seeds = [2, 2]")
+        + "[faults]\nloss = 0.2\njitter_ms = 50.0\n"
+    )
+    spec = load_sweep_spec(_spec(tmp_path, text))
+    assert spec.faults is not None and spec.faults.loss == 0.2
+    [r] = run_sweep(spec, tmp_path / "out", workers=0, plots=False)
+    assert r["error"] is None and r["group"] == "random, faults loss=0.2 jitter_ms=50"
+    bad = _spec(tmp_path, SMALL + "[faults]\nloss = 2.0\n", "bad.toml")
+    with pytest.raises(ValueError, match=r"faults\.loss: a probability must be in \[0, 1\]"):
+        load_sweep_spec(bad)

@@ -6,11 +6,13 @@ import itertools
 import shutil
 import tempfile
 import time
+import zlib
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 from mavformation.config import loads_scenario
+from mavformation.faults import FaultSpec
 from mavformation.report import read_tracks
 from mavformation.scenario import run_scenario
 from mavformation.sweep.generate import random_scenario_text
@@ -44,9 +46,8 @@ def sweep_cases(spec: SweepSpec) -> list[Case]:
     cases: list[Case] = []
     if spec.random is not None:
         lo, hi = spec.random.seeds
-        cases += [
-            Case(f"random-{s:06d}", "random", seed=s, sets=spec.set) for s in range(lo, hi + 1)
-        ]
+        group = "random" if spec.faults is None else f"random, faults {spec.faults.describe()}"
+        cases += [Case(f"random-{s:06d}", group, seed=s, sets=spec.set) for s in range(lo, hi + 1)]
     for g in spec.grids:
         keys = [k for k, _ in g.set]
         for point in itertools.product(*(vals for _, vals in g.set)):
@@ -63,6 +64,7 @@ class FlyOptions:
     recovery_window_s: float
     recovery_tol_m: float
     keep_dir: str | None = None  # keep each case's run directory under here
+    faults: FaultSpec | None = None
 
 
 def fly_case(case: Case, opts: FlyOptions) -> dict[str, Any]:
@@ -86,7 +88,8 @@ def fly_case(case: Case, opts: FlyOptions) -> dict[str, Any]:
         else:
             tmp = tempfile.mkdtemp(prefix="mavformation-sweep-")
             out = Path(tmp)
-        run_scenario(scenario, out, plots=False)
+        seed = case.seed if case.seed is not None else zlib.crc32(case.case_id.encode())
+        run_scenario(scenario, out, plots=False, medium_faults=opts.faults, fault_seed=seed)
         tracks = read_tracks(out / "telemetry.csv")
         record.update(flight_metrics(scenario, tracks, opts.recovery_window_s, opts.recovery_tol_m))
         record["error"] = None

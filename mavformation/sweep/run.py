@@ -101,7 +101,7 @@ def run_sweep(
     todo = [c for c in cases if c.case_id not in done]
     opts = FlyOptions(
         spec.random, spec.recovery_window_s, spec.recovery_tol_m,
-        str(out / "runs") if keep_runs else None,
+        str(out / "runs") if keep_runs else None, spec.faults,
     )  # fmt: skip
     show = _progress(spec.name, len(cases))
     n_done, n_err = len(cases) - len(todo), 0

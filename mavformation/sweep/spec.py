@@ -12,6 +12,10 @@ every error names the file, the key and the rule, before anything runs.
     vehicles = [3, 10]
     ...
 
+    [faults]                                # neighbour states through a faulty network
+    loss = 0.2                              #   (mavformation.faults.FaultSpec fields)
+    jitter_ms = 50.0
+
     [[grid]]                                # parameter grids over existing scenario files
     scenario = "../scenarios/paper_fig10.toml"     # relative to the spec file
     [grid.set]
@@ -25,6 +29,8 @@ import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
+
+from mavformation.faults import FaultSpec
 
 MAX_SEED = 2**32 - 1
 MAX_CASES = 100_000
@@ -110,9 +116,12 @@ class SweepSpec:
     recovery_window_s: float = 8.0
     recovery_tol_m: float = 0.3
     rule_tol_m: float = 0.05
+    faults: FaultSpec | None = None  # the neighbour states' network (offline medium faults)
 
 
-_TOP = {"name", "set", "recovery_window_s", "recovery_tol_m", "rule_tol_m", "random", "grid"}
+_TOP = {
+    "name", "set", "recovery_window_s", "recovery_tol_m", "rule_tol_m", "random", "grid", "faults",
+}  # fmt: skip
 
 
 def load_sweep_spec(path: str | Path) -> SweepSpec:
@@ -151,7 +160,22 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
     grids = tuple(_grid(g, k, p.parent, fail) for k, g in enumerate(_tables(doc, "grid", fail)))
     if random is None and not grids:
         raise fail("random", "a sweep needs a [random] table or at least one [[grid]]")
-    return SweepSpec(name, src, random, grids, tuple(sets), **numbers)
+    faults = _faults(doc["faults"], fail) if "faults" in doc else None
+    return SweepSpec(name, src, random, grids, tuple(sets), **numbers, faults=faults)
+
+
+def _faults(table: object, fail: Any) -> FaultSpec:
+    if not isinstance(table, dict):
+        raise fail("faults", "must be a table of mavformation.faults.FaultSpec fields")
+    known = [f.name for f in fields(FaultSpec)]
+    for key in table:
+        if key not in known:
+            raise fail(f"faults.{key}", f"unknown key (known: {', '.join(known)})")
+    try:
+        return FaultSpec(**table)
+    except ValueError as exc:  # "fault NAME: rule"
+        name, rule = str(exc).removeprefix("fault ").split(": ", 1)
+        raise fail(f"faults.{name}", rule) from None
 
 
 def _tables(doc: dict[str, Any], key: str, fail: Any) -> list[dict[str, Any]]:
