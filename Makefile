@@ -15,9 +15,9 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)
 
 lint: $(STAMP)
-	$(BIN)/ruff check mavformation sim_vehicles tools tests
-	$(BIN)/ruff format --check mavformation sim_vehicles tools tests
-	$(BIN)/mypy mavformation sim_vehicles
+	$(BIN)/ruff check mavformation sim_vehicles mavlink_common tools tests
+	$(BIN)/ruff format --check mavformation sim_vehicles mavlink_common tools tests
+	$(BIN)/mypy mavformation sim_vehicles mavlink_common
 
 test: lint
 	$(BIN)/python -m pytest -q tests
