@@ -390,6 +390,11 @@ def build_parser() -> argparse.ArgumentParser:
         "bench", help="benchmarks (tools/bench.py): MPC step, QP vs CVXPY, offline, Zenoh, SIL"
     )
     be.set_defaults(func=_cmd_bench, bench_args=[])  # main() hands it its flags unparsed
+    from mavformation import identify_cli
+
+    idf = sub.add_parser("identify", help="measure a vehicle's inner loop (lag, delay per axis)")
+    identify_cli.add_arguments(idf)
+    idf.set_defaults(func=identify_cli.run_cli)
     rt = sub.add_parser("router", help="run a Zenoh router from this package (no extra binary)")
     rt.add_argument(
         "--listen", action="append", default=[], help="endpoint, e.g. tcp/127.0.0.1:7447"

@@ -38,6 +38,7 @@ from mavformation.adapters.mavlink_session import (
     VehicleView,
     ardupilot_mode_is,
     px4_mode_is,
+    result_name,
 )
 from mavformation.adapters.mavlink_transport import Counters, UdpMavlink
 from mavformation.core.frames import (
@@ -236,6 +237,14 @@ class MavlinkVehicleLink:
         """Hand back: MAV_CMD_NAV_LAND (PX4 AUTO.LAND, ArduPilot LAND), HEARTBEAT-confirmed."""
         kind = self._require_info().kind
         self._session.land(kind, self.cfg.ardupilot_land_mode, self.cfg.mode_timeout_s)
+
+    def request_message_rate(self, msg_id: int, rate_hz: float) -> str:
+        """MAV_CMD_SET_MESSAGE_INTERVAL for ``msg_id`` at ``rate_hz``; the MAV_RESULT's name."""
+        self._require_info()
+        result = self._session.command(
+            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, [msg_id, 1e6 / rate_hz]
+        )
+        return result_name(result)
 
     def vehicle_alive(self) -> bool:
         """A vehicle HEARTBEAT arrived within ``heartbeat_timeout_s``."""
