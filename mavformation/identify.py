@@ -153,13 +153,13 @@ class IdentifyResult:
 
     def table(self) -> str:
         head = "axis  tau [s] (95 %)        delay [s] (95 %)      tau+d [s] (95 %)      K"
-        lines = [head + "      noise [m/s]"]
+        lines = [head + "      drag [1/s]  noise [m/s]"]
         for name, f in zip(AXES, self.fits, strict=True):
             lines.append(
                 f"{name}     {f.tau_s:.3f} ({f.tau_ci_s[0]:.3f}-{f.tau_ci_s[1]:.3f})   "
                 f"{f.delay_s:.3f} ({f.delay_ci_s[0]:.3f}-{f.delay_ci_s[1]:.3f})   "
                 f"{f.lag_sum_s:.3f} ({f.lag_sum_ci_s[0]:.3f}-{f.lag_sum_ci_s[1]:.3f})   "
-                f"{f.gain:.3f}  {f.sigma_m_s:.4f}"
+                f"{f.gain:.3f}  {f.drag_1_s:6.3f}      {f.sigma_m_s:.4f}"
             )
         lines.append(
             f"hover thrust: {self.hover_thrust_norm:.4f} measured "

@@ -5,10 +5,13 @@ acceleration follows the command ``u`` (zero-order hold from the time of the sta
 after a pure delay ``d`` through a first-order lag ``tau``, with a gain ``K`` and a constant
 offset ``b`` (hover-thrust error, trim):
 
-    a(t) = K L_tau[u](t - d) + b,   L_tau: the lag  tau x' + x = u
-    v(t) = v0 + integral a  =  v0 + b (t - t0) + K y_{tau,d}(t),   y = integral L_tau[u](. - d)
+    a(t) = K L_tau[u](t - d) + b - c v(t),   L_tau: the lag  tau x' + x = u
+    v(t) = v0 + b (t - t0) + K y_{tau,d}(t) - c P(t),   y = integral L_tau[u](. - d),
+                                                          P = integral v (measured)
 
-For fixed (tau, d) the velocity is linear in (v0, b, K): least squares, profiled out. (tau, d)
+c [1/s] is a linear drag per unit mass (PX4 SIH: SIH_KDV / SIH_MASS = 1/s by default; our ideal
+vehicle: 0). For fixed (tau, d) the velocity is linear in (v0, b, K, c): least squares, profiled
+out. (tau, d)
 are searched on a grid; each one's confidence interval is where the profiled residual stays
 below SSR_min + chi2_1(95 %) sigma^2 n / n_eff (likelihood ratio; n_eff from the residuals'
 lag-1 autocorrelation, because a vehicle's velocity noise is not white). The fit is pure
@@ -68,6 +71,7 @@ class AxisFit:
     lag_sum_ci_s: tuple[float, float]
     gain: float
     offset_m_s2: float
+    drag_1_s: float  # c: linear drag per unit mass
     sigma_m_s: float  # residual velocity noise
     explained: float  # share of the velocity variance (beyond v0 + b t) explained by K y
     n_samples: int
@@ -89,7 +93,12 @@ def _lagged_integrals(t_cmd_s: F64, u: F64, t0_s: float, n_fine: int, tau_s: flo
 
 
 def fit_axis(
-    t_cmd_s: F64, u_cmd: F64, t_meas_s: F64, v_meas_m_s: F64, bounds: FitBounds | None = None
+    t_cmd_s: F64,
+    u_cmd: F64,
+    t_meas_s: F64,
+    v_meas_m_s: F64,
+    bounds: FitBounds | None = None,
+    drag: bool = True,
 ) -> AxisFit:
     """Fit tau, d, K, b, v0 to commands (t_cmd_s, u_cmd) [m/s^2] and velocities [m/s].
 
@@ -111,8 +120,11 @@ def fit_axis(
     n_fine = int(math.ceil((t_meas_s[-1] - t0) / FINE_DT_S)) + 2
     taus = np.arange(0.0, b.tau_max_s + 1e-9, b.grid_step_s)
     delays = np.arange(0.0, b.delay_max_s + 1e-9, b.grid_step_s)
-    # columns 1 and (t - t0), orthonormalised: project them out of v and of every y
-    Q, _ = np.linalg.qr(np.column_stack([np.ones(n), t_meas_s - t0]))
+    # columns 1, (t - t0) and P = integral v, orthonormalised: projected out of v and every y
+    P = np.concatenate(([0.0], np.cumsum(np.diff(t_meas_s) * 0.5 * (v[1:] + v[:-1]))))
+    cols = [np.ones(n), t_meas_s - t0] + ([-P] if drag else [])
+    base = np.column_stack(cols)
+    Q, _ = np.linalg.qr(base)
     v_perp = v - Q @ (Q.T @ v)
     vv = float(v_perp @ v_perp)
     if vv <= 0.0:
@@ -140,10 +152,10 @@ def fit_axis(
     Y = _lagged_integrals(t_cmd_s, u_cmd, t0, n_fine, tau_opt)
     p = t_meas_s - t0 - d_opt
     yd = np.where(p >= 0, np.interp(p, FINE_DT_S * np.arange(n_fine), Y), u_cmd[0] * p)
-    A = np.column_stack([np.ones(n), t_meas_s - t0, yd])
+    A = np.column_stack([base, yd])
     coef, *_ = np.linalg.lstsq(A, v, rcond=None)
     res = v - A @ coef
-    sigma = math.sqrt(ssr_min / max(n - 5, 1))
+    sigma = math.sqrt(ssr_min / max(n - 3 - len(cols), 1))
     r1 = float(res[:-1] @ res[1:] / max(res @ res, 1e-300))
     r1 = min(max(r1, 0.0), 0.99)
     n_eff = n * (1.0 - r1) / (1.0 + r1)
@@ -172,8 +184,9 @@ def fit_axis(
         delay_ci_s=(float(d_in.min()), float(d_in.max())),
         lag_sum_s=tau_opt + d_opt,
         lag_sum_ci_s=(float(s_in.min()), float(s_in.max())),
-        gain=float(coef[2]),
+        gain=float(coef[-1]),
         offset_m_s2=float(coef[1]),
+        drag_1_s=float(coef[2]) if drag else 0.0,
         sigma_m_s=sigma,
         explained=explained,
         n_samples=n,
@@ -183,12 +196,19 @@ def fit_axis(
 
 def simulate_velocity(
     t_cmd_s: F64, u_cmd: F64, t_meas_s: F64, tau_s: float, delay_s: float,
-    gain: float = 1.0, offset_m_s2: float = 0.0, v0_m_s: float = 0.0,
+    gain: float = 1.0, offset_m_s2: float = 0.0, v0_m_s: float = 0.0, drag_1_s: float = 0.0,
 ) -> F64:  # fmt: skip
-    """The model's velocity at t_meas_s (for tests and plots)."""
+    """The model's velocity at t_meas_s (for tests): v' = K L_tau[u](t - d) + b - c v, Euler
+    on the fine grid."""
     t0 = float(t_cmd_s[0])
     n_fine = int(math.ceil((float(t_meas_s[-1]) - t0) / FINE_DT_S)) + 2
     Y = _lagged_integrals(np.asarray(t_cmd_s), np.asarray(u_cmd), t0, n_fine, tau_s)
-    p = np.asarray(t_meas_s) - t0 - delay_s
-    yd = np.where(p >= 0, np.interp(p, FINE_DT_S * np.arange(n_fine), Y), u_cmd[0] * p)
-    return np.asarray(v0_m_s + offset_m_s2 * (np.asarray(t_meas_s) - t0) + gain * yd)
+    grid = FINE_DT_S * np.arange(n_fine)
+    p = grid - delay_s
+    yd = np.where(p >= 0, np.interp(p, grid, Y), u_cmd[0] * p)
+    a_in = np.diff(yd, append=yd[-1]) / FINE_DT_S  # the lagged, delayed command
+    v = np.empty(n_fine)
+    v[0] = v0_m_s
+    for i in range(n_fine - 1):
+        v[i + 1] = v[i] + FINE_DT_S * (gain * a_in[i] + offset_m_s2 - drag_1_s * v[i])
+    return np.asarray(np.interp(np.asarray(t_meas_s) - t0, grid, v))

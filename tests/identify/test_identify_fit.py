@@ -114,3 +114,14 @@ def test_schedule_steps_each_axis_and_returns_to_zero() -> None:
         assert max(amps) > 0 > min(amps) and amps[-1] == 0.0
         assert sum(a * d for ax, a, d in segs if ax == axis) == pytest.approx(0.0)  # no net dv
     assert max(abs(a) for ax, a, _ in segs if ax < 2) == pytest.approx(9.81 * np.tan(np.radians(3)))
+
+
+def test_recovers_linear_drag() -> None:
+    """PX4 SIH's quad has drag SIH_KDV / SIH_MASS = 1 /s: the fit must take it out of K."""
+    rng = np.random.default_rng(9)
+    v = simulate_velocity(T, doublets(), T, 0.05, 0.2, drag_1_s=1.0) + rng.normal(0, 0.004, T.size)
+    f = fit_axis(T, doublets(), T, v)
+    step = FitBounds().grid_step_s
+    assert f.drag_1_s == pytest.approx(1.0, abs=0.05)
+    assert within(f.lag_sum_ci_s, 0.25, step), f
+    assert f.gain == pytest.approx(1.0, abs=0.03)

@@ -1,0 +1,290 @@
+"""Figures on real autopilots (issue 10): PX4 SITL (SIH) and ArduCopter SITL beside our profiles.
+
+    MAVFORMATION_PX4_BIN=.../build/px4_sitl_default/bin/px4 \\
+    MAVFORMATION_ARDUCOPTER_BIN=.../build/sitl/bin/arducopter \\
+        .venv/bin/python tools/real_autopilots.py measure --autopilot px4 --out runs/px4_inner.json
+        .venv/bin/python tools/real_autopilots.py table --out docs/real_autopilots.md
+
+Everything runs inside a private loopback-only network namespace made by this script (``unshare
+-n``; both autopilots bind 0.0.0.0). Every process it starts is stopped in a ``finally``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from tools.real_autopilots_procs import (  # noqa: E402
+    ARDUCOPTER_ENV,
+    PX4_ENV,
+    TRUTH_PORT_BASE,
+    Autopilots,
+    binary,
+    ensure_netns,
+)
+
+FIG8 = REPO / "tools" / "scenarios" / "paper_fig8.toml"
+
+
+def _bin_or_exit(kind: str) -> Path:
+    env = PX4_ENV if kind == "px4" else ARDUCOPTER_ENV
+    b = binary(env)
+    if b is None:
+        raise SystemExit(
+            f"error: {env} must name the {kind} SITL binary (see /work/shared/SITL.md)"
+        )
+    return b
+
+
+def cmd_measure(args: argparse.Namespace) -> int:
+    from mavformation.adapters.mavlink_link import MavlinkVehicleLink
+    from mavformation.config import load_scenario
+    from mavformation.identify import IdentifyConfig
+    from tools.real_autopilots_measure import (
+        MSG_ATTITUDE,
+        MSG_HIL_STATE_QUATERNION,
+        TruthRecorder,
+        link_config,
+        measure,
+    )
+
+    kind = args.autopilot
+    bin_path = _bin_or_exit(kind)
+    sc = load_scenario(FIG8, [])
+    c = sc.controller
+    with tempfile.TemporaryDirectory(prefix=f"real_{kind}_") as tmp:
+        aps = Autopilots(Path(tmp))
+        recorder = None
+        try:
+            msg = MSG_HIL_STATE_QUATERNION if kind == "px4" else MSG_ATTITUDE
+            recorder = TruthRecorder(TRUTH_PORT_BASE, msg, 100.0 if kind == "px4" else 50.0)
+            with MavlinkVehicleLink(link_config(kind, sc.world, c.mass_kg, c.g_m_s2)) as link:
+                if kind == "px4":
+                    aps.px4(bin_path, 0, sc.world)
+                else:
+                    aps.arducopter(bin_path, 0, 1, sc.world)
+                cfg = IdentifyConfig(tilt_step_deg=args.tilt_deg, step_s=args.step_s,
+                                     repeats=args.repeats, ts_s=c.ts_s)  # fmt: skip
+                out = measure(link, recorder, kind, c.mass_kg, c.g_m_s2, sc.world.alt_m, cfg)
+        finally:
+            if recorder is not None:
+                recorder.close()
+            aps.stop_all()
+            if args.keep_logs:
+                for p in aps.procs:
+                    dst = Path(args.keep_logs) / p.log.name
+                    dst.parent.mkdir(parents=True, exist_ok=True)
+                    dst.write_text(p.text())
+    text = json.dumps(out, indent=1)
+    print(text)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(text + "\n")
+    return 0
+
+
+SLOT_ROWS = ("tilt_mean_deg", "sway_pp_m", "max_error_m", "rescued_share", "qp_p50_ms")
+SLOT_HEAD = ("commanded tilt mean [deg]", "sway p-p [m]", "max error [m]", "rescued QPs",
+             "QP p50 [ms]")  # fmt: skip
+TARGET = {"tilt_mean_deg": "< 2", "sway_pp_m": "< 0.05", "max_error_m": "<= 0.08",
+          "rescued_share": "< 5 %", "qp_p50_ms": "< 0.3"}  # fmt: skip
+FIG10 = REPO / "tools" / "scenarios" / "paper_fig10.toml"
+PX4_MISSION_START_S = 40.0  # PX4 boot clock: ~6 s to ready, the agent's takeoff, margin
+
+
+def _fmt(k: str, v: float) -> str:
+    if v != v:  # NaN
+        return "-"
+    return f"{100 * v:.1f} %" if k == "rescued_share" else f"{v:.3f}"
+
+
+def _settings(scenario: Path) -> str:
+    import dataclasses
+    import subprocess
+
+    from mavformation.config import load_scenario
+
+    c = dataclasses.asdict(load_scenario(scenario, []).controller)
+    keys = [k for k in c if k.startswith(("inner_loop", "rho", "eta", "delta_u", "solver",
+                                          "phi_max", "horizon_n", "control_horizon"))]  # fmt: skip
+    head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"],
+                          capture_output=True, text=True).stdout.strip()  # fmt: skip
+    return f"commit {head}; [controller] " + ", ".join(f"{k} = {c[k]}" for k in keys)
+
+
+def cmd_table(args: argparse.Namespace) -> int:
+    from mavformation.config import load_scenario
+    from tools import real_autopilots_cases as cases
+
+    runs = Path(args.runs)
+    runs.mkdir(parents=True, exist_ok=True)
+    px4, ac = binary(PX4_ENV), binary(ARDUCOPTER_ENV)
+    results: dict[str, dict[str, object]] = {"fig8": {}, "fig10": {}, "rms": {}}
+    traces: dict[str, dict[str, object]] = {}
+    settle = load_scenario(FIG8, []).settle_time_s
+    air = cases.cut_scenario(FIG8, runs / "fig8_slot1_air.toml", [1], "air", None)
+    settings = _settings(air)
+
+    def record(case: str, name: str, fn: object) -> None:
+        try:
+            results[case][name] = fn()  # type: ignore[operator]
+        except Exception as exc:  # a failed flight is a row that says why
+            results[case][name] = {"error": f"{type(exc).__name__}: {exc}"}
+        print(name, case, results[case][name], flush=True)
+
+    if "fig8" in args.only:
+        for prof in cases.profiles_available():
+            sc = cases.cut_scenario(FIG8, runs / f"fig8_{prof}.toml", [1], "air",
+                                    None if prof == "ideal" else prof)  # fmt: skip
+
+            def sim(sc: Path = sc, prof: str = prof) -> object:
+                tel = cases.read_telemetry(cases.fly_sim_vehicles(sc, runs / f"fig8_{prof}", []))[1]
+                traces[f"sim-vehicles {prof}"] = tel
+                return cases.slot_metrics(tel, settle)
+
+            record("fig8", f"sim-vehicles `{prof}`", sim)
+        if px4 is not None and not args.skip_px4:
+            ground = cases.cut_scenario(FIG8, runs / "fig8_px4sih.toml", [1], "ground", None)
+
+            def sih() -> object:
+                out = cases.fly_px4(px4, ground, runs / "fig8_px4sih", PX4_MISSION_START_S)
+                tel = cases.read_telemetry(out)[1]
+                traces["PX4 SIH"] = tel
+                return cases.slot_metrics(tel, settle)
+
+            record("fig8", "PX4 SIH", sih)
+        if ac is not None and not args.skip_arducopter:
+
+            def apc() -> object:
+                tel = cases.read_telemetry(cases.fly_arducopter(ac, air, runs / "fig8_arducopter"))[
+                    1
+                ]
+                return cases.slot_metrics(tel, settle)
+
+            record("fig8", "ArduCopter SITL", apc)
+        if "PX4 SIH" in traces and "sim-vehicles px4" in traces:
+            rms = cases.rms_difference(traces["sim-vehicles px4"], traces["PX4 SIH"], settle)  # type: ignore[arg-type]
+            results["rms"]["px4 profile vs PX4 SIH"] = {"rms_m": rms}
+    if "fig10" in args.only:
+        f10 = load_scenario(FIG10, [])
+        rule_from = min(c.active_from_s for v in f10.vehicles for c in v.collision)
+        for prof in cases.profiles_available():
+            sc = cases.cut_scenario(FIG10, runs / f"fig10_{prof}.toml", [1, 2, 3], "air",
+                                    None if prof == "ideal" else prof)  # fmt: skip
+
+            def sim10(sc: Path = sc, prof: str = prof) -> object:
+                out = cases.fly_sim_vehicles(sc, runs / f"fig10_{prof}", [])
+                return cases.fig10_metrics(cases.read_telemetry(out), rule_from)
+
+            record("fig10", f"sim-vehicles `{prof}`", sim10)
+        if px4 is not None and not args.skip_px4:
+            g10 = cases.cut_scenario(FIG10, runs / "fig10_px4sih.toml", [1, 2, 3], "ground", None)
+
+            def sih10() -> object:
+                out = cases.fly_px4(px4, g10, runs / "fig10_px4sih", PX4_MISSION_START_S)
+                return cases.fig10_metrics(cases.read_telemetry(out), rule_from)
+
+            record("fig10", "PX4 SIH", sih10)
+    (runs / "results.json").write_text(json.dumps(results, indent=1, default=float) + "\n")
+    text = render(results, settings, px4, ac)
+    Path(args.out).write_text(text)
+    print(text)
+    return 0
+
+
+def render(results: dict[str, dict[str, object]], settings: str, px4: Path | None,
+           ac: Path | None) -> str:  # fmt: skip
+    lines = [
+        "# Figures on real autopilots",
+        "",
+        "Generated by `tools/real_autopilots.py table` (do not edit by hand): our sim-vehicles",
+        "profiles, PX4 SITL (SIH) and ArduCopter SITL, flown in real time inside a private",
+        "network namespace, one `mavformation agent` per vehicle. Rerun:",
+        "",
+        "    MAVFORMATION_PX4_BIN=.../build/px4_sitl_default/bin/px4 \\",
+        "    MAVFORMATION_ARDUCOPTER_BIN=.../build/sitl/bin/arducopter \\",
+        "        .venv/bin/python tools/real_autopilots.py table --out docs/real_autopilots.md",
+        "",
+        f"Controller settings flown: {settings}.",
+        f"PX4 binary: {'given' if px4 else 'not given (rows missing)'}; ArduCopter binary: "
+        f"{'given' if ac else 'not given (rows missing)'}.",
+        "",
+        "## 1 vehicle on paper_fig8's slot (vehicle 1)",
+        "",
+        "Metrics after the scenario's settle time (8 s), from the agent's telemetry (its",
+        "vehicle's LOCAL_POSITION_NED against its reference). Issue 10's targets in the header.",
+        "",
+        "| vehicle | "
+        + " | ".join(f"{h} ({TARGET[k]})" for k, h in zip(SLOT_ROWS, SLOT_HEAD, strict=True))
+        + " |",
+        "| --- |" + " --- |" * len(SLOT_ROWS),
+    ]
+    for name, m in results["fig8"].items():
+        if isinstance(m, dict) and "error" in m:
+            lines.append(f"| {name} | failed: {m['error']} |" + " |" * (len(SLOT_ROWS) - 1))
+        else:
+            assert isinstance(m, dict)
+            lines.append(f"| {name} | " + " | ".join(_fmt(k, m[k]) for k in SLOT_ROWS) + " |")
+    lines += ["", "## 3 vehicles, paper_fig10 with its push on vehicle 2", "",
+              "| vehicle | min 1-2 distance along y while the rule is on (D = 1 m; target >= 0.95) "
+              "| vehicle 2's max height error (target <= 0.3 m) |", "| --- | --- | --- |"]  # fmt: skip
+    for name, m in results["fig10"].items():
+        if isinstance(m, dict) and "error" in m:
+            lines.append(f"| {name} | failed: {m['error']} | |")
+        else:
+            assert isinstance(m, dict)
+            lines.append(f"| {name} | {m['min_dy_12_m']:.3f} | {m['max_height_error_2_m']:.3f} |")
+    lines += ["", "## Is the px4 profile honest?", ""]
+    rms = results["rms"].get("px4 profile vs PX4 SIH")
+    if isinstance(rms, dict):
+        lines.append(f"Error traces |p - ref| after 8 s, px4 profile vs PX4 SIH: RMS difference "
+                     f"{rms['rms_m']:.3f} m (target < 0.03 m).")  # fmt: skip
+    else:
+        lines.append("Not measured in this run (needs the `px4` profile and the PX4 binary).")
+    lines += ["", "## How the real autopilots are flown", "",
+              "- PX4 SIH: one `px4 -i i` per vehicle (SYS_AUTOSTART 10040, home = the world reference "
+              "moved to the vehicle's start), ground start: the agent arms and takes off with "
+              "NAV_TAKEOFF, t = 0 at 40 s of each PX4's own boot clock (instances started together; "
+              "their clocks differ by the spread of their starts, about a second).",
+              "- Fig 10's push on PX4 SIH is SIH wind: SIH_WIND_N/E = F / SIH_KDV (1 N/(m/s) on the "
+              "1 kg quad), set over MAVLink on the vehicle's own mission clock, from the step's "
+              "start to its end.",
+              "- ArduCopter SITL (GUIDED_NOGPS, GUID_OPTIONS bit 3: thrust as thrust): today's agent "
+              "cannot take it off the ground (issue 14), so the script takes it off in GUIDED with "
+              "NAV_TAKEOFF (2.5 m above home) and the agent starts from that hover (air start).",
+              "- Fig 10 on ArduCopter SITL (SIM_WIND_*) is not flown by this script yet.", ""]  # fmt: skip
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    sub = p.add_subparsers(dest="cmd", required=True)
+    m = sub.add_parser("measure", help="identify one autopilot's inner loop, with ground truth")
+    m.add_argument("--autopilot", choices=("px4", "arducopter"), required=True)
+    m.add_argument("--out", help="JSON file for the results")
+    m.add_argument("--tilt-deg", type=float, default=3.0)
+    m.add_argument("--step-s", type=float, default=1.0)
+    m.add_argument("--repeats", type=int, default=2)
+    m.add_argument("--keep-logs", metavar="DIR", help="copy the autopilot's console log here")
+    m.set_defaults(func=cmd_measure)
+    t = sub.add_parser("table", help="fly every case and write docs/real_autopilots.md")
+    t.add_argument("--out", default=str(REPO / "docs" / "real_autopilots.md"))
+    t.add_argument("--runs", default=str(REPO / "runs" / "real_autopilots"))
+    t.add_argument("--only", nargs="+", choices=("fig8", "fig10"), default=["fig8", "fig10"])
+    t.add_argument("--skip-px4", action="store_true")
+    t.add_argument("--skip-arducopter", action="store_true")
+    t.set_defaults(func=cmd_table)
+    args = p.parse_args(argv)
+    ensure_netns([sys.executable, str(Path(__file__).resolve()), *(argv or sys.argv[1:])])
+    rc: int = args.func(args)
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())
