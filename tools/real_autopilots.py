@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 from pathlib import Path
@@ -95,6 +96,19 @@ SLOT_HEAD = ("commanded tilt mean [deg]", "sway p-p [m]", "max error [m]", "resc
 TARGET = {"tilt_mean_deg": "< 2", "sway_pp_m": "< 0.05", "max_error_m": "<= 0.08",
           "rescued_share": "< 5 %", "qp_p50_ms": "< 0.3"}  # fmt: skip
 FIG10 = REPO / "tools" / "scenarios" / "paper_fig10.toml"
+NOTES = (
+    "- PX4 SIH: one `px4 -i i` per vehicle (SYS_AUTOSTART 10040, home = the world reference "
+    "moved to the vehicle's start), ground start: the agent arms and takes off with NAV_TAKEOFF, "
+    "t = 0 at 40 s of each PX4's own boot clock (instances started together; their clocks "
+    "differ by the spread of their starts, about a second).",
+    "- Fig 10's push on PX4 SIH is SIH wind: SIH_WIND_N/E = F / SIH_KDV (1 N/(m/s) on the 1 kg "
+    "quad), set over MAVLink on the vehicle's own mission clock, from the step's start to its "
+    "end.",
+    "- ArduCopter SITL (GUIDED_NOGPS, GUID_OPTIONS bit 3: thrust as thrust): today's agent "
+    "cannot take it off the ground (issue 14), so the script takes it off in GUIDED with "
+    "NAV_TAKEOFF (2.5 m above home) and the agent starts from that hover (air start).",
+    "- Fig 10 on ArduCopter SITL (SIM_WIND_*) is not flown by this script yet.",
+)
 PX4_MISSION_START_S = 40.0  # PX4 boot clock: ~6 s to ready, the agent's takeoff, margin
 
 
@@ -132,8 +146,12 @@ def cmd_table(args: argparse.Namespace) -> int:
     settings = _settings(air)
 
     def record(case: str, name: str, fn: object) -> None:
+        load0 = os.getloadavg()[0]
         try:
             results[case][name] = fn()  # type: ignore[operator]
+            row = results[case][name]
+            if isinstance(row, dict):
+                row["load_1min"] = round((load0 + os.getloadavg()[0]) / 2, 1)
         except Exception as exc:  # a failed flight is a row that says why
             results[case][name] = {"error": f"{type(exc).__name__}: {exc}"}
         print(name, case, results[case][name], flush=True)
@@ -169,7 +187,8 @@ def cmd_table(args: argparse.Namespace) -> int:
 
             record("fig8", "ArduCopter SITL", apc)
         if "PX4 SIH" in traces and "sim-vehicles px4" in traces:
-            rms = cases.rms_difference(traces["sim-vehicles px4"], traces["PX4 SIH"], settle)  # type: ignore[arg-type]
+            a, b = traces["sim-vehicles px4"], traces["PX4 SIH"]
+            rms = cases.rms_difference(a, b, settle)  # type: ignore[arg-type]
             results["rms"]["px4 profile vs PX4 SIH"] = {"rms_m": rms}
     if "fig10" in args.only:
         f10 = load_scenario(FIG10, [])
@@ -219,21 +238,25 @@ def render(results: dict[str, dict[str, object]], settings: str, px4: Path | Non
         "",
         "Metrics after the scenario's settle time (8 s), from the agent's telemetry (its",
         "vehicle's LOCAL_POSITION_NED against its reference). Issue 10's targets in the header.",
+        "Real time on a shared 2-core machine: the load column is the 1-minute load average",
+        "during the flight (QP times and missed steps grow with it).",
         "",
         "| vehicle | "
         + " | ".join(f"{h} ({TARGET[k]})" for k, h in zip(SLOT_ROWS, SLOT_HEAD, strict=True))
-        + " |",
-        "| --- |" + " --- |" * len(SLOT_ROWS),
+        + " | load (1 min) |",
+        "| --- |" + " --- |" * len(SLOT_ROWS) + " --- |",
     ]
     for name, m in results["fig8"].items():
         if isinstance(m, dict) and "error" in m:
-            lines.append(f"| {name} | failed: {m['error']} |" + " |" * (len(SLOT_ROWS) - 1))
+            lines.append(f"| {name} | failed: {m['error']} |" + " |" * len(SLOT_ROWS))
         else:
             assert isinstance(m, dict)
-            lines.append(f"| {name} | " + " | ".join(_fmt(k, m[k]) for k in SLOT_ROWS) + " |")
+            cells = " | ".join(_fmt(k, m[k]) for k in SLOT_ROWS)
+            lines.append(f"| {name} | {cells} | {m.get('load_1min', '-')} |")
     lines += ["", "## 3 vehicles, paper_fig10 with its push on vehicle 2", "",
-              "| vehicle | min 1-2 distance along y while the rule is on (D = 1 m; target >= 0.95) "
-              "| vehicle 2's max height error (target <= 0.3 m) |", "| --- | --- | --- |"]  # fmt: skip
+              "| vehicle | min 1-2 distance along y while the rule is on (D = 1 m; target >= "
+              "0.95) | vehicle 2's max height error (target <= 0.3 m) |",
+              "| --- | --- | --- |"]  # fmt: skip
     for name, m in results["fig10"].items():
         if isinstance(m, dict) and "error" in m:
             lines.append(f"| {name} | failed: {m['error']} | |")
@@ -247,18 +270,7 @@ def render(results: dict[str, dict[str, object]], settings: str, px4: Path | Non
                      f"{rms['rms_m']:.3f} m (target < 0.03 m).")  # fmt: skip
     else:
         lines.append("Not measured in this run (needs the `px4` profile and the PX4 binary).")
-    lines += ["", "## How the real autopilots are flown", "",
-              "- PX4 SIH: one `px4 -i i` per vehicle (SYS_AUTOSTART 10040, home = the world reference "
-              "moved to the vehicle's start), ground start: the agent arms and takes off with "
-              "NAV_TAKEOFF, t = 0 at 40 s of each PX4's own boot clock (instances started together; "
-              "their clocks differ by the spread of their starts, about a second).",
-              "- Fig 10's push on PX4 SIH is SIH wind: SIH_WIND_N/E = F / SIH_KDV (1 N/(m/s) on the "
-              "1 kg quad), set over MAVLink on the vehicle's own mission clock, from the step's "
-              "start to its end.",
-              "- ArduCopter SITL (GUIDED_NOGPS, GUID_OPTIONS bit 3: thrust as thrust): today's agent "
-              "cannot take it off the ground (issue 14), so the script takes it off in GUIDED with "
-              "NAV_TAKEOFF (2.5 m above home) and the agent starts from that hover (air start).",
-              "- Fig 10 on ArduCopter SITL (SIM_WIND_*) is not flown by this script yet.", ""]  # fmt: skip
+    lines += ["", "## How the real autopilots are flown", "", *NOTES, ""]
     return "\n".join(lines)
 
 
