@@ -1,5 +1,5 @@
 """The flights of docs/real_autopilots.md: paper scenarios cut to the vehicles flown, on our
-sim-vehicles profiles (``mavformation swarm``, real time) and on real autopilots (PX4 SIH,
+vehicle profiles (the offline runner) and on real autopilots (PX4 SIH,
 ArduCopter SITL, each with one ``mavformation agent`` per vehicle), and the metrics read from
 the agents' telemetry (what the agent sees: its vehicle's LOCAL_POSITION_NED against its
 reference).
@@ -33,7 +33,7 @@ from tools.real_autopilots_procs import API_PORT_BASE, Autopilots
 
 PY = sys.executable
 GCS_PORT = 14550
-SIH_KDV_N_S_M = 1.0  # PX4 SIH default drag: F = KDV (v_wind - v); 1 m/s of wind ~ 1 N
+SIH_KDV_N_S_M = 1.0  # PX4 SIH default drag: F = -KDV (v + w_from); 1 m/s of wind ~ 1 N
 
 
 def profiles_available() -> list[str]:
@@ -133,17 +133,20 @@ def rms_difference(a: dict[str, np.ndarray], b: dict[str, np.ndarray], from_s: f
 
 
 # ---------------------------------------------------------------------------- flights
-def fly_sim_vehicles(scenario: Path, out: Path, sets: list[str]) -> Path:
-    """``mavformation swarm`` in real time (this namespace's default ports)."""
-    cmd = [PY, "-m", "mavformation.cli", "swarm", str(scenario), "--out", str(out), "--quiet"]
+def fly_offline(scenario: Path, out: Path, sets: list[str]) -> Path:
+    """Our vehicle model through the offline runner (``mavformation scenario run``: the same
+    agent and vehicle physics on a simulated clock, so a loaded machine does not change the
+    flight; the QP times are still wall clock)."""
+    cmd = [PY, "-m", "mavformation.cli", "scenario", "run", str(scenario), "--out", str(out),
+           "--quiet", "--no-plots"]  # fmt: skip
     for s in sets:
         cmd += ["--set", s]
     log = out.parent / f"{out.name}.log"
     out.parent.mkdir(parents=True, exist_ok=True)
     with log.open("w") as fh:
-        rc = subprocess.run(cmd, stdout=fh, stderr=subprocess.STDOUT, timeout=600).returncode
+        rc = subprocess.run(cmd, stdout=fh, stderr=subprocess.STDOUT, timeout=900).returncode
     if rc != 0:
-        raise RuntimeError(f"swarm {scenario.name} exited {rc}: see {log}")
+        raise RuntimeError(f"scenario run {scenario.name} exited {rc}: see {log}")
     return out / "telemetry.csv"
 
 
@@ -218,8 +221,9 @@ def fly_px4(bin_path: Path, scenario: Path, out: Path, mission_start_s: float) -
             for vid, t0, t1, f in winds:
                 t = gcs.time_s.get(vid, -math.inf) - mission_start_s
                 if t >= t0 and (vid, "on") not in done:
-                    gcs.set(vid, "SIH_WIND_N", float(f[1]) / SIH_KDV_N_S_M)
-                    gcs.set(vid, "SIH_WIND_E", float(f[0]) / SIH_KDV_N_S_M)
+                    # SIH: wind "from" north/east; apparent velocity v + w, drag -KDV (v + w)
+                    gcs.set(vid, "SIH_WIND_N", -float(f[1]) / SIH_KDV_N_S_M)
+                    gcs.set(vid, "SIH_WIND_E", -float(f[0]) / SIH_KDV_N_S_M)
                     done.add((vid, "on"))
                 if t >= t1 and (vid, "off") not in done:
                     gcs.set(vid, "SIH_WIND_N", 0.0)
