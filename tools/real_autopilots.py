@@ -138,11 +138,12 @@ def cmd_table(args: argparse.Namespace) -> int:
 
     runs = Path(args.runs)
     runs.mkdir(parents=True, exist_ok=True)
+    sets = tuple(args.set)
     px4, ac = binary(PX4_ENV), binary(ARDUCOPTER_ENV)
     results: dict[str, dict[str, object]] = {"fig8": {}, "fig10": {}, "rms": {}}
     traces: dict[str, dict[str, object]] = {}
     settle = load_scenario(FIG8, []).settle_time_s
-    air = cases.cut_scenario(FIG8, runs / "fig8_slot1_air.toml", [1], "air", None)
+    air = cases.cut_scenario(FIG8, runs / "fig8_slot1_air.toml", [1], "air", None, sets)
     settings = _settings(air)
 
     def record(case: str, name: str, fn: object) -> None:
@@ -159,7 +160,7 @@ def cmd_table(args: argparse.Namespace) -> int:
     if "fig8" in args.only:
         for prof in cases.profiles_available():
             sc = cases.cut_scenario(FIG8, runs / f"fig8_{prof}.toml", [1], "air",
-                                    None if prof == "ideal" else prof)  # fmt: skip
+                                    None if prof == "ideal" else prof, sets)  # fmt: skip
 
             def sim(sc: Path = sc, prof: str = prof) -> object:
                 tel = cases.read_telemetry(cases.fly_offline(sc, runs / f"fig8_{prof}", []))[1]
@@ -168,7 +169,7 @@ def cmd_table(args: argparse.Namespace) -> int:
 
             record("fig8", f"our `{prof}` (offline)", sim)
         if px4 is not None and not args.skip_px4:
-            ground = cases.cut_scenario(FIG8, runs / "fig8_px4sih.toml", [1], "ground", None)
+            ground = cases.cut_scenario(FIG8, runs / "fig8_px4sih.toml", [1], "ground", None, sets)
 
             def sih() -> object:
                 out = cases.fly_px4(px4, ground, runs / "fig8_px4sih", PX4_MISSION_START_S)
@@ -195,7 +196,7 @@ def cmd_table(args: argparse.Namespace) -> int:
         rule_from = min(c.active_from_s for v in f10.vehicles for c in v.collision)
         for prof in cases.profiles_available():
             sc = cases.cut_scenario(FIG10, runs / f"fig10_{prof}.toml", [1, 2, 3], "air",
-                                    None if prof == "ideal" else prof)  # fmt: skip
+                                    None if prof == "ideal" else prof, sets)  # fmt: skip
 
             def sim10(sc: Path = sc, prof: str = prof) -> object:
                 out = cases.fly_offline(sc, runs / f"fig10_{prof}", [])
@@ -203,7 +204,9 @@ def cmd_table(args: argparse.Namespace) -> int:
 
             record("fig10", f"our `{prof}` (offline)", sim10)
         if px4 is not None and not args.skip_px4:
-            g10 = cases.cut_scenario(FIG10, runs / "fig10_px4sih.toml", [1, 2, 3], "ground", None)
+            g10 = cases.cut_scenario(
+                FIG10, runs / "fig10_px4sih.toml", [1, 2, 3], "ground", None, sets
+            )
 
             def sih10() -> object:
                 out = cases.fly_px4(px4, g10, runs / "fig10_px4sih", PX4_MISSION_START_S)
@@ -290,6 +293,13 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--out", default=str(REPO / "docs" / "real_autopilots.md"))
     t.add_argument("--runs", default=str(REPO / "runs" / "real_autopilots"))
     t.add_argument("--only", nargs="+", choices=("fig8", "fig10"), default=["fig8", "fig10"])
+    t.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="applied to every flight's scenario, e.g. controller.inner_loop='\"px4\"'",
+    )
     t.add_argument("--skip-px4", action="store_true")
     t.add_argument("--skip-arducopter", action="store_true")
     t.set_defaults(func=cmd_table)

@@ -48,9 +48,24 @@ def profiles_available() -> list[str]:
     return list(PROFILE_NAMES)
 
 
-def cut_scenario(src: Path, dst: Path, ids: list[int], start: str, profile: str | None) -> Path:
-    """``src`` with only vehicles ``ids`` (their slots, rules among them, disturbances)."""
+def cut_scenario(
+    src: Path,
+    dst: Path,
+    ids: list[int],
+    start: str,
+    profile: str | None,
+    sets: tuple[str, ...] = (),
+) -> Path:
+    """``src`` with only vehicles ``ids`` (their slots, rules among them, disturbances), and
+    ``sets`` (``table.key=TOML value``, e.g. ``controller.rho=1.0``) applied."""
     doc = tomllib.loads(src.read_text())
+    for item in sets:
+        dotted, _, raw = item.partition("=")
+        *tables, leaf = dotted.strip().split(".")
+        node = doc
+        for t in tables:
+            node = node.setdefault(t, {})
+        node[leaf] = tomllib.loads(f"v = {raw.strip()}")["v"]
     keep = set(ids)
     doc["start"] = start
     doc["name"] = f"{doc['name']}_{'_'.join(map(str, ids))}"
