@@ -139,6 +139,13 @@ def cmd_table(args: argparse.Namespace) -> int:
     runs = Path(args.runs)
     runs.mkdir(parents=True, exist_ok=True)
     sets = tuple(args.set)
+    inner = _inner_loops(args.inner_loop)
+    if args.from_results:
+        saved = json.loads(Path(args.from_results).read_text())
+        text = render(saved["results"], saved["settings"], saved["bins"], inner)
+        Path(args.out).write_text(text)
+        print(text)
+        return 0
     px4, ac = binary(PX4_ENV), binary(ARDUCOPTER_ENV)
     results: dict[str, dict[str, object]] = {"fig8": {}, "fig10": {}, "rms": {}}
     traces: dict[str, dict[str, object]] = {}
@@ -213,15 +220,65 @@ def cmd_table(args: argparse.Namespace) -> int:
                 return cases.fig10_metrics(cases.read_telemetry(out), rule_from)
 
             record("fig10", "PX4 SIH", sih10)
-    (runs / "results.json").write_text(json.dumps(results, indent=1, default=float) + "\n")
-    text = render(results, settings, px4, ac)
+    bins = {"px4": str(px4) if px4 else None, "arducopter": str(ac) if ac else None}
+    saved = {"results": results, "settings": settings, "bins": bins}
+    (runs / "results.json").write_text(json.dumps(saved, indent=1, default=float) + "\n")
+    text = render(results, settings, bins, inner)
     Path(args.out).write_text(text)
     print(text)
     return 0
 
 
-def render(results: dict[str, dict[str, object]], settings: str, px4: Path | None,
-           ac: Path | None) -> str:  # fmt: skip
+def _inner_loops(items: list[str]) -> dict[str, dict[str, object]]:
+    """``NAME=FILE.json`` (from ``measure``) -> every fit of that flight (analyse)."""
+    from tools.real_autopilots_measure import analyse
+
+    out = {}
+    for item in items:
+        name, _, path = item.partition("=")
+        raw = json.loads(Path(path).read_text())
+        out[name] = {
+            "fits": analyse(raw),
+            "cfg": raw.get("identify_config", {}),
+            "identify": raw.get("identify", {}),
+        }
+    return out
+
+
+def _inner_rows(inner: dict[str, dict[str, object]]) -> list[str]:
+    lines = ["", "## Inner loops measured (`tools/real_autopilots.py measure`)", "",
+             "Commands of `mavformation identify`'s doublets against three measurements: the",
+             "attitude (g tan(tilt); PX4: SIH's ground truth HIL_STATE_QUATERNION, ArduCopter:",
+             "ATTITUDE), the true velocity (SIH) and the agent's view (LOCAL_POSITION_NED).",
+             "Fit: a = K lag_tau(u(t - d)) + b - c v per axis (docs/identify.md); 95 % intervals.",
+             "", "| autopilot | axis | source | tau [s] | d [s] | tau + d [s] (95 %) | K | "
+             "drag c [1/s] |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]  # fmt: skip
+    for name, entry in inner.items():
+        fits = entry["fits"]
+        assert isinstance(fits, dict)
+        for axis, by_src in fits.items():
+            for src in ("attitude", "true_velocity", "agent_view"):
+                f = by_src.get(src)
+                if f is None:
+                    continue
+                if "error" in f:
+                    lines.append(f"| {name} | {axis} | {src} | fit refused: {f['error']} | | | | |")
+                    continue
+                lo, hi = f["lag_sum_ci_s"]
+                lines.append(f"| {name} | {axis} | {src} | {f['tau_s']:.3f} | {f['delay_s']:.3f} | "
+                             f"{f['lag_sum_s']:.3f} ({lo:.3f}-{hi:.3f}) | {f['gain']:.2f} | "
+                             f"{f['drag_1_s']:.2f} |")  # fmt: skip
+        cfg = entry["cfg"]
+        assert isinstance(cfg, dict)
+        lines.append(f"| {name} | | steps: {cfg.get('tilt_step_deg')} deg, "
+                     f"{cfg.get('thrust_step_m_s2')} m/s^2, {cfg.get('repeats')} doublets per "
+                     f"axis; identify: {entry['identify']} | | | | | |")  # fmt: skip
+    return lines
+
+
+def render(results: dict[str, dict[str, object]], settings: str, bins: dict[str, str | None],
+           inner: dict[str, dict[str, object]]) -> str:  # fmt: skip
+    px4, ac = bins.get("px4"), bins.get("arducopter")
     lines = [
         "# Figures on real autopilots",
         "",
@@ -259,14 +316,15 @@ def render(results: dict[str, dict[str, object]], settings: str, px4: Path | Non
             lines.append(f"| {name} | {cells} | {m.get('load_1min', '-')} |")
     lines += ["", "## 3 vehicles, paper_fig10 with its push on vehicle 2", "",
               "| vehicle | min 1-2 distance along y while the rule is on (D = 1 m; target >= "
-              "0.95) | vehicle 2's max height error (target <= 0.3 m) |",
-              "| --- | --- | --- |"]  # fmt: skip
+              "0.95) | vehicle 2's max height error (target <= 0.3 m) | load (1 min) |",
+              "| --- | --- | --- | --- |"]  # fmt: skip
     for name, m in results["fig10"].items():
         if isinstance(m, dict) and "error" in m:
             lines.append(f"| {name} | failed: {m['error']} | |")
         else:
             assert isinstance(m, dict)
-            lines.append(f"| {name} | {m['min_dy_12_m']:.3f} | {m['max_height_error_2_m']:.3f} |")
+            lines.append(f"| {name} | {m['min_dy_12_m']:.3f} | {m['max_height_error_2_m']:.3f} | "
+                         f"{m.get('load_1min', '-')} |")  # fmt: skip
     lines += ["", "## Is the px4 profile honest?", ""]
     rms = results["rms"].get("px4 profile vs PX4 SIH")
     if isinstance(rms, dict):
@@ -274,6 +332,7 @@ def render(results: dict[str, dict[str, object]], settings: str, px4: Path | Non
                      f"{rms['rms_m']:.3f} m (target < 0.03 m).")  # fmt: skip
     else:
         lines.append("Not measured in this run (needs the `px4` profile and the PX4 binary).")
+    lines += _inner_rows(inner)
     lines += ["", "## How the real autopilots are flown", "", *NOTES, ""]
     return "\n".join(lines)
 
@@ -299,6 +358,18 @@ def main(argv: list[str] | None = None) -> int:
         default=[],
         metavar="KEY=VALUE",
         help="applied to every flight's scenario, e.g. controller.inner_loop='\"px4\"'",
+    )
+    t.add_argument(
+        "--inner-loop",
+        action="append",
+        default=[],
+        metavar="NAME=FILE.json",
+        help="add the fits of a `measure` output to the document",
+    )
+    t.add_argument(
+        "--from-results",
+        metavar="RESULTS.json",
+        help="render a previous run's RUNS/results.json instead of flying",
     )
     t.add_argument("--skip-px4", action="store_true")
     t.add_argument("--skip-arducopter", action="store_true")
