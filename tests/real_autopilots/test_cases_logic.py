@@ -1,0 +1,70 @@
+"""The pure parts of tools/real_autopilots*.py (no autopilot needed: these run in CI): cutting a
+paper scenario down to the vehicles flown, and the metrics of docs/real_autopilots.md."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(REPO))
+
+from mavformation.config import load_scenario  # noqa: E402
+from tools.real_autopilots_cases import (  # noqa: E402
+    cut_scenario,
+    fig10_metrics,
+    rms_difference,
+    slot_metrics,
+)
+
+FIG10 = REPO / "tools" / "scenarios" / "paper_fig10.toml"
+
+
+def test_cut_keeps_one_vehicle_its_slot_and_no_foreign_rules(tmp_path: Path) -> None:
+    p = cut_scenario(FIG10, tmp_path / "c.toml", [1], "ground", None, ("controller.rho=1.0",))
+    sc = load_scenario(p, [])  # valid: the loader refuses rules naming absent vehicles
+    assert [v.vehicle_id for v in sc.vehicles] == [1]
+    assert sc.start == "ground" and sc.controller.rho == 1.0
+    assert all(not v.collision for v in sc.vehicles) and not sc.disturbances
+
+
+def test_cut_keeps_the_push_on_three_vehicles(tmp_path: Path) -> None:
+    sc = load_scenario(cut_scenario(FIG10, tmp_path / "c.toml", [1, 2, 3], "air", None), [])
+    assert [d.vehicle_id for d in sc.disturbances] == [2]
+
+
+def _tel(t: np.ndarray, err_y: np.ndarray, tilt: float = 1.0) -> dict[str, np.ndarray]:
+    z = np.zeros_like(t)
+    return {"t_s": t, "x_m": z, "y_m": 2 + err_y, "z_m": z + 2, "ref_x_m": z, "ref_y_m": z + 2,
+            "ref_z_m": z + 2, "tilt_deg": z + tilt, "qp_solve_us": z + 500.0,
+            "qp_rescued": (t > 9).astype(float)}  # fmt: skip
+
+
+def test_slot_metrics_after_settling() -> None:
+    t = np.arange(0, 20, 0.02)
+    err = np.where(t < 8, 1.0, 0.1 * np.sin(2 * np.pi * 0.5 * t))  # big before 8 s: ignored
+    m = slot_metrics(_tel(t, err), 8.0)
+    assert m["sway_pp_m"] == pytest.approx(0.2, abs=1e-3)
+    assert m["max_error_m"] == pytest.approx(0.1, abs=1e-3)
+    assert m["tilt_mean_deg"] == 1.0 and m["qp_p50_ms"] == 0.5
+    assert m["rescued_share"] == pytest.approx(11 / 12, abs=0.01)
+
+
+def test_rms_difference_of_error_traces() -> None:
+    t = np.arange(0, 20, 0.02)
+    a, b = _tel(t, np.full_like(t, 0.05)), _tel(t + 0.01, np.full_like(t, 0.02))
+    assert rms_difference(a, a, 8.0) == 0.0
+    assert rms_difference(a, b, 8.0) == pytest.approx(0.03, abs=1e-9)
+
+
+def test_fig10_metrics_distance_and_height() -> None:
+    t = np.arange(0, 20, 0.02)
+    one = _tel(t, np.zeros_like(t))
+    two = _tel(t, np.where(t > 10, 0.9, 1.5))
+    two["z_m"] = two["z_m"] + np.where(t > 12, 0.4, 0.0)
+    m = fig10_metrics({1: one, 2: two}, 5.0)
+    assert m["min_dy_12_m"] == pytest.approx(0.9)
+    assert m["max_height_error_2_m"] == pytest.approx(0.4)
