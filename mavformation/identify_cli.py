@@ -30,6 +30,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--api-port", type=int, help="UDP port to listen on (default 14540 + index)")
     p.add_argument("--autopilot", choices=("auto", "px4", "ardupilot"), default="auto")
     p.add_argument("--hover-thrust", type=float, help="normalized hover thrust override")
+    p.add_argument("--ardupilot-hold-mode", type=int, default=5,
+                   help="ArduPilot mode number of the hand-back (5 LOITER; 4 GUIDED holds without "
+                   "a pilot's throttle)")  # fmt: skip
     p.add_argument("--tilt-deg", type=float, default=IdentifyConfig.tilt_step_deg)
     p.add_argument("--thrust-step", type=float, default=IdentifyConfig.thrust_step_m_s2,
                    help="vertical step [m/s^2]")  # fmt: skip
@@ -59,7 +62,7 @@ def run_cli(args: argparse.Namespace) -> int:
         link_cfg = MavlinkLinkConfig(
             mass_kg=sc.controller.mass_kg, g_m_s2=sc.controller.g_m_s2, world_ref=sc.world,
             listen_port=port, vehicle_sysid=args.vehicle_id, autopilot=args.autopilot,
-            hover_thrust_norm=args.hover_thrust,
+            hover_thrust_norm=args.hover_thrust, ardupilot_hold_mode=args.ardupilot_hold_mode,
         )  # fmt: skip
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)

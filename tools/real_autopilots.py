@@ -248,8 +248,9 @@ def _inner_loops(items: list[str]) -> dict[str, dict[str, object]]:
 def _inner_rows(inner: dict[str, dict[str, object]]) -> list[str]:
     lines = ["", "## Inner loops measured (`tools/real_autopilots.py measure`)", "",
              "Commands of `mavformation identify`'s doublets against three measurements: the",
-             "attitude (g tan(tilt); PX4: SIH's ground truth HIL_STATE_QUATERNION, ArduCopter:",
-             "ATTITUDE), the true velocity (SIH) and the agent's view (LOCAL_POSITION_NED).",
+             "attitude (g tan(tilt); PX4: SIH's ground truth HIL_STATE_QUATERNION, timed by",
+             "arrival; ArduCopter: ATTITUDE), PX4's own attitude estimate (ATTITUDE, its own",
+             "time stamps), the true velocity (SIH) and the agent's view (LOCAL_POSITION_NED).",
              "Fit: a = K lag_tau(u(t - d)) + b - c v per axis (docs/identify.md); 95 % intervals.",
              "", "| autopilot | axis | source | tau [s] | d [s] | tau + d [s] (95 %) | K | "
              "drag c [1/s] |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]  # fmt: skip
@@ -257,7 +258,7 @@ def _inner_rows(inner: dict[str, dict[str, object]]) -> list[str]:
         fits = entry["fits"]
         assert isinstance(fits, dict)
         for axis, by_src in fits.items():
-            for src in ("attitude", "true_velocity", "agent_view"):
+            for src in ("attitude", "attitude_estimate", "true_velocity", "agent_view"):
                 f = by_src.get(src)
                 if f is None:
                     continue

@@ -56,6 +56,7 @@ class TruthRecorder:
 
     def __init__(self, port: int, msg_id: int, rate_hz: float) -> None:
         self.clock_pairs: list[tuple[float, float]] = []  # (arrival, vehicle time) [s]
+        self.estimate: list[tuple[float, float, float, float]] = []  # ATTITUDE: t, r, p, y
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", port))
         self.sock.settimeout(0.1)
@@ -104,6 +105,7 @@ class TruthRecorder:
         if kind == "ATTITUDE":
             with self.lock:
                 self.clock_pairs.append((arrival_s, m.time_boot_ms * 1e-3))
+                self.estimate.append((m.time_boot_ms * 1e-3, m.roll, m.pitch, m.yaw))
         nan3 = (math.nan, math.nan, math.nan)
         if kind == "HIL_STATE_QUATERNION":
             w, x, y, z = m.attitude_quaternion
@@ -132,7 +134,10 @@ class TruthRecorder:
             if self.msg_id != MSG_ATTITUDE and self.clock_pairs:
                 pairs = np.array(self.clock_pairs)
                 t_s = t_s - float(np.median(pairs[:, 0] - pairs[:, 1]))
+            pairs_a = np.array(self.clock_pairs).reshape(-1, 2)
             return {
+                "clock_offset_s": pairs_a[:, 0] - pairs_a[:, 1],
+                "estimate": np.array(self.estimate).reshape(-1, 4),
                 "t_s": t_s,
                 "rpy_rad": np.array(t.rpy_rad).reshape(-1, 3),
                 "rates_rad_s": np.array(t.rates_rad_s).reshape(-1, 3),
@@ -172,16 +177,18 @@ def take_off(link: MavlinkVehicleLink, kind: str, home_alt_m: float, timeout_s: 
             print(f"takeoff not yet: {exc}", flush=True)
             time.sleep(2.0)
     offset_z = link.info.origin_offset_enu_m[2] if link.info else 0.0
+    calm_since = math.inf
     while time.monotonic() < deadline:
         s = link.wait_state(0.5)
         if s is None:
             continue
+        now = time.monotonic()
         up = float(s.pos_enu_m[2]) - offset_z
-        slow = float(np.linalg.norm(s.vel_enu_m_s)) < 0.1
         mode = link.status().custom_mode
         held = px4_mode_is(4, 3)(mode) if kind == "px4" else mode == GUIDED
-        if held and slow and up > TAKEOFF_M - 0.4:
-            time.sleep(2.0)  # let it settle
+        calm = held and up > TAKEOFF_M - 0.4 and float(np.linalg.norm(s.vel_enu_m_s)) < 0.15
+        calm_since = min(calm_since, now) if calm else math.inf
+        if now - calm_since >= 3.0:  # identify wants < 0.3 m/s over its own second
             return
     raise RuntimeError(f"{kind}: not hovering at {TAKEOFF_M} m after {timeout_s:g} s")
 
@@ -215,6 +222,13 @@ def analyse(raw: dict[str, Any], g_m_s2: float = 9.81) -> dict[str, Any]:
         tc, u = rec["t_s"][w], rec["u_enu_m_s2"][w, a]
         entry: dict[str, Any] = {"agent_view": _fit(tc, u, tc, rec["vel_enu_m_s"][w, a])}
         sel = (t >= tc[0]) & (t <= tc[-1]) if len(t) else np.zeros(0, bool)
+        est = tru.get("estimate")
+        if a < 2 and est is not None and len(est) > 20:
+            te = est[:, 0]
+            se = (te >= tc[0]) & (te <= tc[-1])
+            acc_e = _accel_equivalent(est[se][:, 1:], g_m_s2)[:, a]
+            integ_e = np.concatenate(([0.0], np.cumsum(np.diff(te[se]) * acc_e[1:])))
+            entry["attitude_estimate"] = _fit(tc, u, te[se], integ_e, drag=False)
         if sel.sum() > 20:
             if a < 2:
                 ts = t[sel]
