@@ -229,6 +229,17 @@ def cmd_table(args: argparse.Namespace) -> int:
     return 0
 
 
+def _shown_args() -> list[str]:
+    """This run's arguments, with paths outside the checkout shown by name only."""
+    out = []
+    for a in sys.argv[1:]:
+        name, eq, path = a.rpartition("=") if "=" in a else ("", "", a)
+        if path.startswith("/") and not path.startswith(str(REPO)):
+            path = ".../" + Path(path).name
+        out.append(f"{name}{eq}{path}")
+    return out
+
+
 def _inner_loops(items: list[str]) -> dict[str, dict[str, object]]:
     """``NAME=FILE.json`` (from ``measure``) -> every fit of that flight (analyse)."""
     from tools.real_autopilots_measure import analyse
@@ -293,6 +304,7 @@ def render(results: dict[str, dict[str, object]], settings: str, bins: dict[str,
         "        .venv/bin/python tools/real_autopilots.py table --out docs/real_autopilots.md",
         "",
         f"Controller settings flown: {settings}.",
+        "This file: `tools/real_autopilots.py " + " ".join(_shown_args()) + "`.",
         f"PX4 binary: {'given' if px4 else 'not given (rows missing)'}; ArduCopter binary: "
         f"{'given' if ac else 'not given (rows missing)'}.",
         "",

@@ -28,7 +28,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from mavformation.adapters.mavlink_link import MavlinkLinkConfig, MavlinkVehicleLink
 from mavformation.adapters.mavlink_session import LinkError, px4_mode_is
 from mavformation.geo import GeoPoint
-from mavformation.identify import IdentifyConfig, IdentifyFailed, identify
+from mavformation.identify import IdentifyConfig, IdentifyFailed, IdentifyRefused, identify
 from mavformation.identify_cli import record_json
 from mavformation.identify_fit import AxisFit, FitError, fit_axis
 
@@ -186,9 +186,9 @@ def take_off(link: MavlinkVehicleLink, kind: str, home_alt_m: float, timeout_s: 
         up = float(s.pos_enu_m[2]) - offset_z
         mode = link.status().custom_mode
         held = px4_mode_is(4, 3)(mode) if kind == "px4" else mode == GUIDED
-        calm = held and up > TAKEOFF_M - 0.4 and float(np.linalg.norm(s.vel_enu_m_s)) < 0.15
+        calm = held and up > TAKEOFF_M - 0.4 and float(np.linalg.norm(s.vel_enu_m_s)) < 0.25
         calm_since = min(calm_since, now) if calm else math.inf
-        if now - calm_since >= 3.0:  # identify wants < 0.3 m/s over its own second
+        if now - calm_since >= 2.0:  # identify wants < 0.3 m/s over its own second
             return
     raise RuntimeError(f"{kind}: not hovering at {TAKEOFF_M} m after {timeout_s:g} s")
 
@@ -262,14 +262,22 @@ def measure(link: MavlinkVehicleLink, recorder: TruthRecorder, kind: str, mass_k
     returned whether or not identify's own fit accepted them."""
     info = link.connect(timeout_s=120.0)
     print(f"{kind}: connected, hover {info.hover_thrust_norm} ({info.hover_source})", flush=True)
-    take_off(link, kind, home_alt_m, 120.0)
+    take_off(link, kind, home_alt_m, 180.0)
     raw: dict[str, Any] = {
         "kind": kind,
         "hover_thrust_param": info.hover_thrust_norm,
         "identify_config": {k: v for k, v in vars(cfg).items() if k != "bounds"},
     }
     try:
-        res = identify(link, cfg, mass_kg, g_m_s2, say=print)
+        for attempt in range(4):  # EKF velocity noise can exceed identify's hover bound briefly
+            try:
+                res = identify(link, cfg, mass_kg, g_m_s2, say=print)
+                break
+            except IdentifyRefused as exc:
+                if "not hovering" not in str(exc) or attempt == 3:
+                    raise
+                print(f"retrying in 2 s: {exc}", flush=True)
+                time.sleep(2.0)
         print(res.table(), flush=True)
         raw["identify"] = {"controller": {"inner_loop_tau_s": list(res.tau_s),
                            "inner_loop_delay_steps": res.delay_steps},

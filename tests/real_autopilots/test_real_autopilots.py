@@ -74,10 +74,16 @@ def _measure(kind: str, env: str, tmp: Path) -> dict:
 
 
 def test_px4_sih_inner_loop(tmp_path: Path) -> None:
-    """SIH's own parameters are the truth: the thrust path's lag contains SIH_T_TAU (motor lag)
-    within its 95 % interval plus one grid step, and the drag fitted on the true vertical
-    velocity is SIH_KDV / SIH_MASS within 10 % (the fit's drag column is exact for SIH's linear
-    drag; 10 % covers the EKF-driven thrust bias the fit cannot separate)."""
+    """SIH's and PX4's own parameters are the truth.
+    - Thrust: the lag fitted on SIH's true vertical velocity contains SIH_T_TAU (motor lag)
+      within its 95 % interval plus one grid step (the truth is timed by arrival, which moves
+      the delay, not the lag's shape); the drag is SIH_KDV / SIH_MASS within 10 % (the fit's
+      drag column is exact for SIH's linear drag; 10 % covers the EKF-driven thrust bias).
+    - Roll/pitch, on PX4's own time-stamped attitude estimate: a P attitude loop around a rate
+      loop of unit DC gain has the mean delay 1 / MC_ROLL_P = 0.25 s; the reference model adds
+      2 / MC_REF_W_N = 0.04 s, the answer reaches PX4 up to one step (0.02 s) late, and on a
+      known S-shaped response (the profiles' px4 model, first moment 0.28 s) the first-order +
+      delay fit sat 0.04 s below the first moment: tau + d in [0.25 - 0.05, 0.25 + 0.06]."""
     fits = analyse(_measure("px4", PX4_ENV, tmp_path))
     print(json.dumps(fits, indent=1))
     z = fits["z"]["true_velocity"]
@@ -85,9 +91,10 @@ def test_px4_sih_inner_loop(tmp_path: Path) -> None:
     lo, hi = z["tau_ci_s"]
     assert lo - 0.005 <= SIH_T_TAU_S <= hi + 0.005, z
     assert z["drag_1_s"] == pytest.approx(SIH_DRAG_1_S, rel=0.1), z
-    att = [fits[a]["attitude"] for a in "xy" if "error" not in fits[a]["attitude"]]
-    assert att, fits  # at least one lateral axis follows a first-order + delay model
-    assert all(np.isfinite(f["lag_sum_s"]) for f in att)
+    att = [fits[a]["attitude_estimate"] for a in "xy"]
+    assert all("error" not in f for f in att), att
+    for f in att:
+        assert 0.20 <= f["lag_sum_s"] <= 0.31, f
 
 
 def test_arducopter_inner_loop(tmp_path: Path) -> None:
