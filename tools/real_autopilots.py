@@ -141,8 +141,17 @@ def cmd_table(args: argparse.Namespace) -> int:
     sets = tuple(args.set)
     inner = _inner_loops(args.inner_loop)
     if args.from_results:
-        saved = json.loads(Path(args.from_results).read_text())
-        text = render(saved["results"], saved["settings"], saved["bins"], inner)
+        merged: dict[str, dict[str, object]] = {"fig8": {}, "fig10": {}, "rms": {}}
+        settings_seen: list[str] = []
+        bins_seen: dict[str, str | None] = {"px4": None, "arducopter": None}
+        for f in args.from_results:  # later files add or replace rows
+            saved = json.loads(Path(f).read_text())
+            for case, rows in saved["results"].items():
+                merged[case].update(rows)
+            if saved["settings"] not in settings_seen:
+                settings_seen.append(saved["settings"])
+            bins_seen.update({k: v for k, v in saved["bins"].items() if v})
+        text = render(merged, "; and ".join(settings_seen), bins_seen, inner)
         Path(args.out).write_text(text)
         print(text)
         return 0
@@ -382,7 +391,8 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument(
         "--from-results",
         metavar="RESULTS.json",
-        help="render a previous run's RUNS/results.json instead of flying",
+        nargs="+",
+        help="render previous runs' RUNS/results.json (rows merged) instead of flying",
     )
     t.add_argument("--skip-px4", action="store_true")
     t.add_argument("--skip-arducopter", action="store_true")
