@@ -121,7 +121,7 @@ def test_fig8_slot_flight(kind: str, env: str, tmp_path: Path) -> None:
                        {env: str(b)}, tmp_path / "log.txt", 800)  # fmt: skip
     print((tmp_path / "log.txt").read_text()[-3000:])
     assert rc == 0
-    res = json.loads((tmp_path / "runs" / "results.json").read_text())["fig8"]
+    res = json.loads((tmp_path / "runs" / "results.json").read_text())["results"]["fig8"]
     row = res["PX4 SIH" if kind == "px4" else "ArduCopter SITL"]
     assert "error" not in row, row
     assert all(np.isfinite(row[k]) for k in ("tilt_mean_deg", "sway_pp_m", "max_error_m"))
