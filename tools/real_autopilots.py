@@ -108,6 +108,14 @@ NOTES = (
     "cannot take it off the ground (issue 14), so the script takes it off in GUIDED with "
     "NAV_TAKEOFF (2.5 m above home) and the agent starts from that hover (air start).",
     "- Fig 10 on ArduCopter SITL (SIM_WIND_*) is not flown by this script yet.",
+    "- Timing of SIH's truth: PX4 leaves HIL_STATE_QUATERNION.time_usec at 0, so its samples "
+    "are timed by arrival, mapped to PX4's clock by the median (arrival - time_boot_ms) of the "
+    "ATTITUDE messages of the same link. Where that mapping spreads (the row above the "
+    "`attitude` fits), the delays of `attitude` and `true_velocity` move with it; their lags "
+    "and drags do not. `attitude_estimate` (PX4's ATTITUDE, its own time stamps, no mapping) is "
+    "the reference for roll/pitch delays; the thrust path has no time-stamped truth.",
+    "- `agent_view` is what the MPC sees (EKF2's LOCAL_POSITION_NED velocity); where its fit is "
+    "refused, `mavformation identify` refuses to print values for that vehicle.",
 )
 PX4_MISSION_START_S = 40.0  # PX4 boot clock: ~6 s to ready, the agent's takeoff, margin
 
@@ -251,13 +259,21 @@ def _shown_args() -> list[str]:
 
 def _inner_loops(items: list[str]) -> dict[str, dict[str, object]]:
     """``NAME=FILE.json`` (from ``measure``) -> every fit of that flight (analyse)."""
+    import numpy as np
+
     from tools.real_autopilots_measure import analyse
 
     out = {}
     for item in items:
         name, _, path = item.partition("=")
         raw = json.loads(Path(path).read_text())
+        offsets = raw.get("truth", {}).get("clock_offset_s") or []
+        spread = None
+        if len(offsets) > 20:
+            p5, p95 = np.percentile(offsets, [5, 95])
+            spread = float(p95 - p5)
         out[name] = {
+            "clock_spread_s": spread,
             "fits": analyse(raw),
             "cfg": raw.get("identify_config", {}),
             "identify": raw.get("identify", {}),
@@ -294,6 +310,9 @@ def _inner_rows(inner: dict[str, dict[str, object]]) -> list[str]:
         lines.append(f"| {name} | | steps: {cfg.get('tilt_step_deg')} deg, "
                      f"{cfg.get('thrust_step_m_s2')} m/s^2, {cfg.get('repeats')} doublets per "
                      f"axis; identify: {entry['identify']} | | | | | |")  # fmt: skip
+        if entry.get("clock_spread_s") is not None:
+            lines.append(f"| {name} | | truth clock mapping: 5-95 % spread of (arrival - "
+                         f"time_boot_ms) {entry['clock_spread_s']:.3f} s | | | | | |")  # fmt: skip
     return lines
 
 
