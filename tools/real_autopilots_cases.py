@@ -266,7 +266,7 @@ def fly_arducopter(bin_path: Path, scenario: Path, out: Path) -> Path:
     from mavformation.adapters.mavlink_link import MavlinkVehicleLink
     from mavformation.config import load_scenario
     from mavformation.geo import geodetic_from_enu
-    from tools.real_autopilots_measure import link_config, take_off
+    from tools.real_autopilots_measure import connect_patiently, link_config, take_off
 
     sc = load_scenario(scenario, [])
     v = sc.vehicles[0]
@@ -276,10 +276,10 @@ def fly_arducopter(bin_path: Path, scenario: Path, out: Path) -> Path:
         aps.arducopter(bin_path, 0, v.vehicle_id, home)
         c = sc.controller
         with MavlinkVehicleLink(link_config("arducopter", sc.world, c.mass_kg, c.g_m_s2)) as link:
-            link.connect(timeout_s=120.0)
-            take_off(link, "arducopter", sc.world.alt_m, 150.0)
+            connect_patiently(link, 150.0)
+            take_off(link, "arducopter", sc.world.alt_m, 180.0)
             s = link.wait_state(1.0)
-            start_s = (s.t_s if s else 0.0) + 8.0
+            start_s = (s.t_s if s else 0.0) + 25.0  # the agent connects, waits, takes GUIDED_NOGPS
         cmd = [PY, "-m", "mavformation.cli", "agent", str(scenario), "--vehicle-id",
                str(v.vehicle_id), "--api-port", str(API_PORT_BASE), "--out", str(out / "agents"),
                "--mission-start-s", f"{start_s:.3f}", "--autopilot", "ardupilot"]  # fmt: skip

@@ -160,6 +160,20 @@ def link_config(kind: str, world: GeoPoint, mass_kg: float, g_m_s2: float) -> Ma
     )  # fmt: skip
 
 
+def connect_patiently(link: MavlinkVehicleLink, timeout_s: float) -> Any:
+    """connect(), retried: ArduCopter has no EKF origin (GPS_GLOBAL_ORIGIN) for ~20-45 s after
+    boot, and the handshake waits only origin_timeout_s for it."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return link.connect(timeout_s=30.0)
+        except LinkError as exc:
+            if time.monotonic() > deadline:
+                raise
+            print(f"not connected yet: {exc}", flush=True)
+            time.sleep(2.0)
+
+
 def take_off(link: MavlinkVehicleLink, kind: str, home_alt_m: float, timeout_s: float) -> None:
     """Airborne and hovering in the vehicle's hold (PX4 AUTO.LOITER, ArduCopter GUIDED)."""
     deadline = time.monotonic() + timeout_s
@@ -260,7 +274,7 @@ def measure(link: MavlinkVehicleLink, recorder: TruthRecorder, kind: str, mass_k
             g_m_s2: float, home_alt_m: float, cfg: IdentifyConfig) -> dict[str, Any]:  # fmt: skip
     """Take off, identify, record the truth; the vehicle ends in its hold. The raw data are
     returned whether or not identify's own fit accepted them."""
-    info = link.connect(timeout_s=120.0)
+    info = connect_patiently(link, 150.0)
     print(f"{kind}: connected, hover {info.hover_thrust_norm} ({info.hover_source})", flush=True)
     take_off(link, kind, home_alt_m, 180.0)
     raw: dict[str, Any] = {
