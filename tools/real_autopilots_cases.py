@@ -27,8 +27,8 @@ from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
+from tomli_w import dumps
 
-from mavformation.toml_out import dumps
 from tools.real_autopilots_procs import API_PORT_BASE, Autopilots
 
 PY = sys.executable
