@@ -60,9 +60,9 @@ def steps_table() -> str:
     return head + "\n".join(rows) + "\n"
 
 
-# PX4 SIH (release/1.18 @ 6a1c5329, SIH quadx defaults) as measured by the "sitl" helper with
-# `tools/real_autopilots.py measure --autopilot px4 --tilt-deg 5|3` (branch sitl; its table in
-# /work/coord/measurements.md, runs of 09:05 and 09:10 UTC): first-order + delay fits of
+# PX4 SIH (release/1.18 @ 6a1c5329, SIH quadx defaults) as measured with
+# `tools/real_autopilots.py measure --autopilot px4 --tilt-deg 5|3` (the fits its `table`
+# writes into docs/real_autopilots.md, "Inner loops measured"): first-order + delay fits of
 # command -> acceleration, tau + d with 95 % intervals [s]; linear drag [1/s]; true hover.
 REAL_PX4 = {
     "attitude_5deg": "0.26 (0.22-0.305)",

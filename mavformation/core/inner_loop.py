@@ -42,15 +42,15 @@ class InnerLoopPreset:
 #   below the autopilot's rate limit (PX4 MC_ROLLRATE_MAX 220 deg/s) for tau_total >= 0.09 s.
 # ideal: our sim_vehicles' loop (60 rad/s, 10 ms motors, measured bandwidth 79 rad/s,
 #   docs/inner_loop.md) taken as instantaneous: the paper's model and the defaults.
-# px4: PX4 release/1.18 SIH, MC_ROLL_P = MC_PITCH_P = 4, measured by the "sitl" helper with
-#   `mavformation identify`'s doublets (/work/coord/measurements.md, 2026-12-17, 09:29 UTC):
+# px4: PX4 release/1.18 SIH, MC_ROLL_P = MC_PITCH_P = 4, measured with `mavformation identify`'s
+#   doublets (`tools/real_autopilots.py measure`, docs/real_autopilots.md, "Inner loops measured"):
 #   roll/pitch command -> acceleration tau + d = 0.255 s (0.24-0.27) from PX4's time-stamped
 #   attitude, split tau 0.10-0.15 s + d 0.11-0.16 s; thrust tau 0.025-0.05 s (SIH_T_TAU 0.05)
 #   plus a delay not established (0.10-0.15 s). One delay serves every axis: tau 0.12 s + 7 steps
 #   (0.14 s) laterally, the middle of the split, stable at both of its ends and at 0.26 s + 0;
 #   0.05 s + 7 steps on z.
 # arducopter: ArduCopter SITL, GUIDED_NOGPS, thrust as thrust: attitude ~0.14 s late,
-#   ATC_INPUT_TC 0.15 (/work/shared/SITL.md); z: no lag.
+#   ATC_INPUT_TC 0.15 (docs/real_autopilots.md); z: no lag.
 INNER_LOOP_PRESETS: dict[str, InnerLoopPreset] = {
     "ideal": InnerLoopPreset((0.0, 0.0, 0.0), 0.0, 0.01, 0.2),  # the paper's, MpcConfig's defaults
     "px4": InnerLoopPreset((0.12, 0.12, 0.05), 0.14, 0.3, 0.0),

@@ -288,7 +288,8 @@ PX4_CFG = dataclasses.replace(
     [
         (PX4.tau_s, PX4.delay_steps(TS)),  # the preset's own model
         ((0.26, 0.26, 0.0), 0),  # the same 0.26 s as a pure first-order lag (PX4's P loop)
-        # The ends of the measured splits (/work/coord/measurements.md): 0.15 s + 0.11 s, and
+        # The ends of the measured splits (docs/real_autopilots.md, "Inner loops measured"):
+        # 0.15 s + 0.11 s, and
         # the earlier, mostly-delay 0.05 s + 11 steps; thrust 0.025-0.05 s + 0-5 steps.
         ((0.15, 0.15, 0.025), (5, 5, 0)),
         ((0.05, 0.05, 0.05), (11, 11, 5)),
