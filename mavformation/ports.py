@@ -1,4 +1,9 @@
-"""The agent's ports (VehicleLink, NeighbourBus, Clock) and the states they carry.
+"""The agent's ports and the states they carry.
+
+``VehicleLink`` and ``NeighbourBus`` are what the control law needs (states in, setpoints out);
+``MissionLink`` and ``MissionBus`` widen them to what the mission needs (mavformation/mission.py:
+connect, offboard, arm, takeoff, hand-back, liveliness). In-memory fakes of every port live
+beside them in ``mavformation/fakes.py``.
 
 Everything here is in the swarm's shared ENU world frame (x East, y North, z Up), SI units.
 Conversion to MAVLink's NED/FRD happens only in ``adapters/mavlink_link.py``.
@@ -6,7 +11,7 @@ Conversion to MAVLink's NED/FRD happens only in ``adapters/mavlink_link.py``.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -35,6 +40,11 @@ class NeighbourState:
     pos_enu_m: Vec3
     vel_enu_m_s: Vec3
     seq: int
+
+    @classmethod
+    def of(cls, vehicle_id: int, own: OwnState) -> NeighbourState:
+        """What vehicle ``vehicle_id`` publishes of its own state (the one place it is built)."""
+        return cls(vehicle_id, own.t_s, own.pos_enu_m, own.vel_enu_m_s, own.seq)
 
 
 @dataclass(frozen=True)
@@ -73,6 +83,78 @@ class NeighbourBus(Protocol):
         ...
 
     def close(self) -> None: ...
+
+
+class VehicleLinkError(RuntimeError):
+    """The vehicle could not be reached or refused a step (the adapter's LinkError is one)."""
+
+
+class NeighbourBusError(RuntimeError):
+    """The bus could not open or publish (the adapter's BusError is one)."""
+
+
+class MissionLink(VehicleLink, Protocol):
+    """The vehicle as the mission drives it. The blocking calls (``connect``, ``takeoff``,
+    ``start_offboard``, ``arm``, ``hold``, ``land``) raise VehicleLinkError saying why; the
+    mission's driver runs them off the flight loop. The others never block and never raise."""
+
+    def connect(self, timeout_s: float) -> object:
+        """Handshake; what was learnt (logged)."""
+        ...
+
+    def takeoff(self, alt_amsl_m: float) -> None:
+        """Arm and climb with the vehicle's own controller; returns once accepted."""
+        ...
+
+    def start_offboard(self, hover: AttitudeThrustSetpoint) -> None:
+        """Stream ``hover`` and switch to the mode the agent flies in (PX4 OFFBOARD)."""
+        ...
+
+    def arm(self, stream: AttitudeThrustSetpoint | None = None) -> None: ...
+
+    def hold(self) -> None:
+        """Hand back: hold position in the vehicle's own mode."""
+        ...
+
+    def land(self) -> None: ...
+
+    def vehicle_alive(self) -> bool:
+        """A vehicle heartbeat arrived recently."""
+        ...
+
+    def in_offboard(self) -> bool | None:
+        """Whether the vehicle is in the mode the agent flies in (None: not known yet)."""
+        ...
+
+    def mode_name(self) -> str:
+        """The vehicle's current mode, for messages."""
+        ...
+
+    def latency_stats(self) -> dict[str, float]:
+        """State arrival -> answering setpoint sent [ms]: n, p50_ms, p99_ms, max_ms."""
+        ...
+
+    def close(self) -> None: ...
+
+
+class MissionBus(NeighbourBus, Protocol):
+    """The bus as the mission uses it: lockstep's same-step lookups and liveliness."""
+
+    def neighbours_at(self, seq: int) -> Mapping[int, NeighbourState]:
+        """Every neighbour's state of step ``seq``, else its newest older one, else its newest."""
+        ...
+
+    def has_step(self, seq: int, ids: Iterable[int]) -> bool:
+        """Every listed neighbour's latest state has seq >= ``seq`` (never blocks)."""
+        ...
+
+    def present_ids(self) -> set[int]:
+        """Neighbours whose liveliness token is alive."""
+        ...
+
+    def counters(self) -> dict[str, int]:
+        """Received samples by outcome (for the ``bus`` line)."""
+        ...
 
 
 class SimClock:

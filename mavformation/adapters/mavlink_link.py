@@ -22,7 +22,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -46,7 +46,7 @@ from mavformation.core.frames import (
     q_enu_flu_from_q_ned_frd,
     q_ned_frd_from_q_enu_flu,
 )
-from mavformation.ports import AttitudeThrustSetpoint, OwnState
+from mavformation.ports import AttitudeThrustSetpoint, MissionLink, OwnState
 
 __all__ = [
     "PX4_API_PORT_BASE",
@@ -90,8 +90,16 @@ class LinkStatus:
 class MavlinkVehicleLink:
     """ports.VehicleLink over MAVLink. Thread-safe; blocking helpers are bounded by timeouts."""
 
-    def __init__(self, cfg: MavlinkLinkConfig, clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self,
+        cfg: MavlinkLinkConfig,
+        clock: Callable[[], float] = time.monotonic,
+        on_state: Callable[[], None] | None = None,
+    ):
+        """``on_state()``: called on the receive thread whenever a new LOCAL_POSITION_NED is
+        pending (an agent host's loop sleeps on it); must be quick and must not raise."""
         self.cfg = cfg
+        self._on_state = on_state
         self._clock = clock
         self._cond = threading.Condition()  # guards everything the receive thread writes
         self._counters = Counters(f"mavlink link :{cfg.listen_port}")
@@ -149,6 +157,7 @@ class MavlinkVehicleLink:
             self._offset_enu_m = np.array(info.origin_offset_enu_m)
             self._info = info
             self._cond.notify_all()
+        log.info("vehicle %d: %s, max thrust %.2f N", info.sysid, info.kind, info.max_thrust_n)
         return info
 
     def latest_state(self) -> OwnState | None:
@@ -261,6 +270,11 @@ class MavlinkVehicleLink:
         if info.kind is AutopilotKind.PX4:
             return px4_mode_is(PX4_MAIN_OFFBOARD)(mode)
         return ardupilot_mode_is(self.cfg.ardupilot_guided_mode)(mode)
+
+    def mode_name(self) -> str:
+        """The last HEARTBEAT's mode, for messages."""
+        with self._cond:
+            return f"custom_mode 0x{self._view.custom_mode:08x}"
 
     def status(self) -> LinkStatus:
         with self._cond:
@@ -431,6 +445,8 @@ class MavlinkVehicleLink:
         self._last_lpos_ms = t
         self._pending = _RawState(t, self._n_states, pos, vel, now)
         self._n_states += 1
+        if self._on_state is not None:
+            self._on_state()
 
     def _timers(self) -> None:
         now = self._clock()
@@ -455,3 +471,9 @@ class MavlinkVehicleLink:
             msg = self._setpoint_msg(sp, t_ms)
             if msg is not None:
                 self._send(msg)
+
+
+if TYPE_CHECKING:  # mypy checks that the adapter satisfies the port
+
+    def _satisfies_port(link: MavlinkVehicleLink) -> MissionLink:
+        return link

@@ -23,6 +23,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavformation.geo import GeoPoint
+from mavformation.ports import VehicleLinkError
 
 log = logging.getLogger(__name__)
 
@@ -44,7 +45,7 @@ _INT_FORMATS = {  # MAV_PARAM_TYPE -> struct format of the integer in the float'
 }
 
 
-class LinkError(RuntimeError):
+class LinkError(VehicleLinkError):
     """The vehicle could not be reached, or refused a step; the message says which and why."""
 
 

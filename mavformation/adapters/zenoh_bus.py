@@ -29,7 +29,7 @@ from mavformation.adapters.zenoh_config import (
     zenoh_error_text,
 )
 from mavformation.faults import FaultInjector, FaultSpec
-from mavformation.ports import Clock, NeighbourBus, NeighbourState
+from mavformation.ports import Clock, MissionBus, NeighbourBus, NeighbourState
 
 __all__ = [
     "BusError",
@@ -86,6 +86,8 @@ class ZenohNeighbourBus:
         faults: FaultSpec | None = None,
         fault_seed: int | None = None,
         session: zenoh.Session | None = None,
+        on_change: Callable[[], None] | None = None,
+        on_publish: Callable[[str, bytes], None] | None = None,
     ) -> None:
         """``faults``: applied to every received state sample before decoding (tests and
         ``mavformation agent --zenoh-loss ...``): drop, delay with jitter, reorder, duplicate,
@@ -94,7 +96,12 @@ class ZenohNeighbourBus:
         ``session``: an open session shared with other buses of the same process (an agent
         host); ``session_config`` is then unused and ``close`` leaves the session open. Zenoh
         does not deliver a session's own puts to this bus (remote origin only): the host hands
-        them over with ``deliver``."""
+        them over with ``deliver``.
+
+        Public callbacks (an agent host's loop sleeps on them): ``on_change()`` after every
+        received state sample is accepted or dropped and every liveliness change, on Zenoh's
+        thread; ``on_publish(key, payload)`` after each own put (the host hands it to the
+        co-hosted buses' ``deliver``). Both must be quick and must not raise."""
         if not 1 <= own_id <= wire.MAX_VEHICLE_ID:
             raise ValueError(f"own_id must be in 1..{wire.MAX_VEHICLE_ID}, got {own_id}")
         if not stale_after_s > 0.0:
@@ -103,6 +110,8 @@ class ZenohNeighbourBus:
         self._swarm = wire.validate_swarm(swarm)
         self._clock = clock
         self._stale_after_s = stale_after_s
+        self._on_change = on_change
+        self._on_publish = on_publish
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)
         self._states: dict[int, NeighbourState] = {}
@@ -165,6 +174,8 @@ class ZenohNeighbourBus:
         except zenoh.ZError as exc:
             msg = f"bus of vehicle {self._own_id} cannot publish: {zenoh_error_text(exc)}"
             raise BusError(msg) from exc
+        if self._on_publish is not None:
+            self._on_publish(wire.state_key(self._swarm, self._own_id), payload)
 
     def neighbours(self) -> Mapping[int, NeighbourState]:
         """Latest accepted state of every neighbour heard from (stale and departed included)."""
@@ -217,6 +228,11 @@ class ZenohNeighbourBus:
     def own_id(self) -> int:
         return self._own_id
 
+    @property
+    def own_key(self) -> str:
+        """The key this bus puts its states on."""
+        return wire.state_key(self._swarm, self._own_id)
+
     def counters(self) -> dict[str, int]:
         """Received samples by outcome: "accepted" and one counter per drop reason."""
         with self._lock:
@@ -255,6 +271,12 @@ class ZenohNeighbourBus:
             self._departed.discard(vehicle_id)
             self._rejoined.discard(vehicle_id)
 
+    def has_step(self, seq: int, ids: Iterable[int]) -> bool:
+        """Every listed neighbour's latest state has seq >= ``seq``, now (never blocks)."""
+        wanted = self._neighbour_ids(ids)
+        with self._lock:
+            return all(v in self._states and self._states[v].seq >= seq for v in wanted)
+
     def wait_for_step(self, seq: int, ids: Iterable[int], timeout_s: float) -> bool:
         """Block until every listed neighbour's latest state has seq >= ``seq``.
 
@@ -287,10 +309,16 @@ class ZenohNeighbourBus:
             log.exception("unexpected error handling a sample on %s", sample.key_expr)
 
     def _receive(self, key: str, payload: bytes) -> None:
-        """The single receive path: key + payload in, state accepted or drop counted.
+        """The single receive path: key + payload in, state accepted or drop counted; then
+        ``on_change``. With ``faults``, ``_inject`` sits in front of it (drop, delay, duplicate,
+        corrupt)."""
+        try:
+            self._accept(key, payload)
+        finally:
+            if self._on_change is not None:
+                self._on_change()
 
-        With ``faults``, ``_inject`` sits in front of it (drop, delay, duplicate, corrupt).
-        """
+    def _accept(self, key: str, payload: bytes) -> None:
         key_id = wire.vehicle_id_from_key(key, self._swarm, "state")
         if key_id is None:
             self._drop(BAD_KEY, f"unexpected key {key!r}")
@@ -394,6 +422,8 @@ class ZenohNeighbourBus:
                     what = "departed"
                 self._changed.notify_all()
             log.info("vehicle %d sees vehicle %d %s", self._own_id, vid, what)
+            if self._on_change is not None:
+                self._on_change()
         except Exception:
             log.exception("unexpected error handling liveliness sample %s", sample.key_expr)
 
@@ -449,7 +479,10 @@ class ZenohNeighbourBus:
             log.warning("closing zenoh session of vehicle %d: %s", self._own_id, exc)
 
 
-if TYPE_CHECKING:  # mypy checks that the adapter satisfies the port
+if TYPE_CHECKING:  # mypy checks that the adapter satisfies the ports
 
     def _satisfies_port(bus: ZenohNeighbourBus) -> NeighbourBus:
+        return bus
+
+    def _satisfies_mission_port(bus: ZenohNeighbourBus) -> MissionBus:
         return bus

@@ -12,10 +12,12 @@ from typing import Literal
 
 import zenoh
 
+from mavformation.ports import NeighbourBusError
+
 Mode = Literal["peer", "client"]
 
 
-class BusError(RuntimeError):
+class BusError(NeighbourBusError):
     """The bus could not be opened or used (message names the endpoints)."""
 
 

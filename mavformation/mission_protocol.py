@@ -1,0 +1,176 @@
+"""The mission's vocabulary (mavformation/mission.py): its configuration, the operations it
+asks its driver to run, the events it takes and the actions it gives, and its exit statuses."""
+
+from __future__ import annotations
+
+import enum
+import json
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from mavformation.agent import StepReport
+from mavformation.core.thrust import attitude_from_input
+from mavformation.ports import AttitudeThrustSetpoint, MissionBus
+
+EXIT_OK, EXIT_HOST, EXIT_CONFIG, EXIT_VEHICLE, EXIT_NEIGHBOURS, EXIT_LEFT_OFFBOARD = (
+    0,
+    1,
+    2,
+    3,
+    4,
+    5,
+)
+ALIVE_CHECK_S = 0.5  # without a new own state for this long, check the vehicle's heartbeat
+REPUBLISH_S = 0.1  # lockstep: re-publish a parked step's state this often (a put made before a
+#                    neighbour's subscription was routed is lost; a repeat is dropped as duplicate)
+START_LEAD_S = 1.0  # real time: take offboard this long before t = 0 (~0.6 s of hover stream)
+AT_START_M = 0.3  # real time: "at its start position" at t = 0
+RETRY_MARGIN_S = 1.0  # a connect retry needs at least this much of the timeout left
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    vehicle_id: int
+    rule_ids: tuple[int, ...]  # neighbours of this vehicle's enabled collision rules, sorted
+    start_enu_m: tuple[float, float, float]
+    duration_s: float  # the mission ends at this mission time
+    ts_s: float  # control period (gaps in the vehicle's clock count missed steps)
+    hover: AttitudeThrustSetpoint  # level, thrust m g: streamed before t = 0
+    lockstep: bool = False
+    ground_start: bool = False
+    takeoff_alt_amsl_m: float = 0.0  # ground start: the climb's target
+    mission_start_s: float = 0.0  # vehicle time of the mission's t = 0 (lockstep: 0)
+    end_action: Literal["hold", "land"] = "hold"
+    step_timeout_s: float = 2.0  # lockstep: longest wait for the rule neighbours' step states
+    neighbour_wait_s: float = 30.0  # longest wait for the rule neighbours to appear
+    connect_timeout_s: float = 20.0
+    retry_connect: bool = False  # retry a failed handshake within connect_timeout_s (hosts)
+    status_period_s: float = 1.0  # status lines, on the mission clock
+
+    def __post_init__(self) -> None:
+        if self.vehicle_id in self.rule_ids:
+            raise ValueError(f"vehicle {self.vehicle_id}: a collision rule against itself")
+        for name in ("duration_s", "ts_s", "step_timeout_s", "connect_timeout_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"{name}: must be finite and > 0 s, got {v!r}")
+        if not (math.isfinite(self.neighbour_wait_s) and self.neighbour_wait_s >= 0.0):
+            raise ValueError(
+                f"neighbour_wait_s: must be finite and >= 0 s, got {self.neighbour_wait_s!r}"
+            )
+        if self.end_action not in ("hold", "land"):
+            raise ValueError(f"end_action: 'hold' or 'land', got {self.end_action!r}")
+
+
+def hover_setpoint(mass_kg: float, g_m_s2: float, heading_enu_rad: float) -> AttitudeThrustSetpoint:
+    """Level at thrust m g, answering no state (eqs 36-38 at u = 0)."""
+    att = attitude_from_input(np.zeros(3), mass_kg, g_m_s2, heading_enu_rad)
+    return AttitudeThrustSetpoint(0.0, att.thrust_n, att.q_enu_flu, -1)
+
+
+class Op(enum.Enum):
+    """What the mission asks its driver to run off the flight loop."""
+
+    CONNECT = "connect"  # link.connect(arg: timeout_s)
+    OPEN_BUS = "open_bus"  # the bus factory -> BusOpened
+    TAKEOFF = "takeoff"  # link.takeoff(arg: alt_amsl_m)
+    ENGAGE = "engage"  # link.start_offboard(arg: hover); link.arm(arg)
+    HAND_BACK = "hand_back"  # link.hold() or link.land() (arg: "hold" | "land")
+
+
+# --- events (driver -> mission) --------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class OpDone:
+    op: Op
+    error: str | None = None  # None: it worked; else why not (the port's exception text)
+
+
+@dataclass(frozen=True)
+class BusOpened:
+    bus: MissionBus
+
+
+@dataclass(frozen=True)
+class Stop:
+    """SIGINT/SIGTERM, or the launcher is gone: hand back and exit 0."""
+
+
+Event = OpDone | BusOpened | Stop
+
+
+# --- actions (mission -> driver) -------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Run:
+    op: Op
+    arg: float | str | AttitudeThrustSetpoint | None = None
+
+
+@dataclass(frozen=True)
+class Say:
+    line: str
+    stream: Literal["out", "err"] = "out"
+
+
+@dataclass(frozen=True)
+class OpenTelemetry:
+    """Start this agent's telemetry file (once the rule neighbours are present)."""
+
+
+@dataclass(frozen=True)
+class Record:
+    report: StepReport
+
+
+@dataclass(frozen=True)
+class CloseTelemetry:
+    pass
+
+
+@dataclass(frozen=True)
+class Close:
+    """Close the link and the bus (after the hand-back)."""
+
+
+Action = Run | Say | OpenTelemetry | Record | CloseTelemetry | Close
+
+
+@dataclass(frozen=True)
+class Poll:
+    actions: tuple[Action, ...]
+    exit_code: int | None  # set once: the mission is over, every action above done last
+    wake_at_s: float  # poll again by then even without an event
+
+
+class Phase(enum.Enum):
+    CONNECTING = "connecting"
+    OPENING_BUS = "opening_bus"
+    WAITING_NEIGHBOURS = "waiting_neighbours"
+    TAKING_OFF = "taking_off"
+    WAITING_START = "waiting_start"
+    ENGAGING = "engaging"
+    FLYING = "flying"
+    HANDING_BACK = "handing_back"
+    DONE = "done"
+
+
+def status_line(vid: int, rep: StepReport, mode: str, extra: dict[str, object]) -> str:
+    err = float(np.linalg.norm(rep.pos_enu_m - rep.ref_enu_m))
+    return json.dumps(
+        {
+            "vehicle": vid,
+            "t_s": round(rep.t_s, 3),
+            "mode": mode,
+            "pos_err_m": round(err, 4),
+            "qp_us": round(rep.solve_time_us, 1),
+            "qp_status": rep.status.value,
+            "pos_enu_m": [round(float(v), 4) for v in rep.pos_enu_m],
+            **extra,
+        }
+    )
