@@ -267,11 +267,7 @@ class AgentLoop:
         own = self.link.latest_state()
         if own is not None:
             self._own = own
-            self.bus.publish(
-                NeighbourState(
-                    self.agent.cfg.vehicle_id, own.t_s, own.pos_enu_m, own.vel_enu_m_s, own.seq
-                )
-            )
+            self.bus.publish(NeighbourState.of(self.agent.cfg.vehicle_id, own))
         return own
 
     def act(self) -> StepReport | None:

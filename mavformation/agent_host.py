@@ -1,28 +1,22 @@
-"""`mavformation agent --vehicle-ids 1,2,3`: several vehicles' agents in one process (issue 6).
+"""`mavformation agent --vehicle-ids 1,2,3`: several vehicles' agents in one process
+(docs/agent_host.md). `mavformation agent --vehicle-id N` is a host of one.
 
-Each hosted agent is the same mission (mavformation/mission.py) as `mavformation agent
---vehicle-id N`, which is a host of one: its own MAVLink link (socket, port, signing, receive
-thread) to its own vehicle, its own bus, telemetry CSV, status and ``done``/``bus`` lines, exit
-status. What the host shares:
+Each hosted agent is its own mission (mavformation/mission.py) with its own MAVLink link, bus,
+telemetry CSV, status/``done``/``bus`` lines and exit status. What the host shares:
 
-- one Zenoh session (default): every agent's bus declares its own publisher, subscriber and
-  liveliness token on it, so each still puts only on its own key and appears/departs on its own
-  token; zenoh does not route a session's puts back to its own (remote-only) subscribers, so each
-  bus's ``on_publish`` hands the put to its co-hosted buses' ``deliver`` (the same receive path).
-  With one Zenoh config per agent (``--zenoh-config`` repeated: the secured mode's per-agent
-  certificates), every agent keeps a session of its own instead.
-- one flight loop (``drive="loop"``, the default; mavformation/mission_driver.py) serving every
-  agent, woken by the links' and buses' callbacks; what blocks (connect, takeoff, offboard,
-  hand-back, close) runs in a thread each. ``drive="threads"``: one such loop per agent, each in
-  a thread of its own (measured against the loop: docs/agent_host.md).
+- one Zenoh session (default): each agent's bus declares its own publisher, subscriber and
+  liveliness token on it; zenoh does not route a session's puts to its own (remote-only)
+  subscribers, so each bus's ``on_publish`` hands the put to the co-hosted buses' ``deliver``
+  (the same receive path). With one Zenoh config per agent (the secured mode's per-agent
+  certificates), every agent keeps a session of its own.
+- one flight loop (``drive="loop"``, mavformation/mission_driver.py) serving every agent;
+  ``drive="threads"``: one loop per agent, each in a thread of its own.
 
-Exit status of the host: the highest of its agents' (mission.py), 1 if its shared Zenoh session
-could not open.
+Exit status: the highest of its agents' (mission_protocol.py), 1 if its shared session failed.
 """
 
 from __future__ import annotations
 
-import logging
 import signal
 import sys
 import threading
@@ -32,15 +26,12 @@ from typing import Literal
 import zenoh
 
 from mavformation.adapters.mavlink_session import LinkError
-from mavformation.adapters.zenoh_bus import BusError, ZenohNeighbourBus, zenoh_error_text
+from mavformation.adapters.zenoh_bus import BusError, ZenohNeighbourBus
+from mavformation.adapters.zenoh_config import close_session, open_session
 from mavformation.agent_process import AgentOptions, build_mission, open_bus, write_line
 from mavformation.mission_driver import MissionDriver, Slot, watch_parent
 from mavformation.mission_protocol import EXIT_HOST, EXIT_VEHICLE
 from mavformation.ports import MissionBus
-
-log = logging.getLogger("mavformation.agent_host")
-
-SESSION_CLOSE_S = 3.0
 
 
 @dataclass(frozen=True)
@@ -49,9 +40,8 @@ class HostOptions:
     shared_session: bool = True  # one Zenoh session for all (agents[0].zenoh), else one each
     drive: Literal["loop", "threads"] = "loop"
     exit_with_parent: bool = False
-    # Retry a handshake that fails within the connect timeout: a host's agents shake hands
-    # together, and on a loaded machine one step (a 3 s parameter read) can time out while the
-    # vehicle is merely slow (measured: 20 vehicles, 4 hosts, every agent of two hosts).
+    # Retry a failed handshake within the connect timeout: a host's agents shake hands together,
+    # and on a loaded machine a 3 s parameter read timed out (20 vehicles, 4 hosts).
     retry_connect: bool = True
 
 
@@ -76,14 +66,10 @@ class AgentHost:
 
     def run(self) -> int:
         if self.opts.shared_session:
-            cfg = self.opts.agents[0].zenoh
             try:
-                self.session = zenoh.open(cfg.to_zenoh_config())
-            except (zenoh.ZError, BusError) as exc:
-                where = f"listen={list(cfg.listen)}, connect={list(cfg.connect)}"
-                text = zenoh_error_text(exc)
-                print(f"agent host: cannot open the zenoh session ({where}): {text}",
-                      file=sys.stderr)  # fmt: skip
+                self.session = open_session(self.opts.agents[0].zenoh)
+            except BusError as exc:
+                _say("err", f"agent host: {exc}")
                 return EXIT_HOST
         rcs: list[int] = []
         try:
@@ -96,25 +82,26 @@ class AgentHost:
                     rcs.append(EXIT_VEHICLE)
             rcs += self._drive()
         finally:
-            self._close_session()
+            session, self.session = self.session, None
+            if session is not None:
+                close_session(session)
         return max(rcs)
 
     def _drive(self) -> list[int]:
-        if len(self.drivers) == 1:
-            return self.drivers[0].run()
+        """Driver 0 in this thread (it stays responsive to signals), the others in their own."""
         out: dict[int, list[int]] = {}
 
-        def one(i: int) -> None:
+        def run(i: int) -> None:
             out[i] = self.drivers[i].run()
 
-        threads = [threading.Thread(target=one, args=(i,), name=f"agent-loop-{i}")
-                   for i in range(len(self.drivers))]  # fmt: skip
+        threads = [threading.Thread(target=run, args=(i,), name=f"agent-loop-{i}")
+                   for i in range(1, len(self.drivers))]  # fmt: skip
         for t in threads:
             t.start()
+        run(0)
         for t in threads:
-            while t.is_alive():
-                t.join(0.2)  # the main thread stays responsive to signals
-        return [rc for i in range(len(threads)) for rc in out.get(i, [EXIT_HOST])]
+            t.join()
+        return [rc for i in range(len(self.drivers)) for rc in out.get(i, [EXIT_HOST])]
 
     def _slot(self, a: AgentOptions, driver: MissionDriver) -> Slot:
         mission = build_mission(a, driver.wake.set, self.opts.retry_connect)
@@ -143,16 +130,6 @@ class AgentHost:
         for bus in buses:
             if key != bus.own_key:
                 bus.deliver(key, payload)
-
-    def _close_session(self) -> None:
-        session, self.session = self.session, None
-        if session is None:
-            return
-        worker = threading.Thread(target=session.close, name="zenoh-host-close", daemon=True)
-        worker.start()
-        worker.join(SESSION_CLOSE_S)
-        if worker.is_alive():
-            log.warning("the host's zenoh session did not close within %.1f s", SESSION_CLOSE_S)
 
 
 def run_host(opts: HostOptions) -> int:

@@ -1,11 +1,8 @@
 """`mavformation agent`: one vehicle's agent (MAVLink to its vehicle, Zenoh to the others).
 
-The mission itself (connect, wait for the rule neighbours, take off, t = 0, offboard and arm, fly,
-hand back, exit status) is mavformation/mission.py; this module turns an agent's options into
-that mission and its adapters. A single agent is run as an agent host with one slot
-(mavformation/agent_host.py). Exit status: 0 done, 1 the bus failed, 2 bad configuration,
-3 vehicle not reached, refused or lost, 4 neighbours never appeared, 5 the vehicle left offboard
-by itself (its failsafe, or a pilot/GCS mode change): the agent stops commanding, no re-engage.
+This module turns an agent's options into its mission (mavformation/mission.py: connect, wait
+for the rule neighbours, take off, t = 0, offboard and arm, fly, hand back, exit status) on its
+adapters. A single agent runs as an agent host with one slot (mavformation/agent_host.py).
 """
 
 from __future__ import annotations
@@ -25,16 +22,8 @@ from mavformation.agent import AgentConfig, FormationAgent
 from mavformation.config_schema import Scenario
 from mavformation.core.formation import VirtualStructure
 from mavformation.faults import FaultSpec
-from mavformation.mission import Mission, MissionClock
-from mavformation.mission_protocol import (
-    EXIT_CONFIG,
-    EXIT_LEFT_OFFBOARD,
-    EXIT_NEIGHBOURS,
-    EXIT_OK,
-    EXIT_VEHICLE,
-    MissionConfig,
-    hover_setpoint,
-)
+from mavformation.mission import Mission
+from mavformation.mission_protocol import MissionClock, MissionConfig, hover_setpoint
 
 
 @dataclass(frozen=True)
@@ -115,7 +104,7 @@ def build_mission(
 def open_bus(
     o: AgentOptions,
     clock: MissionClock,
-    on_change: Callable[[], None],
+    on_change: Callable[[], None],  # fmt: skip
     session: zenoh.Session | None = None,
     on_publish: Callable[[str, bytes], None] | None = None,
 ) -> ZenohNeighbourBus:
@@ -153,18 +142,5 @@ def instance_port(vehicle_index: int, base: int = 14540) -> int:
     return base + vehicle_index
 
 
-__all__ = [
-    "EXIT_CONFIG",
-    "EXIT_LEFT_OFFBOARD",
-    "EXIT_NEIGHBOURS",
-    "EXIT_OK",
-    "EXIT_VEHICLE",
-    "AgentOptions",
-    "build_mission",
-    "instance_port",
-    "link_config",
-    "mission_config",
-    "open_bus",
-    "run_agent",
-    "write_line",
-]
+__all__ = ["AgentOptions", "build_mission", "instance_port", "link_config", "mission_config",
+           "open_bus", "run_agent", "write_line"]  # fmt: skip

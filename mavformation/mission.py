@@ -50,6 +50,7 @@ from mavformation.mission_protocol import (
     Close,
     CloseTelemetry,
     Event,
+    MissionClock,
     MissionConfig,
     Op,
     OpDone,
@@ -73,16 +74,6 @@ from mavformation.ports import (
 )
 
 log = logging.getLogger("mavformation.agent")
-
-
-class MissionClock:
-    """The bus's clock for staleness: the last own state's mission time (ports.Clock)."""
-
-    def __init__(self) -> None:
-        self.t_s = 0.0
-
-    def now_s(self) -> float:
-        return self.t_s
 
 
 class Mission:

@@ -160,6 +160,16 @@ class Phase(enum.Enum):
     DONE = "done"
 
 
+class MissionClock:
+    """The bus's clock for staleness: the last own state's mission time (ports.Clock)."""
+
+    def __init__(self) -> None:
+        self.t_s = 0.0
+
+    def now_s(self) -> float:
+        return self.t_s
+
+
 def status_line(vid: int, rep: StepReport, mode: str, extra: dict[str, object]) -> str:
     err = float(np.linalg.norm(rep.pos_enu_m - rep.ref_enu_m))
     return json.dumps(

@@ -6,6 +6,8 @@ Multicast scouting is always off: every endpoint is explicit (loopback tests, ro
 from __future__ import annotations
 
 import json
+import logging
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -117,3 +119,17 @@ def _open_session(cfg: ZenohSessionConfig) -> zenoh.Session:
         where = f"listen={list(cfg.listen)}, connect={list(cfg.connect)}, file={cfg.config_file!r}"
         msg = f"cannot open zenoh {cfg.mode} session ({where}): {zenoh_error_text(exc)}"
         raise BusError(msg) from exc
+
+
+def open_session(cfg: ZenohSessionConfig) -> zenoh.Session:
+    """A session several buses share (an agent host); BusError naming the endpoints."""
+    return _open_session(cfg)
+
+
+def close_session(session: zenoh.Session, timeout_s: float = 3.0) -> None:
+    """Close ``session`` in a worker thread, waiting at most ``timeout_s`` (zenoh can hang)."""
+    worker = threading.Thread(target=session.close, name="zenoh-session-close", daemon=True)
+    worker.start()
+    worker.join(timeout_s)
+    if worker.is_alive():
+        logging.getLogger(__name__).warning("zenoh session did not close within %.1f s", timeout_s)
