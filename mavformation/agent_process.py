@@ -7,6 +7,7 @@ adapters. A single agent runs as an agent host with one slot (mavformation/agent
 
 from __future__ import annotations
 
+import os
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -119,17 +120,19 @@ _OUTPUT_LOCK = threading.Lock()
 
 
 def write_line(stream: TextIO, line: str) -> None:
-    """One line in one write (the agents of a host share the stream)."""
+    """One line in one write (a host's agents share the stream); dropped once no one reads."""
     with _OUTPUT_LOCK:
-        stream.write(line + "\n")
-        stream.flush()
+        try:
+            stream.write(line + "\n")
+            stream.flush()
+        except BrokenPipeError:  # further lines (and the flush at exit) go to /dev/null
+            os.dup2(os.open(os.devnull, os.O_WRONLY), stream.fileno())
 
 
 def run_agent(opts: AgentOptions) -> int:
-    """One agent: a host with one slot (signals, parent watch, exit status)."""
+    """One agent: a host with one slot; its bus opens its own session, one handshake try."""
     from mavformation.agent_host import HostOptions, run_host
 
-    # Its bus opens a session of its own (after the handshake); one handshake, no retry.
     host = HostOptions((opts,), shared_session=False, exit_with_parent=opts.exit_with_parent,
                        retry_connect=False)  # fmt: skip
     return run_host(host)

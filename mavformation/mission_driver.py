@@ -152,7 +152,10 @@ class MissionDriver:
             self._close(s)
             return
         for a in res.actions:
-            self._act(s, a)
+            try:
+                self._act(s, a)
+            except Exception:  # an output that failed must not stop the hand-back
+                log.exception("agent %d: %s failed", m.cfg.vehicle_id, type(a).__name__)
         s.wake_at_s = res.wake_at_s
         if res.exit_code is not None:
             s.rc = res.exit_code

@@ -415,3 +415,19 @@ def test_a_bus_failure_in_flight_exits_1_after_hand_back() -> None:
     assert _fly(world, a) == [EXIT_HOST]
     assert a.said("err") == ["agent 1: bus of vehicle 1 is closed"]
     assert a.vehicle.calls[-1] == "hold"
+
+
+def test_a_line_to_a_stream_no_one_reads_is_dropped_not_raised() -> None:
+    """The launcher killed with SIGKILL: the agent's stdout pipe has no reader, and the mission
+    must still hand back (tests/integration/test_launcher_robustness.py, kill -9)."""
+    import io
+    import os
+
+    from mavformation.agent_process import write_line
+
+    r, w = os.pipe()
+    os.close(r)
+    stream = io.TextIOWrapper(io.FileIO(w, "w"), write_through=False)
+    write_line(stream, '{"vehicle": 1, "done": true}')  # EPIPE: dropped
+    write_line(stream, '{"vehicle": 1, "bus": {}}')  # now /dev/null
+    stream.close()
