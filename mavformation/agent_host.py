@@ -11,7 +11,6 @@ telemetry CSV, status/``done``/``bus`` lines and exit status. What the host shar
   certificates), every agent keeps a session of its own.
 - one flight loop (``drive="loop"``, mavformation/mission_driver.py) serving every agent;
   ``drive="threads"``: one loop per agent, each in a thread of its own.
-
 Exit status: the highest of its agents' (mission_protocol.py), 1 if its shared session failed.
 """
 
@@ -40,9 +39,7 @@ class HostOptions:
     shared_session: bool = True  # one Zenoh session for all (agents[0].zenoh), else one each
     drive: Literal["loop", "threads"] = "loop"
     exit_with_parent: bool = False
-    # Retry a failed handshake within the connect timeout: a host's agents shake hands together,
-    # and on a loaded machine a 3 s parameter read timed out (20 vehicles, 4 hosts).
-    retry_connect: bool = True
+    retry_connect: bool = True  # a host's handshakes, all at once, can time out on a loaded machine
 
 
 def _say(stream: str, line: str) -> None:
@@ -107,8 +104,12 @@ class AgentHost:
         mission = build_mission(a, driver.wake.set, self.opts.retry_connect)
         shared = self.session is not None
 
+        def on_change() -> None:  # a neighbour's state or token: wake only if it matters now
+            if mission.waits_on_bus:
+                driver.wake.set()
+
         def make_bus() -> MissionBus:
-            bus = open_bus(a, mission.clock, driver.wake.set, self.session,
+            bus = open_bus(a, mission.clock, on_change, self.session,
                            self._hand_over if shared else None)  # fmt: skip
             if shared:
                 with self._lock:

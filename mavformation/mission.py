@@ -106,6 +106,12 @@ class Mission:
         self.left_offboard = False
         self.last_rep: StepReport | None = None
 
+    @property
+    def waits_on_bus(self) -> bool:
+        """Whether a neighbour's state or token can move the mission on now (the bus's callback
+        wakes the loop only then: in real-time flight the own states pace it)."""
+        return self.phase in (Phase.OPENING_BUS, Phase.WAITING_NEIGHBOURS) or bool(self._parked)
+
     # --- the one entry point ------------------------------------------------------------------
 
     def poll(self, now_s: float, events: Sequence[Event] = ()) -> Poll:
@@ -248,17 +254,13 @@ class Mission:
             if own is None:
                 return
             assert self.bus is not None
-            if (
-                self.cfg.lockstep
-                and self.cfg.rule_ids
-                and not self.bus.has_step(own.seq, self.cfg.rule_ids)
-            ):
-                self._parked = own
-                self._deadline_s, self._republish_s = (
-                    now_s + self.cfg.step_timeout_s,
-                    now_s + REPUBLISH_S,
-                )
-                return
+            if self.cfg.lockstep and self.cfg.rule_ids:
+                self._parked = own  # first: a state arriving from now on wakes the loop
+                if not self.bus.has_step(own.seq, self.cfg.rule_ids):
+                    self._deadline_s = now_s + self.cfg.step_timeout_s
+                    self._republish_s = now_s + REPUBLISH_S
+                    return
+                self._parked = None
             self._finish_step(own)
         except NeighbourBusError as exc:
             self._fail(f"agent {self.cfg.vehicle_id}: {exc}", EXIT_HOST)

@@ -13,6 +13,7 @@ from mavformation.mission_protocol import (
     EXIT_NEIGHBOURS,
     EXIT_OK,
     EXIT_VEHICLE,
+    Phase,
 )
 from mission.flights import STEPS, TS_S, Neighbour, fly, make_agent, scenario
 
@@ -156,3 +157,20 @@ def test_stop_during_connect_goes_no_further() -> None:
     driver.request_stop()  # before the first poll: the connect is asked for, then stopped
     assert driver.run() == [EXIT_OK]
     assert a.vehicle.calls == ["connect"]
+
+
+def test_the_bus_wakes_the_loop_only_when_a_neighbour_can_move_the_mission_on() -> None:
+    """Lockstep, parked on a slow neighbour: its state matters; real-time flight: own states pace
+    the loop, a neighbour's state need not wake it (mission.waits_on_bus)."""
+    for lockstep in (True, False):
+        world, sc = FakeWorld(), scenario()
+        Neighbour(world, 1, (0.0, 2.0, 2.0), period_s=0.25 if lockstep else TS_S)
+        a = make_agent(world, sc, 2, lockstep=lockstep)
+        seen: list[tuple[Phase, bool]] = []
+        world.network.listeners.append(
+            lambda a=a, seen=seen: seen.append((a.mission.phase, a.mission.waits_on_bus))
+        )
+        assert fly(world, a) == [EXIT_OK]
+        flying = [w for phase, w in seen if phase is Phase.FLYING]
+        assert flying and (any(flying) if lockstep else not any(flying))
+        assert (Phase.WAITING_NEIGHBOURS, True) in seen or (Phase.OPENING_BUS, True) in seen
