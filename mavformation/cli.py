@@ -9,6 +9,7 @@ from pathlib import Path
 
 from mavformation.config import ConfigError, load_scenario, profile_overrides
 from mavformation.udp_relay import add_fault_arguments, fault_spec_from_args
+from mavlink_common.url import parse_mavlink_url
 
 EXIT_CONFIG = 2
 
@@ -150,6 +151,22 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     if ports and len(ports) != len(vids):
         print(f"error: --api-ports: {len(ports)} ports for {len(vids)} vehicles", file=sys.stderr)
         return EXIT_CONFIG
+    urls: list[str | None] = [None] * len(vids)
+    if args.connect is not None:
+        given = args.connect.split(",")
+        if ports:
+            print("error: --connect and --api-port(s): give one of them", file=sys.stderr)
+            return EXIT_CONFIG
+        if len(given) != len(vids):
+            print(f"error: --connect: {len(given)} URLs for {len(vids)} vehicles", file=sys.stderr)
+            return EXIT_CONFIG
+        for u in given:
+            try:
+                parse_mavlink_url(u)
+            except ValueError as exc:
+                print(f"error: --connect: {exc}", file=sys.stderr)
+                return EXIT_CONFIG
+        urls = list(given)
     configs = list(args.zenoh_config)
     if len(configs) not in (0, 1, len(vids)):
         print(
@@ -194,6 +211,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
                 scenario=scenario,
                 vehicle_id=vid,
                 api_port=ports[j] if ports else instance_port(ids.index(vid)),
+                connect_url=urls[j],
                 zenoh=zenoh,
                 swarm=args.swarm,
                 lockstep=args.lockstep,
@@ -310,6 +328,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ag.add_argument("--api-port", type=int, help="UDP port to listen on (default 14540 + index)")
     ag.add_argument("--api-ports", metavar="PORT,...", help="with --vehicle-ids: one per vehicle")
+    ag.add_argument(
+        "--connect",
+        metavar="URL[,URL...]",
+        help="the vehicle's link as a connection URL instead of --api-port: udpin://[host]:port, "
+        "udpout://host:port, tcp://host:port, serial:///dev/ttyACM0:921600 (one per vehicle "
+        "with --vehicle-ids; docs/connections.md)",
+    )
     ag.add_argument(
         "--host-drive",
         choices=("loop", "threads"),
