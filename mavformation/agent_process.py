@@ -134,9 +134,8 @@ def run_agent(opts: AgentOptions) -> int:
     """One agent: a host with one slot; its bus opens its own session, one handshake try."""
     from mavformation.agent_host import HostOptions, run_host
 
-    host = HostOptions((opts,), shared_session=False, exit_with_parent=opts.exit_with_parent,
-                       retry_connect=False)  # fmt: skip
-    return run_host(host)
+    return run_host(HostOptions((opts,), shared_session=False, retry_connect=False,
+                                exit_with_parent=opts.exit_with_parent))  # fmt: skip
 
 
 def instance_port(vehicle_index: int, base: int = 14540) -> int:

@@ -1,6 +1,6 @@
 """MAVLink 2 signing key files: load (64 hex digits or 32 raw bytes, mode 0600) and generate.
 
-The same format ``sim-vehicles --signing-key FILE`` reads (``sim_vehicles.signing.load_key``).
+The same format ``sim-vehicles --signing-key FILE`` reads (``mavlink_common.signing.load_key``).
 A generated file holds 64 lowercase hex digits and a newline, created with mode 0600 (never
 over an existing file unless ``overwrite``). Errors are ``SigningKeyError`` (a ValueError) with
 the path and what to do; the key itself is never put in a message.
@@ -12,7 +12,7 @@ import os
 import secrets
 from pathlib import Path
 
-from sim_vehicles.signing import KEY_LEN, SigningKeyError, load_key, parse_key
+from mavlink_common.signing import KEY_LEN, SigningKeyError, load_key, parse_key
 
 __all__ = [
     "KEY_LEN",

@@ -17,8 +17,8 @@ import signal
 import sys
 from types import FrameType
 
+from mavlink_common import signing
 from mavlink_common.url import parse_mavlink_url
-from sim_vehicles import signing
 from sim_vehicles.disturbance import Disturbance
 from sim_vehicles.geo import GeoPoint
 from sim_vehicles.params import VehicleParams

@@ -14,9 +14,9 @@ from typing import Any, BinaryIO
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavlink_common import signing
 from mavlink_common.framing import FrameParser
 from mavlink_common.links import ByteLink, UdpLink, open_link
-from sim_vehicles import signing
 
 log = logging.getLogger("sim_vehicles")
 

@@ -14,7 +14,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim_vehicles import commands, params_protocol, signing, telemetry
+from mavlink_common import signing
+from sim_vehicles import commands, params_protocol, telemetry
 from sim_vehicles.airframe import profile_airframe
 from sim_vehicles.attitude_control import AttitudeThrustCmd
 from sim_vehicles.autopilot import Autopilot, Kinematics
@@ -70,7 +71,7 @@ class VehicleConfig:
     profile: str = DEFAULT_PROFILE
     """Inner loop and airframe (sim_vehicles/profiles.py: ideal, px4, arducopter)."""
     signing_key: bytes | None = field(default=None, repr=False)
-    """MAVLink 2 signing key (32 bytes; None: no signing). See sim_vehicles/signing.py."""
+    """MAVLink 2 signing key (32 bytes; None: no signing). See mavlink_common/signing.py."""
     api_url: str | None = None
     """The API link as a connection URL (tcpin://, serial://); None: UDP api_local -> api_remote."""
 

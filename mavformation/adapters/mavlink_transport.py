@@ -5,7 +5,7 @@ Bad bytes come back from the robust parser as BAD_DATA / UNKNOWN_<id> messages, 
 classified (mavlink_common.framing) and counted, never raised. Sends go to the link's peer
 (the vehicle's address, once it has spoken, on a udpin link), packed under a lock.
 
-With a signing key (MAVLink 2 signing, see ``sim_vehicles/signing.py`` and docs/mavlink.md,
+With a signing key (MAVLink 2 signing, see ``mavlink_common/signing.py`` and docs/mavlink.md,
 "Signing"): every frame sent is signed with our link id, and only validly signed, fresh frames
 are returned; unsigned, badly signed, replayed and stale ones are counted (``signing_*``,
 the first of each kind logged) and dropped.
@@ -19,9 +19,9 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavlink_common import signing
 from mavlink_common.framing import FrameParser, classify_bad
 from mavlink_common.links import ByteLink, UdpLink
-from sim_vehicles import signing
 
 __all__ = ["Counters", "MavlinkTransport", "UdpMavlink", "classify_bad"]
 

@@ -16,7 +16,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim_vehicles import signing
+from mavlink_common import signing
 from sim_vehicles.vehicle import SimVehicle
 
 KEY = bytes(range(32))
