@@ -173,7 +173,7 @@ def offline_runs(root: Path, reuse: Path | None = None) -> RunDir:
 
 # --- layout -----------------------------------------------------------------------------------
 
-LAYOUT_DIRS = ("mavformation", "sim_vehicles", "tools", "tests", "docs")
+LAYOUT_DIRS = ("mavformation", "sim_vehicles", "mavlink_common", "tools", "tests", "docs")
 # Folders that are not packages, or packages without a docstring.
 FOLDERS = {
     "tools": "scripts: benchmarks, sweeps, fuzzing, formations, these tables",
@@ -183,6 +183,11 @@ FOLDERS = {
     "tests/core": "the pure controller, and the purity of core and physics",
     "tests/integration": "real processes: vehicles, agents, routers, the launcher",
     "tests/launch": "the launcher's plan and supervisor",
+    "tests/identify": "mavformation identify: the fit, and against a real sim-vehicles",
+    "tests/mavlink_common": "connection URLs and byte links on real sockets and a pseudo-terminal",
+    "tests/mission": "the mission state machine on the shipped fakes",
+    "tests/real_autopilots": "opt-in: PX4 SIH and ArduCopter SITL (MAVFORMATION_*_BIN)",
+    "tools/sweeps": "sweep specs (docs/sweeps.md)",
     "tests/sim_vehicles": "the simulated autopilot: physics and MAVLink",
     "docs": "specifications and design notes",
     "docs/figures": "plots of the paper runs",
@@ -214,7 +219,7 @@ def layout_table(repo: Path = REPO) -> str:
                 continue
             if top == "docs":
                 items = sorted(p.name for p in d.iterdir() if p.suffix == ".md")
-            elif rel == "tools/scenarios":
+            elif rel in ("tools/scenarios", "tools/sweeps"):
                 items = sorted(p.stem for p in d.glob("*.toml"))
             else:
                 items = sorted(p.stem for p in d.glob("*.py") if p.name != "__init__.py")
