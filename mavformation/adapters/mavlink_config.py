@@ -62,6 +62,7 @@ class MavlinkLinkConfig:
     origin_timeout_s: float | None = None  # None: as long as the autopilot kind needs (below)
     max_origin_distance_m: float = 1000.0
     mode_timeout_s: float = 3.0
+    arm_not_ready_s: float = 30.0  # how long a vehicle whose preflight checks fail is re-asked
     ardupilot_guided_mode: int = 20  # GUIDED_NOGPS
     ardupilot_hold_mode: int = 5  # LOITER
     ardupilot_land_mode: int = 9  # LAND
@@ -104,6 +105,7 @@ class MavlinkLinkConfig:
             "param_timeout_s",
             "optional_param_timeout_s",
             "mode_timeout_s",
+            "arm_not_ready_s",
         ):
             need(getattr(self, name) > 0, name, "> 0 s")
         t = self.origin_timeout_s

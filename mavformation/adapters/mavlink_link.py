@@ -227,13 +227,13 @@ class MavlinkVehicleLink:
         ``stream`` (e.g. the hover setpoint) is streamed meanwhile (PX4 OFFBOARD needs it)."""
         self._require_info()
         with self._streaming(stream):
-            self._session.arm(self.cfg.mode_timeout_s)
+            self._session.arm(self.cfg.mode_timeout_s, self.cfg.arm_not_ready_s)
 
     def takeoff(self, alt_amsl_m: float) -> None:
         """Arm and MAV_CMD_NAV_TAKEOFF to ``alt_amsl_m`` (PX4: param7 is AMSL) with the vehicle's
         own controller; returns once the command is accepted (the climb takes its time)."""
         self._require_info()
-        self._session.arm(self.cfg.mode_timeout_s)
+        self._session.arm(self.cfg.mode_timeout_s, self.cfg.arm_not_ready_s)
         nan = float("nan")
         self._session.require(
             mavlink.MAV_CMD_NAV_TAKEOFF, [nan, 0.0, 0.0, nan, nan, nan, alt_amsl_m], "takeoff"

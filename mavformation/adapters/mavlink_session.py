@@ -353,12 +353,24 @@ class Session:
             is_guided = ardupilot_mode_is(guided_mode)
             self.set_mode(guided_mode, 0, is_guided, f"GUIDED_NOGPS ({guided_mode})", timeout_s)
 
-    def arm(self, timeout_s: float) -> None:
-        """MAV_CMD_COMPONENT_ARM_DISARM(1) until the HEARTBEAT shows armed (already armed: ok)."""
+    def arm(self, timeout_s: float, not_ready_s: float = 0.0) -> None:
+        """MAV_CMD_COMPONENT_ARM_DISARM(1) until the HEARTBEAT shows armed (already armed: ok).
+
+        A vehicle whose preflight checks do not pass yet (TEMPORARILY_REJECTED: PX4 "no heading
+        reference" while its EKF settles after boot) is asked again every second for up to
+        ``not_ready_s``; any other refusal ends at once."""
         with self._cond:
             if self.view.armed:
                 return
-        result = self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0])
+        t_end = self._clock() + not_ready_s
+        while True:
+            result = self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0])
+            if result != mavlink.MAV_RESULT_TEMPORARILY_REJECTED or self._clock() >= t_end:
+                break
+            log.info("vehicle %s not ready to arm yet%s: asking again", self.view.sysid,
+                     self.view.last_words())  # fmt: skip
+            if self.wait(lambda: self.view.armed, 1.0):
+                return
         self.request_message(MSG_HEARTBEAT)
         if not self.wait(lambda: self.view.armed, timeout_s):
             raise LinkError(
