@@ -26,10 +26,12 @@ import pytest
 
 from mavformation.adapters.mavlink_link import MavlinkLinkConfig, MavlinkVehicleLink
 from mavformation.adapters.mavlink_session import px4_mode_is
+from mavformation.config import load_scenario
 from mavformation.geo import GeoPoint
 from mavformation.identify import IdentifyConfig, IdentifyFailed, identify
 from sim_vehicles.params import VehicleParams
-from tests.integration.conftest import REPO, Procs, port_block, wait_ready
+from tests.support.ports import port_block
+from tests.support.procs import REPO, Procs, wait_ready
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
@@ -40,7 +42,10 @@ PX4_AUTO, PX4_LOITER = 4, 3
 
 def _vehicle(procs: Procs, tmp: Path, k: int, *extra: str) -> int:
     ports = port_block(k)
-    cmd = [sys.executable, "-m", "sim_vehicles.cli", "--count", "1", *ports.vehicle_args(), *extra]
+    w = load_scenario(SCENARIO).world  # at the scenario's world: the agent refuses a far origin
+    home = ["--home-lat", str(w.lat_deg), "--home-lon", str(w.lon_deg), "--home-alt", str(w.alt_m)]
+    cmd = [sys.executable, "-m", "sim_vehicles.cli", "--count", "1", *ports.vehicle_args(), *home,
+           *extra]  # fmt: skip
     wait_ready(procs.start("sim-vehicles", cmd, tmp / "sim.log", tier=1))
     return ports.api_port_base
 
@@ -100,7 +105,8 @@ def test_excursion_aborts_back_to_hold(tmp_path: Path) -> None:
     procs = Procs()
     try:
         port = _vehicle(procs, tmp_path, 63, "--in-air", "--in-air-height", "2")
-        cfg = MavlinkLinkConfig(mass_kg=1.0, world_ref=GeoPoint(47.397742, 8.545594, 488.0),
+        w = load_scenario(SCENARIO).world
+        cfg = MavlinkLinkConfig(mass_kg=1.0, world_ref=GeoPoint(w.lat_deg, w.lon_deg, w.alt_m),
                                 listen_port=port)  # fmt: skip
         with MavlinkVehicleLink(cfg) as link:
             link.connect(20.0)
