@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test lint swarm scenario bench bench-sil soak fault-sweep fuzz docs-tables clean
+.PHONY: setup test lint swarm scenario bench bench-sil soak soak-test fault-sweep fuzz docs-tables clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -41,6 +41,10 @@ bench-sil: $(STAMP)
 # A 10-vehicle, 120 s real-time soak: missed steps and every process's memory over time.
 soak: $(STAMP)
 	$(BIN)/python tools/bench_sil.py --soak 120 --sizes 10 --out soak.json
+
+# The same soak as a test with its bounds (opt-in: tests/integration/test_soak.py).
+soak-test: $(STAMP)
+	MAVFORMATION_SOAK=1 $(BIN)/python -m pytest -q tests/integration/test_soak.py
 
 # Fig 10 in real time under issue 5's faults, over seeds, with each neighbour prediction.
 fault-sweep: $(STAMP)
