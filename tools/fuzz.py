@@ -29,8 +29,9 @@ def _atheris_target(name: str) -> None:
 
     with atheris.instrument_imports():
         from mavformation import wire
-        from mavformation.adapters.mavlink_transport import Counters, UdpMavlink
+        from mavformation.adapters.mavlink_transport import Counters, MavlinkTransport
         from mavformation.config import ConfigError, loads_scenario
+        from mavlink_common.links import UdpLink
         from sim_vehicles import mavlink_endpoint
 
     if name == "decoder":
@@ -63,7 +64,7 @@ def _atheris_target(name: str) -> None:
 
     else:
         counters = Counters("fuzz")
-        udp = UdpMavlink(("127.0.0.1", 0), 245, 191, None, counters)
+        udp = MavlinkTransport(UdpLink(("127.0.0.1", 0), None, True), 245, 191, counters)
 
         def one(data: bytes) -> None:
             udp._parse(data)

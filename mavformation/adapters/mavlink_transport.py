@@ -20,10 +20,10 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_common import signing
-from mavlink_common.framing import FrameParser, classify_bad
+from mavlink_common.framing import FrameParser
 from mavlink_common.links import ByteLink, UdpLink
 
-__all__ = ["Counters", "MavlinkTransport", "UdpMavlink", "classify_bad"]
+__all__ = ["Counters", "MavlinkTransport"]
 
 log = logging.getLogger(__name__)
 
@@ -139,18 +139,3 @@ class MavlinkTransport:
 
     def close(self) -> None:
         self.link.close()
-
-
-def UdpMavlink(  # noqa: N802 (the transport over a udpin link, as before URLs)
-    local: Address,
-    sysid: int,
-    compid: int,
-    peer: Address | None,
-    counters: Counters,
-    signing_key: bytes | None = None,
-    link_id: int = 0,
-) -> MavlinkTransport:
-    """A transport bound at ``local`` answering the vehicle (first sending to ``peer``)."""
-    return MavlinkTransport(
-        UdpLink(local, peer, follow_sender=True), sysid, compid, counters, signing_key, link_id
-    )
