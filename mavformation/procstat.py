@@ -1,7 +1,9 @@
-"""Resident memory of running processes, from /proc (Linux): for soak tests and the SIL bench."""
+"""Resident memory of running processes (/proc, Linux) and a run's mission time: for the soak
+test and the SIL bench."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 
@@ -43,3 +45,22 @@ def cmdline(pid: int) -> str:
         return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
     except OSError:
         return ""
+
+
+def newest_mission_t(run_dir: Path) -> float:
+    """The newest mission time (s) any agent of a run directory has reported in its status
+    lines (``agent*.log``), or -1 before the first."""
+    best = -1.0
+    for log in run_dir.glob("agent*.log"):
+        try:
+            tail = log.read_bytes()[-4000:].decode(errors="replace").splitlines()
+        except OSError:
+            continue
+        for line in reversed(tail):
+            if line.startswith('{"vehicle"') and '"t_s"' in line:
+                try:
+                    best = max(best, float(json.loads(line)["t_s"]))
+                except (ValueError, KeyError):
+                    pass
+                break
+    return best

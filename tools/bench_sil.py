@@ -34,7 +34,7 @@ sys.path.insert(0, str(ROOT / "tools"))
 from make_formation import scenario_text  # noqa: E402
 
 from mavformation.config import loads_scenario  # noqa: E402
-from mavformation.procstat import rss_mib  # noqa: E402
+from mavformation.procstat import newest_mission_t, rss_mib  # noqa: E402
 from mavformation.swarm import SwarmOptions, run_swarm  # noqa: E402
 
 
@@ -60,24 +60,6 @@ def _cpu_s(out_dir: Path) -> dict[str, float]:
     res["machine"] = (sum(ticks) - ticks[3] - ticks[4]) / tick  # all but idle and iowait
     res["wall"] = time.monotonic()
     return res
-
-
-def _mission_t(out_dir: Path) -> float:
-    """The newest mission time any agent has reported (status lines), or -1."""
-    best = -1.0
-    for log in out_dir.glob("agent*.log"):
-        try:
-            tail = log.read_bytes()[-4000:].decode(errors="replace").splitlines()
-        except OSError:
-            continue
-        for line in reversed(tail):
-            if line.startswith('{"vehicle"') and '"t_s"' in line:
-                try:
-                    best = max(best, float(json.loads(line)["t_s"]))
-                except (ValueError, KeyError):
-                    pass
-                break
-    return best
 
 
 def _qp_stats(agent_dir: Path) -> dict[str, float]:
@@ -131,7 +113,7 @@ def fly(
     def sample() -> None:
         while not stop.wait(1.0):
             samples.append(rss_mib(str(out)))
-            t = _mission_t(out)
+            t = newest_mission_t(out)
             if 1.0 <= t < seconds - 0.5:
                 c = _cpu_s(out)
                 if cpu and len(cpu) == 2:

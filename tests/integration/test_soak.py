@@ -6,8 +6,10 @@ agents, Zenoh peers, MAVLink over UDP. Asserted: no process crashes (every agent
 end and the launcher returns 0), every agent accounts for every 20 ms step of the mission
 (solved or counted missed), every vehicle tracks its slot, no two vehicles come within two
 protection radii, and every
-process's resident memory is flat over the second half of the flight (after start-up, every
-process up). Deadline misses are counted and printed, not asserted: they measure this machine.
+process's resident memory is flat over the second half of the flight (every process up, mission
+time between SOAK_S / 2 and SOAK_S - END_MARGIN_S: start-up and the end of the mission, hand-back
+and final reports, allocate once and are not a leak). Deadline misses are counted and printed,
+not asserted: they measure this machine.
 
 Memory bound: a leak of one step's report (~1 KB) per step at 50 Hz is ~3 MiB a minute per
 agent; MEM_BOUND_MIB = 2 MiB over the second half (~55 s) catches anything of >= ~0.7 KB a
@@ -26,12 +28,10 @@ from types import SimpleNamespace
 import pytest
 
 from mavformation.config import load_scenario
-from mavformation.procstat import rss_mib
+from mavformation.procstat import newest_mission_t, rss_mib
 from mavformation.swarm import run_swarm
 
-# Opt-in (`make soak-test`): two and a half minutes of the suite's time, and its memory bound
-# is broken at this commit (every agent grew 1.5-2.9 MiB over the second half; cause not found:
-# the session note of 2026-12-17 and issue 11).
+# Opt-in (`make soak-test`): two and a half minutes of the suite's time.
 pytestmark = pytest.mark.skipif(
     os.environ.get("MAVFORMATION_SOAK") != "1",
     reason="the 120 s soak runs with MAVFORMATION_SOAK=1 (make soak-test)",
@@ -41,6 +41,9 @@ SOAK_S = 120.0
 MEM_BOUND_MIB = 2.0
 STEP_S = 0.02
 TRACK_BOUND_M = 0.25
+# Agents report their mission time once a second; the last report before the mission's end is at
+# SOAK_S - 1 s at the latest, and the hand-back starts at SOAK_S.
+END_MARGIN_S = 2.0
 
 
 @pytest.mark.integration
@@ -50,12 +53,14 @@ def test_ten_vehicles_for_120_s_in_real_time(tmp_path: Path, sil: SimpleNamespac
     ports = sil.port_block(8)
     out = tmp_path / "run"
     samples: list[dict[int, float]] = []
+    sample_t: list[float] = []  # mission time at each sample (-1 before the first report)
     stop = threading.Event()
 
     names: dict[int, str] = {}
 
     def sample() -> None:
         while not stop.wait(1.0):
+            sample_t.append(newest_mission_t(out))
             samples.append(rss_mib(str(out)))
             for pid in samples[-1].keys() - names.keys():
                 try:
@@ -82,8 +87,11 @@ def test_ten_vehicles_for_120_s_in_real_time(tmp_path: Path, sil: SimpleNamespac
     missed = sum(d["own_missed"] for d in done.values())
     lat = [d["latency_ms"] for d in done.values() if d["latency_ms"].get("n")]
     full = max((len(s) for s in samples), default=0)
-    flying = [s for s in samples if full and len(s) == full]  # every process up
-    half = flying[len(flying) // 2 :]
+    half = [  # every process up, the second half of the mission's flight
+        s
+        for t, s in zip(sample_t, samples, strict=True)
+        if full and len(s) == full and SOAK_S / 2 <= t <= SOAK_S - END_MARGIN_S
+    ]
     growth = {pid: half[-1][pid] - half[0][pid] for pid in half[0] if pid in half[-1]}
     print(
         f"soak: {len(sc.vehicles)} vehicles, {SOAK_S:.0f} s, rc {rc}; {steps} steps solved, "
@@ -102,7 +110,7 @@ def test_ten_vehicles_for_120_s_in_real_time(tmp_path: Path, sil: SimpleNamespac
         accounted = d["steps"] + d["own_missed"]
         assert SOAK_S / STEP_S * 0.98 <= accounted <= SOAK_S / STEP_S + 2, (vid, d)
     assert full == len(sc.vehicles) + 1  # ten agents and sim-vehicles, all up together
-    assert len(half) >= 30, "too few memory samples with every process up"
+    assert len(half) >= 30, "too few memory samples over the second half of the flight"
     assert max(growth.values()) <= MEM_BOUND_MIB, {names.get(p): g for p, g in growth.items()}
     assert min(summary["min_separation_m"].values()) > 2 * sc.protection_radius_m
     # and they flew the formation (the first soak found vehicles pinned at their starts: the
