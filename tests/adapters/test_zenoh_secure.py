@@ -23,6 +23,7 @@ from cryptography import x509
 from cryptography.x509.oid import NameOID
 
 from mavformation import wire
+from mavformation import zenoh_certs as zc
 from mavformation import zenoh_secure as zs
 from mavformation.adapters.zenoh_bus import ZenohNeighbourBus, ZenohSessionConfig
 from mavformation.ports import NeighbourState, SimClock
@@ -126,7 +127,7 @@ def test_generated_credentials_and_configs(tmp_path: Path) -> None:
     for vid, pair in creds.agents.items():
         cert = x509.load_pem_x509_certificate(pair.certificate.read_bytes())
         cn = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value
-        assert cn == zs.agent_common_name(vid) == f"agent-{vid}"
+        assert cn == zc.agent_common_name(vid) == f"agent-{vid}"
         assert cert.issuer == ca.subject
         cert.verify_directly_issued_by(ca)
     router_cert = x509.load_pem_x509_certificate(creds.router.certificate.read_bytes())
@@ -166,9 +167,9 @@ def test_bad_arguments_are_refused(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="tls/"):
         zs.prepare_secure_run(tmp_path / "a", "s", [1], router_listen=["tcp/127.0.0.1:7447"])
     with pytest.raises(ValueError, match="duplicate"):
-        zs.generate_credentials(tmp_path / "b", [1, 1])
+        zc.generate_credentials(tmp_path / "b", [1, 1])
     with pytest.raises(ValueError, match="vehicle id"):
-        zs.generate_credentials(tmp_path / "c", [0])
+        zc.generate_credentials(tmp_path / "c", [0])
     with pytest.raises(ValueError):
         zs.access_control_config("bad/swarm", [1])
 
@@ -200,7 +201,7 @@ def test_sessions_without_a_valid_client_certificate_are_refused(
     del tls["connect_certificate"], tls["connect_private_key"]
     tls["enable_mtls"] = False
     # 2. a well-formed agent-1 certificate, but from another CA (another run)
-    other = zs.generate_credentials(tmp_path / "other", [1])
+    other = zc.generate_credentials(tmp_path / "other", [1])
     foreign = zs.agent_config(other, 1, connect)
     foreign["transport"]["link"]["tls"]["root_ca_certificate"] = str(creds.ca_certificate)
     # 3. plain TCP to the TLS port
