@@ -15,7 +15,13 @@ from sim_vehicles.autopilot_math import Quat, Vec3, body_z_in_ned, quat_to_euler
 from sim_vehicles.params import VehicleParams
 from sim_vehicles.position_control import PositionController
 from sim_vehicles.px4_modes import FlightMode
-from sim_vehicles.setpoints import AttitudeSetpoint, RatesSetpoint, Setpoint
+from sim_vehicles.setpoints import (
+    ATTITUDE_IGNORE,
+    RATES_IGNORE,
+    AttitudeSetpoint,
+    RatesSetpoint,
+    Setpoint,
+)
 from sim_vehicles.vehicle_params_table import (
     OBL_ACT_DISARM,
     OBL_ACT_LAND,
@@ -151,6 +157,14 @@ class Autopilot:
         return Outcome(RESULT_ACCEPTED)
 
     # ------------------------------------------------------------------ outputs
+    def command_target(self) -> tuple[Quat, Vec3, float, int]:
+        """What the inner loop is commanded (ATTITUDE_TARGET): q_ned_frd, body rates [rad/s],
+        normalized thrust and the type mask saying which of attitude / rates is meant."""
+        cmd = self.last_cmd
+        if isinstance(cmd, AttitudeThrustCmd):
+            return cmd.q_ned_frd, (0.0, 0.0, 0.0), cmd.thrust_norm, RATES_IGNORE
+        return (1.0, 0.0, 0.0, 0.0), cmd.rates_frd_rad_s, cmd.thrust_norm, ATTITUDE_IGNORE
+
     def landed_state(self, state: Kinematics) -> int:
         """MAV_LANDED_STATE for EXTENDED_SYS_STATE."""
         if state.on_ground or not self.armed:

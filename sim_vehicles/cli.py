@@ -25,14 +25,14 @@ from sim_vehicles.params import VehicleParams
 from sim_vehicles.profiles import DEFAULT_PROFILE, PROFILE_NAMES
 from sim_vehicles.runner import Runner
 from sim_vehicles.spec import RunSpec, SpecError, load_spec
-from sim_vehicles.vehicle import (
+from sim_vehicles.vehicle import SimVehicle
+from sim_vehicles.vehicle_config import (
     MAV_AUTOPILOT_ARDUPILOTMEGA,
+    MAV_AUTOPILOT_GENERIC,
     MAV_AUTOPILOT_PX4,
-    SimVehicle,
     VehicleConfig,
 )
 
-MAV_AUTOPILOT_GENERIC = 0
 DEFAULT_HOME = GeoPoint(47.397742, 8.545594, 488.0)  # PX4's Zurich SITL home
 SPEC_EXCLUSIVE = (
     "count",

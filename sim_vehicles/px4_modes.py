@@ -107,3 +107,8 @@ def encode_arducopter_mode(mode: FlightMode) -> int:
 def decode_arducopter_mode(number: int) -> FlightMode | None:
     """FlightMode for an ArduCopter mode number, or None if this vehicle does not fly it."""
     return _ARDUCOPTER_DECODING.get(number)
+
+
+def encode_mode(mode: FlightMode, ardupilot: bool) -> int:
+    """HEARTBEAT.custom_mode of ``mode``: ArduCopter's numbers or PX4's main/sub mode."""
+    return encode_arducopter_mode(mode) if ardupilot else encode_custom_mode(mode)

@@ -9,7 +9,6 @@ import functools
 import logging
 import math
 import os
-from dataclasses import dataclass, field
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -17,63 +16,22 @@ from pymavlink.dialects.v20 import common as mavlink
 from mavlink_common import signing
 from sim_vehicles import commands, params_protocol, telemetry
 from sim_vehicles.airframe import profile_airframe
-from sim_vehicles.attitude_control import AttitudeThrustCmd
 from sim_vehicles.autopilot import Autopilot, Kinematics
 from sim_vehicles.disturbance import Disturbance, force_at
 from sim_vehicles.geo import GeoPoint, offset
-from sim_vehicles.mavlink_endpoint import Address, Counters, MavLink, TlogWriter
+from sim_vehicles.mavlink_endpoint import Counters, MavLink, TlogWriter
 from sim_vehicles.params import VehicleParams
-from sim_vehicles.profiles import DEFAULT_PROFILE, advertised_hover_thrust, get_profile
-from sim_vehicles.px4_modes import encode_arducopter_mode, encode_custom_mode
-from sim_vehicles.setpoints import RATES_IGNORE, SetpointRejected, validate_attitude_target
-from sim_vehicles.vehicle_params_table import (
-    PX4_LIVE_PARAMS,
-    ParamTable,
-    default_param_specs,
-    profile_param_specs,
-)
+from sim_vehicles.profiles import advertised_hover_thrust, get_profile
+from sim_vehicles.px4_modes import encode_mode
+from sim_vehicles.setpoints import SetpointRejected, validate_attitude_target
+from sim_vehicles.vehicle_config import MAV_AUTOPILOT_ARDUPILOTMEGA, VehicleConfig
+from sim_vehicles.vehicle_params_table import PX4_LIVE_PARAMS, vehicle_param_table
 
 log = logging.getLogger("sim_vehicles")
 
-MAV_AUTOPILOT_PX4 = 12
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 LOCKSTEP_RESEND_S = 0.1
 STATUSTEXT_MIN_INTERVAL_S = 1.0
-
-
-@dataclass(frozen=True)
-class VehicleConfig:
-    """Start-up configuration of one vehicle (positions in metres, NED)."""
-
-    sysid: int
-    start_world_ned_m: tuple[float, float, float]
-    world_ref: GeoPoint
-    api_local: Address
-    api_remote: Address
-    gcs_local: Address
-    gcs_remote: Address
-    compid: int = 1
-    yaw_rad: float = 0.0
-    in_air: bool = False
-    common_origin: bool = False
-    lockstep: bool = False
-    step_s: float = 0.02
-    lockstep_timeout_s: float = 1.0
-    autopilot_type: int = MAV_AUTOPILOT_PX4
-    tlog_dir: str | None = None
-    disturbances: tuple[Disturbance, ...] = ()
-    """Scheduled plant-input forces; their times are mission times (see ``mission_start_s``)."""
-    mission_start_s: float = 0.0
-    """Vehicle time [s] of mission time 0: a disturbance acts when active at t - this."""
-    params: VehicleParams | None = None
-    """Plant parameters (None: the profile's airframe); the ``vparams`` argument of SimVehicle
-    wins."""
-    profile: str = DEFAULT_PROFILE
-    """Inner loop and airframe (sim_vehicles/profiles.py: ideal, px4, arducopter)."""
-    signing_key: bytes | None = field(default=None, repr=False)
-    """MAVLink 2 signing key (32 bytes; None: no signing). See mavlink_common/signing.py."""
-    api_url: str | None = None
-    """The API link as a connection URL (tcpin://, serial://); None: UDP api_local -> api_remote."""
+RATE_PARAMS = ("SIM_RATE_LPOS", "SIM_RATE_ATT", "SIM_RATE_GPOS", "SIM_RATE_GCS")  # stream rates
 
 
 class SimVehicle:
@@ -97,26 +55,17 @@ class SimVehicle:
         self.home_ned_m = (start[0], start[1], 0.0)
         self.airframe = profile_airframe(cfg.profile, self.vp, start, cfg.yaw_rad)
         self.counters = Counters(name=f"vehicle {cfg.sysid}")
-        self.table = ParamTable(
-            default_param_specs(
-                cfg.sysid,
-                advertised_hover_thrust(prof.gains, self.vp),
-                self.origin.lat_deg,
-                self.origin.lon_deg,
-                self.origin.alt_m,
-            )
-            + profile_param_specs(prof.gains)
-        )
+        hover = advertised_hover_thrust(prof.gains, self.vp)
+        self.table = vehicle_param_table(cfg.sysid, hover, self.origin, prof.gains, cfg.step_s)
         for name in PX4_LIVE_PARAMS:
             if name in self.table:
                 self.table.on_change(name, functools.partial(self._set_gain, name))
         self.table.set("SIM_LOCKSTEP", 1 if cfg.lockstep else 0, internal=True)
-        self.table.set("SIM_STEP_MS", round(cfg.step_s * 1000), internal=True)
         self.table.on_change("MPC_THR_HOVER", lambda v: self._alias("MOT_THST_HOVER", v))
         self.table.on_change("MOT_THST_HOVER", lambda v: self._alias("MPC_THR_HOVER", v))
         for name in ("SIM_HOME_LAT", "SIM_HOME_LON", "SIM_HOME_ALT"):
             self.table.on_change(name, lambda _v: self._origin_from_params())
-        for name in ("SIM_RATE_LPOS", "SIM_RATE_ATT", "SIM_RATE_GPOS", "SIM_RATE_GCS"):
+        for name in RATE_PARAMS:
             self.table.on_change(name, lambda _v: self._rates_from_params())
         self.kin = self._kinematics()
         self.autopilot = Autopilot(
@@ -197,9 +146,7 @@ class SimVehicle:
 
     def _rates_from_params(self) -> None:
         t = self.table
-        rates = [
-            t.get(n) for n in ("SIM_RATE_LPOS", "SIM_RATE_ATT", "SIM_RATE_GPOS", "SIM_RATE_GCS")
-        ]
+        rates = [t.get(n) for n in RATE_PARAMS]
         self.schedules = {
             "api": telemetry.StreamSchedule(telemetry.default_rates_hz(True, *rates)),
             "gcs": telemetry.StreamSchedule(telemetry.default_rates_hz(False, *rates)),
@@ -224,11 +171,7 @@ class SimVehicle:
         """Telemetry view of the current step."""
         s = self.airframe.state
         w = s.omega_frd_rad_s
-        cmd = self.autopilot.last_cmd
-        if isinstance(cmd, AttitudeThrustCmd):
-            tq, tr, mask = cmd.q_ned_frd, (0.0, 0.0, 0.0), RATES_IGNORE
-        else:
-            tq, tr, mask = (1.0, 0.0, 0.0, 0.0), cmd.rates_frd_rad_s, 128
+        tq, tr, thrust, mask = self.autopilot.command_target()
         return telemetry.Snapshot(
             self.time_boot_ms,
             self.kin.pos_ned_m,
@@ -236,17 +179,13 @@ class SimVehicle:
             self.kin.q_ned_frd,
             (float(w[0]), float(w[1]), float(w[2])),
             self.autopilot.armed,
-            (
-                encode_arducopter_mode(self.autopilot.mode)
-                if self.ardupilot
-                else encode_custom_mode(self.autopilot.mode)
-            ),
+            encode_mode(self.autopilot.mode, self.ardupilot),
             self.autopilot.landed_state(self.kin),
             self.origin,
             self.home_ned_m,
             tq,
             tr,
-            cmd.thrust_norm,
+            thrust,
             mask,
             self.load_permille,
         )

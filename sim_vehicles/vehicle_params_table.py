@@ -13,6 +13,7 @@ import struct
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from sim_vehicles.geo import GeoPoint
 from sim_vehicles.profiles import InnerLoopGains, Px4Gains, advertised_params
 
 PARAM_TYPE_INT32 = 6  # MAV_PARAM_TYPE_INT32
@@ -240,3 +241,20 @@ def profile_param_specs(gains: InnerLoopGains | None) -> list[ParamSpec]:
         ptype = PARAM_TYPE_INT32 if name in ("MC_AIRMODE", "ATC_ANGLE_BOOST") else PARAM_TYPE_REAL32
         out.append(ParamSpec(name, ptype, value, lo, hi, "inner loop (profile)", not live))
     return out
+
+
+def vehicle_param_table(
+    sysid: int,
+    hover_thrust_norm: float,
+    origin: GeoPoint,
+    gains: InnerLoopGains | None,
+    step_s: float,
+) -> ParamTable:
+    """One vehicle's table: the common parameters (origin ``origin``, control step ``step_s``)
+    and its profile's."""
+    specs = default_param_specs(
+        sysid, hover_thrust_norm, origin.lat_deg, origin.lon_deg, origin.alt_m
+    )
+    table = ParamTable(specs + profile_param_specs(gains))
+    table.set("SIM_STEP_MS", round(step_s * 1000), internal=True)
+    return table

@@ -22,7 +22,8 @@ from mavformation.ports import AttitudeThrustSetpoint
 from mavformation.signing_keys import SigningKeyError, generate_key_file, load_key
 from sim_vehicles.geo import GeoPoint as SimGeoPoint
 from sim_vehicles.runner import Runner
-from sim_vehicles.vehicle import SimVehicle, VehicleConfig
+from sim_vehicles.vehicle import SimVehicle
+from sim_vehicles.vehicle_config import VehicleConfig
 
 KEY = bytes(range(100, 132))
 WORLD = GeoPoint(47.397742, 8.545594, 488.0)

@@ -23,7 +23,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sim_vehicles.geo import GeoPoint
 from sim_vehicles.runner import Runner
-from sim_vehicles.vehicle import SimVehicle, VehicleConfig
+from sim_vehicles.vehicle import SimVehicle
+from sim_vehicles.vehicle_config import VehicleConfig
 
 from . import (
     F32,

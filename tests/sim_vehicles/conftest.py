@@ -19,7 +19,8 @@ import pytest  # noqa: E402
 
 from sim_vehicles.geo import GeoPoint  # noqa: E402
 from sim_vehicles.runner import Runner  # noqa: E402
-from sim_vehicles.vehicle import SimVehicle, VehicleConfig  # noqa: E402
+from sim_vehicles.vehicle import SimVehicle
+from sim_vehicles.vehicle_config import VehicleConfig  # noqa: E402
 from tests.support.mavlink import Client, client  # noqa: E402
 from tests.support.ports import PortBlock, random_block  # noqa: E402
 from tests.support.procs import sim_vehicles, wait_until  # noqa: E402
