@@ -23,8 +23,8 @@ from sim_vehicles.px4_modes import (
 )
 
 if TYPE_CHECKING:
+    from sim_vehicles.handler_context import VehicleContext
     from sim_vehicles.mavlink_endpoint import MavLink
-    from sim_vehicles.vehicle import SimVehicle
 
 RESULT_UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
 FORCE_MAGIC = 21196
@@ -41,7 +41,7 @@ CAPABILITIES = (
 Params = tuple[float, float, float, float, float, float, float]
 
 
-def autopilot_version(v: SimVehicle) -> Any:
+def autopilot_version(v: VehicleContext) -> Any:
     """AUTOPILOT_VERSION with a uid unique per vehicle (0x53494D << 40 | sysid)."""
     uid = (0x53494D << 40) | v.sysid
     uid2 = [0] * 17 + [v.sysid]
@@ -50,7 +50,7 @@ def autopilot_version(v: SimVehicle) -> Any:
     )
 
 
-def send_message_by_id(v: SimVehicle, link: MavLink, msg_id: int) -> bool:
+def send_message_by_id(v: VehicleContext, link: MavLink, msg_id: int) -> bool:
     """Send one message on request; False if this vehicle cannot produce it."""
     if msg_id == telemetry.MSG_AUTOPILOT_VERSION:
         link.send(autopilot_version(v))
@@ -67,14 +67,14 @@ def _need_finite(p: Params, idx: tuple[int, ...]) -> bool:
     return all(math.isfinite(p[i - 1]) for i in idx)
 
 
-def _cmd_arm(v: SimVehicle, link: MavLink, p: Params) -> Outcome:
+def _cmd_arm(v: VehicleContext, link: MavLink, p: Params) -> Outcome:
     if not _need_finite(p, (1,)) or p[0] not in (0.0, 1.0):
         return Outcome(RESULT_DENIED, f"Arm/disarm: param1 must be 0 or 1, got {p[0]}")
     force = p[1] == FORCE_MAGIC
     return v.autopilot.request_arm(p[0] == 1.0, force, v.t_s, v.kin)
 
 
-def _cmd_set_mode(v: SimVehicle, link: MavLink, p: Params) -> Outcome:
+def _cmd_set_mode(v: VehicleContext, link: MavLink, p: Params) -> Outcome:
     if not _need_finite(p, (1, 2)):
         return Outcome(RESULT_DENIED, "DO_SET_MODE: NaN mode")
     sub = int(p[2]) if math.isfinite(p[2]) else 0
@@ -86,22 +86,22 @@ def _cmd_set_mode(v: SimVehicle, link: MavLink, p: Params) -> Outcome:
     return v.autopilot.request_mode(mode, v.t_s, v.kin)
 
 
-def _cmd_takeoff(v: SimVehicle, link: MavLink, p: Params) -> Outcome:
+def _cmd_takeoff(v: VehicleContext, link: MavLink, p: Params) -> Outcome:
     z_sp = None
     if math.isfinite(p[6]):  # PX4: param7 is the takeoff altitude AMSL [m]
         z_sp = -(p[6] - v.origin.alt_m)
     return v.autopilot.request_takeoff(z_sp, v.t_s, v.kin)
 
 
-def _cmd_land(v: SimVehicle, link: MavLink, p: Params) -> Outcome:
+def _cmd_land(v: VehicleContext, link: MavLink, p: Params) -> Outcome:
     return v.autopilot.request_mode(FlightMode.LAND, v.t_s, v.kin)
 
 
-def _cmd_loiter(v: SimVehicle, link: MavLink, p: Params) -> Outcome:
+def _cmd_loiter(v: VehicleContext, link: MavLink, p: Params) -> Outcome:
     return v.autopilot.request_mode(FlightMode.HOLD, v.t_s, v.kin)
 
 
-def _cmd_request_message(v: SimVehicle, link: MavLink, p: Params) -> Outcome:
+def _cmd_request_message(v: VehicleContext, link: MavLink, p: Params) -> Outcome:
     if not _need_finite(p, (1,)):
         return Outcome(RESULT_DENIED, "REQUEST_MESSAGE: NaN message id")
     _ack(v, link, mavlink.MAV_CMD_REQUEST_MESSAGE, RESULT_ACCEPTED)  # ack first, as PX4
@@ -110,13 +110,13 @@ def _cmd_request_message(v: SimVehicle, link: MavLink, p: Params) -> Outcome:
     return Outcome(-1)
 
 
-def _cmd_capabilities(v: SimVehicle, link: MavLink, p: Params) -> Outcome:
+def _cmd_capabilities(v: VehicleContext, link: MavLink, p: Params) -> Outcome:
     _ack(v, link, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, RESULT_ACCEPTED)
     link.send(autopilot_version(v))
     return Outcome(-1)
 
 
-def _cmd_set_interval(v: SimVehicle, link: MavLink, p: Params) -> Outcome:
+def _cmd_set_interval(v: VehicleContext, link: MavLink, p: Params) -> Outcome:
     if not _need_finite(p, (1, 2)):
         return Outcome(RESULT_DENIED, "SET_MESSAGE_INTERVAL: NaN parameter")
     msg_id, interval_us = int(p[0]), p[1]
@@ -125,14 +125,14 @@ def _cmd_set_interval(v: SimVehicle, link: MavLink, p: Params) -> Outcome:
         return Outcome(RESULT_ACCEPTED)
     if msg_id not in telemetry.BUILDERS:
         return Outcome(RESULT_UNSUPPORTED, f"SET_MESSAGE_INTERVAL: cannot stream {msg_id}")
-    if 0 < interval_us < v.cfg.step_s * 1e6 * 0.999:
+    if 0 < interval_us < v.step_s * 1e6 * 0.999:
         v.statustext(6, f"Interval of {msg_id} limited to one step", link, "interval_clip")
-        interval_us = v.cfg.step_s * 1e6
+        interval_us = v.step_s * 1e6
     v.schedules[link.name].set_interval_us(msg_id, interval_us)
     return Outcome(RESULT_ACCEPTED)
 
 
-def _cmd_get_interval(v: SimVehicle, link: MavLink, p: Params) -> Outcome:
+def _cmd_get_interval(v: VehicleContext, link: MavLink, p: Params) -> Outcome:
     msg_id = int(p[0]) if math.isfinite(p[0]) else -1
     iv = v.schedules[link.name].interval_s.get(msg_id)
     _ack(v, link, mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, RESULT_ACCEPTED)
@@ -141,7 +141,7 @@ def _cmd_get_interval(v: SimVehicle, link: MavLink, p: Params) -> Outcome:
     return Outcome(-1)
 
 
-def _cmd_user_1(v: SimVehicle, link: MavLink, p: Params) -> Outcome:
+def _cmd_user_1(v: VehicleContext, link: MavLink, p: Params) -> Outcome:
     """Disturbance force: param1..3 = north, east, down [N]; param4 > 0: for that many s."""
     if not _need_finite(p, (1, 2, 3)):
         return Outcome(RESULT_DENIED, "USER_1 (disturbance): NaN force")
@@ -159,7 +159,7 @@ def _cmd_user_1(v: SimVehicle, link: MavLink, p: Params) -> Outcome:
     return Outcome(RESULT_ACCEPTED)
 
 
-_COMMANDS: dict[int, Callable[[SimVehicle, MavLink, Params], Outcome]] = {
+_COMMANDS: dict[int, Callable[[VehicleContext, MavLink, Params], Outcome]] = {
     mavlink.MAV_CMD_COMPONENT_ARM_DISARM: _cmd_arm,
     mavlink.MAV_CMD_DO_SET_MODE: _cmd_set_mode,
     mavlink.MAV_CMD_NAV_TAKEOFF: _cmd_takeoff,
@@ -173,11 +173,11 @@ _COMMANDS: dict[int, Callable[[SimVehicle, MavLink, Params], Outcome]] = {
 }
 
 
-def _ack(v: SimVehicle, link: MavLink, command: int, result: int) -> None:
+def _ack(v: VehicleContext, link: MavLink, command: int, result: int) -> None:
     link.send(mavlink.MAVLink_command_ack_message(command, result, 0, 0, 0, 0))
 
 
-def handle_command(v: SimVehicle, link: MavLink, command: int, p: Params) -> None:
+def handle_command(v: VehicleContext, link: MavLink, command: int, p: Params) -> None:
     """Run one command and acknowledge it."""
     if any(math.isinf(x) for x in p):
         v.reject(link, "command_nonfinite", f"Command {command} refused: infinite parameter")
@@ -196,20 +196,20 @@ def handle_command(v: SimVehicle, link: MavLink, command: int, p: Params) -> Non
         kind = "command_nonfinite" if "NaN" in out.text else "command_refused"
         v.reject(link, kind, out.text or f"Command {command} refused")
     _ack(v, link, command, out.result)
-    v._flush_autopilot_messages()
+    v.flush_autopilot_messages()
 
 
-def _on_command_long(v: SimVehicle, link: MavLink, m: Any) -> None:
+def _on_command_long(v: VehicleContext, link: MavLink, m: Any) -> None:
     p = (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7)
     handle_command(v, link, m.command, p)
 
 
-def _on_command_int(v: SimVehicle, link: MavLink, m: Any) -> None:
+def _on_command_int(v: VehicleContext, link: MavLink, m: Any) -> None:
     p = (m.param1, m.param2, m.param3, m.param4, float(m.x), float(m.y), m.z)
     handle_command(v, link, m.command, p)
 
 
-def _on_set_mode(v: SimVehicle, link: MavLink, m: Any) -> None:
+def _on_set_mode(v: VehicleContext, link: MavLink, m: Any) -> None:
     # ArduCopter: custom_mode is the mode number; PX4: main/sub modes packed into it
     main, sub = (m.custom_mode, 0) if v.ardupilot else split_custom_mode(m.custom_mode)
     handle_command(
@@ -217,12 +217,12 @@ def _on_set_mode(v: SimVehicle, link: MavLink, m: Any) -> None:
     )
 
 
-def _on_timesync(v: SimVehicle, link: MavLink, m: Any) -> None:
+def _on_timesync(v: VehicleContext, link: MavLink, m: Any) -> None:
     if m.tc1 == 0:  # a request: answer with our time [ns] and echo theirs
         link.send(mavlink.MAVLink_timesync_message(v.time_boot_ms * 1_000_000 + 1, m.ts1))
 
 
-def _on_mission_request_list(v: SimVehicle, link: MavLink, m: Any) -> None:
+def _on_mission_request_list(v: VehicleContext, link: MavLink, m: Any) -> None:
     link.send(
         mavlink.MAVLink_mission_count_message(
             m.get_srcSystem(), m.get_srcComponent(), 0, getattr(m, "mission_type", 0)
@@ -230,7 +230,7 @@ def _on_mission_request_list(v: SimVehicle, link: MavLink, m: Any) -> None:
     )
 
 
-def _on_mission_count(v: SimVehicle, link: MavLink, m: Any) -> None:
+def _on_mission_count(v: VehicleContext, link: MavLink, m: Any) -> None:
     result = mavlink.MAV_MISSION_ACCEPTED if m.count == 0 else mavlink.MAV_MISSION_UNSUPPORTED
     if m.count:
         v.reject(link, "mission_upload", "Mission upload refused: no mission support")
@@ -241,7 +241,7 @@ def _on_mission_count(v: SimVehicle, link: MavLink, m: Any) -> None:
     )
 
 
-def _on_mission_clear_all(v: SimVehicle, link: MavLink, m: Any) -> None:
+def _on_mission_clear_all(v: VehicleContext, link: MavLink, m: Any) -> None:
     link.send(
         mavlink.MAVLink_mission_ack_message(
             m.get_srcSystem(),
@@ -252,7 +252,7 @@ def _on_mission_clear_all(v: SimVehicle, link: MavLink, m: Any) -> None:
     )
 
 
-HANDLERS: dict[str, Callable[[SimVehicle, MavLink, Any], None]] = {
+HANDLERS: dict[str, Callable[[VehicleContext, MavLink, Any], None]] = {
     "COMMAND_LONG": _on_command_long,
     "COMMAND_INT": _on_command_int,
     "SET_MODE": _on_set_mode,

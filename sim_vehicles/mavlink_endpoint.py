@@ -57,6 +57,10 @@ class Counters:
             )
         return n == 1
 
+    def count(self, kind: str) -> None:
+        """Count ``kind`` silently (expected events: ignored message types, verdict tallies)."""
+        self.counts[kind] = self.counts.get(kind, 0) + 1
+
 
 class _Sink:
     """File-like object the codec writes packed frames into."""

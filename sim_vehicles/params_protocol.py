@@ -20,8 +20,8 @@ from sim_vehicles.vehicle_params_table import (
 )
 
 if TYPE_CHECKING:
+    from sim_vehicles.handler_context import VehicleContext
     from sim_vehicles.mavlink_endpoint import MavLink
-    from sim_vehicles.vehicle import SimVehicle
 
 
 def _param_id(raw: Any) -> str:
@@ -30,7 +30,7 @@ def _param_id(raw: Any) -> str:
     return str(raw).rstrip("\x00")
 
 
-def param_value(v: SimVehicle, name: str) -> Any:
+def param_value(v: VehicleContext, name: str) -> Any:
     """PARAM_VALUE message for ``name``."""
     spec = v.table.spec(name)
     return mavlink.MAVLink_param_value_message(
@@ -42,18 +42,18 @@ def param_value(v: SimVehicle, name: str) -> Any:
     )
 
 
-def broadcast_param(v: SimVehicle, name: str) -> None:
+def broadcast_param(v: VehicleContext, name: str) -> None:
     """Announce a changed value on every link (as autopilots do after PARAM_SET)."""
     for link in v.links:
         link.send(param_value(v, name))
 
 
-def _on_request_list(v: SimVehicle, link: MavLink, msg: Any) -> None:
+def _on_request_list(v: VehicleContext, link: MavLink, msg: Any) -> None:
     for name in v.table.names():
         link.send(param_value(v, name))
 
 
-def _on_request_read(v: SimVehicle, link: MavLink, msg: Any) -> None:
+def _on_request_read(v: VehicleContext, link: MavLink, msg: Any) -> None:
     if msg.param_index >= 0:
         if msg.param_index >= len(v.table):
             v.reject(link, "param_unknown", f"PARAM_REQUEST_READ: no index {msg.param_index}")
@@ -67,7 +67,7 @@ def _on_request_read(v: SimVehicle, link: MavLink, msg: Any) -> None:
     link.send(param_value(v, name))
 
 
-def _on_set(v: SimVehicle, link: MavLink, msg: Any) -> None:
+def _on_set(v: VehicleContext, link: MavLink, msg: Any) -> None:
     name = _param_id(msg.param_id)
     if name not in v.table:
         v.reject(link, "param_unknown", f"PARAM_SET: no parameter {name}")

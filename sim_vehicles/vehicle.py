@@ -120,6 +120,10 @@ class SimVehicle:
         return self.k * self.cfg.step_s
 
     @property
+    def step_s(self) -> float:
+        return self.cfg.step_s
+
+    @property
     def time_boot_ms(self) -> int:
         return round(self.k * self.cfg.step_s * 1000.0)
 
@@ -221,7 +225,7 @@ class SimVehicle:
         self.counters.bump(kind, text)
         self.statustext(severity, text, link, kind=kind)
 
-    def _flush_autopilot_messages(self) -> None:
+    def flush_autopilot_messages(self) -> None:
         for sev, text in self.autopilot.messages:
             log.info("vehicle %d: %s", self.sysid, text)
             self.statustext(sev, text)
@@ -250,7 +254,7 @@ class SimVehicle:
         """One control step: autopilot -> airframe -> k += 1 -> telemetry."""
         dt = self.cfg.step_s
         cmd = self.autopilot.update(self.t_s, dt, self.kin)
-        self._flush_autopilot_messages()
+        self.flush_autopilot_messages()
         if self.t_s >= self.dist_until_s:
             for name in ("SIM_DIST_FX", "SIM_DIST_FY", "SIM_DIST_FZ"):
                 self.table.set(name, 0.0)
@@ -332,9 +336,7 @@ class SimVehicle:
         STATUSTEXT (rate-limited), and, if unsigned or badly signed, the protocol's refusal
         where there is one."""
         mtype = msg.get_type()
-        self.counters.counts[f"{verdict}:{mtype}"] = (
-            self.counters.counts.get(f"{verdict}:{mtype}", 0) + 1
-        )
+        self.counters.count(f"{verdict}:{mtype}")
         what = verdict.removeprefix("signing_").replace("_", " ")
         self.reject(link, verdict, f"{mtype} rejected: {what}")
         ts = getattr(msg, "target_system", 0)
@@ -365,9 +367,7 @@ class SimVehicle:
             return
         handler = _HANDLERS.get(mtype)
         if handler is None:
-            self.counters.counts["ignored_" + mtype] = (
-                self.counters.counts.get("ignored_" + mtype, 0) + 1
-            )
+            self.counters.count("ignored_" + mtype)
             return
         if mtype != "TIMESYNC" and not self._for_us(link, msg):
             return
