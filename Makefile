@@ -20,7 +20,7 @@ lint: $(STAMP)
 	$(BIN)/mypy mavformation sim_vehicles mavlink_common
 
 test: lint
-	$(BIN)/python -m pytest -q tests
+	$(BIN)/python -m pytest -q --durations=25 tests
 
 # The main job: the paper's Fig 9(b) through the real SIL stack (MAVLink + Zenoh), in real time.
 # A GCS (QGroundControl, MAVProxy) listening on UDP 14550 sees the three vehicles.
