@@ -10,19 +10,26 @@ Format: ``docs/scenarios.md``.
 from __future__ import annotations
 
 import dataclasses
-import json
-import math
 import re
 import tomllib
-import types
-import typing
-from collections.abc import Callable, Mapping, Sequence
-from datetime import date, datetime, time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Literal, TypeVar
+from typing import Any, TypeVar
 
 import tomli_w
 
+from mavformation.config_convert import (
+    Refusal,
+    build,
+    check_keys,
+    construct,
+    convert,
+    convert_fields,
+    float_value,
+    join_path,
+    kind_name,
+    show_value,
+)
 from mavformation.config_schema import (
     DisturbanceSpec,
     Scenario,
@@ -62,15 +69,6 @@ class ConfigError(ValueError):
         self.rule = rule
 
 
-class _Refusal(Exception):
-    """Internal: a rule broken at a key path; ``loads_scenario`` adds the file name."""
-
-    def __init__(self, key: str, rule: str) -> None:
-        super().__init__(key, rule)
-        self.key = key
-        self.rule = rule
-
-
 def profile_overrides(name: str) -> tuple[str, ...]:
     """``--profile NAME``: every vehicle flies the ``NAME`` vehicle profile (sim_vehicles) and the
     MPC models its inner loop with the preset of the same name, the preset's weights winning over
@@ -106,7 +104,7 @@ def loads_scenario(text: str, source: str, overrides: Sequence[str] = ()) -> Sce
     where = source if not overrides else f"{source} (with --set {' '.join(overrides)})"
     try:
         sc = _scenario(doc, where)
-    except _Refusal as err:
+    except Refusal as err:
         raise ConfigError(where, err.key, err.rule) from None
     return dataclasses.replace(sc, source=source, overrides=tuple(overrides))
 
@@ -183,17 +181,17 @@ def write_scenario_copy(scenario: Scenario, dest: Path) -> bool:
 def _scenario(doc: dict[str, Any], source: str) -> Scenario:
     table = dict(doc)
     extra = frozenset({_VEHICLE_DEFAULTS})
-    _check_keys(Scenario, table, "", extra=extra, skip=_NOT_IN_FILE)
+    check_keys(Scenario, table, "", extra=extra, skip=_NOT_IN_FILE)
     if "controller" in table:
         table["controller"] = _controller(table["controller"])
     defaults = _vehicle_defaults(table.pop(_VEHICLE_DEFAULTS, {}))
     vehicles = table.pop("vehicles")
     if not isinstance(vehicles, list) or not all(isinstance(v, dict) for v in vehicles):
-        raise _Refusal(
-            "vehicles", f"must be an array of tables ([[vehicles]]), got {_kind(vehicles)}"
+        raise Refusal(
+            "vehicles", f"must be an array of tables ([[vehicles]]), got {kind_name(vehicles)}"
         )
     built = tuple(_vehicle(v, f"vehicles[{i}]", defaults) for i, v in enumerate(vehicles))
-    return _build(Scenario, table, "", prebuilt={"source": source, "vehicles": built})
+    return build(Scenario, table, "", prebuilt={"source": source, "vehicles": built})
 
 
 def _controller(value: object) -> object:
@@ -202,19 +200,19 @@ def _controller(value: object) -> object:
     are not given (core.inner_loop.INNER_LOOP_PRESETS), and a scalar
     ``inner_loop_tau_s`` stands for every axis."""
     if not isinstance(value, dict):
-        return value  # _build names the error
-    _check_keys(MpcConfig, value, "controller", extra=frozenset({_INNER_LOOP}), partial=True)
+        return value  # build names the error
+    check_keys(MpcConfig, value, "controller", extra=frozenset({_INNER_LOOP}), partial=True)
     table = dict(value)
     if _INNER_LOOP in table:
         name = table.pop(_INNER_LOOP)
         if not isinstance(name, str) or name not in INNER_LOOP_PRESETS:
             choices = ", ".join(repr(k) for k in INNER_LOOP_PRESETS)
-            raise _Refusal(
-                f"controller.{_INNER_LOOP}", f"must be one of {choices}, got {_show(name)}"
+            raise Refusal(
+                f"controller.{_INNER_LOOP}", f"must be one of {choices}, got {show_value(name)}"
             )
         preset = INNER_LOOP_PRESETS[name]
         table.setdefault("inner_loop_tau_s", list(preset.tau_s))
-        ts_s = _float(table.get("ts_s", MpcConfig.ts_s), "controller.ts_s")
+        ts_s = float_value(table.get("ts_s", MpcConfig.ts_s), "controller.ts_s")
         table.setdefault("inner_loop_delay_steps", preset.delay_steps(ts_s))
         table.setdefault("rho", preset.rho)
         table.setdefault("delta_u_max_m_s2", preset.delta_u_max_m_s2)
@@ -226,26 +224,26 @@ def _controller(value: object) -> object:
 
 def _vehicle_defaults(value: object) -> dict[str, Any]:
     if not isinstance(value, dict):
-        raise _Refusal(_VEHICLE_DEFAULTS, f"must be a table, got {_kind(value)}")
+        raise Refusal(_VEHICLE_DEFAULTS, f"must be a table, got {kind_name(value)}")
     table = dict(value)
     profile = table.pop(_PROFILE, DEFAULT_PROFILE)
-    out = _convert_fields(VehicleParams, table, _VEHICLE_DEFAULTS)
-    out[_PROFILE] = _convert(profile, ProfileName, f"{_VEHICLE_DEFAULTS}.{_PROFILE}")
+    out = convert_fields(VehicleParams, table, _VEHICLE_DEFAULTS)
+    out[_PROFILE] = convert(profile, ProfileName, f"{_VEHICLE_DEFAULTS}.{_PROFILE}")
     return out
 
 
 def _vehicle(table: dict[str, Any], path: str, all_defaults: dict[str, Any]) -> VehicleSpec:
     """One [[vehicles]] entry: its profile (own, else [vehicle_defaults]'s) gives the airframe,
     [vehicle_defaults] is merged over it and the vehicle's ``params`` over both."""
-    _check_keys(VehicleSpec, table, path)
+    check_keys(VehicleSpec, table, path)
     table = dict(table)
     defaults = {k: v for k, v in all_defaults.items() if k != _PROFILE}
     profile = table.pop(_PROFILE, all_defaults[_PROFILE])
-    profile = _convert(profile, ProfileName, _join(path, _PROFILE))
+    profile = convert(profile, ProfileName, join_path(path, _PROFILE))
     own = table.pop("params", {})
     if not isinstance(own, dict):
-        raise _Refusal(f"{path}.params", f"must be a table, got {_kind(own)}")
-    own_values = _convert_fields(VehicleParams, own, f"{path}.params")
+        raise Refusal(f"{path}.params", f"must be a table, got {kind_name(own)}")
+    own_values = convert_fields(VehicleParams, own, f"{path}.params")
     base = dataclasses.asdict(get_profile(profile).airframe)
     merged = {**base, **defaults, **own_values}
 
@@ -254,179 +252,13 @@ def _vehicle(table: dict[str, Any], path: str, all_defaults: dict[str, Any]) -> 
             return f"{path}.params.{name}"
         return f"{_VEHICLE_DEFAULTS}.{name} (merged into {path}.params)"
 
-    params = _construct(VehicleParams, merged, f"{path}.params", where)
+    params = construct(VehicleParams, merged, f"{path}.params", where)
     try:
         check_params(profile, params)
     except ValueError as err:
         field, _, rule = str(err).partition(": ")
-        raise _Refusal(where(field), rule) from None
-    return _build(VehicleSpec, table, path, prebuilt={"params": params, _PROFILE: profile})
+        raise Refusal(where(field), rule) from None
+    return build(VehicleSpec, table, path, prebuilt={"params": params, _PROFILE: profile})
 
 
 # --- generic dataclass builder -------------------------------------------------------------------
-
-
-_HINTS: dict[type, dict[str, Any]] = {}
-
-
-def _hints(cls: type) -> dict[str, Any]:
-    """Resolved field types of dataclass ``cls`` (cached)."""
-    if cls not in _HINTS:
-        _HINTS[cls] = typing.get_type_hints(cls)
-    return _HINTS[cls]
-
-
-def _field_map(cls: type) -> dict[str, dataclasses.Field[Any]]:
-    return {f.name: f for f in dataclasses.fields(cls) if f.init}
-
-
-def _required(f: dataclasses.Field[Any]) -> bool:
-    return f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
-
-
-def _check_keys(
-    cls: type,
-    table: Mapping[str, object],
-    path: str,
-    *,
-    extra: frozenset[str] = frozenset(),
-    skip: frozenset[str] = frozenset(),
-    partial: bool = False,
-) -> None:
-    """Unknown keys, then (unless ``partial``) missing required keys, against ``cls``'s fields."""
-    fmap = _field_map(cls)
-    allowed = (set(fmap) - skip) | extra
-    for key in table:
-        if key not in allowed:
-            names = ", ".join(sorted(allowed))
-            raise _Refusal(_join(path, key), f"unknown key (allowed here: {names})")
-    for name, f in fmap.items():
-        if not partial and _required(f) and name not in skip and name not in table:
-            raise _Refusal(_join(path, name), "missing required key")
-
-
-def _convert_fields(cls: type, table: Mapping[str, object], path: str) -> dict[str, Any]:
-    """Type-check and convert every key of ``table`` to ``cls``'s field types (no construction)."""
-    _check_keys(cls, table, path, partial=True)
-    hints = _hints(cls)
-    return {k: _convert(v, hints[k], _join(path, k)) for k, v in table.items()}
-
-
-def _build(
-    cls: type[T],
-    table: Mapping[str, object],
-    path: str,
-    prebuilt: Mapping[str, Any] | None = None,
-) -> T:
-    """Check keys, convert values and construct ``cls``; ``prebuilt`` fields are passed as is."""
-    prebuilt = prebuilt or {}
-    skip = frozenset(prebuilt)
-    _check_keys(cls, table, path, skip=skip)
-    hints = _hints(cls)
-    kwargs = {k: _convert(v, hints[k], _join(path, k)) for k, v in table.items() if k not in skip}
-    kwargs.update(prebuilt)
-    return _construct(cls, kwargs, path, lambda name: _join(path, name))
-
-
-def _construct(cls: type[T], kwargs: dict[str, Any], path: str, where: Callable[[str], str]) -> T:
-    """``cls(**kwargs)``, turning its ``"<field>: <rule>"`` ValueError into a keyed error."""
-    try:
-        return cls(**kwargs)
-    except (ValueError, ArithmeticError) as err:
-        msg = str(err)
-        head, sep, rule = msg.partition(": ")
-        first = re.split(r"[.\[]", head, maxsplit=1)[0]
-        if sep and first in _field_map(cls):
-            raise _Refusal(where(first) + head[len(first) :], rule) from None
-        raise _Refusal(path or "<top level>", msg) from None
-
-
-def _convert(value: object, tp: Any, path: str) -> Any:
-    """Check ``value`` (as parsed by tomllib) against type ``tp`` and convert it."""
-    origin = typing.get_origin(tp)
-    if origin in (types.UnionType, typing.Union):  # X | None: TOML has no null, so it is X
-        (inner,) = [a for a in typing.get_args(tp) if a is not type(None)]
-        return _convert(value, inner, path)
-    if origin is Literal:
-        allowed = typing.get_args(tp)
-        if not isinstance(value, str) or value not in allowed:
-            choices = ", ".join(repr(a) for a in allowed)
-            raise _Refusal(path, f"must be one of {choices}, got {_show(value)}")
-        return value
-    if origin is tuple:
-        return _convert_tuple(value, typing.get_args(tp), path)
-    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
-        if not isinstance(value, dict):
-            raise _Refusal(path, f"must be a table, got {_kind(value)}")
-        return _build(tp, value, path)
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise _Refusal(path, f"must be a boolean (true/false), got {_kind(value)}")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise _Refusal(path, f"must be an integer, got {_kind(value)}")
-        return value
-    if tp is float:
-        return _float(value, path)
-    if tp is str:
-        if not isinstance(value, str):
-            raise _Refusal(path, f"must be a string, got {_kind(value)}")
-        return value
-    raise TypeError(f"{path}: no TOML conversion for field type {tp!r}")  # a bug, not bad input
-
-
-def _convert_tuple(value: object, args: tuple[Any, ...], path: str) -> tuple[Any, ...]:
-    if len(args) == 2 and args[1] is Ellipsis:  # tuple[X, ...]: an array (of tables)
-        if not isinstance(value, list):
-            raise _Refusal(path, f"must be an array, got {_kind(value)}")
-        return tuple(_convert(v, args[0], f"{path}[{i}]") for i, v in enumerate(value))
-    if not isinstance(value, list) or len(value) != len(args):
-        what = f"{len(value)} items" if isinstance(value, list) else _kind(value)
-        raise _Refusal(path, f"must be an array of {len(args)} numbers, got {what}")
-    return tuple(
-        _convert(v, a, f"{path}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True))
-    )
-
-
-def _float(value: object, path: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise _Refusal(path, f"must be a number, got {_kind(value)}")
-    try:
-        out = float(value)
-    except OverflowError:
-        raise _Refusal(path, "must be finite, the integer is too large for a float") from None
-    if not math.isfinite(out):
-        raise _Refusal(path, f"must be finite, got {value!r}")
-    return out
-
-
-def _join(path: str, key: str) -> str:
-    """A key path as written in TOML: keys that are not bare (empty, dotted, spaced) quoted."""
-    bare = bool(key) and all(c.isalnum() or c in "-_" for c in key)
-    name = key if bare else json.dumps(key)
-    return f"{path}.{name}" if path else name
-
-
-def _kind(value: object) -> str:
-    """TOML's name for the type of a parsed value, with the value when short."""
-    names: list[tuple[type, str]] = [
-        (bool, "boolean"),
-        (int, "integer"),
-        (float, "float"),
-        (str, "string"),
-        (list, "array"),
-        (dict, "table"),
-        (datetime, "datetime"),
-        (date, "date"),
-        (time, "time"),
-    ]
-    for t, name in names:
-        if isinstance(value, t):
-            return name if isinstance(value, list | dict) else f"{name} {_show(value)}"
-    return type(value).__name__
-
-
-def _show(value: object) -> str:
-    text = repr(value) if not isinstance(value, bool) else str(value).lower()
-    return text if len(text) <= 40 else text[:37] + "..."

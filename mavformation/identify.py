@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mavformation.adapters.mavlink_link import AutopilotKind, LinkError, MavlinkVehicleLink
-from mavformation.adapters.mavlink_session import (
+from mavformation.adapters.mavlink_view import (
     PX4_MAIN_AUTO,
     PX4_MAIN_OFFBOARD,
     PX4_SUB_LOITER,

@@ -26,7 +26,8 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavformation.adapters.mavlink_link import MavlinkLinkConfig, MavlinkVehicleLink
-from mavformation.adapters.mavlink_session import LinkError, px4_mode_is
+from mavformation.adapters.mavlink_session import LinkError
+from mavformation.adapters.mavlink_view import px4_mode_is
 from mavformation.geo import GeoPoint
 from mavformation.identify import IdentifyConfig, IdentifyFailed, IdentifyRefused, identify
 from mavformation.identify_cli import record_json

@@ -22,15 +22,13 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavformation.adapters.mavlink_config import MavlinkLinkConfig
-from mavformation.adapters.mavlink_session import (
+from mavformation.adapters.mavlink_session import AutopilotKind, LinkError, Session
+from mavformation.adapters.mavlink_view import (
     MSG_AUTOPILOT_VERSION,
     MSG_GPS_GLOBAL_ORIGIN,
     MSG_HEARTBEAT,
     MSG_HOME_POSITION,
     MSG_LOCAL_POSITION_NED,
-    AutopilotKind,
-    LinkError,
-    Session,
     result_name,
 )
 from mavformation.core.frames import max_thrust_from_hover

@@ -30,17 +30,15 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from mavformation.adapters.mavlink_config import PX4_API_PORT_BASE, MavlinkLinkConfig
 from mavformation.adapters.mavlink_handshake import VehicleInfo, offset_from_origin, run_handshake
-from mavformation.adapters.mavlink_session import (
+from mavformation.adapters.mavlink_session import AutopilotKind, LinkError, Session
+from mavformation.adapters.mavlink_transport import Counters, MavlinkTransport
+from mavformation.adapters.mavlink_view import (
     PX4_MAIN_OFFBOARD,
-    AutopilotKind,
-    LinkError,
-    Session,
     VehicleView,
     ardupilot_mode_is,
     px4_mode_is,
     result_name,
 )
-from mavformation.adapters.mavlink_transport import Counters, MavlinkTransport
 from mavformation.core.frames import (
     ned_to_enu,
     normalized_thrust,

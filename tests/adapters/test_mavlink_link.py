@@ -35,7 +35,7 @@ from mavformation.adapters.mavlink_link import (  # noqa: E402
     MavlinkLinkConfig,
     MavlinkVehicleLink,
 )
-from mavformation.adapters.mavlink_session import decode_param, encode_param  # noqa: E402
+from mavformation.adapters.mavlink_view import decode_param, encode_param  # noqa: E402
 from mavformation.core.frames import quat_mul  # noqa: E402
 from mavformation.geo import GeoPoint, enu_from_geodetic, geodetic_from_enu  # noqa: E402
 from mavformation.loopback import port_free

@@ -25,7 +25,7 @@ from pathlib import Path
 import pytest
 
 from mavformation.adapters.mavlink_link import MavlinkLinkConfig, MavlinkVehicleLink
-from mavformation.adapters.mavlink_session import px4_mode_is
+from mavformation.adapters.mavlink_view import px4_mode_is
 from mavformation.config import load_scenario
 from mavformation.geo import GeoPoint
 from mavformation.identify import IdentifyConfig, IdentifyFailed, identify
