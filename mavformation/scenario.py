@@ -35,9 +35,10 @@ from mavformation.faulty_medium import FaultyMediumBus
 from mavformation.ports import AttitudeThrustSetpoint, InMemoryBus, NeighbourState, OwnState
 from mavformation.report import build_report
 from mavformation.telemetry import TelemetryWriter
-from sim_vehicles.airframe import Airframe, profile_airframe, step_many
+from sim_vehicles.airframe import Airframe
 from sim_vehicles.attitude_control import AttitudeThrustCmd
 from sim_vehicles.disturbance import Disturbance, GustForce, RampForce, StepForce, force_at
+from sim_vehicles.fleet import profile_airframe, step_many
 from sim_vehicles.profiles import advertised_hover_thrust
 
 
@@ -114,7 +115,7 @@ class InMemoryVehicleLink:
 def advance_all(
     links: list[InMemoryVehicleLink], dists: list[list[Disturbance]], dt_s: float
 ) -> None:
-    """Every link's ``advance``, the airframes stepped together (sim_vehicles.airframe.step_many:
+    """Every link's ``advance``, the airframes stepped together (sim_vehicles.fleet.step_many:
     the same bits as one by one)."""
     forces = [force_at(d, link.airframe.t_s) for link, d in zip(links, dists, strict=True)]
     step_many([link.airframe for link in links], [link.cmd for link in links], dt_s, forces)

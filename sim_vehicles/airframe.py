@@ -34,12 +34,11 @@ from sim_vehicles.attitude_control import (
     control_consts,
 )
 from sim_vehicles.dynamics import RigidBodyState, _inputs, _rk4, _rotor_ft, plant_consts
-from sim_vehicles.inner_loops import InnerLoop, make_inner_loop
+from sim_vehicles.inner_loops import InnerLoop
 from sim_vehicles.params import VehicleParams
-from sim_vehicles.profiles import advertised_hover_thrust, check_params, get_profile
 
 
-def _vec3(name: str, value: ArrayLike) -> tuple[float, float, float]:
+def finite_vec3(name: str, value: ArrayLike) -> tuple[float, float, float]:
     if isinstance(value, np.ndarray) and value.shape == (3,):
         value = value.tolist()
     if isinstance(value, tuple | list) and len(value) == 3:  # fast path, no numpy
@@ -157,8 +156,8 @@ class Airframe:
     def _place(
         self, pos_ned_m: ArrayLike, yaw_rad: float, vel_ned_m_s: ArrayLike, rotor_rad_s: float
     ) -> None:
-        px, py, pz = _vec3("pos_ned_m", pos_ned_m)
-        vx, vy, vz = _vec3("vel_ned_m_s", vel_ned_m_s)
+        px, py, pz = finite_vec3("pos_ned_m", pos_ned_m)
+        vx, vy, vz = finite_vec3("vel_ned_m_s", vel_ned_m_s)
         if not math.isfinite(yaw_rad):
             raise ValueError(f"yaw_rad: must be finite, got {yaw_rad!r}")
         gz = self.ground_z_ned_m
@@ -188,7 +187,7 @@ class Airframe:
                 raise ValueError(
                     "on_ground: this Airframe has no ground plane (ground_z_ned_m=None)"
                 )
-            px, py, _ = _vec3("pos_ned_m", pos_ned_m)
+            px, py, _ = finite_vec3("pos_ned_m", pos_ned_m)
             self._place((px, py, gz), yaw_rad, (0.0, 0.0, 0.0), self.params.rotor_speed_min_rad_s)
         else:
             hover = self.params.hover_rotor_speed_rad_s
@@ -214,7 +213,7 @@ class Airframe:
             raise ValueError(f"dt_s: must be finite and >= 0, got {dt_s!r}")
         if dt_s == 0.0:
             return
-        fd = _vec3("force_dist_ned_n", force_dist_ned_n)
+        fd = finite_vec3("force_dist_ned_n", force_dist_ned_n)
         ref: Sequence[float]
         if isinstance(cmd, AttitudeThrustCmd):
             attitude, ref = True, cmd.q_ned_frd
@@ -331,117 +330,54 @@ class Airframe:
             -a_t * (1.0 - 2.0 * (qx * qx + qy * qy)) + (u[6] - g) - dm * s[5],
         )
 
-
-def profile_airframe(
-    profile: str,
-    params: VehicleParams,
-    pos_ned_m: ArrayLike = (0.0, 0.0, 0.0),
-    yaw_rad: float = 0.0,
-    *,
-    ground_z_ned_m: float | None = 0.0,
-) -> Airframe:
-    """An Airframe of ``params`` flying the inner loop of the profile named ``profile``
-    (sim_vehicles.profiles; ``ideal``: exactly ``Airframe(params, ...)``)."""
-    prof = get_profile(profile)
-    check_params(profile, params)
-    if prof.gains is None:
-        return Airframe(params, pos_ned_m, yaw_rad, ground_z_ned_m=ground_z_ned_m)
-    loop = make_inner_loop(prof.gains, advertised_hover_thrust(prof.gains, params))
-    return Airframe(
-        params,
-        pos_ned_m,
-        yaw_rad,
-        ground_z_ned_m=ground_z_ned_m,
-        inner_loop=loop,
-        angular_damping_n_m_s=prof.angular_damping_n_m_s,
-    )
-
-
-MIN_BATCH = 40
-"""Fewer vehicles than this (with one params) are stepped one by one: numpy's per-call cost
-outweighs the loop it saves (measured break-even ~35 vehicles: ~27 us per vehicle-step at 100
-vehicles against ~70 us one by one, but ~340 us at 8)."""
-
-
-def step_many(
-    airframes: Sequence[Airframe],
-    cmds: Sequence[Command],
-    dt_s: float,
-    forces_dist_ned_n: Sequence[ArrayLike],
-) -> None:
-    """``airframes[i].step(cmds[i], dt_s, forces_dist_ned_n[i])`` for every i, bitwise equal.
-
-    Vehicles that share one ``VehicleParams`` and fly an attitude command are stepped together:
-    each substep's attitude law, mixer, motor lag and RK4 run on arrays over the vehicles, with
-    the scalar kernels' operations in the same order (ground contact handled per lane).
-    """
-    if not (len(airframes) == len(cmds) == len(forces_dist_ned_n)):
-        raise ValueError("step_many: airframes, cmds and forces must have the same length")
-    if not (math.isfinite(dt_s) and dt_s >= 0.0):
-        raise ValueError(f"dt_s: must be finite and >= 0, got {dt_s!r}")
-    groups: dict[VehicleParams, list[tuple[int, AttitudeThrustCmd]]] = {}
-    for i, (a, c) in enumerate(zip(airframes, cmds, strict=True)):
-        if isinstance(c, AttitudeThrustCmd) and dt_s > 0.0 and a.inner_loop is None:
-            groups.setdefault(a.params, []).append((i, c))
-    batched: set[int] = set()
-    for members in groups.values():
-        if len(members) >= MIN_BATCH:
-            idx = [i for i, _ in members]
-            forces = [_vec3("force_dist_ned_n", forces_dist_ned_n[i]) for i in idx]
-            _step_group([airframes[i] for i in idx], [c for _, c in members], dt_s, forces)
-            batched.update(idx)
-    for i, a in enumerate(airframes):
-        if i not in batched:
-            a.step(cmds[i], dt_s, forces_dist_ned_n[i])
-
-
-def _step_group(
-    group: list[Airframe],
-    cmds: list[AttitudeThrustCmd],
-    dt_s: float,
-    fd_list: list[tuple[float, float, float]],
-) -> None:
-    """Airframe.step on arrays over ``group`` (one params, attitude commands, dt_s > 0)."""
-    a0 = group[0]
-    pc, cc, params = a0._pc, a0._cc, a0.params
-    qd = list(np.array([c.q_ned_frd for c in cmds]).T)
-    thrust_cmd_n = np.array([c.thrust_norm for c in cmds]) * cc.max_thrust_n
-    fd = list(np.array(fd_list).T)
-    gz_l = [a.ground_z_ned_m for a in group]
-    gz = np.array([math.inf if g is None else g for g in gz_l])
-    h = params.physics_dt_s
-    n = max(1, round(dt_s / h))
-    last = h
-    if abs(dt_s - n * h) > 1e-9 * h:  # not a multiple of h: shorten the last substep
-        n = math.ceil(dt_s / h)
-        last = dt_s - (n - 1) * h
-    weight_accel = pc.g + fd[2] * pc.inv_m
-    s = list(np.array([a._s for a in group]).T)
-    w = list(np.array([a._w for a in group]).T)
-    on_ground = np.array([a._on_ground for a in group])
-    u = _inputs(pc, _rotor_ft(pc, w), fd)
-    for i in range(n):
-        hi = h if i < n - 1 else last
-        alpha = a0._alpha if hi == h else a0._lag_factor(hi)
-        tx, ty, tz = _attitude_torque_many(cc, s, qd)
-        wc = _mix_many(cc, thrust_cmd_n, tx, ty, tz)
-        w = [w[j] + alpha * (wc[j] - w[j]) for j in range(4)]
+    @staticmethod
+    def step_group(
+        group: list[Airframe],
+        cmds: list[AttitudeThrustCmd],
+        dt_s: float,
+        fd_list: list[tuple[float, float, float]],
+    ) -> None:
+        """Airframe.step on arrays over ``group`` (one params, attitude commands, dt_s > 0)."""
+        a0 = group[0]
+        pc, cc, params = a0._pc, a0._cc, a0.params
+        qd = list(np.array([c.q_ned_frd for c in cmds]).T)
+        thrust_cmd_n = np.array([c.thrust_norm for c in cmds]) * cc.max_thrust_n
+        fd = list(np.array(fd_list).T)
+        gz_l = [a.ground_z_ned_m for a in group]
+        gz = np.array([math.inf if g is None else g for g in gz_l])
+        h = params.physics_dt_s
+        n = max(1, round(dt_s / h))
+        last = h
+        if abs(dt_s - n * h) > 1e-9 * h:  # not a multiple of h: shorten the last substep
+            n = math.ceil(dt_s / h)
+            last = dt_s - (n - 1) * h
+        weight_accel = pc.g + fd[2] * pc.inv_m
+        s = list(np.array([a._s for a in group]).T)
+        w = list(np.array([a._w for a in group]).T)
+        on_ground = np.array([a._on_ground for a in group])
         u = _inputs(pc, _rotor_ft(pc, w), fd)
-        stay = on_ground & (weight_accel - u[0] >= 0.0)  # resting: thrust cannot lift it
-        s_new = _rk4(pc, s, u, hi, np.sqrt)
-        s = [np.where(stay, s[j], s_new[j]) for j in range(13)] if stay.any() else s_new
-        down = ~stay & (s[2] >= gz)
-        on_ground = stay | down
-        for k in np.flatnonzero(down).tolist():  # touchdown: rare, per lane
-            col = Airframe._touchdown([float(x[k]) for x in s], float(gz[k]))
-            for j in range(13):
-                s[j][k] = col[j]
-    s_rows = np.array(s).T.tolist()
-    w_rows = np.array(w).T.tolist()
-    u_rows = np.array(u).T.tolist()
-    for k, a in enumerate(group):
-        a._s, a._w = s_rows[k], w_rows[k]
-        a._on_ground = bool(on_ground[k])
-        a.t_s += dt_s
-        a._state = None
-        a._accel = a._specific_force(a._s, tuple(u_rows[k]))
+        for i in range(n):
+            hi = h if i < n - 1 else last
+            alpha = a0._alpha if hi == h else a0._lag_factor(hi)
+            tx, ty, tz = _attitude_torque_many(cc, s, qd)
+            wc = _mix_many(cc, thrust_cmd_n, tx, ty, tz)
+            w = [w[j] + alpha * (wc[j] - w[j]) for j in range(4)]
+            u = _inputs(pc, _rotor_ft(pc, w), fd)
+            stay = on_ground & (weight_accel - u[0] >= 0.0)  # resting: thrust cannot lift it
+            s_new = _rk4(pc, s, u, hi, np.sqrt)
+            s = [np.where(stay, s[j], s_new[j]) for j in range(13)] if stay.any() else s_new
+            down = ~stay & (s[2] >= gz)
+            on_ground = stay | down
+            for k in np.flatnonzero(down).tolist():  # touchdown: rare, per lane
+                col = Airframe._touchdown([float(x[k]) for x in s], float(gz[k]))
+                for j in range(13):
+                    s[j][k] = col[j]
+        s_rows = np.array(s).T.tolist()
+        w_rows = np.array(w).T.tolist()
+        u_rows = np.array(u).T.tolist()
+        for k, a in enumerate(group):
+            a._s, a._w = s_rows[k], w_rows[k]
+            a._on_ground = bool(on_ground[k])
+            a.t_s += dt_s
+            a._state = None
+            a._accel = a._specific_force(a._s, tuple(u_rows[k]))

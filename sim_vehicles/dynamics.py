@@ -124,7 +124,7 @@ def plant_consts(params: VehicleParams) -> PlantConsts:
 
 def _rotor_ft(c: PlantConsts, w: Sequence[Any]) -> tuple[Any, Any, Any, Any]:
     """(T [N], tau_x, tau_y, tau_z [N m, FRD]) from rotor speeds w [rad/s] (floats, or arrays
-    over vehicles: see airframe.step_many)."""
+    over vehicles: see fleet.step_many)."""
     s0, s1, s2, s3 = w[0] * w[0], w[1] * w[1], w[2] * w[2], w[3] * w[3]
     r0, r1, r2, r3 = c.alloc
     return (

@@ -10,8 +10,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from sim_vehicles.airframe import Airframe, profile_airframe
+from sim_vehicles.airframe import Airframe
 from sim_vehicles.attitude_control import AttitudeThrustCmd
+from sim_vehicles.fleet import profile_airframe
 from sim_vehicles.params import VehicleParams
 from sim_vehicles.profiles import get_profile
 

@@ -15,9 +15,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_common import signing
 from sim_vehicles import commands, params_protocol, telemetry
-from sim_vehicles.airframe import profile_airframe
 from sim_vehicles.autopilot import Autopilot, Kinematics
 from sim_vehicles.disturbance import Disturbance, force_at
+from sim_vehicles.fleet import profile_airframe
 from sim_vehicles.geo import GeoPoint, offset
 from sim_vehicles.mavlink_endpoint import Counters, MavLink, TlogWriter
 from sim_vehicles.params import VehicleParams

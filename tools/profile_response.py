@@ -144,7 +144,7 @@ def replay_table(real_json: Path, profiles: tuple[str, ...]) -> str:
     for name in profiles:
         prof = get_profile(name)
         p = prof.airframe
-        from sim_vehicles.airframe import profile_airframe
+        from sim_vehicles.fleet import profile_airframe
 
         a = profile_airframe(name, p, (0.0, 0.0, -10.0), yaw0, ground_z_ned_m=None)
         a._s[6:10] = list(_quat_ned_frd_from_rpy(*(float(v) for v in rpy[k0])))  # noqa: SLF001

@@ -9,8 +9,9 @@ import math
 
 import pytest
 
-from sim_vehicles.airframe import Airframe, profile_airframe
+from sim_vehicles.airframe import Airframe
 from sim_vehicles.attitude_control import AttitudeThrustCmd, RatesThrustCmd
+from sim_vehicles.fleet import profile_airframe
 from sim_vehicles.inner_loops import (
     ARDU_MIX_ROLL,
     PX4_MIX_ROLL,
@@ -315,7 +316,7 @@ def test_docs_step_table_is_the_tools_output() -> None:
 
 def test_step_many_steps_profile_vehicles_with_their_own_inner_loop() -> None:
     """step_many batches only ideal vehicles; MIN_BATCH px4 vehicles fly their PX4 loop."""
-    from sim_vehicles.airframe import MIN_BATCH, step_many
+    from sim_vehicles.fleet import MIN_BATCH, step_many
 
     half = math.radians(5.0) / 2
     cmd = AttitudeThrustCmd((math.cos(half), math.sin(half), 0.0, 0.0), 0.5)

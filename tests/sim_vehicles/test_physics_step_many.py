@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from sim_vehicles.airframe import MIN_BATCH, Airframe, step_many
+from sim_vehicles.airframe import Airframe
 from sim_vehicles.attitude_control import AttitudeThrustCmd, Command, RatesThrustCmd
+from sim_vehicles.fleet import MIN_BATCH, step_many
 from sim_vehicles.params import VehicleParams
 
 

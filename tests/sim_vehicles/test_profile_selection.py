@@ -17,7 +17,7 @@ from mavformation.config import ConfigError, loads_scenario
 from mavformation.scenario import InMemoryVehicleLink
 from mavformation.swarm import vehicle_spec
 from sim_vehicles import cli
-from sim_vehicles.airframe import profile_airframe
+from sim_vehicles.fleet import profile_airframe
 from sim_vehicles.inner_loops import ArduCopterInnerLoop, Px4InnerLoop
 from sim_vehicles.params import VehicleParams
 from sim_vehicles.profiles import get_profile
