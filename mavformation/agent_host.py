@@ -25,8 +25,8 @@ from typing import Literal
 import zenoh
 
 from mavformation.adapters.mavlink_session import LinkError
-from mavformation.adapters.zenoh_bus import BusError, ZenohNeighbourBus
-from mavformation.adapters.zenoh_config import close_session, open_session
+from mavformation.adapters.zenoh_bus import ZenohNeighbourBus
+from mavformation.adapters.zenoh_config import BusError, close_session, open_session
 from mavformation.agent_process import AgentOptions, build_mission, open_bus, write_line
 from mavformation.mission_driver import MissionDriver, Slot, watch_parent
 from mavformation.mission_protocol import EXIT_HOST, EXIT_VEHICLE

@@ -17,7 +17,8 @@ import zenoh
 
 from mavformation.adapters.mavlink_config import MavlinkLinkConfig
 from mavformation.adapters.mavlink_link import MavlinkVehicleLink
-from mavformation.adapters.zenoh_bus import ZenohNeighbourBus, ZenohSessionConfig
+from mavformation.adapters.zenoh_bus import ZenohNeighbourBus
+from mavformation.adapters.zenoh_config import ZenohSessionConfig
 from mavformation.agent import AgentConfig, FormationAgent
 from mavformation.config_schema import Scenario
 from mavformation.core.formation import VirtualStructure

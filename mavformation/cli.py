@@ -113,7 +113,7 @@ def _id_list(flag: str, text: str) -> list[int]:
 def _cmd_agent(args: argparse.Namespace) -> int:
     import logging
 
-    from mavformation.adapters.zenoh_bus import ZenohSessionConfig
+    from mavformation.adapters.zenoh_config import ZenohSessionConfig
     from mavformation.agent_process import AgentOptions, instance_port, run_agent
 
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(message)s")

@@ -12,7 +12,7 @@ from types import FrameType
 
 import zenoh
 
-from mavformation.adapters.zenoh_bus import BusError, build_zenoh_config, zenoh_error_text
+from mavformation.adapters.zenoh_config import BusError, build_zenoh_config, zenoh_error_text
 from mavformation.readiness import emit_ready
 
 DEFAULT_LISTEN = ("tcp/127.0.0.1:7447",)

@@ -246,7 +246,8 @@ def _free_endpoint() -> str:
 def test_zenoh_bus_receive_faults_drop_delay_and_count() -> None:
     import numpy as np
 
-    from mavformation.adapters.zenoh_bus import ZenohNeighbourBus, mesh_peer_configs
+    from mavformation.adapters.zenoh_bus import ZenohNeighbourBus
+    from mavformation.adapters.zenoh_config import mesh_peer_configs
     from mavformation.ports import NeighbourState, SimClock
 
     cfg_a, cfg_b = mesh_peer_configs([_free_endpoint(), _free_endpoint()])

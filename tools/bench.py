@@ -104,7 +104,8 @@ def zenoh_latency(n: int) -> dict[str, float]:
     """Round trip of a neighbour state between two Zenoh peer buses on loopback, at 50 Hz."""
     import socket
 
-    from mavformation.adapters.zenoh_bus import ZenohNeighbourBus, mesh_peer_configs
+    from mavformation.adapters.zenoh_bus import ZenohNeighbourBus
+    from mavformation.adapters.zenoh_config import mesh_peer_configs
     from mavformation.ports import SimClock
 
     ports = []

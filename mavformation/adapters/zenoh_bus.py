@@ -6,43 +6,25 @@ lock, and a Condition on that lock wakes ``wait_for_step``/``wait_present`` wait
 
 from __future__ import annotations
 
-import heapq
-import itertools
 import logging
 import threading
 import time
-from collections import deque
 from collections.abc import Callable, Iterable, Mapping
 from typing import TYPE_CHECKING
 
 import zenoh
 
 from mavformation import wire
+from mavformation.adapters.neighbour_table import NeighbourTable
 from mavformation.adapters.zenoh_config import (
     BusError,
-    Mode,
     ZenohSessionConfig,
     _open_session,
-    build_zenoh_config,
-    loopback_peer_configs,
-    mesh_peer_configs,
     zenoh_error_text,
 )
-from mavformation.faults import FaultInjector, FaultSpec
+from mavformation.adapters.zenoh_faults import FAULT_COUNTER_NAMES, FaultyReceiver
+from mavformation.faults import FaultSpec
 from mavformation.ports import Clock, MissionBus, NeighbourBus, NeighbourState
-
-__all__ = [
-    "BusError",
-    "Mode",
-    "ZenohNeighbourBus",
-    "ZenohSessionConfig",
-    "build_zenoh_config",
-    "loopback_peer_configs",
-    "mesh_peer_configs",
-    "zenoh_error_text",
-]
-
-HISTORY = 256  # states kept per neighbour (5 s at 50 Hz)
 
 log = logging.getLogger(__name__)
 
@@ -56,24 +38,13 @@ ACCEPTED = "accepted"
 _BUS_REASONS = (BAD_KEY, KEY_MISMATCH, OWN_ID, OUT_OF_ORDER, DELETE)
 COUNTER_NAMES: tuple[str, ...] = (ACCEPTED, *(r.value for r in wire.PayloadReason), *_BUS_REASONS)
 
-# Fault injection on the receive path (counted only on a bus built with ``faults``).
-FAULT_COUNTER_NAMES: tuple[str, ...] = (
-    "fault_dropped",
-    "fault_delayed",
-    "fault_duplicated",
-    "fault_reordered",
-    "fault_corrupted",
-)
-
 CLOSE_TIMEOUT_S = 3.0
 
 
 class ZenohNeighbourBus:
     """ports.NeighbourBus over Zenoh, with validation, drop counters, staleness and liveliness.
 
-    Policy (docs/zenoh.md): a neighbour, once heard from, stays in ``neighbours()`` until
-    ``forget(id)``: a stale one (``stale_ids()``) or a departed one (``departed_ids()``) keeps its
-    last known state, so the agent keeps avoiding its last known position.
+    What it keeps of its neighbours and the policy that keeps it: neighbour_table.py.
     """
 
     def __init__(
@@ -114,27 +85,14 @@ class ZenohNeighbourBus:
         self._on_publish = on_publish
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)
-        self._states: dict[int, NeighbourState] = {}
-        # The last HISTORY accepted states per neighbour, for lockstep's same-step lookups.
-        self._history: dict[int, deque[NeighbourState]] = {}
-        self._rx_time_s: dict[int, float] = {}  # our clock when the latest state was accepted
-        self._present: set[int] = set()
-        self._departed: set[int] = set()
-        self._rejoined: set[int] = set()  # came back after departing: seq may restart
+        self._table = NeighbourTable()  # guarded by _lock
         self._counters = dict.fromkeys(COUNTER_NAMES, 0)
         self._logged: set[str] = set()
         self._closed = False
-        self._injector = FaultInjector(faults, fault_seed) if faults and faults.active else None
-        self._delayed: list[tuple[float, int, str, bytes]] = []  # (due, order, key, payload)
-        self._delayed_cv = threading.Condition(threading.Lock())
-        self._order = itertools.count()
-        self._fault_thread: threading.Thread | None = None
-        if self._injector is not None:
+        self._faults: FaultyReceiver | None = None  # in front of _receive (counted fault_*)
+        if faults is not None and faults.active:
             self._counters.update(dict.fromkeys(FAULT_COUNTER_NAMES, 0))
-            self._fault_thread = threading.Thread(
-                target=self._deliver_delayed, name="zenoh-bus-faults", daemon=True
-            )
-            self._fault_thread.start()
+            self._faults = FaultyReceiver(faults, fault_seed, self._receive, self._count_faults)
 
         self._owns_session = session is None
         self._session: zenoh.Session = (
@@ -157,7 +115,8 @@ class ZenohNeighbourBus:
         except Exception:
             if self._owns_session:
                 self._session.close()  # type: ignore[no-untyped-call]  # stub has no annotation
-            self._stop_faults()
+            if self._faults is not None:
+                self._faults.close()
             raise
 
     # --- NeighbourBus -------------------------------------------------------------------------
@@ -180,21 +139,13 @@ class ZenohNeighbourBus:
     def neighbours(self) -> Mapping[int, NeighbourState]:
         """Latest accepted state of every neighbour heard from (stale and departed included)."""
         with self._lock:
-            return dict(self._states)
+            return dict(self._table.states)
 
     def neighbours_at(self, seq: int) -> Mapping[int, NeighbourState]:
         """Every neighbour's state of step ``seq`` (lockstep), else its newest older one, else
         its newest: a neighbour running ahead is seen where it was at that step."""
-        out: dict[int, NeighbourState] = {}
         with self._lock:
-            for vid, latest in self._states.items():
-                best = None
-                for st in reversed(self._history.get(vid, ())):
-                    if st.seq <= seq:
-                        best = st
-                        break
-                out[vid] = best if best is not None else latest
-        return out
+            return self._table.at_step(seq)
 
     def close(self) -> None:
         """Undeclare everything and close the session; idempotent, bounded by CLOSE_TIMEOUT_S."""
@@ -203,7 +154,8 @@ class ZenohNeighbourBus:
                 return
             self._closed = True
             self._changed.notify_all()
-        self._stop_faults()
+        if self._faults is not None:
+            self._faults.close()
         worker = threading.Thread(target=self._teardown, name="zenoh-bus-close", daemon=True)
         worker.start()
         worker.join(CLOSE_TIMEOUT_S)
@@ -219,10 +171,7 @@ class ZenohNeighbourBus:
     def deliver(self, key: str, payload: bytes) -> None:
         """A state put by another bus of our shared session (same process), on the same receive
         path as a sample from the network (faults included)."""
-        if self._injector is None:
-            self._receive(key, payload)
-        else:
-            self._inject(key, payload)
+        self._submit(key, payload)
 
     @property
     def own_id(self) -> int:
@@ -245,37 +194,29 @@ class ZenohNeighbourBus:
         stale_after_s before now (so a sender clock running ahead cannot hide a silent sender).
         """
         now = self._clock.now_s()
-        limit = self._stale_after_s
         with self._lock:
-            return {
-                vid
-                for vid, st in self._states.items()
-                if now - st.t_s > limit or now - self._rx_time_s[vid] > limit
-            }
+            return self._table.stale(now, self._stale_after_s)
 
     def present_ids(self) -> set[int]:
         """Neighbours whose liveliness token is currently alive."""
         with self._lock:
-            return set(self._present)
+            return set(self._table.present)
 
     def departed_ids(self) -> set[int]:
         """Neighbours whose token has disappeared (and not come back); their state is kept."""
         with self._lock:
-            return set(self._departed)
+            return set(self._table.departed)
 
     def forget(self, vehicle_id: int) -> None:
         """Drop everything known about a neighbour (the only way a state leaves neighbours())."""
         with self._lock:
-            self._states.pop(vehicle_id, None)
-            self._rx_time_s.pop(vehicle_id, None)
-            self._departed.discard(vehicle_id)
-            self._rejoined.discard(vehicle_id)
+            self._table.forget(vehicle_id)
 
     def has_step(self, seq: int, ids: Iterable[int]) -> bool:
         """Every listed neighbour's latest state has seq >= ``seq``, now (never blocks)."""
         wanted = self._neighbour_ids(ids)
         with self._lock:
-            return all(v in self._states and self._states[v].seq >= seq for v in wanted)
+            return self._table.has_step(seq, wanted)
 
     def wait_for_step(self, seq: int, ids: Iterable[int], timeout_s: float) -> bool:
         """Block until every listed neighbour's latest state has seq >= ``seq``.
@@ -283,15 +224,12 @@ class ZenohNeighbourBus:
         ``timeout_s`` is wall time (the bus waits on the network). False on timeout or close.
         """
         wanted = self._neighbour_ids(ids)
-        return self._wait(
-            lambda: all(v in self._states and self._states[v].seq >= seq for v in wanted),
-            timeout_s,
-        )
+        return self._wait(lambda: self._table.has_step(seq, wanted), timeout_s)
 
     def wait_present(self, ids: Iterable[int], timeout_s: float) -> bool:
         """Block until every listed neighbour's liveliness token is alive (wall-time timeout)."""
         wanted = self._neighbour_ids(ids)
-        return self._wait(lambda: wanted <= self._present, timeout_s)
+        return self._wait(lambda: wanted <= self._table.present, timeout_s)
 
     # --- receive path -------------------------------------------------------------------------
 
@@ -301,17 +239,25 @@ class ZenohNeighbourBus:
                 self._drop(DELETE, f"DELETE on {sample.key_expr}")
                 return
             key, payload = str(sample.key_expr), sample.payload.to_bytes()
-            if self._injector is None:
-                self._receive(key, payload)
-            else:
-                self._inject(key, payload)
+            self._submit(key, payload)
         except Exception:  # never let an exception escape into zenoh's thread
             log.exception("unexpected error handling a sample on %s", sample.key_expr)
 
+    def _submit(self, key: str, payload: bytes) -> None:
+        if self._faults is None:
+            self._receive(key, payload)
+        else:
+            self._faults.submit(key, payload)
+
+    def _count_faults(self, deltas: dict[str, int]) -> None:
+        with self._lock:
+            for name, n in deltas.items():
+                self._counters[name] += n
+
     def _receive(self, key: str, payload: bytes) -> None:
         """The single receive path: key + payload in, state accepted or drop counted; then
-        ``on_change``. With ``faults``, ``_inject`` sits in front of it (drop, delay, duplicate,
-        corrupt)."""
+        ``on_change``. With ``faults``, the fault filter (zenoh_faults.py) sits in front of it
+        (drop, delay, duplicate, corrupt)."""
         try:
             self._accept(key, payload)
         finally:
@@ -336,67 +282,15 @@ class ZenohNeighbourBus:
             return
         rx_time_s = self._clock.now_s()
         with self._lock:
-            last = self._states.get(key_id)
-            if last is not None and state.seq <= last.seq and key_id not in self._rejoined:
-                self._count_locked(OUT_OF_ORDER)
-                detail = f"vehicle {key_id} seq {state.seq} after accepted seq {last.seq}"
-            else:
-                self._states[key_id] = state
-                self._history.setdefault(key_id, deque(maxlen=HISTORY)).append(state)
-                self._rx_time_s[key_id] = rx_time_s
-                self._rejoined.discard(key_id)
+            last = self._table.accept(state, rx_time_s)
+            if last is None:
                 self._counters[ACCEPTED] += 1
                 self._changed.notify_all()
                 return
-        self._log_once(OUT_OF_ORDER, detail)
-
-    def _inject(self, key: str, payload: bytes) -> None:
-        """The fault filter in front of ``_receive``: immediate copies now, others later."""
-        assert self._injector is not None
-        now = time.monotonic()
-        with self._delayed_cv:
-            before = self._injector.counters()
-            copies = self._injector.decide(len(payload))
-            after = self._injector.counters()
-        with self._lock:
-            for name in ("dropped", "duplicated", "reordered", "corrupted"):
-                self._counters["fault_" + name] += after[name] - before[name]
-            self._counters["fault_delayed"] += sum(1 for c in copies if c.delay_s > 0.0)
-        for c in copies:
-            data = c.apply(payload)
-            if c.delay_s <= 0.0:
-                self._receive(key, data)
-                continue
-            with self._delayed_cv:
-                heapq.heappush(self._delayed, (now + c.delay_s, next(self._order), key, data))
-                self._delayed_cv.notify()
-
-    def _deliver_delayed(self) -> None:
-        while True:
-            with self._delayed_cv:
-                while True:
-                    if self._closed:
-                        return
-                    if self._delayed and self._delayed[0][0] <= time.monotonic():
-                        _, _, key, data = heapq.heappop(self._delayed)
-                        break
-                    wait = self._delayed[0][0] - time.monotonic() if self._delayed else 0.5
-                    self._delayed_cv.wait(max(0.0, wait))
-            try:
-                self._receive(key, data)
-            except Exception:
-                log.exception("unexpected error handling a delayed sample on %s", key)
-
-    def _stop_faults(self) -> None:
-        thread = self._fault_thread
-        if thread is None:
-            return
-        self._closed = True
-        with self._delayed_cv:
-            self._delayed.clear()
-            self._delayed_cv.notify_all()
-        if thread is not threading.current_thread():
-            thread.join(1.0)
+            self._count_locked(OUT_OF_ORDER)
+        self._log_once(
+            OUT_OF_ORDER, f"vehicle {key_id} seq {state.seq} after accepted seq {last.seq}"
+        )
 
     def _on_alive_sample(self, sample: zenoh.Sample) -> None:
         try:
@@ -409,16 +303,10 @@ class ZenohNeighbourBus:
                 return
             with self._lock:
                 if sample.kind == zenoh.SampleKind.PUT:
-                    self._present.add(vid)
-                    if vid in self._departed:
-                        # It came back (restart): its seq starts over, so its next state is
-                        # accepted whatever its seq; the old state stays until then.
-                        self._departed.discard(vid)
-                        self._rejoined.add(vid)
+                    self._table.token_alive(vid)
                     what = "present"
                 else:
-                    self._present.discard(vid)
-                    self._departed.add(vid)
+                    self._table.token_gone(vid)
                     what = "departed"
                 self._changed.notify_all()
             log.info("vehicle %d sees vehicle %d %s", self._own_id, vid, what)

@@ -18,8 +18,8 @@ import pytest
 import zenoh
 
 from mavformation import wire
-from mavformation.adapters.zenoh_bus import (
-    ZenohNeighbourBus,
+from mavformation.adapters.zenoh_bus import ZenohNeighbourBus
+from mavformation.adapters.zenoh_config import (
     ZenohSessionConfig,
     build_zenoh_config,
     loopback_peer_configs,

@@ -25,7 +25,8 @@ from cryptography.x509.oid import NameOID
 from mavformation import wire
 from mavformation import zenoh_certs as zc
 from mavformation import zenoh_secure as zs
-from mavformation.adapters.zenoh_bus import ZenohNeighbourBus, ZenohSessionConfig
+from mavformation.adapters.zenoh_bus import ZenohNeighbourBus
+from mavformation.adapters.zenoh_config import ZenohSessionConfig
 from mavformation.ports import NeighbourState, SimClock
 from mavformation.router import READY_PREFIX
 

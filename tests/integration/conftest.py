@@ -391,7 +391,7 @@ class ZenohTap:
     def __init__(self, swarm: str, connect: list[str]) -> None:
         import zenoh
 
-        from mavformation.adapters.zenoh_bus import build_zenoh_config
+        from mavformation.adapters.zenoh_config import build_zenoh_config
 
         self.swarm = swarm
         self.session = zenoh.open(build_zenoh_config("peer", [], connect))

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from mavformation.adapters.zenoh_bus import ZenohSessionConfig
+from mavformation.adapters.zenoh_config import ZenohSessionConfig
 from mavformation.agent import AgentConfig, FormationAgent
 from mavformation.agent_process import AgentOptions, mission_config
 from mavformation.config import loads_scenario
