@@ -77,7 +77,7 @@ def _resample(tr: Track, grid: F64) -> F64:
     return np.column_stack([np.interp(grid, tr.t_s, tr.pos[:, a]) for a in range(3)])
 
 
-def _on_grid(tracks: dict[int, Track], scenario: Scenario) -> tuple[F64, dict[int, F64]]:
+def on_grid(tracks: dict[int, Track], scenario: Scenario) -> tuple[F64, dict[int, F64]]:
     """Every vehicle's positions on one time grid (real-time SIL samples at its own instants)."""
     grid = _common_grid(tracks, scenario.controller.ts_s)
     return grid, {vid: _resample(tr, grid) for vid, tr in tracks.items()}
@@ -142,19 +142,31 @@ def summarize(
     }
 
 
+# Fixed margins (figure fractions) instead of bbox_inches="tight", which draws every figure twice
+# to measure it; legends outside the axes at a fixed place instead of loc="best", which searches
+# every line's points. PNGs written with light compression (zlib level 1).
+_MARGINS = {"left": 0.08, "right": 0.80, "bottom": 0.11, "top": 0.91}
+_PNG: dict[str, Any] = {"dpi": 110, "pil_kwargs": {"compress_level": 1}}
+
+
 def plot(
     tracks: dict[int, Track],
     scenario: Scenario,
     out_dir: Path,
     on_grid: tuple[F64, dict[int, F64]],
 ) -> list[Path]:
+    """The three PNGs (x-y trajectories, separation, x/y/z over time) into ``out_dir``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    def legend(ax: Any, **kw: Any) -> None:
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, **kw)
+
     paths = []
     fig, ax = plt.subplots(figsize=(8, 4.5))
+    fig.subplots_adjust(**_MARGINS)
     for vid, tr in tracks.items():
         (line,) = ax.plot(tr.pos[:, 0], tr.pos[:, 1], label=f"r({vid})")
         ax.plot(tr.ref[:, 0], tr.ref[:, 1], "--", color=line.get_color(), label=f"r_d({vid})")
@@ -162,13 +174,14 @@ def plot(
     ax.set_ylabel("y North [m]")
     ax.set_title(f"{scenario.name}: trajectories")
     ax.grid(True)
-    ax.legend(fontsize=7, ncol=2)
+    legend(ax, fontsize=7, ncol=1 if len(tracks) <= 8 else 2)
     paths.append(out_dir / "trajectories_xy.png")
-    fig.savefig(paths[-1], dpi=110, bbox_inches="tight")
+    fig.savefig(paths[-1], **_PNG)
     plt.close(fig)
 
     grid, pos = on_grid
     fig, ax = plt.subplots(figsize=(8, 4))
+    fig.subplots_adjust(**_MARGINS)
     for i, j in itertools.combinations(sorted(pos), 2):
         ax.plot(grid, np.linalg.norm(pos[i] - pos[j], axis=1), label=f"|r{i} - r{j}|")
     for v in scenario.vehicles:
@@ -179,23 +192,24 @@ def plot(
     ax.set_ylabel("relative distance [m]")
     ax.set_title(f"{scenario.name}: separation")
     ax.grid(True)
-    ax.legend(fontsize=8)
+    legend(ax, fontsize=8)
     paths.append(out_dir / "separation.png")
-    fig.savefig(paths[-1], dpi=110, bbox_inches="tight")
+    fig.savefig(paths[-1], **_PNG)
     plt.close(fig)
 
     fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    fig.subplots_adjust(left=0.08, right=0.80, bottom=0.07, top=0.95, hspace=0.08)
     for a, name in enumerate(("x [m]", "y [m]", "z [m]")):
         for vid, tr in tracks.items():
             (line,) = axes[a].plot(tr.t_s, tr.pos[:, a], label=f"vehicle {vid}")
             axes[a].plot(tr.t_s, tr.ref[:, a], "--", color=line.get_color(), lw=0.8)
         axes[a].set_ylabel(name)
         axes[a].grid(True)
-    axes[0].legend(fontsize=8)
+    legend(axes[0], fontsize=8)
     axes[-1].set_xlabel("t [s]")
     axes[0].set_title(f"{scenario.name}: position over time (dashed: reference)")
     paths.append(out_dir / "position_time.png")
-    fig.savefig(paths[-1], dpi=110, bbox_inches="tight")
+    fig.savefig(paths[-1], **_PNG)
     plt.close(fig)
     return paths
 
@@ -204,9 +218,9 @@ def build_report(run_dir: Path, scenario: Scenario, *, plots: bool = True) -> di
     tracks = read_tracks(run_dir / "telemetry.csv")
     if not tracks:
         raise ValueError(f"{run_dir / 'telemetry.csv'}: no complete rows")
-    on_grid = _on_grid(tracks, scenario)
-    summary = summarize(tracks, scenario, on_grid)
+    grid = on_grid(tracks, scenario)
+    summary = summarize(tracks, scenario, grid)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
     if plots:
-        plot(tracks, scenario, run_dir, on_grid)
+        plot(tracks, scenario, run_dir, grid)
     return summary

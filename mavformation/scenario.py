@@ -32,6 +32,7 @@ from mavformation.core.frames import (
 )
 from mavformation.faults import FaultSpec
 from mavformation.faulty_medium import FaultyMediumBus
+from mavformation.plot_worker import PlotJob
 from mavformation.ports import AttitudeThrustSetpoint, InMemoryBus, NeighbourState, OwnState
 from mavformation.report import build_report
 from mavformation.telemetry import TelemetryWriter
@@ -207,6 +208,9 @@ def run_scenario(
     links = [link for _, _, link, _ in loops]
     dists = [dist for _, _, _, dist in loops]
     writer = TelemetryWriter(out_dir / "telemetry.csv", record_timing=record_timing)
+    # The plots' process imports matplotlib while the swarm flies; it draws once the telemetry
+    # is closed (mavformation/plot_worker.py).
+    plot_job = PlotJob.start() if plots else None
     try:
         for k in range(steps + 1):
             clock_k[0] = k
@@ -223,9 +227,20 @@ def run_scenario(
             advance_all(links, dists, ts)
             if progress is not None:
                 progress(k + 1, steps)
+    except BaseException:
+        if plot_job is not None:
+            plot_job.cancel()
+        raise
     finally:
         writer.close()
-    summary = build_report(out_dir, scenario, plots=plots)
+    try:
+        summary = build_report(out_dir, scenario, plots=False)
+    except BaseException:
+        if plot_job is not None:
+            plot_job.cancel()
+        raise
+    if plot_job is not None:
+        plot_job.draw(out_dir)
     return RunResult(out_dir, summary, steps)
 
 

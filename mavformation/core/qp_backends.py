@@ -91,12 +91,21 @@ class OsqpBackend:
             # and so the offline runs, depend on the machine's load.
             adaptive_rho_interval=25,
         )
+        # update() as osqp.OSQP.update does it (bounds clipped to OSQP's infinity), without its
+        # per-call constant lookups and derivative cache (~10 us): the extension's own call.
+        self._inf = float(self._solver.constant("OSQP_INFTY"))
+        self._l_buf = np.empty(A.shape[0])
+        self._u_buf = np.empty(A.shape[0])
 
     def solve(self, q: F64, l: F64, u: F64) -> QpResult:
-        self._solver.update(q=q, l=l, u=u)
+        ext = self._solver._solver
+        ext.update_data_vec(
+            q=q,
+            l=np.maximum(l, -self._inf, out=self._l_buf),
+            u=np.minimum(u, self._inf, out=self._u_buf),
+        )
         # The extension's solver directly: osqp.OSQP.solve() copies every info field and four
         # result vectors into namespaces on each call (~15 us); only x and three fields are used.
-        ext = self._solver._solver
         ext.solve()
         info = ext.info
         x = ext.solution.x  # a fresh array (the extension copies it out)
