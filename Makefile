@@ -30,9 +30,10 @@ swarm: $(STAMP)
 scenario: $(STAMP)
 	$(BIN)/mavformation scenario run $(FILE) --out $(OUT)
 
+# Writes docs/bench.json, from which `make docs-tables` writes README's benchmark targets table.
 bench: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e '.[bench]'
-	$(BIN)/python tools/bench.py
+	$(BIN)/python tools/bench.py --out docs/bench.json
 
 # SIL capacity (real processes, real time): missed control steps and latency per swarm size.
 bench-sil: $(STAMP)

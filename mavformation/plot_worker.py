@@ -45,6 +45,10 @@ class PlotJob:
             raise PlotError(f"{run_dir}: plots failed: {err.strip() or self._proc.returncode}")
         return [Path(line) for line in out.splitlines() if line]
 
+    @property
+    def running(self) -> bool:
+        return self._proc.poll() is None
+
     def cancel(self) -> None:
         """Stop the child without drawing (the run failed)."""
         if self._proc.poll() is None:

@@ -18,6 +18,11 @@ def test_paper_table_is_what_the_runs_give(paper_runs, docs_tables: ModuleType) 
     assert committed == docs_tables.paper_table(paper_runs), "run `make docs-tables`"
 
 
+def test_bench_table_is_the_committed_bench_json(docs_tables: ModuleType) -> None:
+    committed = docs_tables.section(README.read_text(), "bench")
+    assert committed == docs_tables.bench_table(), "run `make docs-tables`"
+
+
 def test_layout_is_the_tree(docs_tables: ModuleType) -> None:
     committed = docs_tables.section(README.read_text(), "layout")
     assert committed == docs_tables.layout_table(), "run `make docs-tables`"

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import platform
 import sys
 import tempfile
@@ -25,6 +26,9 @@ from mavformation.core.formation import VirtualStructure
 from mavformation.core.params import CollisionRule, Formation, FormationSlot, MpcConfig
 from mavformation.ports import NeighbourState, OwnState
 from mavformation.scenario import run_scenario
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_targets import bench_big, bench_e2e, targets_table  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -157,8 +161,8 @@ def main() -> int:
     ap.add_argument(
         "--only",
         nargs="+",
-        choices=("step", "qp", "offline", "zenoh", "lockstep", "sil"),
-        default=("step", "qp", "offline", "zenoh", "lockstep", "sil"),
+        choices=("step", "qp", "offline", "e2e", "big", "zenoh", "lockstep", "sil"),
+        default=("step", "qp", "offline", "e2e", "big", "zenoh", "lockstep", "sil"),
         help="run only these sections (default: all)",
     )
     args = ap.parse_args()
@@ -166,6 +170,7 @@ def main() -> int:
     out: dict[str, object] = {
         "machine": f"{platform.machine()}, {platform.processor() or '?'}, "
         f"python {platform.python_version()}",
+        "load_avg_1min_start": round(os.getloadavg()[0], 1),
         "mpc_step_us": {},
         "offline_real_time_factor": {},
     }
@@ -175,6 +180,10 @@ def main() -> int:
         bench_qp(out, args.quick)
     if "offline" in args.only:
         bench_offline(out, args.quick)
+    if "e2e" in args.only:
+        bench_e2e(out, args.quick)
+    if "big" in args.only:
+        bench_big(out, args.quick)
     if "zenoh" in args.only:
         print("\nZenoh neighbour state, round trip between two peers at 50 Hz")
         z = zenoh_latency(100 if args.quick else 500)
@@ -189,6 +198,8 @@ def main() -> int:
         print(f"  {lk}")
     if "sil" in args.only:
         bench_sil_capacity(out, args.quick)
+    out["load_avg_1min_end"] = round(os.getloadavg()[0], 1)
+    print("\nAgainst issue 12's targets\n" + targets_table(out))
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
     print(f"\nwritten: {args.out}")
     return 0
@@ -200,7 +211,7 @@ def bench_sil_capacity(out: dict[str, object], quick: bool) -> None:
     sys.path.insert(0, str(ROOT / "tools"))
     from bench_sil import fly
 
-    sizes = (3, 10) if quick else (10, 20, 30)
+    sizes = (3, 10) if quick else (10, 20, 30, 50)
     print("\nSIL capacity: real time, 50 Hz, one agent process per vehicle (grid, 12 s)")
     runs = []
     with tempfile.TemporaryDirectory(prefix="bench_sil_") as tmp:

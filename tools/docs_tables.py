@@ -4,7 +4,9 @@ Sections sit between ``<!-- docs-tables:NAME begin -->`` and ``<!-- docs-tables:
 - ``paper``: the paper table (Figs 8-11), from offline runs of tools/scenarios (reproducible:
   no wall-clock times, so the same code gives the same table; tests/test_docs_tables.py checks
   the committed one);
-- ``layout``: every package and folder with its modules, from the tree.
+- ``layout``: every package and folder with its modules, from the tree;
+- ``bench``: issue 12's benchmark targets beside the figures of the committed docs/bench.json
+  (written by ``make bench``; tools/bench_targets.py renders it).
 
     python tools/docs_tables.py                 # run the scenarios, rewrite README.md
     python tools/docs_tables.py --runs DIR      # reuse DIR/<scenario>/telemetry.csv where present
@@ -250,8 +252,22 @@ def section(text: str, name: str) -> str:
     return text[i + len(begin) + 1 : j]
 
 
+BENCH_JSON = REPO / "docs" / "bench.json"
+
+
+def bench_table() -> str:
+    """The targets table of the committed docs/bench.json (one `make bench` run)."""
+    import json
+
+    sys.path.insert(0, str(REPO / "tools"))
+    from bench_targets import targets_table
+
+    return targets_table(json.loads(BENCH_JSON.read_text()))
+
+
 def render(text: str, run_dir: RunDir) -> str:
     text = replace_section(text, "paper", paper_table(run_dir))
+    text = replace_section(text, "bench", bench_table())
     return replace_section(text, "layout", layout_table())
 
 

@@ -1,0 +1,38 @@
+"""The run's plots from the child process (mavformation/plot_worker.py): drawn after the
+telemetry is closed, errors reported with the run directory, nothing left running."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+
+from mavformation.config import load_scenario
+from mavformation.plot_worker import PlotError, PlotJob
+from mavformation.scenario import run_scenario
+
+SCENARIOS = Path(__file__).resolve().parent.parent / "tools" / "scenarios"
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_run_with_plots_writes_the_three_pngs(tmp_path: Path) -> None:
+    sc = load_scenario(SCENARIOS / "paper_fig8.toml")
+    sc = dataclasses.replace(sc, duration_s=0.5, settle_time_s=0.2)
+    run_scenario(sc, tmp_path, record_timing=False, plots=True)
+    for name in ("trajectories_xy.png", "separation.png", "position_time.png"):
+        data = (tmp_path / name).read_bytes()
+        assert data.startswith(PNG) and len(data) > 10_000, name
+
+
+def test_a_failed_draw_names_the_run_directory(tmp_path: Path) -> None:
+    job = PlotJob.start()
+    with pytest.raises(PlotError, match=str(tmp_path.name)):
+        job.draw(tmp_path)  # no scenario.toml, no telemetry.csv
+
+
+def test_cancel_stops_the_child(tmp_path: Path) -> None:
+    job = PlotJob.start()
+    job.cancel()
+    assert not job.running
+    assert not any(tmp_path.iterdir())
