@@ -1,10 +1,11 @@
 """A run's plots drawn beside it: a child process imports matplotlib while the run flies.
 
-``PlotJob.start()`` at the start of a run spawns ``python -m mavformation.plot_worker``, which
-imports matplotlib and the report (about as long as the imports of the run itself) and then
-waits for one line on stdin: a run directory. ``PlotJob.draw(run_dir)`` sends it once
-telemetry.csv is closed, so the plots never hold up the telemetry, and waits for the PNGs.
-The child reads the directory as ``mavformation report`` does (scenario.toml, telemetry.csv).
+``PlotJob.start()`` at the start of a run spawns ``python -m mavformation.plot_worker FIGURE..``
+per share of the figures (two children: the position-time figure, which has three axes, and the
+other two), each importing matplotlib and the report while the swarm flies and then waiting for
+one line on stdin: a run directory. ``PlotJob.draw(run_dir)`` sends it once telemetry.csv is
+closed, so the plots never hold up the telemetry, and waits for the PNGs, drawn side by side.
+A child reads the directory as ``mavformation report`` does (scenario.toml, telemetry.csv).
 """
 
 from __future__ import annotations
@@ -13,7 +14,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-DRAW_TIMEOUT_S = 300.0  # a 1000-vehicle run's plots take tens of seconds
+DRAW_TIMEOUT_S = 300.0  # a 250-vehicle run's plots take tens of seconds
+SHARES = (("position_time",), ("trajectories_xy", "separation"))  # report.FIGURES, per child
 
 
 class PlotError(RuntimeError):
@@ -21,39 +23,59 @@ class PlotError(RuntimeError):
 
 
 class PlotJob:
-    """One child process that draws one run directory's plots (see module docstring)."""
+    """Child processes that draw one run directory's plots (see module docstring)."""
 
-    def __init__(self, proc: subprocess.Popen[str]) -> None:
-        self._proc = proc
+    def __init__(self, procs: list[subprocess.Popen[str]]) -> None:
+        self._procs = procs
 
     @classmethod
     def start(cls) -> PlotJob:
-        cmd = [sys.executable, "-m", "mavformation.plot_worker"]
-        proc = subprocess.Popen(
-            cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-        )
-        return cls(proc)
+        procs = [
+            subprocess.Popen(
+                [sys.executable, "-m", "mavformation.plot_worker", *share],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+            for share in SHARES
+        ]
+        return cls(procs)
 
     def draw(self, run_dir: Path) -> list[Path]:
         """Draw ``run_dir``'s plots (its telemetry.csv complete); the PNG paths written."""
-        try:
-            out, err = self._proc.communicate(f"{run_dir.resolve()}\n", timeout=DRAW_TIMEOUT_S)
-        except subprocess.TimeoutExpired:
-            self.cancel()
-            raise PlotError(f"{run_dir}: plots not drawn within {DRAW_TIMEOUT_S:.0f} s") from None
-        if self._proc.returncode != 0:
-            raise PlotError(f"{run_dir}: plots failed: {err.strip() or self._proc.returncode}")
-        return [Path(line) for line in out.splitlines() if line]
+        line = f"{run_dir.resolve()}\n"
+        for proc in self._procs:  # every child starts drawing before any is waited for
+            assert proc.stdin is not None
+            proc.stdin.write(line)
+            proc.stdin.flush()  # communicate() closes it
+        paths: list[Path] = []
+        errors = []
+        for proc in self._procs:
+            try:
+                out, err = proc.communicate(timeout=DRAW_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                self.cancel()
+                raise PlotError(
+                    f"{run_dir}: plots not drawn within {DRAW_TIMEOUT_S:.0f} s"
+                ) from None
+            if proc.returncode != 0:
+                errors.append(err.strip() or f"exit status {proc.returncode}")
+            paths += [Path(p) for p in out.splitlines() if p]
+        if errors:
+            raise PlotError(f"{run_dir}: plots failed: {'; '.join(errors)}")
+        return paths
 
     @property
     def running(self) -> bool:
-        return self._proc.poll() is None
+        return any(proc.poll() is None for proc in self._procs)
 
     def cancel(self) -> None:
-        """Stop the child without drawing (the run failed)."""
-        if self._proc.poll() is None:
-            self._proc.kill()
-        self._proc.communicate()
+        """Stop the children without drawing (the run failed)."""
+        for proc in self._procs:
+            if proc.poll() is None:
+                proc.kill()
+            proc.communicate()
 
 
 def main() -> int:
@@ -63,15 +85,22 @@ def main() -> int:
     import matplotlib.pyplot  # noqa: F401  (the slow import, done while the run flies)
 
     from mavformation.config import load_scenario
-    from mavformation.report import on_grid, plot, read_tracks
+    from mavformation.report import FIGURES, on_grid, plot, read_tracks
 
+    figures = tuple(sys.argv[1:]) or FIGURES
+    unknown = [f for f in figures if f not in FIGURES]
+    if unknown:
+        print(
+            f"plot_worker: unknown figures {unknown} (known: {', '.join(FIGURES)})", file=sys.stderr
+        )
+        return 2
     line = sys.stdin.readline().strip()
     if not line:  # cancelled before the run ended
         return 0
     run_dir = Path(line)
     scenario = load_scenario(run_dir / "scenario.toml")
     tracks = read_tracks(run_dir / "telemetry.csv")
-    for path in plot(tracks, scenario, run_dir, on_grid(tracks, scenario)):
+    for path in plot(tracks, scenario, run_dir, on_grid(tracks, scenario), figures):
         print(path)
     return 0
 

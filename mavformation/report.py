@@ -149,13 +149,18 @@ _MARGINS = {"left": 0.08, "right": 0.80, "bottom": 0.11, "top": 0.91}
 _PNG: dict[str, Any] = {"dpi": 110, "pil_kwargs": {"compress_level": 1}}
 
 
+FIGURES = ("trajectories_xy", "separation", "position_time")
+
+
 def plot(
     tracks: dict[int, Track],
     scenario: Scenario,
     out_dir: Path,
     on_grid: tuple[F64, dict[int, F64]],
+    figures: tuple[str, ...] = FIGURES,
 ) -> list[Path]:
-    """The three PNGs (x-y trajectories, separation, x/y/z over time) into ``out_dir``."""
+    """The PNGs named in ``figures`` (all three by default: x-y trajectories, separation, x/y/z
+    over time) into ``out_dir``; the paths written."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -164,53 +169,56 @@ def plot(
     def legend(ax: Any, **kw: Any) -> None:
         ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, **kw)
 
+    def save(fig: Any, name: str) -> Path:
+        path = out_dir / f"{name}.png"
+        fig.savefig(path, **_PNG)
+        plt.close(fig)
+        return path
+
     paths = []
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    fig.subplots_adjust(**_MARGINS)
-    for vid, tr in tracks.items():
-        (line,) = ax.plot(tr.pos[:, 0], tr.pos[:, 1], label=f"r({vid})")
-        ax.plot(tr.ref[:, 0], tr.ref[:, 1], "--", color=line.get_color(), label=f"r_d({vid})")
-    ax.set_xlabel("x East [m]")
-    ax.set_ylabel("y North [m]")
-    ax.set_title(f"{scenario.name}: trajectories")
-    ax.grid(True)
-    legend(ax, fontsize=7, ncol=1 if len(tracks) <= 8 else 2)
-    paths.append(out_dir / "trajectories_xy.png")
-    fig.savefig(paths[-1], **_PNG)
-    plt.close(fig)
-
-    grid, pos = on_grid
-    fig, ax = plt.subplots(figsize=(8, 4))
-    fig.subplots_adjust(**_MARGINS)
-    for i, j in itertools.combinations(sorted(pos), 2):
-        ax.plot(grid, np.linalg.norm(pos[i] - pos[j], axis=1), label=f"|r{i} - r{j}|")
-    for v in scenario.vehicles:
-        for rule in v.collision:
-            if rule.enabled and max(rule.d_m) > 0:
-                ax.axhline(max(rule.d_m), color="k", ls=":", lw=0.8)
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("relative distance [m]")
-    ax.set_title(f"{scenario.name}: separation")
-    ax.grid(True)
-    legend(ax, fontsize=8)
-    paths.append(out_dir / "separation.png")
-    fig.savefig(paths[-1], **_PNG)
-    plt.close(fig)
-
-    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
-    fig.subplots_adjust(left=0.08, right=0.80, bottom=0.07, top=0.95, hspace=0.08)
-    for a, name in enumerate(("x [m]", "y [m]", "z [m]")):
+    if "trajectories_xy" in figures:
+        fig, ax = plt.subplots(figsize=(8, 4.5))
+        fig.subplots_adjust(**_MARGINS)
         for vid, tr in tracks.items():
-            (line,) = axes[a].plot(tr.t_s, tr.pos[:, a], label=f"vehicle {vid}")
-            axes[a].plot(tr.t_s, tr.ref[:, a], "--", color=line.get_color(), lw=0.8)
-        axes[a].set_ylabel(name)
-        axes[a].grid(True)
-    legend(axes[0], fontsize=8)
-    axes[-1].set_xlabel("t [s]")
-    axes[0].set_title(f"{scenario.name}: position over time (dashed: reference)")
-    paths.append(out_dir / "position_time.png")
-    fig.savefig(paths[-1], **_PNG)
-    plt.close(fig)
+            (line,) = ax.plot(tr.pos[:, 0], tr.pos[:, 1], label=f"r({vid})")
+            ax.plot(tr.ref[:, 0], tr.ref[:, 1], "--", color=line.get_color(), label=f"r_d({vid})")
+        ax.set_xlabel("x East [m]")
+        ax.set_ylabel("y North [m]")
+        ax.set_title(f"{scenario.name}: trajectories")
+        ax.grid(True)
+        legend(ax, fontsize=7, ncol=1 if len(tracks) <= 8 else 2)
+        paths.append(save(fig, "trajectories_xy"))
+
+    if "separation" in figures:
+        grid, pos = on_grid
+        fig, ax = plt.subplots(figsize=(8, 4))
+        fig.subplots_adjust(**_MARGINS)
+        for i, j in itertools.combinations(sorted(pos), 2):
+            ax.plot(grid, np.linalg.norm(pos[i] - pos[j], axis=1), label=f"|r{i} - r{j}|")
+        for v in scenario.vehicles:
+            for rule in v.collision:
+                if rule.enabled and max(rule.d_m) > 0:
+                    ax.axhline(max(rule.d_m), color="k", ls=":", lw=0.8)
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("relative distance [m]")
+        ax.set_title(f"{scenario.name}: separation")
+        ax.grid(True)
+        legend(ax, fontsize=8)
+        paths.append(save(fig, "separation"))
+
+    if "position_time" in figures:
+        fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+        fig.subplots_adjust(left=0.08, right=0.80, bottom=0.07, top=0.95, hspace=0.08)
+        for a, name in enumerate(("x [m]", "y [m]", "z [m]")):
+            for vid, tr in tracks.items():
+                (line,) = axes[a].plot(tr.t_s, tr.pos[:, a], label=f"vehicle {vid}")
+                axes[a].plot(tr.t_s, tr.ref[:, a], "--", color=line.get_color(), lw=0.8)
+            axes[a].set_ylabel(name)
+            axes[a].grid(True)
+        legend(axes[0], fontsize=8)
+        axes[-1].set_xlabel("t [s]")
+        axes[0].set_title(f"{scenario.name}: position over time (dashed: reference)")
+        paths.append(save(fig, "position_time"))
     return paths
 
 
