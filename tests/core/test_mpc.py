@@ -325,13 +325,23 @@ def test_qp_size_is_independent_of_the_number_of_neighbours() -> None:
 def test_only_q_l_u_change_over_200_solves(monkeypatch: pytest.MonkeyPatch) -> None:
     mpc = FormationMpc(CFG)
     keys: set[str] = set()
-    real_update = _osqp(mpc).update
+    matrix_updates: list[str] = []
+    ext = _osqp(mpc)._solver  # the extension's solver: the backend updates it directly
 
-    def spy(**kwargs: np.ndarray) -> None:
-        keys.update(kwargs)
-        real_update(**kwargs)
+    class Spy:
+        """The extension's solver, recording which data each update changes."""
 
-    monkeypatch.setattr(_osqp(mpc), "update", spy)
+        def update_data_vec(self, **kwargs: np.ndarray) -> None:
+            keys.update(k for k, v in kwargs.items() if v is not None)
+            ext.update_data_vec(**kwargs)
+
+        def update_data_mat(self, **kwargs: np.ndarray) -> None:
+            matrix_updates.append(",".join(kwargs))
+
+        def __getattr__(self, name: str) -> object:
+            return getattr(ext, name)
+
+    monkeypatch.setattr(_osqp(mpc), "_solver", Spy())
     frozen = {
         name: np.array(getattr(mpc, name), copy=True)
         for name in ("G", "Phi", "_W", "_Gt2eta", "_GtPhi2eta", "_GtG2")
@@ -350,7 +360,7 @@ def test_only_q_l_u_change_over_200_solves(monkeypatch: pytest.MonkeyPatch) -> N
         step = mpc.solve(xi, u_prev, ref, lo, hi)
         if k % 2:
             u_prev = step.u_enu_m_s2
-    assert keys == {"q", "l", "u"}  # never Px / Ax
+    assert keys == {"q", "l", "u"} and not matrix_updates  # never Px / Ax
     for name, arr in frozen.items():
         np.testing.assert_array_equal(getattr(mpc, name), arr, err_msg=name)
     assert (mpc._A != A0).nnz == 0
