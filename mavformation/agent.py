@@ -39,6 +39,7 @@ from mavformation.core.inner_loop import InnerLoopObserver
 from mavformation.core.model import incremental_state
 from mavformation.core.mpc import FormationMpc, MpcStep, SolveStatus
 from mavformation.core.params import CollisionRule, MpcConfig
+from mavformation.core.state_filter import PositionObserver
 from mavformation.core.thrust import attitude_from_input, saturate_input
 from mavformation.ports import (
     AttitudeThrustSetpoint,
@@ -54,6 +55,9 @@ DELTA_U_TOL_M_S2 = 1e-3  # tolerated excess of |Delta u| over delta_u_max, m/s^2
 # Missed steps the inner-loop observer replays with the held command: past ~5 s of silence every
 # lag of the presets has settled to the held command, so more steps change nothing.
 MAX_HELD_STEPS = 250
+# Sample intervals within this of Ts count as one step (vehicle clocks tick in ms; lockstep and
+# the offline runner give Ts exactly, up to the float sum of their clocks).
+GAP_TOL_S = 2.5e-4
 
 
 @dataclass(frozen=True)
@@ -116,6 +120,12 @@ class FormationAgent:
         self.inner_loop = InnerLoopObserver(
             cfg.mpc.ts_s, cfg.mpc.inner_loop_tau_s, cfg.mpc.inner_loop_delay_steps
         )
+        # r, v of (23): the vehicle's, or observed from its position (core.state_filter).
+        self.observer = PositionObserver(
+            cfg.mpc.ts_s, cfg.mpc.inner_loop_tau_s, cfg.mpc.inner_loop_delay_steps,
+            cfg.mpc.velocity_from_position_tau_s,
+        )  # fmt: skip
+        self._pos_prev, self._vel_prev = np.zeros(3), np.zeros(3)
         self.failures = 0
 
     def _stale_margin_m(self, vel_enu_m_s: F64, age_s: float) -> F64:
@@ -196,24 +206,33 @@ class FormationAgent:
     ) -> tuple[AttitudeThrustSetpoint, StepReport]:
         cfg = self.cfg.mpc
         prev = self._prev
+        gap_s = 0.0 if prev is None else own.t_s - prev.t_s
+        # r, v of (23): the vehicle's, or observed from its position (core.state_filter)
+        pos, vel = self.observer.update(
+            own.pos_enu_m, own.vel_enu_m_s, self.inner_loop.previous(), self._u_prev, gap_s
+        )
         if prev is None:  # first step: x(k-1) from the velocity, as if it had been steady
-            prev_pos = own.pos_enu_m - own.vel_enu_m_s * cfg.ts_s
-            prev_vel = own.vel_enu_m_s
+            prev_pos = pos - vel * cfg.ts_s
+            prev_vel = vel
         else:
-            prev_pos, prev_vel = prev.pos_enu_m, prev.vel_enu_m_s
-            gap_s = own.t_s - prev.t_s
-            if gap_s > 1.5 * cfg.ts_s:
-                # A lost state: Delta x of (23) is one step's increment, so take the mean rate
-                # over the gap (x(k) - x(k-g)) / g rather than a g-step difference.
+            prev_pos, prev_vel = self._pos_prev, self._vel_prev
+            if gap_s > 0.0 and abs(gap_s - cfg.ts_s) > GAP_TOL_S:
+                # Delta x of (23) is one step's increment: take the mean rate over the
+                # vehicle's own sample interval (x(k) - x(k-1)) Ts / gap, be the gap a lost
+                # state or the jitter of the vehicle's stream (PX4 SIH: 16-24 ms samples).
                 f = cfg.ts_s / gap_s
-                prev_pos = own.pos_enu_m - f * (own.pos_enu_m - prev.pos_enu_m)
-                prev_vel = own.vel_enu_m_s - f * (own.vel_enu_m_s - prev.vel_enu_m_s)
+                prev_pos = pos - f * (pos - prev_pos)
+                prev_vel = vel - f * (vel - prev_vel)
+            if gap_s > 1.5 * cfg.ts_s:
                 # The vehicle flew u(k-1) through the missed steps; so does the observer.
                 missed = min(int(round(gap_s / cfg.ts_s)) - 1, MAX_HELD_STEPS)
                 self.inner_loop.hold(missed, self._u_prev)
-        xi = incremental_state(
-            own.pos_enu_m, own.vel_enu_m_s, prev_pos, prev_vel, self.inner_loop.increment()
-        )  # (23)
+        xi = incremental_state(pos, vel, prev_pos, prev_vel, self.inner_loop.increment())  # (23)
+        self._pos_prev, self._vel_prev = pos, vel
+        if self.observer.enabled:
+            # y(k): the reported position (the observed one lags a constant unmodelled
+            # acceleration c by lambda^2 c gap^2 / b, core.state_filter; its increments do not)
+            xi[-3:] = own.pos_enu_m
         refs = self._references(own.t_s)
         ref = refs[1:]
         lo, hi, ids, stale, missing = self._collision_rows(own, neighbours)

@@ -198,9 +198,10 @@ def _scenario(doc: dict[str, Any], source: str) -> Scenario:
 
 def _controller(value: object) -> object:
     """[controller] before MpcConfig is built: the preset ``inner_loop`` fills
-    ``inner_loop_tau_s``, ``inner_loop_delay_steps``, ``rho`` and ``delta_u_max_m_s2`` where they
-    are not given (core.inner_loop.INNER_LOOP_PRESETS), and a scalar
-    ``inner_loop_tau_s`` stands for every axis."""
+    ``inner_loop_tau_s``, ``inner_loop_delay_steps``, ``rho``, ``delta_u_max_m_s2`` and
+    ``velocity_from_position_tau_s`` where they are not given
+    (core.inner_loop.INNER_LOOP_PRESETS), and a scalar ``inner_loop_tau_s`` stands for every
+    axis."""
     if not isinstance(value, dict):
         return value  # _build names the error
     _check_keys(MpcConfig, value, "controller", extra=frozenset({_INNER_LOOP}), partial=True)
@@ -218,6 +219,7 @@ def _controller(value: object) -> object:
         table.setdefault("inner_loop_delay_steps", preset.delay_steps(ts_s))
         table.setdefault("rho", preset.rho)
         table.setdefault("delta_u_max_m_s2", preset.delta_u_max_m_s2)
+        table.setdefault("velocity_from_position_tau_s", preset.velocity_from_position_tau_s)
     tau = table.get("inner_loop_tau_s")
     if isinstance(tau, int | float) and not isinstance(tau, bool):
         table["inner_loop_tau_s"] = [tau, tau, tau]

@@ -196,7 +196,8 @@ def cmd_table(args: argparse.Namespace) -> int:
             ground = cases.cut_scenario(FIG8, runs / "fig8_px4sih.toml", [1], "ground", None, sets)
 
             def sih() -> object:
-                out = cases.fly_px4(px4, ground, runs / "fig8_px4sih", PX4_MISSION_START_S)
+                out = cases.fly_px4(px4, ground, runs / "fig8_px4sih", PX4_MISSION_START_S,
+                                   args.truth)  # fmt: skip
                 tel = cases.read_telemetry(out)[1]
                 traces["PX4 SIH"] = tel
                 return cases.slot_metrics(tel, settle)
@@ -414,6 +415,11 @@ def main(argv: list[str] | None = None) -> int:
         help="render previous runs' RUNS/results.json (rows merged) instead of flying",
     )
     t.add_argument("--skip-px4", action="store_true")
+    t.add_argument(
+        "--truth",
+        action="store_true",
+        help="PX4 SIH fig8: record SIH's truth beside the estimate (truth_<id>.json)",
+    )
     t.add_argument("--skip-arducopter", action="store_true")
     t.set_defaults(func=cmd_table)
     args = p.parse_args(argv)

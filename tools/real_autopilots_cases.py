@@ -204,21 +204,35 @@ class GcsParams:
         self.sock.close()
 
 
-def fly_px4(bin_path: Path, scenario: Path, out: Path, mission_start_s: float) -> Path:
+def fly_px4(
+    bin_path: Path, scenario: Path, out: Path, mission_start_s: float, truth: bool = False
+) -> Path:
     """One PX4 SIH instance per vehicle (home: the world reference moved to its start), one
     agent each (ground start: the agent's own takeoff). A step disturbance becomes SIH wind
-    (F = SIH_KDV v_wind on the 1 kg quad), switched on and off on the vehicle's own clock."""
+    (F = SIH_KDV v_wind on the 1 kg quad), switched on and off on the vehicle's own clock.
+    ``truth``: also record SIH's truth beside PX4's estimate (real_autopilots_truth.py) into
+    ``out/truth_<id>.json`` (home in ``out/homes.json``)."""
     from mavformation.config import load_scenario
     from mavformation.geo import geodetic_from_enu
+    from tools.real_autopilots_procs import TRUTH_PORT_BASE
+    from tools.real_autopilots_truth import RawRecorder
 
     sc = load_scenario(scenario, [])
     aps = Autopilots(out)
     gcs = GcsParams()
+    recorders: dict[int, RawRecorder] = {}
     try:
         ids = [v.vehicle_id for v in sc.vehicles]
+        homes = {}
         for i, v in enumerate(sc.vehicles):
             e, n = float(v.start_enu_m[0]), float(v.start_enu_m[1])
-            aps.px4(bin_path, i, geodetic_from_enu(sc.world, e, n, 0.0))
+            home = geodetic_from_enu(sc.world, e, n, 0.0)
+            homes[v.vehicle_id] = (home.lat_deg, home.lon_deg, home.alt_m)
+            if truth:
+                recorders[v.vehicle_id] = RawRecorder(TRUTH_PORT_BASE + i)
+            aps.px4(bin_path, i, home)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "homes.json").write_text(json.dumps(homes))
         agents = []
         for i, vid in enumerate(ids):
             cmd = [PY, "-m", "mavformation.cli", "agent", str(scenario), "--vehicle-id", str(vid),
@@ -248,6 +262,9 @@ def fly_px4(bin_path: Path, scenario: Path, out: Path, mission_start_s: float) -
         rcs = {a.name: a.popen.returncode for a in agents}
         (out / "agents_exit.json").write_text(json.dumps(rcs))
     finally:
+        for vid, rec in recorders.items():
+            rec.close()
+            rec.save(out / f"truth_{vid}.json")
         gcs.close()
         aps.stop_all()
     return merge(out / "agents", out / "telemetry.csv")

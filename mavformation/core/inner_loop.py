@@ -28,6 +28,7 @@ class InnerLoopPreset:
     delay_s: float  # pure delay, s (rounded to control steps)
     rho: float  # input-increment weight R = rho I (35): the smallest with the margins below
     delta_u_max_m_s2: float  # bound on |Delta u| per step, 0 = off
+    velocity_from_position_tau_s: float = 0.0  # core/state_filter.py; 0 = the vehicle's r, v
 
     def delay_steps(self, ts_s: float) -> int:
         return int(round(self.delay_s / ts_s))
@@ -48,12 +49,15 @@ class InnerLoopPreset:
 #   attitude, split tau 0.10-0.15 s + d 0.11-0.16 s; thrust tau 0.025-0.05 s (SIH_T_TAU 0.05)
 #   plus a delay not established (0.10-0.15 s). One delay serves every axis: tau 0.12 s + 7 steps
 #   (0.14 s) laterally, the middle of the split, stable at both of its ends and at 0.26 s + 0;
-#   0.05 s + 7 steps on z.
+#   0.05 s + 7 steps on z. EKF2's velocity wanders off the truth by 0.1-0.3 m/s at 0.3-2 Hz in
+#   flight while its position follows the true velocity to ~0.05 m/s (docs/real_autopilots.md,
+#   "What the agent sees"): v is observed from the position, T = the lateral tau + d (0.26 s):
+#   nothing unexplained can be answered faster than that by this vehicle.
 # arducopter: ArduCopter SITL, GUIDED_NOGPS, thrust as thrust: attitude ~0.14 s late,
 #   ATC_INPUT_TC 0.15 (docs/real_autopilots.md); z: no lag.
 INNER_LOOP_PRESETS: dict[str, InnerLoopPreset] = {
     "ideal": InnerLoopPreset((0.0, 0.0, 0.0), 0.0, 0.01, 0.2),  # the paper's, MpcConfig's defaults
-    "px4": InnerLoopPreset((0.12, 0.12, 0.05), 0.14, 0.3, 0.0),
+    "px4": InnerLoopPreset((0.12, 0.12, 0.05), 0.14, 0.3, 0.0, 0.26),
     "arducopter": InnerLoopPreset((0.14, 0.14, 0.0), 0.0, 0.1, 0.0),
 }
 
@@ -84,6 +88,10 @@ class InnerLoopObserver:
     def state(self) -> F64:
         """z(k), read-only copy."""
         return self._z.copy()
+
+    def previous(self) -> F64:
+        """z(k-1), read-only copy."""
+        return self._z_prev.copy()
 
     def increment(self) -> F64:
         """z(k) - z(k-1), the inner-loop part of Delta x(k) in (23)."""

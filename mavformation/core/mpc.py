@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -97,6 +98,13 @@ class FormationMpc:
         assert np.shares_memory(self._l_thr_mt, self._l) and np.shares_memory(
             self._u_thr_mt, self._u
         )
+        self._nu = nu
+        self._z0 = np.zeros(nu + ns)  # the unconstrained point [w; s = 0] (_unconstrained)
+        self._y0 = np.zeros(n_rows)
+        self._z_last = np.zeros(nu + ns)
+        self._az = np.empty(n_rows)
+        self._warm_pending = False
+        self._A_dense = qp.A_dense
         self._backend: QpBackend
         self._rescue: QpBackend | None = None
         if cfg.solver == "daqp":
@@ -160,7 +168,9 @@ class FormationMpc:
         in_reach = (self._l_out3.max(axis=0) > -reach) | (self._u_out3.min(axis=0) < reach)
         np.multiply(in_reach, self.cfg.slack_weight_per_m, out=self._q_slack)
         self.thrust.bounds_into(u_prev_enu_m_s2, self._l_thr_mt, self._u_thr_mt)
-        res = self._backend.solve(self._q, self._l, self._u)
+        res = self._unconstrained()
+        if res is None:
+            res = self._backend.solve(self._q, self._l, self._u)
         rescued = False
         if self._rescue is not None and res.status is not SolveStatus.SOLVED:
             again = self._rescue.solve(self._q, self._l, self._u)
@@ -203,6 +213,30 @@ class FormationMpc:
             delta_u_violation_m_s2=du_viol,
             predicted_y_enu_m=y.reshape(n, 3),
         )
+
+    def _unconstrained(self) -> QpResult | None:
+        """The exact optimum when no row binds, else None (the solver is needed).
+
+        The cost is separable: 1/2 |w|^2 + q_w'w (whitened, P_w = I) plus 1/2 c |s|^2 + q_s's
+        with q_s >= 0, so w = -q_w and s = 0 minimise it over s >= 0 alone; if that point keeps
+        every row, it is the QP's solution (the unconstrained optimum of a convex problem is
+        optimal wherever it is feasible). The next OSQP solve starts from the last such point (zero
+        multipliers), not from OSQP's own older solution.
+        """
+        t0 = time.perf_counter()
+        z = self._z0
+        np.negative(self._q_du, out=z[: self._nu])
+        az = np.dot(self._A_dense, z, out=self._az)
+        if (az < self._l).any() or (az > self._u).any():
+            if self._warm_pending:  # OSQP last solved an older problem: start from this one's
+                self._warm_pending = False
+                if isinstance(self._backend, OsqpBackend):
+                    self._backend.warm_start(self._z_last, self._y0)
+            return None
+        self._z_last[:] = z
+        self._warm_pending = True
+        dt_us = (time.perf_counter() - t0) * 1e6
+        return QpResult(z.copy(), SolveStatus.SOLVED, 0, dt_us)
 
 
 @dataclass(frozen=True)

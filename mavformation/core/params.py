@@ -80,6 +80,9 @@ class MpcConfig:
     # after a pure delay of inner_loop_delay_steps control steps. 0 and 0: the paper's model.
     inner_loop_tau_s: Triple = (0.0, 0.0, 0.0)
     inner_loop_delay_steps: int = 0
+    # r, v of (23) observed from the vehicle's reported position through the model, both poles
+    # of the observer at exp(-Ts / this), s (core/state_filter.py); 0 = the vehicle's own r, v.
+    velocity_from_position_tau_s: float = 0.0
     osqp_eps_abs: float = 1.0e-4
     osqp_eps_rel: float = 1.0e-4
     osqp_max_iter: int = 1000  # ~8.5 ms worst case here (without a rescue solver)
@@ -178,6 +181,12 @@ class MpcConfig:
             raise ValueError(
                 f"inner_loop_delay_steps: must be in [0, horizon_n - control_horizon_m = "
                 f"{self.horizon_n - self.control_horizon_m}) steps, got {d}"
+            )
+        _finite("velocity_from_position_tau_s", self.velocity_from_position_tau_s)
+        if not 0.0 <= self.velocity_from_position_tau_s < t_h:
+            raise ValueError(
+                f"velocity_from_position_tau_s: must be in [0, horizon_n ts_s = {t_h:g}) s "
+                f"(0 = off), got {self.velocity_from_position_tau_s}"
             )
         for name in ("osqp_eps_abs", "osqp_eps_rel"):
             if not getattr(self, name) > 0:
