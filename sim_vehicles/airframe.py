@@ -346,7 +346,10 @@ def profile_airframe(
     check_params(profile, params)
     if prof.gains is None:
         return Airframe(params, pos_ned_m, yaw_rad, ground_z_ned_m=ground_z_ned_m)
-    loop = make_inner_loop(prof.gains, advertised_hover_thrust(prof.gains, params))
+    # Each vehicle's estimator error from its own seed: its start position in mm (deterministic).
+    p0 = [int(round(1000.0 * float(c))) for c in np.asarray(pos_ned_m, dtype=float)[:2]]
+    seed = (p0[0] * 1_000_003 + p0[1]) & 0xFFFFFFFF
+    loop = make_inner_loop(prof.gains, advertised_hover_thrust(prof.gains, params), seed)
     return Airframe(
         params,
         pos_ned_m,

@@ -2,7 +2,8 @@
 and figures: docs/vehicle_profiles.md): AttitudeControl's reference model (MC_REF_W_N, stepped on
 each new setpoint) and update (reduced attitude, MC_YAW_WEIGHT, rate limits), RateControl::update
 (P + I + D on the measured angular acceleration, K), and
-ControlAllocationSequentialDesaturation::mixAirmodeDisabled with its normalised quad-X mix.
+ControlAllocationSequentialDesaturation::mixAirmodeDisabled with its normalised quad-X mix,
+on EKF2's attitude estimate (px4_estimator.TiltBias: the true attitude with its tilt error).
 
 Each ``actuators`` call is one controller cycle at the physics substep -> per-rotor outputs u_i in
 [0, 1], each the fraction of that rotor's maximum thrust (SIH: thrust linear in u). Rotor order
@@ -31,6 +32,7 @@ from sim_vehicles.loop_math import (
     rotate,
 )
 from sim_vehicles.profiles import Px4Gains
+from sim_vehicles.px4_estimator import TiltBias
 
 U4 = tuple[float, float, float, float]
 _LAYOUT = ROTOR_LAYOUT["quad_x"]
@@ -182,8 +184,10 @@ class Px4InnerLoop:
     """PX4 attitude -> rate -> allocation (see module docstring); state: rate integrators and
     the gyro / angular-acceleration filters."""
 
-    def __init__(self, gains: Px4Gains) -> None:
+    def __init__(self, gains: Px4Gains, seed: int = 0) -> None:
+        """``seed``: of the estimator's tilt error (px4_estimator.TiltBias), one per vehicle."""
         self.gains = gains
+        self.tilt_bias = TiltBias(seed)
         self.reset()
 
     def reset(self, q_ned_frd: Quat | None = None, thrust_norm: float | None = None) -> None:
@@ -205,6 +209,11 @@ class Px4InnerLoop:
         if thrust_norm is not None:
             self._thrust_fifo.append((-math.inf, thrust_norm))
 
+    def estimate(self, q_ned_frd: Quat) -> Quat:
+        """EKF2's attitude for the true ``q_ned_frd`` (px4_estimator.TiltBias)."""
+        g = self.gains
+        return self.tilt_bias.estimate(q_ned_frd, g.ekf_tilt_bias_n_m_s2, g.ekf_tilt_bias_e_m_s2)
+
     def setpoint(self, ref: Sequence[float], attitude: bool) -> None:
         """A new setpoint arrived (mc_att_control: vehicle_attitude_setpoint updated): the
         reference model moves over the time since the previous one (the first one snaps)."""
@@ -224,7 +233,8 @@ class Px4InnerLoop:
     ) -> U4:
         """One cycle: state ``s`` (13-state), ``ref`` = q_ned_frd (attitude) or body rates."""
         g = self.gains
-        q = (s[6], s[7], s[8], s[9])
+        self.tilt_bias.step(h, g.ekf_tilt_wander_m_s2, g.ekf_tilt_wander_time_s)
+        q = self.estimate((s[6], s[7], s[8], s[9]))  # PX4 holds its estimate
         rate = (s[10], s[11], s[12])
         self._since_sp_s += h
         if attitude:

@@ -42,8 +42,11 @@ __all__ = [
 InnerLoop = Px4InnerLoop | ArduCopterInnerLoop
 
 
-def make_inner_loop(gains: Px4Gains | ArduCopterGains, hover_throttle: float) -> InnerLoop:
-    """A fresh inner loop for ``gains``; ``hover_throttle`` is MOT_THST_HOVER (ArduCopter)."""
+def make_inner_loop(
+    gains: Px4Gains | ArduCopterGains, hover_throttle: float, seed: int = 0
+) -> InnerLoop:
+    """A fresh inner loop for ``gains``; ``hover_throttle`` is MOT_THST_HOVER (ArduCopter),
+    ``seed`` the PX4 estimator error's (one per vehicle)."""
     if isinstance(gains, Px4Gains):
-        return Px4InnerLoop(gains)
+        return Px4InnerLoop(gains, seed)
     return ArduCopterInnerLoop(gains, hover_throttle)

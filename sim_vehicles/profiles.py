@@ -98,16 +98,28 @@ class Px4Gains:
     0.10-0.14 s, while roll/pitch show no transport delay), so it is applied to the thrust only,
     outside the attitude loop."""
 
+    ekf_tilt_bias_n_m_s2: float = 0.27
+    """Mean tilt error of PX4's attitude estimate, as the acceleration it leans the thrust
+    further north [m/s^2] (sim_vehicles/px4_estimator.py; PX4 SIH: +0.19 to +0.36 per flight,
+    mean of three 0.27)."""
+    ekf_tilt_bias_e_m_s2: float = -0.06
+    """The same, east [m/s^2] (PX4 SIH: -0.04 to -0.08, mean -0.06)."""
+    ekf_tilt_wander_m_s2: float = 0.11
+    """Standard deviation of the estimate's tilt wander about that mean, per axis [m/s^2]
+    (PX4 SIH: 0.07-0.19, mean 0.11); 0 = no wander."""
+    ekf_tilt_wander_time_s: float = 1.9
+    """Its correlation time [s] (PX4 SIH: 0.5-3.3 s, mean 1.9)."""
+
     def __post_init__(self) -> None:
         _check_fields(
             self,
             positive=(
-                "roll_p_1_s", "pitch_p_1_s", "yaw_p_1_s", "yaw_weight", "roll_rate_max_rad_s",
+                "ekf_tilt_wander_time_s", "roll_p_1_s", "pitch_p_1_s", "yaw_p_1_s", "yaw_weight", "roll_rate_max_rad_s",
                 "pitch_rate_max_rad_s", "yaw_rate_max_rad_s", "rate_k", "gyro_cutoff_hz",
                 "dgyro_cutoff_hz", "hover_thrust_param", "ref_w_n_rad_s",
             ),
             non_negative=(
-                "ref_ff", "ref_ff_max_rad_s", "thrust_delay_s", "roll_rate_p", "roll_rate_i",
+                "ref_ff", "ref_ff_max_rad_s", "thrust_delay_s", "ekf_tilt_wander_m_s2", "roll_rate_p", "roll_rate_i",
                 "roll_rate_d", "pitch_rate_p", "pitch_rate_i", "pitch_rate_d", "yaw_rate_p",
                 "yaw_rate_i", "rate_int_lim",
             ),
@@ -295,6 +307,10 @@ def advertised_params(gains: InnerLoopGains | None) -> dict[str, float]:
             "MC_YAWRATE_P": g.yaw_rate_p,
             "MC_YAWRATE_I": g.yaw_rate_i,
             "MC_AIRMODE": 0.0,
+            "SIM_EKF_TILT_N": g.ekf_tilt_bias_n_m_s2,
+            "SIM_EKF_TILT_E": g.ekf_tilt_bias_e_m_s2,
+            "SIM_EKF_TILT_SD": g.ekf_tilt_wander_m_s2,
+            "SIM_EKF_TILT_T": g.ekf_tilt_wander_time_s,
         }
     if isinstance(gains, ArduCopterGains):
         a = gains

@@ -7,10 +7,13 @@ step; the response is sampled at every physics substep. Pure: standard library +
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 from dataclasses import dataclass
 
 from sim_vehicles.airframe import Airframe, profile_airframe
+from sim_vehicles.inner_loop_px4 import Px4InnerLoop
 from sim_vehicles.attitude_control import AttitudeThrustCmd
 from sim_vehicles.params import VehicleParams
 from sim_vehicles.profiles import get_profile
@@ -55,8 +58,16 @@ def figures(samples: list[float], y_ref: float, dt_s: float, rates: list[float])
 
 
 def _airframe(profile: str, params: VehicleParams | None) -> Airframe:
+    """The profile's airframe hovering; the responses are the control law's, so the px4
+    profile's estimator tilt error (px4_estimator) is off."""
     p = get_profile(profile).airframe if params is None else params
-    return profile_airframe(profile, p, (0.0, 0.0, -10.0), 0.0, ground_z_ned_m=None)
+    a = profile_airframe(profile, p, (0.0, 0.0, -10.0), 0.0, ground_z_ned_m=None)
+    if isinstance(a.inner_loop, Px4InnerLoop):
+        a.inner_loop.gains = dataclasses.replace(
+            a.inner_loop.gains,
+            ekf_tilt_bias_n_m_s2=0.0, ekf_tilt_bias_e_m_s2=0.0, ekf_tilt_wander_m_s2=0.0,
+        )  # fmt: skip
+    return a
 
 
 SETPOINT_PERIOD_S = 0.02

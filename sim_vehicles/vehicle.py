@@ -208,6 +208,9 @@ class SimVehicle:
     def _kinematics(self) -> Kinematics:
         s = self.airframe.state
         p, v, q = s.pos_ned_m, s.vel_ned_m_s, s.q_ned_frd
+        estimate = getattr(self.airframe.inner_loop, "estimate", None)
+        if estimate is not None:  # the px4 profile reports its estimate, as PX4 (px4_estimator)
+            q = estimate((float(q[0]), float(q[1]), float(q[2]), float(q[3])))
         return Kinematics(
             (float(p[0]), float(p[1]), float(p[2])),
             (float(v[0]), float(v[1]), float(v[2])),

@@ -223,6 +223,11 @@ PX4_LIVE_PARAMS: dict[str, tuple[str, float, float, float]] = {
     "MC_PITCHRATE_D": ("pitch_rate_d", 1.0, 0.0, 0.01),
     "MC_YAWRATE_P": ("yaw_rate_p", 1.0, 0.0, 0.6),
     "MC_YAWRATE_I": ("yaw_rate_i", 1.0, 0.0, 1.0),
+    # Not PX4's: the px4 profile's estimator tilt error (px4_estimator.py), SIM_* as our own
+    "SIM_EKF_TILT_N": ("ekf_tilt_bias_n_m_s2", 1.0, -2.0, 2.0),
+    "SIM_EKF_TILT_E": ("ekf_tilt_bias_e_m_s2", 1.0, -2.0, 2.0),
+    "SIM_EKF_TILT_SD": ("ekf_tilt_wander_m_s2", 1.0, 0.0, 2.0),
+    "SIM_EKF_TILT_T": ("ekf_tilt_wander_time_s", 1.0, 0.01, 60.0),
 }
 
 

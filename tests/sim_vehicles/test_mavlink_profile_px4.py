@@ -79,6 +79,11 @@ def test_px4_profile_vehicle_lags_as_px4(ports: Any, mh: Any) -> None:
             ls.step((1.0, 0.0, 0.0, 0.0), HOVER)
         ack = c.set_mode_px4(1, OFFBOARD)
         assert ack is not None and ack.result == 0, ack
+        # PX4's control law: the profile's estimator wander held still (a constant tilt error of
+        # the estimate does not change how the estimate follows the setpoint)
+        c.mav.param_set_send(1, 1, b"SIM_EKF_TILT_SD", 0.0, 9)
+        echo = c.recv("PARAM_VALUE", 3.0, param_id="SIM_EKF_TILT_SD")
+        assert echo is not None and echo.param_value == 0.0
         for roll_p in (4.0, 12.0):
             if roll_p != 4.0:
                 c.mav.param_set_send(1, 1, b"MC_ROLL_P", roll_p, 9)

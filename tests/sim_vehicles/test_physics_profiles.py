@@ -43,11 +43,13 @@ ARDU = get_profile("arducopter")
 
 
 def _px4_airframe(gains: Px4Gains) -> Airframe:
+    """PX4's control law alone: the profile's estimator tilt error (px4_estimator) off."""
+    law = _without_estimator_error(gains)
     return Airframe(
         PX4.airframe,
         (0.0, 0.0, -10.0),
         ground_z_ned_m=None,
-        inner_loop=Px4InnerLoop(gains),
+        inner_loop=Px4InnerLoop(law),
         angular_damping_n_m_s=PX4.angular_damping_n_m_s,
     )
 
@@ -278,11 +280,44 @@ def test_inner_loops_hold_hover() -> None:
     for name in ("px4", "arducopter"):
         prof = get_profile(name)
         a = profile_airframe(name, prof.airframe, (0, 0, -10), ground_z_ned_m=None)
+        if isinstance(a.inner_loop, Px4InnerLoop):  # a perfect estimate (see the next test)
+            a.inner_loop.gains = _without_estimator_error(a.inner_loop.gains)
         cmd = AttitudeThrustCmd((1.0, 0.0, 0.0, 0.0), prof.airframe.hover_thrust_norm)
         for _ in range(100):
             a.step(cmd, 0.02)
         assert max(abs(float(v)) for v in a.state.pos_ned_m - (0, 0, -10)) < 1e-3, name
         assert isinstance(a.inner_loop, Px4InnerLoop | ArduCopterInnerLoop)
+
+
+def test_px4_commanded_level_leans_by_its_estimators_tilt_error() -> None:
+    """PX4 holds its estimate level: with the profile's mean tilt error b (wander off) the true
+    thrust leans by -b, so the vehicle accelerates by -b against SIH's linear drag c = 1 /s:
+    x(t) = -b (t' - 1/c + e^(-c t') / c) with t' = t, or t - 0.3 s for the attitude loop
+    turning the true attitude over (~0.3 s, docs/vehicle_profiles.md): the drift after 2 s
+    lies between the two."""
+    prof = get_profile("px4")
+    a = profile_airframe("px4", prof.airframe, (0, 0, -10), ground_z_ned_m=None)
+    assert isinstance(a.inner_loop, Px4InnerLoop)
+    g = dataclasses.replace(a.inner_loop.gains, ekf_tilt_wander_m_s2=0.0)
+    a.inner_loop.gains = g
+    cmd = AttitudeThrustCmd((1.0, 0.0, 0.0, 0.0), prof.airframe.hover_thrust_norm)
+    for _ in range(100):
+        a.step(cmd, 0.02)
+    c = prof.airframe.linear_drag_n_s_m / prof.airframe.mass_kg
+
+    def drift(t: float) -> float:
+        return t - 1.0 / c + math.exp(-c * t) / c
+
+    for axis, b in ((0, g.ekf_tilt_bias_n_m_s2), (1, g.ekf_tilt_bias_e_m_s2)):
+        x = float(a.state.pos_ned_m[axis])
+        lo, hi = sorted((-b * drift(2.0), -b * drift(1.7)))
+        assert lo <= x <= hi, (axis, x, lo, hi)
+
+
+def _without_estimator_error(g: Px4Gains) -> Px4Gains:
+    return dataclasses.replace(
+        g, ekf_tilt_bias_n_m_s2=0.0, ekf_tilt_bias_e_m_s2=0.0, ekf_tilt_wander_m_s2=0.0
+    )
 
 
 def test_figures_of_a_first_order_lag() -> None:
