@@ -194,9 +194,14 @@ def _px4_roll_p(roll_p: float) -> Airframe:
     """The px4 profile's airframe, hovering, with MC_ROLL_P = MC_PITCH_P = ``roll_p``."""
     prof = get_profile("px4")
     assert prof.gains is not None
-    gains = dataclasses.replace(prof.gains, roll_p_1_s=roll_p, pitch_p_1_s=roll_p,
-                                ekf_tilt_bias_n_m_s2=0.0, ekf_tilt_bias_e_m_s2=0.0,
-                                ekf_tilt_wander_m_s2=0.0)  # fmt: skip  the control law alone
+    gains = dataclasses.replace(
+        prof.gains,
+        roll_p_1_s=roll_p,
+        pitch_p_1_s=roll_p,
+        ekf_tilt_bias_n_m_s2=0.0,
+        ekf_tilt_bias_e_m_s2=0.0,
+        ekf_tilt_wander_m_s2=0.0,
+    )  # fmt: skip  the control law alone
     return Airframe(
         prof.airframe,
         (0.0, 0.0, -10.0),

@@ -134,7 +134,8 @@ def _settings(scenario: Path) -> str:
 
     c = dataclasses.asdict(load_scenario(scenario, []).controller)
     keys = [k for k in c if k.startswith(("inner_loop", "rho", "eta", "delta_u", "solver",
-                                          "phi_max", "horizon_n", "control_horizon"))]  # fmt: skip
+                                          "phi_max", "horizon_n", "control_horizon",
+                                          "velocity_from"))]  # fmt: skip
     head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"],
                           capture_output=True, text=True).stdout.strip()  # fmt: skip
     return f"commit {head}; [controller] " + ", ".join(f"{k} = {c[k]}" for k in keys)
@@ -149,13 +150,24 @@ def cmd_table(args: argparse.Namespace) -> int:
     sets = tuple(args.set)
     inner = _inner_loops(args.inner_loop)
     if args.from_results:
-        merged: dict[str, dict[str, object]] = {"fig8": {}, "fig10": {}, "rms": {}}
+        merged: dict[str, dict[str, object]] = {"fig8": {}, "fig10": {}, "rms": {}, "truth": {}}
         settings_seen: list[str] = []
         bins_seen: dict[str, str | None] = {"px4": None, "arducopter": None}
         for f in args.from_results:  # later files add or replace rows
             saved = json.loads(Path(f).read_text())
             for case, rows in saved["results"].items():
-                merged[case].update(rows)
+                merged.setdefault(case, {}).update(rows)
+            run = Path(f).parent / "fig8_px4sih"
+            settle_s = load_scenario(FIG8, []).settle_time_s
+            if (run / "truth_1.json").exists() and not saved["results"].get("truth"):
+                merged["truth"]["PX4 SIH"] = _truth(run, settle_s)  # from the raw recording
+            prof = Path(f).parent / "fig8_px4" / "telemetry.csv"
+            rms = merged["rms"].get("px4 profile vs PX4 SIH")
+            if isinstance(rms, dict) and "rms_sih_m" not in rms and prof.exists():
+                a = cases.read_telemetry(prof)[1]  # from the runs' own telemetry
+                b = cases.read_telemetry(run / "telemetry.csv")[1]
+                rms["rms_profile_m"] = cases.rms_error(a, settle_s)
+                rms["rms_sih_m"] = cases.rms_error(b, settle_s)
             if saved["settings"] not in settings_seen:
                 settings_seen.append(saved["settings"])
             bins_seen.update({k: v for k, v in saved["bins"].items() if v})
@@ -164,7 +176,7 @@ def cmd_table(args: argparse.Namespace) -> int:
         print(text)
         return 0
     px4, ac = binary(PX4_ENV), binary(ARDUCOPTER_ENV)
-    results: dict[str, dict[str, object]] = {"fig8": {}, "fig10": {}, "rms": {}}
+    results: dict[str, dict[str, object]] = {"fig8": {}, "fig10": {}, "rms": {}, "truth": {}}
     traces: dict[str, dict[str, object]] = {}
     settle = load_scenario(FIG8, []).settle_time_s
     air = cases.cut_scenario(FIG8, runs / "fig8_slot1_air.toml", [1], "air", None, sets)
@@ -198,6 +210,8 @@ def cmd_table(args: argparse.Namespace) -> int:
             def sih() -> object:
                 out = cases.fly_px4(px4, ground, runs / "fig8_px4sih", PX4_MISSION_START_S,
                                    args.truth)  # fmt: skip
+                if args.truth:
+                    results["truth"]["PX4 SIH"] = _truth(runs / "fig8_px4sih", settle)
                 tel = cases.read_telemetry(out)[1]
                 traces["PX4 SIH"] = tel
                 return cases.slot_metrics(tel, settle)
@@ -215,7 +229,11 @@ def cmd_table(args: argparse.Namespace) -> int:
         if "PX4 SIH" in traces and "sim-vehicles px4" in traces:
             a, b = traces["sim-vehicles px4"], traces["PX4 SIH"]
             rms = cases.rms_difference(a, b, settle)  # type: ignore[arg-type]
-            results["rms"]["px4 profile vs PX4 SIH"] = {"rms_m": rms}
+            results["rms"]["px4 profile vs PX4 SIH"] = {
+                "rms_m": rms,
+                "rms_profile_m": cases.rms_error(a, settle),  # type: ignore[arg-type]
+                "rms_sih_m": cases.rms_error(b, settle),  # type: ignore[arg-type]
+            }
     if "fig10" in args.only:
         f10 = load_scenario(FIG10, [])
         rule_from = min(c.active_from_s for v in f10.vehicles for c in v.collision)
@@ -245,6 +263,71 @@ def cmd_table(args: argparse.Namespace) -> int:
     Path(args.out).write_text(text)
     print(text)
     return 0
+
+
+def _drag_floor() -> str:
+    """The commanded tilt that fig8's slot costs on SIH's drag alone (no sway at all)."""
+    import math
+
+    from mavformation.config import load_scenario
+    from tools.real_autopilots_cases import SIH_KDV_N_S_M
+
+    sc = load_scenario(FIG8, [])
+    v = sc.formation.trajectory.speed_m_s
+    a = SIH_KDV_N_S_M / 1.0 * v  # the 1 kg SIH quad
+    tilt = math.degrees(math.atan(a / sc.controller.g_m_s2))
+    return (f"- Tilt floor on PX4 SIH: fig8's slot flies at {v:g} m/s, and SIH's linear drag "
+            f"(SIH_KDV {SIH_KDV_N_S_M:g} N/(m/s), 1 kg) costs {a:g} m/s^2 to hold it: a commanded "
+            f"tilt of atan({a:g} / g) = {tilt:.2f} deg with no sway at all, above the < 2 deg "
+            "target (which assumes a drag-free vehicle).")  # fmt: skip
+
+
+def _truth(run: Path, settle_s: float) -> dict[str, object]:
+    """EKF2 against SIH's truth after the settle time (real_autopilots_truth.analyse)."""
+    from tools.real_autopilots_truth import analyse
+
+    home = json.loads((run / "homes.json").read_text())["1"]
+    t0_ms = (PX4_MISSION_START_S + settle_s) * 1e3
+    out = analyse(run / "truth_1.json", tuple(home), t0_ms, t0_ms + 1e5)
+    return {k: v for k, v in out.items() if k != "thrust_sp"}
+
+
+TRUTH_ROWS = (
+    ("vel", "reported velocity - true velocity [m/s]"),
+    ("posrate", "reported position's rate over its interval - true velocity [m/s]"),
+    ("pos", "reported position - true position [m]"),
+    ("tilt_acc", "EKF2 tilt - true tilt, as g tan [m/s^2]"),
+)
+
+
+def _truth_rows(truth: dict[str, object]) -> list[str]:
+    lines = ["", "## What the agent sees (PX4 SIH: EKF2 against SIH's truth)", "",
+             "The fig8-slot flight with `--truth`: LOCAL_POSITION_NED / ATTITUDE (EKF2, what the",
+             "agent and PX4's own attitude loop see) against HIL_STATE_QUATERNION (SIH's truth),",
+             "after the settle time, per NED axis: mean, standard deviation about it, and the",
+             "reported sample interval. The truth is timed by arrival on PX4's clock (fitted rate",
+             "and least-queued offset: SIH steps PX4 in lockstep, so PX4's clock runs slower than",
+             "the wall's under load).", "",
+             "| flight | quantity | N mean | N std | E mean | E std | D mean | D std |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]  # fmt: skip
+    for name, t in truth.items():
+        assert isinstance(t, dict)
+        if "error" in t:
+            lines.append(f"| {name} | failed: {t['error']} | | | | | | |")
+            continue
+        for key, label in TRUTH_ROWS:
+            cells = []
+            for ax in "NED":
+                e = t.get(f"{key}_{ax}")
+                ok = isinstance(e, dict)
+                cells += [f"{e['err_mean']:+.3f}", f"{e['err_rms']:.3f}"] if ok else ["-", "-"]
+            lines.append(f"| {name} | {label} | " + " | ".join(cells) + " |")
+        iv = t["lpos_interval_ms"]
+        lines.append(f"| {name} | LOCAL_POSITION_NED interval [ms], 5/50/95 % | {iv[0]:.0f} / "
+                     f"{iv[1]:.0f} / {iv[2]:.0f} | | | | | |")  # fmt: skip
+        lines.append(f"| {name} | PX4 clock per wall second | {t['px4_clock_per_wall']:.4f} | | "
+                     "| | | |")  # fmt: skip
+    return lines
 
 
 def _shown_args() -> list[str]:
@@ -372,10 +455,20 @@ def render(results: dict[str, dict[str, object]], settings: str, bins: dict[str,
     if isinstance(rms, dict):
         lines.append(f"Error traces |p - ref| after 8 s, px4 profile vs PX4 SIH: RMS difference "
                      f"{rms['rms_m']:.3f} m (target < 0.03 m).")  # fmt: skip
+        if "rms_sih_m" in rms:
+            lines += ["", f"RMS of |p - ref| itself: px4 profile {rms['rms_profile_m']:.3f} m, "
+                      f"PX4 SIH {rms['rms_sih_m']:.3f} m. Where the error is driven by random "
+                      "estimator errors, two honest flights are two independent draws: their "
+                      "traces do not coincide, and the expected square of their difference is "
+                      "the sum of the two variances of |p - ref| plus the square of the "
+                      "difference of their means, however alike their statistics. One pair of "
+                      "flights is one sample of it."]  # fmt: skip
     else:
         lines.append("Not measured in this run (needs the `px4` profile and the PX4 binary).")
+    if results.get("truth"):
+        lines += _truth_rows(results["truth"])
     lines += _inner_rows(inner)
-    lines += ["", "## How the real autopilots are flown", "", *NOTES, ""]
+    lines += ["", "## How the real autopilots are flown", "", *NOTES, _drag_floor(), ""]
     return "\n".join(lines)
 
 

@@ -140,6 +140,11 @@ def error_trace(tel: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     return tel["t_s"], err
 
 
+def rms_error(a: dict[str, np.ndarray], from_s: float) -> float:
+    t, e = error_trace(a)
+    return float(np.sqrt(np.mean(e[t >= from_s] ** 2)))
+
+
 def rms_difference(a: dict[str, np.ndarray], b: dict[str, np.ndarray], from_s: float) -> float:
     ta, ea = error_trace(a)
     tb, eb = error_trace(b)

@@ -160,6 +160,13 @@ def analyse(path: Path, home: tuple[float, float, float], t_from_ms: float,
                                   "est_pp": float(np.ptp(ests[q][:, a])),
                                   "true_pp": float(np.ptp(tr)), "best_shift_s": s,
                                   "rms_at_shift": rms}  # fmt: skip
+    # the reported position's own rate over the reported interval, against the true velocity
+    rate_t = 0.5 * (tl[1:] + tl[:-1])
+    for a, name in enumerate("NED"):
+        rate_v = np.diff(ests["pos"][:, a]) / np.diff(tl)
+        err = rate_v - np.interp(rate_t, th, truth_vel[:, a])
+        spread = float(np.sqrt(np.mean((err - err.mean()) ** 2)))
+        out[f"posrate_{name}"] = {"err_mean": float(err.mean()), "err_rms": spread}
     # EKF attitude vs truth (tilt acceleration equivalents)
     at = raw["ATTITUDE"]
     wa = (at[:, 1] >= t_from_ms) & (at[:, 1] <= t_to_ms)
