@@ -114,12 +114,14 @@ class Px4Gains:
         _check_fields(
             self,
             positive=(
-                "ekf_tilt_wander_time_s", "roll_p_1_s", "pitch_p_1_s", "yaw_p_1_s", "yaw_weight", "roll_rate_max_rad_s",
+                "ekf_tilt_wander_time_s", "roll_p_1_s", "pitch_p_1_s", "yaw_p_1_s", "yaw_weight",
+                "roll_rate_max_rad_s",
                 "pitch_rate_max_rad_s", "yaw_rate_max_rad_s", "rate_k", "gyro_cutoff_hz",
                 "dgyro_cutoff_hz", "hover_thrust_param", "ref_w_n_rad_s",
             ),
             non_negative=(
-                "ref_ff", "ref_ff_max_rad_s", "thrust_delay_s", "ekf_tilt_wander_m_s2", "roll_rate_p", "roll_rate_i",
+                "ref_ff", "ref_ff_max_rad_s", "thrust_delay_s", "ekf_tilt_wander_m_s2",
+                "roll_rate_p", "roll_rate_i",
                 "roll_rate_d", "pitch_rate_p", "pitch_rate_i", "pitch_rate_d", "yaw_rate_p",
                 "yaw_rate_i", "rate_int_lim",
             ),

@@ -8,13 +8,12 @@ step; the response is sampled at every physics substep. Pure: standard library +
 from __future__ import annotations
 
 import dataclasses
-
 import math
 from dataclasses import dataclass
 
 from sim_vehicles.airframe import Airframe, profile_airframe
-from sim_vehicles.inner_loop_px4 import Px4InnerLoop
 from sim_vehicles.attitude_control import AttitudeThrustCmd
+from sim_vehicles.inner_loop_px4 import Px4InnerLoop
 from sim_vehicles.params import VehicleParams
 from sim_vehicles.profiles import get_profile
 

@@ -100,10 +100,7 @@ class FormationMpc:
         )
         self._nu = nu
         self._z0 = np.zeros(nu + ns)  # the unconstrained point [w; s = 0] (_unconstrained)
-        self._y0 = np.zeros(n_rows)
-        self._z_last = np.zeros(nu + ns)
         self._az = np.empty(n_rows)
-        self._warm_pending = False
         self._A_dense = qp.A_dense
         self._backend: QpBackend
         self._rescue: QpBackend | None = None
@@ -220,21 +217,17 @@ class FormationMpc:
         The cost is separable: 1/2 |w|^2 + q_w'w (whitened, P_w = I) plus 1/2 c |s|^2 + q_s's
         with q_s >= 0, so w = -q_w and s = 0 minimise it over s >= 0 alone; if that point keeps
         every row, it is the QP's solution (the unconstrained optimum of a convex problem is
-        optimal wherever it is feasible). The next OSQP solve starts from the last such point (zero
-        multipliers), not from OSQP's own older solution.
+        optimal wherever it is feasible). OSQP's next solve starts from its own last solution:
+        warm-started from this point with zero multipliers instead, it needed more iterations
+        where rows came in, and Fig 9(b)'s lockstep and offline runs, which differ only in
+        floating-point paths, then parted by 4.7 mm instead of 0.15 mm through rescue hand-overs.
         """
         t0 = time.perf_counter()
         z = self._z0
         np.negative(self._q_du, out=z[: self._nu])
         az = np.dot(self._A_dense, z, out=self._az)
         if (az < self._l).any() or (az > self._u).any():
-            if self._warm_pending:  # OSQP last solved an older problem: start from this one's
-                self._warm_pending = False
-                if isinstance(self._backend, OsqpBackend):
-                    self._backend.warm_start(self._z_last, self._y0)
             return None
-        self._z_last[:] = z
-        self._warm_pending = True
         dt_us = (time.perf_counter() - t0) * 1e6
         return QpResult(z.copy(), SolveStatus.SOLVED, 0, dt_us)
 
