@@ -400,3 +400,23 @@ def test_with_a_rescue_osqp_hands_over_after_rescue_after_iter() -> None:
     assert step.rescued and step.status is SolveStatus.SOLVED
     assert step.iterations == 1 + exact.iterations  # OSQP's one, then DAQP's
     np.testing.assert_allclose(step.delta_u, exact.delta_u, atol=1e-9)
+
+
+def test_no_binding_row_is_solved_without_osqp_exactly() -> None:
+    """A small offset from the reference: no row binds, so the unconstrained optimum w = -q
+    (whitened, slacks 0) is the solution: 0 OSQP iterations, and DAQP's exact answer."""
+    xi = _xi(np.array([0.0, 0.001, 2.0]), np.zeros(3))  # Delta u ~0.01, inside the 0.2 bound
+    ref = np.tile([0.0, 0.0, 2.0], (N, 1))
+    step = FormationMpc(CFG).solve(xi, np.zeros(3), ref, FREE_LO, FREE_HI)
+    exact = FormationMpc(MpcConfig(solver="daqp")).solve(xi, np.zeros(3), ref, FREE_LO, FREE_HI)
+    assert step.iterations == 0 and step.status is SolveStatus.SOLVED and not step.rescued
+    np.testing.assert_allclose(step.delta_u, exact.delta_u, atol=1e-9)
+
+
+def test_a_binding_row_still_goes_to_the_solver() -> None:
+    """A 1 m step wants more than the 10 deg cone: the unconstrained point breaks a thrust row,
+    so OSQP (or its rescue) solves, and the answer keeps the rows."""
+    xi = _xi(np.array([0.0, 0.0, 2.0]), np.zeros(3))
+    ref = np.tile([1.0, 1.0, 3.0], (N, 1))
+    step = FormationMpc(CFG).solve(xi, np.zeros(3), ref, FREE_LO, FREE_HI)
+    assert step.iterations > 0 and step.hard_violation_n <= 1e-2
