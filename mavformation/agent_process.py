@@ -34,7 +34,9 @@ class AgentOptions:
     zenoh: ZenohSessionConfig
     swarm: str = "default"
     lockstep: bool = False
-    mission_start_s: float = 0.0  # vehicle time of the mission's t = 0 (lockstep: 0)
+    mission_start_s: float | None = None  # vehicle time of t = 0; None: agreed over Zenoh
+    max_start_offset_m: float = 1.0  # refused farther than this from its start at t = 0
+    clock_wait_s: float = 30.0  # longest wait for an agreed t = 0
     out_dir: Path | None = None
     end_action: Literal["hold", "land"] = "hold"
     step_timeout_s: float = 2.0  # lockstep: longest wait for a neighbour's state of a step
@@ -62,8 +64,10 @@ def mission_config(o: AgentOptions, retry_connect: bool = False) -> MissionConfi
         hover=hover_setpoint(c.mass_kg, c.g_m_s2, c.heading_enu_rad),
         lockstep=o.lockstep,
         ground_start=sc.start == "ground",
-        takeoff_alt_amsl_m=sc.world.alt_m + float(v.start_enu_m[2]),
         mission_start_s=o.mission_start_s,
+        group_ids=tuple(sorted(x.vehicle_id for x in sc.vehicles)),
+        clock_wait_s=o.clock_wait_s,
+        max_start_offset_m=o.max_start_offset_m,
         end_action=o.end_action,
         step_timeout_s=o.step_timeout_s,
         neighbour_wait_s=o.neighbour_wait_s,

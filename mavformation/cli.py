@@ -216,6 +216,8 @@ def _cmd_agent(args: argparse.Namespace) -> int:
                 swarm=args.swarm,
                 lockstep=args.lockstep,
                 mission_start_s=args.mission_start_s,
+                clock_wait_s=args.clock_wait_s,
+                max_start_offset_m=args.max_start_offset_m,
                 out_dir=Path(args.out) if args.out else None,
                 end_action=args.end_action,
                 autopilot=args.autopilot,
@@ -353,7 +355,18 @@ def build_parser() -> argparse.ArgumentParser:
         "vehicle for a session each (per-agent certificates), else one shared session",
     )
     ag.add_argument("--lockstep", action="store_true", help="lockstep (docs/lockstep.md)")
-    ag.add_argument("--mission-start-s", type=float, default=0.0, help="vehicle time of t = 0")
+    ag.add_argument(
+        "--mission-start-s", type=float, default=None,
+        help="expert override: vehicle time of t = 0 (default: t = 0 agreed over Zenoh with "
+        "every agent of the scenario, mapped to the vehicle's clock by TIMESYNC; lockstep: 0)",
+    )  # fmt: skip
+    ag.add_argument(
+        "--clock-wait-s", type=float, default=30.0, help="longest wait for an agreed t = 0 [s]"
+    )
+    ag.add_argument(
+        "--max-start-offset-m", type=float, default=1.0,
+        help="refuse to start a vehicle farther than this from its start_enu_m [m]",
+    )  # fmt: skip
     ag.add_argument("--out", help="directory for agent_<id>.csv")
     ag.add_argument("--end-action", choices=("hold", "land"), default="hold")
     ag.add_argument(

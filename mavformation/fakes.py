@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mavformation.mission_clock import ClockSync, ClockVote
 from mavformation.ports import (
     AttitudeThrustSetpoint,
     NeighbourBusError,
@@ -55,8 +56,9 @@ def _thrust_accel_enu_m_s2(sp: AttitudeThrustSetpoint, mass_kg: float, g_m_s2: f
 
 @dataclass
 class FakeVehicle:
-    """ports.MissionLink in memory. Vehicle time is the clock's (boot at 0); in ``lockstep`` a
-    step's state is followed by the next only once a setpoint answers it (docs/lockstep.md)."""
+    """ports.MissionLink in memory. Vehicle time is the clock's minus ``boot_at_s`` (the world
+    time it booted at); the clock is also the wall clock (``sync_clock`` measures exactly). In
+    ``lockstep`` a step's state is followed by the next only once a setpoint answers it."""
 
     clock: FakeClock
     start_enu_m: tuple[float, float, float]
@@ -64,7 +66,7 @@ class FakeVehicle:
     g_m_s2: float = 9.81
     ts_s: float = 0.02
     lockstep: bool = False
-    ground_alt_amsl_m: float = 0.0  # takeoff(alt) climbs to alt - ground_alt_amsl_m
+    boot_at_s: float = 0.0  # world time of the vehicle's boot (vehicle time 0)
     connect_failures: int = 0  # the first n connects fail...
     connect_takes_s: float = 0.0  # ...each after this long (the clock is advanced)
     takeoff_error: str | None = None
@@ -76,6 +78,7 @@ class FakeVehicle:
     calls: list[str] = field(default_factory=list)  # blocking calls made, in order
     setpoints: list[AttitudeThrustSetpoint] = field(default_factory=list)
     mode: str = "manual"
+    takeoff_alt_m: float | None = None  # the last takeoff's height above home
     armed: bool = False
     closed: bool = False
 
@@ -99,12 +102,17 @@ class FakeVehicle:
         self._connected = True
         return {"kind": "fake"}
 
-    def takeoff(self, alt_amsl_m: float) -> None:
+    def takeoff(self, alt_m: float) -> None:
         self.calls.append("takeoff")
+        self.takeoff_alt_m = alt_m
         if self.takeoff_error is not None:
             raise VehicleLinkError(self.takeoff_error)
         self.armed = True
-        self.pos_enu_m[2] = alt_amsl_m - self.ground_alt_amsl_m  # a perfect climb
+        self.pos_enu_m[2] += alt_m  # a perfect climb from home
+
+    def sync_clock(self, timeout_s: float) -> ClockSync:
+        self.calls.append("sync_clock")
+        return ClockSync(-self.boot_at_s, 0.0, 0.0, 1)
 
     def start_offboard(self, hover: AttitudeThrustSetpoint) -> None:
         self.calls.append("start_offboard")
@@ -137,7 +145,7 @@ class FakeVehicle:
         if self._returned >= self._k:
             return None
         self._returned = self._k
-        t_s = self._k * self.ts_s
+        t_s = self._k * self.ts_s  # vehicle time
         return OwnState(t_s, self.pos_enu_m.copy(), self.vel_enu_m_s.copy(), self._k)
 
     def send_setpoint(self, sp: AttitudeThrustSetpoint) -> None:
@@ -177,13 +185,14 @@ class FakeVehicle:
         answer brings it at once and sets ``fresh``)."""
         if not self._connected or self.lockstep:
             return math.inf
-        t_s = (math.floor(self.clock.t_s / self.ts_s + 1e-9) + 1) * self.ts_s
+        vt_s = self.clock.t_s - self.boot_at_s
+        t_s = (math.floor(vt_s / self.ts_s + 1e-9) + 1) * self.ts_s + self.boot_at_s
         return t_s if t_s < self.lost_at_s else math.inf
 
     def _catch_up(self) -> None:
         if self.lockstep:
             return
-        k_now = int(math.floor(self.clock.t_s / self.ts_s + 1e-9))
+        k_now = int(math.floor((self.clock.t_s - self.boot_at_s) / self.ts_s + 1e-9))
         while self._k < k_now:
             self._integrate()
 
@@ -202,6 +211,8 @@ class FakeNetwork:
         self.states: dict[int, list[NeighbourState]] = {}
         self.present: set[int] = set()
         self.listeners: list[Callable[[], None]] = []
+        self.votes: dict[int, ClockVote] = {}
+        self.vote_puts = 0
 
     def join(self, vehicle_id: int) -> None:
         self.present.add(vehicle_id)
@@ -267,6 +278,16 @@ class FakeBus:
 
     def counters(self) -> dict[str, int]:
         return {"accepted": sum(len(v) for k, v in self._net.states.items() if k != self.own_id)}
+
+    def put_clock_vote(self, vote: ClockVote) -> None:
+        if vote.vehicle_id != self.own_id:
+            raise ValueError(f"bus of vehicle {self.own_id} cannot vote for {vote.vehicle_id}")
+        self._net.votes[self.own_id] = vote
+        self._net.vote_puts += 1
+        self._net._changed()
+
+    def clock_votes(self) -> Mapping[int, ClockVote]:
+        return {k: v for k, v in self._net.votes.items() if k != self.own_id}
 
     def close(self) -> None:
         if not self.closed:

@@ -3,12 +3,15 @@
 ``Mission.poll(now_s, events) -> Poll`` is the whole mission of `mavformation agent`, for one
 vehicle, whatever drives it (mavformation/mission_driver.py: one loop for one agent or a host's
 K agents; tests: fakes and a simulated clock). ``now_s`` is the driver's monotonic wall clock;
-the mission clock is the vehicle's (its states' ``t_s`` minus ``mission_start_s``).
+the mission clock is the vehicle's (its states' ``t_s`` minus the mission start on the vehicle's
+clock: agreed over the bus and mapped with the link's clock offset, mavformation/mission_clock.py,
+or ``mission_start_s`` when given; 0 in lockstep).
 
 States (docs/agent_mavlink.md, docs/lockstep.md):
 
-    CONNECTING -> OPENING_BUS -> WAITING_NEIGHBOURS -> [TAKING_OFF] -> [WAITING_START]
-        -> ENGAGING -> FLYING (lockstep: PARKED until the rule neighbours' states of the step)
+    CONNECTING -> OPENING_BUS -> WAITING_NEIGHBOURS -> [TAKING_OFF] -> [SYNCING -> AGREEING]
+        -> [WAITING_START] -> ENGAGING
+        -> FLYING (lockstep: PARKED until the rule neighbours' states of the step)
         -> HANDING_BACK -> DONE
 
 What may block (connect, open the bus, takeoff, offboard + arm, hand-back) is asked for with a
@@ -27,13 +30,23 @@ from __future__ import annotations
 import json
 import logging
 import math
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from typing import Literal
 
 import numpy as np
 
 from mavformation.agent import FormationAgent, StepReport
+from mavformation.mission_clock import (
+    VOTE_PERIOD_S,
+    Agreed,
+    AgreementConfig,
+    ClockAgreement,
+    ClockSync,
+    Refused,
+    mission_start_vehicle_s,
+)
 from mavformation.mission_protocol import (
     ALIVE_CHECK_S,
     AT_START_M,
@@ -78,7 +91,14 @@ log = logging.getLogger("mavformation.agent")
 
 
 class Mission:
-    def __init__(self, cfg: MissionConfig, agent: FormationAgent, link: MissionLink) -> None:
+    def __init__(
+        self,
+        cfg: MissionConfig,
+        agent: FormationAgent,
+        link: MissionLink,
+        wall_clock: Callable[[], float] = time.time,
+    ) -> None:
+        """``wall_clock``: Unix time, shared by the swarm's hosts (NTP), for the agreed t = 0."""
         self.cfg = cfg
         self.agent = agent
         self.link = link
@@ -94,7 +114,10 @@ class Mission:
         self._connected = False
         self._deadline_s = 0.0  # connect retry / neighbour wait / lockstep step wait
         self._last_state_s = 0.0  # driver time of the last own state (alive checks)
-        self._at_start = False
+        self._last_own: OwnState | None = None
+        self._commanded = False  # a takeoff or offboard was asked for: hand back at the end
+        self._climbing = False  # ground start: takeoff accepted, climbing to the start
+        self._climbed = False
         self._parked: OwnState | None = None
         self._republish_s = 0.0
         self._end_code = EXIT_OK
@@ -106,12 +129,20 @@ class Mission:
         self.own_missed = 0  # control steps never solved (gaps of the vehicle's clock, in ts_s)
         self.left_offboard = False
         self.last_rep: StepReport | None = None
+        self._wall = wall_clock
+        # The mission start on the vehicle's clock (None: not agreed yet).
+        self.start_s: float | None = 0.0 if cfg.lockstep else cfg.mission_start_s
+        self._agreement: ClockAgreement | None = None
+        self._t0_unix_s = 0.0
+        self._next_vote_s = 0.0
+        self._sync: ClockSync | None = None
 
     @property
     def waits_on_bus(self) -> bool:
         """Whether a neighbour's state or token can move the mission on now (the bus's callback
         wakes the loop only then: in real-time flight the own states pace it)."""
-        return self.phase in (Phase.OPENING_BUS, Phase.WAITING_NEIGHBOURS) or bool(self._parked)
+        waiting = (Phase.OPENING_BUS, Phase.WAITING_NEIGHBOURS, Phase.AGREEING)
+        return self.phase in waiting or bool(self._parked)
 
     # --- the one entry point ------------------------------------------------------------------
 
@@ -144,7 +175,10 @@ class Mission:
             if ev.op is not self._pending:
                 raise ValueError(f"{ev.op.value} done while {self._pending} was pending")
             self._pending = None
-            self._op_done(now_s, ev)
+            if ev.op is Op.SYNC_CLOCK and not self._stop:
+                self._synced(now_s, ev)
+            else:
+                self._op_done(now_s, ev)
 
     def _op_done(self, now_s: float, ev: OpDone) -> None:
         vid, err = self.cfg.vehicle_id, ev.error
@@ -189,6 +223,10 @@ class Mission:
     def _advance(self, now_s: float) -> None:
         if self.phase is Phase.WAITING_NEIGHBOURS:
             self._wait_neighbours(now_s)
+        elif self.phase is Phase.TAKING_OFF and self._climbing:
+            self._climb(now_s)
+        elif self.phase is Phase.AGREEING:
+            self._agree(now_s)
         elif self.phase is Phase.WAITING_START:
             self._wait_start(now_s)
         elif self.phase is Phase.FLYING:
@@ -203,22 +241,132 @@ class Mission:
                 msg = f"agent {c.vehicle_id}: neighbours {ids} not present after {wait_s} s"
                 self._fail(msg, EXIT_NEIGHBOURS)
             return
-        self._out.append(OpenTelemetry())
-        if c.ground_start:  # climb to the start position with the vehicle's own takeoff
+        if c.ground_start:
+            # The climb's height is above the vehicle's home (where it stands now), never an
+            # altitude computed from [world]: wait for a state to know where it stands.
+            own = self.link.latest_state()
+            if own is None:
+                return
+            self._last_own, self._last_state_s = own, now_s
+            self._out.append(OpenTelemetry())
             self.phase = Phase.TAKING_OFF
-            self._run(Op.TAKEOFF, c.takeoff_alt_amsl_m)
-        else:
-            self._after_takeoff(now_s)
+            self._run(Op.TAKEOFF, float(self._start_enu_m[2] - own.pos_enu_m[2]))
+            return
+        self._out.append(OpenTelemetry())
+        self._after_takeoff(now_s)
 
     def _after_takeoff(self, now_s: float) -> None:
-        if self.cfg.lockstep:
+        c = self.cfg
+        if c.lockstep:
             self._engage()
+        elif c.ground_start and not self._climbed:  # real time: wait until at the start
+            self.phase = Phase.TAKING_OFF
+            self._climbing = True
+            self._deadline_s = now_s + c.climb_wait_s
+            self._last_state_s = now_s
+            self._climb(now_s)
+        elif self.start_s is None:  # t = 0 agreed over the bus
+            group = c.group_ids or tuple(sorted({c.vehicle_id, *c.rule_ids}))
+            acfg = AgreementConfig(c.vehicle_id, group, c.clock_lead_s, START_LEAD_S + 0.5,
+                                   c.clock_wait_s)  # fmt: skip
+            self._agreement = ClockAgreement(acfg, self._wall())
+            off = self._start_offset_m()
+            if off is not None and off > c.max_start_offset_m:  # the others refuse too
+                self._refuse_start(off)
+                return
+            # The vehicle's clock first (its probes take ~0.4 s), then the vote: once t = 0 is
+            # agreed, it only has to be mapped.
+            self.phase = Phase.SYNCING
+            self._run(Op.SYNC_CLOCK, 2.0)
         else:  # real time: on the vehicle's clock, until just before the mission start
             self.phase = Phase.WAITING_START
             self._last_state_s = now_s
             self._wait_start(now_s)
 
+    def _start_offset_m(self) -> float | None:
+        """How far the vehicle is from its start position now (None: no state yet)."""
+        own = self.link.latest_state()
+        if own is not None:
+            self._last_own = own
+        last = self._last_own
+        return None if last is None else float(np.linalg.norm(last.pos_enu_m - self._start_enu_m))
+
+    def _refuse_start(self, off_m: float) -> None:
+        c = self.cfg
+        why = (
+            f"vehicle {c.vehicle_id} is {off_m:.2f} m from its start position "
+            f"{list(c.start_enu_m)} (max_start_offset_m = {c.max_start_offset_m:g} m)"
+        )
+        if self._agreement is not None and self.bus is not None:
+            self.bus.put_clock_vote(self._agreement.vote(why))
+        self._fail(f"agent {c.vehicle_id}: refusing to start: {why}", EXIT_VEHICLE)
+
+    def _climb(self, now_s: float) -> None:
+        """Ground start, real time: ready for t = 0 once at the start position (or refused)."""
+        off = self._start_offset_m()
+        if off is not None:
+            self._last_state_s = now_s
+            if off < AT_START_M:
+                self._climbed = True
+                self._after_takeoff(now_s)
+                return
+        if now_s >= self._deadline_s:
+            if off is None:
+                self._fail(f"agent {self.cfg.vehicle_id}: no state while climbing", EXIT_VEHICLE)
+            else:
+                self._refuse_start(off)
+
+    def _agree(self, now_s: float) -> None:
+        """Vote until t = 0 is agreed (mission_clock.py), then map it to the vehicle clock."""
+        ag, bus = self._agreement, self.bus
+        assert ag is not None and bus is not None
+        vote, outcome = ag.step(self._wall(), bus.clock_votes())
+        if now_s >= self._next_vote_s or outcome is not None:
+            self._next_vote_s = now_s + VOTE_PERIOD_S
+            try:
+                bus.put_clock_vote(vote)
+            except NeighbourBusError as exc:
+                self._fail(f"agent {self.cfg.vehicle_id}: {exc}", EXIT_HOST)
+                return
+        if isinstance(outcome, Refused):
+            self._fail(f"agent {self.cfg.vehicle_id}: {outcome.reason}", EXIT_NEIGHBOURS)
+        elif isinstance(outcome, Agreed):
+            self._t0_unix_s = outcome.t0_unix_s
+            self._started_clock(now_s)
+
+    def _synced(self, now_s: float, ev: OpDone) -> None:
+        vid = self.cfg.vehicle_id
+        if ev.error is not None or not isinstance(ev.result, ClockSync):
+            self._fail(f"agent {vid}: vehicle clock not measured: {ev.error}", EXIT_VEHICLE)
+            return
+        self._sync = ev.result
+        self.phase = Phase.AGREEING
+        self._next_vote_s = now_s
+        self._agree(now_s)
+
+    def _started_clock(self, now_s: float) -> None:
+        vid, sync = self.cfg.vehicle_id, self._sync
+        assert sync is not None
+        self.start_s = mission_start_vehicle_s(self._t0_unix_s, sync)
+        clock = {"t0_unix_s": round(self._t0_unix_s, 6), "mission_start_s": round(self.start_s, 6),
+                 "offset_s": round(sync.offset_s, 6), "uncertainty_s": round(sync.uncertainty_s, 6),
+                 "rtt_s": round(sync.rtt_s, 6), "probes": sync.probes}  # fmt: skip
+        self._say(json.dumps({"vehicle": vid, "clock": clock}))
+        log.info("vehicle %d: t = 0 at %.3f (Unix), %.3f s on its clock", vid, self._t0_unix_s,
+                 self.start_s)  # fmt: skip
+        self.phase = Phase.WAITING_START
+        self._last_state_s = now_s
+        self._wait_start(now_s)
+
     def _wait_start(self, now_s: float) -> None:
+        ag, bus = self._agreement, self.bus
+        if ag is not None and bus is not None and now_s >= self._next_vote_s:
+            self._next_vote_s = now_s + VOTE_PERIOD_S  # others may still be counting confirms
+            try:
+                bus.put_clock_vote(ag.vote())
+            except NeighbourBusError as exc:
+                self._fail(f"agent {self.cfg.vehicle_id}: {exc}", EXIT_HOST)
+                return
         own = self.link.latest_state()
         if own is None:
             if now_s - self._last_state_s >= ALIVE_CHECK_S:
@@ -227,15 +375,17 @@ class Mission:
                     self._engage()
             return
         self._last_state_s = now_s
-        self._at_start = float(np.linalg.norm(own.pos_enu_m - self._start_enu_m)) < AT_START_M
-        if own.t_s >= self.cfg.mission_start_s - START_LEAD_S:
+        self._last_own = own
+        assert self.start_s is not None
+        if own.t_s >= self.start_s - START_LEAD_S:
             self._engage()
 
     def _engage(self) -> None:
-        if not self.cfg.lockstep and not self._at_start:
-            log.warning(
-                "mission starts with vehicle %d off its start position", self.cfg.vehicle_id
-            )
+        if not self.cfg.lockstep and self._last_own is not None:  # refuse, do not warn
+            off = float(np.linalg.norm(self._last_own.pos_enu_m - self._start_enu_m))
+            if off > self.cfg.max_start_offset_m:
+                self._refuse_start(off)
+                return
         self.phase = Phase.ENGAGING
         self._run(Op.ENGAGE, self.cfg.hover)
 
@@ -285,15 +435,16 @@ class Mission:
 
     def _begin_step(self, raw: OwnState) -> OwnState | None:
         """A new own state: count gaps, publish it; before t = 0 hover in place (None: no step)."""
-        c = self.cfg
-        own = replace(raw, t_s=max(raw.t_s - c.mission_start_s, 0.0))
+        c, start_s = self.cfg, self.start_s
+        assert start_s is not None
+        own = replace(raw, t_s=max(raw.t_s - start_s, 0.0))
         last, self._last_own_t_s = self._last_own_t_s, raw.t_s
         if last is not None and raw.t_s > last:
             self.own_missed += max(0, round((raw.t_s - last) / c.ts_s) - 1)
         self.clock.t_s = own.t_s
         assert self.bus is not None
         self.bus.publish(NeighbourState.of(c.vehicle_id, own))
-        if raw.t_s < c.mission_start_s:
+        if raw.t_s < start_s:
             # Offboard taken just before t = 0: hover until the mission starts (the MPC would
             # already chase the moving reference), nothing recorded.
             self.link.send_setpoint(replace(c.hover, t_s=own.t_s, answers_seq=own.seq))
@@ -366,7 +517,8 @@ class Mission:
         self._end_code = code
         self._parked = None
         self._out.append(CloseTelemetry())
-        if self._connected and not self.left_offboard and self.link.vehicle_alive():
+        flown = self._commanded and not self.left_offboard
+        if self._connected and flown and self.link.vehicle_alive():
             self.phase = Phase.HANDING_BACK
             self._run(Op.HAND_BACK, self.cfg.end_action)
         else:
@@ -383,6 +535,7 @@ class Mission:
     # --- helpers ------------------------------------------------------------------------------
 
     def _run(self, op: Op, arg: float | str | AttitudeThrustSetpoint | None = None) -> None:
+        self._commanded = self._commanded or op in (Op.TAKEOFF, Op.ENGAGE)
         self._pending = op
         self._out.append(Run(op, arg))
 
@@ -398,4 +551,9 @@ class Mission:
             return min(self._republish_s, self._deadline_s)
         if self.phase is Phase.WAITING_NEIGHBOURS:
             return min(self._deadline_s, now_s + ALIVE_CHECK_S)
+        if self.phase is Phase.AGREEING and self._agreement is not None:
+            wall = self._wall()
+            return now_s + max(0.0, self._agreement.wake_at_s(wall) - wall)
+        if self.phase is Phase.WAITING_START and self._agreement is not None:
+            return min(max(self._last_state_s + ALIVE_CHECK_S, now_s), self._next_vote_s)
         return max(self._last_state_s + ALIVE_CHECK_S, now_s)

@@ -4,8 +4,8 @@
 event until the next is due. The event is set by the links' ``on_state`` and the buses'
 ``on_change`` callbacks (a new own state, a neighbour's state, a liveliness change), by the
 completion of an operation and by ``request_stop``. Operations that block (connect, open the bus,
-takeoff, offboard + arm, hand-back, close) run in a thread each (``spawn``), so the loop keeps
-serving the other slots. A single-agent process is a driver with one slot.
+takeoff, clock sync, offboard + arm, hand-back, close) run in a thread each (``spawn``), so the
+loop keeps serving the other slots. A single-agent process is a driver with one slot.
 
 Tests pass ``spawn`` (run inline), ``clock`` and ``wait`` (advance a simulated world) and fly
 whole missions on the fakes of mavformation/fakes.py in simulated time.
@@ -184,18 +184,18 @@ class MissionDriver:
     def _start(self, s: Slot, run: Run) -> None:
         def job() -> None:
             try:
-                self._operate(s, run)
+                result = self._operate(s, run)
             except (VehicleLinkError, NeighbourBusError) as exc:
                 self.post(s, OpDone(run.op, str(exc) or type(exc).__name__))
             except Exception as exc:
                 log.exception("agent %d: %s failed", s.mission.cfg.vehicle_id, run.op.value)
                 self.post(s, OpDone(run.op, f"{type(exc).__name__}: {exc}"))
             else:
-                self.post(s, OpDone(run.op))
+                self.post(s, OpDone(run.op, result=result))
 
         self._track(self._spawn(f"agent-{run.op.value}-{s.mission.cfg.vehicle_id}", job))
 
-    def _operate(self, s: Slot, run: Run) -> None:
+    def _operate(self, s: Slot, run: Run) -> object:
         link, op, arg = s.link, run.op, run.arg
         if op is Op.CONNECT:
             assert isinstance(arg, float)
@@ -209,8 +209,12 @@ class MissionDriver:
             assert isinstance(arg, AttitudeThrustSetpoint)
             link.start_offboard(arg)
             link.arm(arg)
+        elif op is Op.SYNC_CLOCK:
+            assert isinstance(arg, float)
+            return link.sync_clock(arg)
         elif op is Op.HAND_BACK:
             (link.land if arg == "land" else link.hold)()
+        return None
 
     def _close(self, s: Slot) -> None:
         """Close link and bus in a thread of their own: the loop keeps serving the others."""

@@ -27,7 +27,7 @@ ALIVE_CHECK_S = 0.5  # without a new own state for this long, check the vehicle'
 REPUBLISH_S = 0.1  # lockstep: re-publish a parked step's state this often (a put made before a
 #                    neighbour's subscription was routed is lost; a repeat is dropped as duplicate)
 START_LEAD_S = 1.0  # real time: take offboard this long before t = 0 (~0.6 s of hover stream)
-AT_START_M = 0.3  # real time: "at its start position" at t = 0
+AT_START_M = 0.3  # ground start: "climbed to its start position" (ready for the clock)
 RETRY_MARGIN_S = 1.0  # a connect retry needs at least this much of the timeout left
 
 
@@ -41,8 +41,19 @@ class MissionConfig:
     hover: AttitudeThrustSetpoint  # level, thrust m g: streamed before t = 0
     lockstep: bool = False
     ground_start: bool = False
-    takeoff_alt_amsl_m: float = 0.0  # ground start: the climb's target
-    mission_start_s: float = 0.0  # vehicle time of the mission's t = 0 (lockstep: 0)
+    takeoff_alt_m: float = 0.0  # ground start: the climb's target above the vehicle's home
+    # Vehicle time of the mission's t = 0 (expert override); None: agreed over the bus with
+    # every agent of ``group_ids`` (mavformation/mission_clock.py). Lockstep: always 0.
+    mission_start_s: float | None = None
+    group_ids: tuple[int, ...] = ()  # every vehicle of the scenario (the clock's group)
+    clock_lead_s: float = 3.0  # the proposed t = 0 lies this far ahead
+    clock_wait_s: float = 30.0  # longest wait for an agreed t = 0
+    # Refused (not warned) farther than this from start_enu_m when the mission starts: well
+    # above a hovering autopilot's position-hold error (~0.1 m), below the 1.45 m separation
+    # of the paper's collision rules (fig 9b), so a misplaced vehicle cannot start inside a
+    # neighbour's keep-out distance unnoticed.
+    max_start_offset_m: float = 1.0
+    climb_wait_s: float = 60.0  # ground start: longest climb to the start position
     end_action: Literal["hold", "land"] = "hold"
     step_timeout_s: float = 2.0  # lockstep: longest wait for the rule neighbours' step states
     neighbour_wait_s: float = 30.0  # longest wait for the rule neighbours to appear
@@ -61,6 +72,10 @@ class MissionConfig:
             raise ValueError(
                 f"neighbour_wait_s: must be finite and >= 0 s, got {self.neighbour_wait_s!r}"
             )
+        if not (math.isfinite(self.max_start_offset_m) and self.max_start_offset_m > 0.0):
+            raise ValueError(f"max_start_offset_m: must be > 0 m, got {self.max_start_offset_m!r}")
+        if self.mission_start_s is not None and not math.isfinite(self.mission_start_s):
+            raise ValueError(f"mission_start_s: must be finite, got {self.mission_start_s!r}")
         if self.end_action not in ("hold", "land"):
             raise ValueError(f"end_action: 'hold' or 'land', got {self.end_action!r}")
 
@@ -76,7 +91,8 @@ class Op(enum.Enum):
 
     CONNECT = "connect"  # link.connect(arg: timeout_s)
     OPEN_BUS = "open_bus"  # the bus factory -> BusOpened
-    TAKEOFF = "takeoff"  # link.takeoff(arg: alt_amsl_m)
+    TAKEOFF = "takeoff"  # link.takeoff(arg: alt_m above home)
+    SYNC_CLOCK = "sync_clock"  # link.sync_clock(arg: timeout_s) -> ClockSync
     ENGAGE = "engage"  # link.start_offboard(arg: hover); link.arm(arg)
     HAND_BACK = "hand_back"  # link.hold() or link.land() (arg: "hold" | "land")
 
@@ -88,6 +104,7 @@ class Op(enum.Enum):
 class OpDone:
     op: Op
     error: str | None = None  # None: it worked; else why not (the port's exception text)
+    result: object = None  # what the operation returned (SYNC_CLOCK: a ClockSync)
 
 
 @dataclass(frozen=True)
@@ -153,6 +170,8 @@ class Phase(enum.Enum):
     OPENING_BUS = "opening_bus"
     WAITING_NEIGHBOURS = "waiting_neighbours"
     TAKING_OFF = "taking_off"
+    AGREEING = "agreeing"  # t = 0 over the bus (mission_clock.py)
+    SYNCING = "syncing"  # the vehicle's clock against the wall clock
     WAITING_START = "waiting_start"
     ENGAGING = "engaging"
     FLYING = "flying"

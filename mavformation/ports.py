@@ -13,10 +13,13 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from mavformation.mission_clock import ClockSync, ClockVote
 
 Vec3 = NDArray[np.float64]
 
@@ -102,8 +105,13 @@ class MissionLink(VehicleLink, Protocol):
         """Handshake; what was learnt (logged)."""
         ...
 
-    def takeoff(self, alt_amsl_m: float) -> None:
-        """Arm and climb with the vehicle's own controller; returns once accepted."""
+    def takeoff(self, alt_m: float) -> None:
+        """Arm and climb ``alt_m`` above the vehicle's home with its own controller; returns
+        once accepted."""
+        ...
+
+    def sync_clock(self, timeout_s: float) -> ClockSync:
+        """The vehicle's boot clock against the wall clock (Unix time), measured now."""
         ...
 
     def start_offboard(self, hover: AttitudeThrustSetpoint) -> None:
@@ -154,6 +162,14 @@ class MissionBus(NeighbourBus, Protocol):
 
     def counters(self) -> dict[str, int]:
         """Received samples by outcome (for the ``bus`` line)."""
+        ...
+
+    def put_clock_vote(self, vote: ClockVote) -> None:
+        """Publish this agent's vote on the mission start (mission_clock.py)."""
+        ...
+
+    def clock_votes(self) -> Mapping[int, ClockVote]:
+        """The other agents' latest votes on the mission start."""
         ...
 
 

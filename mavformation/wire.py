@@ -146,6 +146,17 @@ def alive_key(swarm: str, vehicle_id: int) -> str:
     return _vehicle_key(swarm, vehicle_id, "alive")
 
 
+def clock_key(swarm: str, vehicle_id: int) -> str:
+    """``mavformation/<swarm>/vehicles/<id>/clock``: vehicle ``id``'s vote on the mission start
+    (mavformation/mission_clock.py)."""
+    return _vehicle_key(swarm, vehicle_id, "clock")
+
+
+def clock_wildcard(swarm: str) -> str:
+    """Key expression matching every vehicle's clock vote in the swarm."""
+    return f"{KEY_ROOT}/{validate_swarm(swarm)}/vehicles/*/clock"
+
+
 def state_wildcard(swarm: str) -> str:
     """Key expression matching every vehicle's state in the swarm."""
     return f"{KEY_ROOT}/{validate_swarm(swarm)}/vehicles/*/state"

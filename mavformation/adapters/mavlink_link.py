@@ -47,6 +47,7 @@ from mavformation.core.frames import (
     q_enu_flu_from_q_ned_frd,
     q_ned_frd_from_q_enu_flu,
 )
+from mavformation.mission_clock import ClockSync, offset_from_probes
 from mavformation.ports import AttitudeThrustSetpoint, MissionLink, OwnState
 from mavlink_common.links import ByteLink, UdpLink, open_link
 
@@ -135,6 +136,7 @@ class MavlinkVehicleLink:
         self._stream: AttitudeThrustSetpoint | None = None
         self._next_stream_s = 0.0
         self._next_hb_s = clock()
+        self._timesync: dict[int, tuple[int, float]] = {}  # our ts1 [ns] -> (tc1 [ns], rx Unix s)
         self._stop = threading.Event()
         self._closed = False
         self._thread = threading.Thread(
@@ -229,15 +231,66 @@ class MavlinkVehicleLink:
         with self._streaming(stream):
             self._session.arm(self.cfg.mode_timeout_s, self.cfg.arm_not_ready_s)
 
-    def takeoff(self, alt_amsl_m: float) -> None:
-        """Arm and MAV_CMD_NAV_TAKEOFF to ``alt_amsl_m`` (PX4: param7 is AMSL) with the vehicle's
-        own controller; returns once the command is accepted (the climb takes its time)."""
-        self._require_info()
+    def takeoff(self, alt_m: float) -> None:
+        """Climb ``alt_m`` above the vehicle's home with its own controller: ArduPilot switches
+        to GUIDED first (its takeoff is refused in STABILIZE) and reads param7 above home; PX4
+        reads param7 as AMSL: home's altitude (HOME_POSITION) + ``alt_m``. Returns once the
+        command is accepted (the climb takes its time)."""
+        info = self._require_info()
+        if info.kind is AutopilotKind.ARDUPILOT:
+            guided = self.cfg.ardupilot_takeoff_mode
+            self._session.set_mode(guided, 0, ardupilot_mode_is(guided), f"GUIDED ({guided})",
+                                   self.cfg.mode_timeout_s)  # fmt: skip
+            param7 = alt_m
+        else:
+            param7 = self._home_amsl_m() + alt_m
         self._session.arm(self.cfg.mode_timeout_s, self.cfg.arm_not_ready_s)
         nan = float("nan")
         self._session.require(
-            mavlink.MAV_CMD_NAV_TAKEOFF, [nan, 0.0, 0.0, nan, nan, nan, alt_amsl_m], "takeoff"
+            mavlink.MAV_CMD_NAV_TAKEOFF, [nan, 0.0, 0.0, nan, nan, nan, param7], "takeoff"
         )
+
+    def _home_amsl_m(self) -> float:
+        with self._cond:
+            home = self._view.home
+        if home is None:
+            self._session.request_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+            if not self._session.wait(lambda: self._view.home is not None, 2.0):
+                raise LinkError("takeoff: no HOME_POSITION, so no height above home to climb to")
+            with self._cond:
+                home = self._view.home
+        assert home is not None
+        return float(home[0].alt_m)
+
+    def sync_clock(self, timeout_s: float = 2.0, probes: int = 40) -> ClockSync:
+        """The vehicle's boot clock against Unix time: ``probes`` TIMESYNC requests 10 ms apart
+        (over many control steps, so that some meet the vehicle's clock just after a tick and
+        some a quiet moment of a loaded machine), answered within ``timeout_s``
+        (mission_clock.offset_from_probes)."""
+        info = self._require_info()
+        with self._cond:
+            self._timesync.clear()
+        sent: list[int] = []
+        for _ in range(probes):
+            ts1 = time.time_ns()
+            sent.append(ts1)
+            self._send(mavlink.MAVLink_timesync_message(0, ts1))
+            self._stop.wait(0.01)
+        self._session.wait(lambda: len(self._timesync) >= len(sent), timeout_s)
+        with self._cond:
+            got = [(t / 1e9, self._timesync[t][0] / 1e9, self._timesync[t][1])
+                   for t in sent if t in self._timesync]  # fmt: skip
+        if not got:
+            raise LinkError(
+                f"vehicle {info.sysid}: no TIMESYNC answer within {timeout_s:g} s: its clock "
+                "cannot be mapped to the agreed t = 0 (give --mission-start-s instead)"
+            )
+        sync = offset_from_probes(got)
+        log.info(
+            "vehicle %d: clock offset %.6f s +- %.6f s (%d probes, best rtt %.3f ms)",
+            info.sysid, sync.offset_s, sync.uncertainty_s, sync.probes, sync.rtt_s * 1e3,
+        )  # fmt: skip
+        return sync
 
     def hold(self) -> None:
         """Hand back: PX4 AUTO.LOITER (ArduPilot: ``ardupilot_hold_mode``), HEARTBEAT-confirmed."""
@@ -405,6 +458,9 @@ class MavlinkVehicleLink:
             now = self._clock()
             if mtype == "LOCAL_POSITION_NED":
                 self._on_local_position(m, now)
+            elif mtype == "TIMESYNC":
+                if m.tc1 != 0 and len(self._timesync) < 64:  # an answer to one of our probes
+                    self._timesync[int(m.ts1)] = (int(m.tc1), time.time())
             else:
                 v.on_message(m, now, self._bump)
                 if mtype == "GPS_GLOBAL_ORIGIN":

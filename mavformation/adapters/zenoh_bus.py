@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 import zenoh
 
 from mavformation import wire
+from mavformation.adapters.zenoh_clock import ZenohClockChannel
 from mavformation.adapters.zenoh_config import (
     BusError,
     Mode,
@@ -29,6 +30,7 @@ from mavformation.adapters.zenoh_config import (
     zenoh_error_text,
 )
 from mavformation.faults import FaultInjector, FaultSpec
+from mavformation.mission_clock import ClockVote
 from mavformation.ports import Clock, MissionBus, NeighbourBus, NeighbourState
 
 __all__ = [
@@ -154,6 +156,7 @@ class ZenohNeighbourBus:
                 wire.alive_wildcard(swarm), self._on_alive_sample, history=True
             )
             self._token = liveliness.declare_token(wire.alive_key(swarm, own_id))
+            self._clock_channel = ZenohClockChannel(self._session, swarm, own_id, on_change)
         except Exception:
             if self._owns_session:
                 self._session.close()  # type: ignore[no-untyped-call]  # stub has no annotation
@@ -213,6 +216,20 @@ class ZenohNeighbourBus:
                 self._own_id,
                 CLOSE_TIMEOUT_S,
             )
+
+    # --- the mission clock's votes (adapters/zenoh_clock.py) -----------------------------------
+
+    def put_clock_vote(self, vote: ClockVote) -> None:
+        if self._closed:
+            raise BusError(f"bus of vehicle {self._own_id} is closed")
+        try:
+            self._clock_channel.put(vote)
+        except zenoh.ZError as exc:
+            msg = f"bus of vehicle {self._own_id} cannot vote: {zenoh_error_text(exc)}"
+            raise BusError(msg) from exc
+
+    def clock_votes(self) -> Mapping[int, ClockVote]:
+        return self._clock_channel.votes()
 
     # --- extras -------------------------------------------------------------------------------
 
@@ -466,6 +483,7 @@ class ZenohNeighbourBus:
             return True
 
     def _teardown(self) -> None:
+        self._clock_channel.undeclare()
         for name in ("_token", "_alive_subscriber", "_subscriber", "_publisher"):
             try:
                 getattr(self, name).undeclare()

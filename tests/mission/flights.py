@@ -91,19 +91,23 @@ def make_agent(
 ) -> Agent:
     vspec = next(v for v in sc.vehicles if v.vehicle_id == vid)
     c = sc.controller
+    # The flights of the other paths fix t = 0 on the vehicle clock (the expert override);
+    # tests/mission/test_mission_clock.py passes mission_start_s=None: the agreed clock.
+    opts.setdefault("mission_start_s", 0.0)
     lockstep = bool(opts.get("lockstep", False))
     start = vspec.start_enu_m
     kw: dict[str, Any] = {"mass_kg": c.mass_kg, "g_m_s2": c.g_m_s2, "ts_s": c.ts_s}
     kw["lockstep"] = lockstep
     if sc.start == "ground":
         start = (start[0], start[1], 0.0)
-        kw["ground_alt_amsl_m"] = sc.world.alt_m
-    v = world.vehicle(start, **{**kw, **(vehicle or {})})
+    vehicle = dict(vehicle or {})
+    start = vehicle.pop("start_enu_m", start)
+    v = world.vehicle(start, **{**kw, **vehicle})
     o = AgentOptions(
         scenario=sc, vehicle_id=vid, api_port=14540, zenoh=ZenohSessionConfig(), **opts
     )
     agent = FormationAgent(AgentConfig(vid, c, vspec.collision), VirtualStructure(sc.formation))
-    mission = Mission(mission_config(o, retry_connect), agent, v)
+    mission = Mission(mission_config(o, retry_connect), agent, v, wall_clock=world.clock)
 
     def open_bus() -> MissionBus:
         if bus_error is not None:

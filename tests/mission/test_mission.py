@@ -102,7 +102,7 @@ def test_neighbours_never_heard_exit_4_after_the_wait() -> None:
     assert fly(world, a) == [EXIT_NEIGHBOURS]
     assert a.said("err") == ["agent 2: neighbours [1] not present after 3.0 s"]
     assert world.clock.t_s == pytest.approx(3.0)
-    assert a.vehicle.calls == ["connect", "hold"]  # handed back although never flown (as today)
+    assert a.vehicle.calls == ["connect"]  # never flown: no hand-back either
     assert a.done() is None and not a.vehicle.armed
 
 
@@ -146,7 +146,7 @@ def test_stop_while_waiting_for_neighbours_exits_0_without_arming() -> None:
     world, sc = FakeWorld(), scenario()
     a = make_agent(world, sc, 2)
     assert fly(world, a, stop_at_s=1.0) == [EXIT_OK]
-    assert a.vehicle.calls == ["connect", "hold"] and not a.vehicle.armed
+    assert a.vehicle.calls == ["connect"] and not a.vehicle.armed  # never flown: no hand-back
     assert world.clock.t_s == pytest.approx(1.0)
 
 

@@ -72,7 +72,7 @@ def test_bus_that_cannot_open_exits_1() -> None:
     a = make_agent(world, sc, 1, bus_error="cannot open zenoh peer session (fake)")
     assert fly(world, a) == [EXIT_HOST]
     assert a.said("err") == ["agent 1: cannot open zenoh peer session (fake)"]
-    assert a.vehicle.calls == ["connect", "hold"]
+    assert a.vehicle.calls == ["connect"]  # never flown: no hand-back
 
 
 def test_hand_back_failure_is_logged_and_the_flight_still_counts(
