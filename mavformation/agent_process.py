@@ -52,6 +52,25 @@ class AgentOptions:
     connect_url: str | None = None  # the link as a URL (docs/connections.md) instead of api_port
 
 
+def neighbour_hint(z: ZenohSessionConfig, swarm: str) -> str:
+    """Why an agent on these Zenoh settings may find nobody, and what to pass instead."""
+    if z.config_file is not None:
+        return (f"check the endpoints of {z.config_file} and that every agent runs with "
+                f"--swarm {swarm}")  # fmt: skip
+    if z.mode == "peer" and not z.listen and not z.connect:
+        return (
+            "this agent is a Zenoh peer with no endpoint, and multicast scouting is off "
+            "(docs/zenoh.md), so it can reach no one: give one agent --zenoh-listen "
+            "tcp/127.0.0.1:7447 and the others --zenoh-connect tcp/127.0.0.1:7447 (or run a "
+            "router and pass --zenoh-mode client --zenoh-connect tcp/HOST:7447)"
+        )
+    return (
+        f"this agent listens on {list(z.listen)} and connects to {list(z.connect)} in swarm "
+        f"{swarm!r}: the neighbours' agents must run with --swarm {swarm} and reach it (a peer "
+        "that only listens is found only by those that connect to it)"
+    )
+
+
 def mission_config(o: AgentOptions, retry_connect: bool = False) -> MissionConfig:
     sc, c = o.scenario, o.scenario.controller
     v = next(v for v in sc.vehicles if v.vehicle_id == o.vehicle_id)
@@ -68,6 +87,7 @@ def mission_config(o: AgentOptions, retry_connect: bool = False) -> MissionConfi
         group_ids=tuple(sorted(x.vehicle_id for x in sc.vehicles)),
         clock_wait_s=o.clock_wait_s,
         max_start_offset_m=o.max_start_offset_m,
+        neighbour_hint=neighbour_hint(o.zenoh, o.swarm),
         end_action=o.end_action,
         step_timeout_s=o.step_timeout_s,
         neighbour_wait_s=o.neighbour_wait_s,

@@ -239,6 +239,7 @@ class Mission:
             if now_s >= self._deadline_s:
                 ids, wait_s = list(c.rule_ids), c.neighbour_wait_s
                 msg = f"agent {c.vehicle_id}: neighbours {ids} not present after {wait_s} s"
+                msg += f": {c.neighbour_hint}" if c.neighbour_hint else ""
                 self._fail(msg, EXIT_NEIGHBOURS)
             return
         if c.ground_start:

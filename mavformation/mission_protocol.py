@@ -54,6 +54,7 @@ class MissionConfig:
     # neighbour's keep-out distance unnoticed.
     max_start_offset_m: float = 1.0
     climb_wait_s: float = 60.0  # ground start: longest climb to the start position
+    neighbour_hint: str = ""  # why neighbours may not be found, and what to pass (the shell's)
     end_action: Literal["hold", "land"] = "hold"
     step_timeout_s: float = 2.0  # lockstep: longest wait for the rule neighbours' step states
     neighbour_wait_s: float = 30.0  # longest wait for the rule neighbours to appear

@@ -83,6 +83,8 @@ def _cmd_set_mode(v: SimVehicle, link: MavLink, p: Params) -> Outcome:
     mode = decode_arducopter_mode(int(p[1])) if v.ardupilot else decode_custom_mode(int(p[1]), sub)
     if mode is None:
         return Outcome(RESULT_UNSUPPORTED, f"DO_SET_MODE: mode {int(p[1])}/{sub} not flown here")
+    if v.ardupilot and mode is FlightMode.HOLD:
+        v.ardupilot_hold_number = int(p[1])
     return v.autopilot.request_mode(mode, v.t_s, v.kin)
 
 

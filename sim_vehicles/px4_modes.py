@@ -82,6 +82,7 @@ ARDUCOPTER_GUIDED = 4
 ARDUCOPTER_LOITER = 5
 ARDUCOPTER_LAND = 9
 ARDUCOPTER_POSHOLD = 16
+ARDUCOPTER_BRAKE = 17  # holds position with no pilot input (the agent's ArduPilot hand-back)
 ARDUCOPTER_GUIDED_NOGPS = 20
 _ARDUCOPTER_ENCODING: dict[FlightMode, int] = {
     FlightMode.HOLD: ARDUCOPTER_LOITER,
@@ -94,14 +95,16 @@ _ARDUCOPTER_DECODING: dict[int, FlightMode] = {
     ARDUCOPTER_GUIDED_NOGPS: FlightMode.OFFBOARD,
     ARDUCOPTER_GUIDED: FlightMode.OFFBOARD,  # SET_ATTITUDE_TARGET is accepted in both
     ARDUCOPTER_LOITER: FlightMode.HOLD,
+    ARDUCOPTER_BRAKE: FlightMode.HOLD,  # both flown as the same hold, reported as asked
     ARDUCOPTER_POSHOLD: FlightMode.POSCTL,
     ARDUCOPTER_LAND: FlightMode.LAND,
 }
 
 
-def encode_arducopter_mode(mode: FlightMode) -> int:
-    """HEARTBEAT.custom_mode of ``mode`` for a vehicle reporting MAV_AUTOPILOT_ARDUPILOTMEGA."""
-    return _ARDUCOPTER_ENCODING[mode]
+def encode_arducopter_mode(mode: FlightMode, hold_number: int = ARDUCOPTER_LOITER) -> int:
+    """HEARTBEAT.custom_mode of ``mode`` for a vehicle reporting MAV_AUTOPILOT_ARDUPILOTMEGA
+    (``hold_number``: the hold mode last asked for, LOITER or BRAKE)."""
+    return hold_number if mode is FlightMode.HOLD else _ARDUCOPTER_ENCODING[mode]
 
 
 def decode_arducopter_mode(number: int) -> FlightMode | None:

@@ -158,6 +158,7 @@ class SimVehicle:
         self._statustext_id = 0
         self.wall_now_s = wall_now_s
         self.gcs_heartbeats = 0
+        self.ardupilot_hold_number = 5  # LOITER until a BRAKE is asked for (px4_modes.py)
         self._publish_step()
 
     # ------------------------------------------------------------------ helpers
@@ -237,7 +238,7 @@ class SimVehicle:
             (float(w[0]), float(w[1]), float(w[2])),
             self.autopilot.armed,
             (
-                encode_arducopter_mode(self.autopilot.mode)
+                encode_arducopter_mode(self.autopilot.mode, self.ardupilot_hold_number)
                 if self.ardupilot
                 else encode_custom_mode(self.autopilot.mode)
             ),

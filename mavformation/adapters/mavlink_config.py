@@ -64,9 +64,9 @@ class MavlinkLinkConfig:
     mode_timeout_s: float = 3.0
     arm_not_ready_s: float = 30.0  # how long a vehicle whose preflight checks fail is re-asked
     ardupilot_guided_mode: int = 20  # GUIDED_NOGPS
-    # GUIDED: holds position with no RC input (LOITER reads the throttle stick: at SITL's
-    # minimum it descends to the ground).
-    ardupilot_hold_mode: int = 4
+    # BRAKE: holds position with no RC input (LOITER reads the throttle stick: at SITL's
+    # minimum it descends to the ground); LAND is accepted from it.
+    ardupilot_hold_mode: int = 17
     ardupilot_takeoff_mode: int = 4  # GUIDED: ArduCopter's NAV_TAKEOFF needs it
     ardupilot_land_mode: int = 9  # LAND
     signing_key: bytes | None = field(default=None, repr=False)

@@ -100,7 +100,10 @@ def test_neighbours_never_heard_exit_4_after_the_wait() -> None:
     world, sc = FakeWorld(), scenario()
     a = make_agent(world, sc, 2, neighbour_wait_s=3.0)
     assert fly(world, a) == [EXIT_NEIGHBOURS]
-    assert a.said("err") == ["agent 2: neighbours [1] not present after 3.0 s"]
+    (err,) = a.said("err")
+    # the message says why (no endpoint, no scouting) and what to pass
+    assert err.startswith("agent 2: neighbours [1] not present after 3.0 s: this agent is a ")
+    assert "--zenoh-listen tcp/127.0.0.1:7447" in err and "--zenoh-connect" in err
     assert world.clock.t_s == pytest.approx(3.0)
     assert a.vehicle.calls == ["connect"]  # never flown: no hand-back either
     assert a.done() is None and not a.vehicle.armed

@@ -186,3 +186,14 @@ def test_offset_from_timesync_probes() -> None:
     assert 100.0 - 2e-3 <= s.offset_s <= 100.0 and s.probes == 12
     with pytest.raises(ValueError):
         offset_from_probes([])
+
+
+def test_the_neighbour_hint_names_the_endpoints_or_their_absence() -> None:
+    from mavformation.adapters.zenoh_bus import ZenohSessionConfig
+    from mavformation.agent_process import neighbour_hint
+
+    none = neighbour_hint(ZenohSessionConfig(), "default")
+    assert "no endpoint, and multicast scouting is off" in none and "--zenoh-listen" in none
+    some = neighbour_hint(ZenohSessionConfig(listen=("tcp/127.0.0.1:7460",)), "s1")
+    assert "listens on ['tcp/127.0.0.1:7460'] and connects to []" in some
+    assert "--swarm s1" in some
