@@ -437,8 +437,8 @@ def test_ardupilot_path_sets_real_thrust_and_hovers() -> None:
 
 def test_ardupilot_guided_nogps_mode() -> None:
     """A vehicle reporting ArduPilot (ArduCopter mode numbers): the link detects it, sets real
-    thrust semantics, enters GUIDED_NOGPS (custom mode 20) and hovers; hold() hands back in BRAKE (a hold that
-    needs no pilot: LOITER would read the throttle stick)."""
+    thrust semantics, enters GUIDED_NOGPS (custom mode 20) and hovers; hold() hands back in
+    BRAKE (a hold that needs no pilot: LOITER would read the throttle stick)."""
     ports = free_ports()
     with sim(ports, "--in-air", "--autopilot", "ardupilot") as _proc, open_link(ports) as link:
         info = link.connect(timeout_s=10.0)
