@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -197,6 +198,14 @@ def _cmd_agent(args: argparse.Namespace) -> int:
         except SigningKeyError as exc:
             print(f"error: --signing-key: {exc}", file=sys.stderr)
             return EXIT_CONFIG
+    connect_timeout_s = args.connect_timeout_s
+    if connect_timeout_s is None:
+        connect_timeout_s = 150.0 if args.autopilot == "ardupilot" else 20.0
+    for name in ("connect_timeout_s", "clock_wait_s", "max_start_offset_m"):
+        v = getattr(args, name) if name != "connect_timeout_s" else connect_timeout_s
+        if not (math.isfinite(v) and v > 0.0):
+            print(f"error: --{name.replace('_', '-')}: must be > 0, got {v}", file=sys.stderr)
+            return EXIT_CONFIG
     agents = []
     for j, vid in enumerate(vids):
         zenoh = ZenohSessionConfig(
@@ -217,6 +226,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
                 lockstep=args.lockstep,
                 mission_start_s=args.mission_start_s,
                 clock_wait_s=args.clock_wait_s,
+                connect_timeout_s=connect_timeout_s,
                 max_start_offset_m=args.max_start_offset_m,
                 out_dir=Path(args.out) if args.out else None,
                 end_action=args.end_action,
@@ -363,6 +373,11 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument(
         "--clock-wait-s", type=float, default=30.0, help="longest wait for an agreed t = 0 [s]"
     )
+    ag.add_argument(
+        "--connect-timeout-s", type=float, default=None,
+        help="longest handshake [s] (default 20; with --autopilot ardupilot 150: its EKF origin "
+        "comes ~20-45 s and LOCAL_POSITION_NED ~42 s after boot)",
+    )  # fmt: skip
     ag.add_argument(
         "--max-start-offset-m", type=float, default=1.0,
         help="refuse to start a vehicle farther than this from its start_enu_m [m]",

@@ -179,11 +179,7 @@ def take_off(link: MavlinkVehicleLink, kind: str, home_alt_m: float, timeout_s: 
     deadline = time.monotonic() + timeout_s
     while True:
         try:
-            if kind == "px4":
-                link.takeoff(home_alt_m + TAKEOFF_M)  # PX4: param7 AMSL
-            else:
-                link.hold()  # GUIDED
-                link.takeoff(TAKEOFF_M)  # ArduCopter GUIDED: metres above home
+            link.takeoff(TAKEOFF_M)  # metres above home (ArduCopter: in GUIDED)
             break
         except LinkError as exc:  # arming refused until the estimator is ready: retry
             if time.monotonic() > deadline:

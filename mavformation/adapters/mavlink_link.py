@@ -15,6 +15,7 @@ vehicle's boot clock is step * step_ms).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import math
 import threading
@@ -42,6 +43,7 @@ from mavformation.adapters.mavlink_session import (
 )
 from mavformation.adapters.mavlink_transport import Counters, MavlinkTransport
 from mavformation.core.frames import (
+    max_thrust_from_hover,
     ned_to_enu,
     normalized_thrust,
     q_enu_flu_from_q_ned_frd,
@@ -216,6 +218,8 @@ class MavlinkVehicleLink:
         to PX4 OFFBOARD (or ArduPilot GUIDED_NOGPS); confirmed by ACK and HEARTBEAT. The caller's
         own stream must follow at once (PX4 fails safe after COM_OF_LOSS_T without it)."""
         info = self._require_info()
+        if info.kind is AutopilotKind.ARDUPILOT and info.hover_source == "MOT_THST_HOVER":
+            info = self._relearn_hover(info)
         if self._setpoint_msg(hover, 0) is None:
             raise LinkError("start_offboard: the hover setpoint is invalid (NaN or zero q)")
         with self._streaming(hover):
@@ -249,6 +253,24 @@ class MavlinkVehicleLink:
         self._session.require(
             mavlink.MAV_CMD_NAV_TAKEOFF, [nan, 0.0, 0.0, nan, nan, nan, param7], "takeoff"
         )
+
+    def _relearn_hover(self, info: VehicleInfo) -> VehicleInfo:
+        """ArduCopter learns MOT_THST_HOVER while it hovers in its own modes (the climb of a
+        ground start, a hold): read it again just before offboard, not the value at connect."""
+        try:
+            p = self._session.read_params(["MOT_THST_HOVER"], [], self.cfg.param_timeout_s, 0.0)
+            learnt = float(p["MOT_THST_HOVER"])
+            max_thrust_n = max_thrust_from_hover(self.cfg.mass_kg, self.cfg.g_m_s2, learnt)
+        except (LinkError, ValueError, KeyError) as exc:
+            log.warning("vehicle %d: MOT_THST_HOVER not read again (%s): keeping %.3f",
+                        info.sysid, exc, info.hover_thrust_norm)  # fmt: skip
+            return info
+        log.info("vehicle %d: MOT_THST_HOVER %.4f at offboard (%.4f at connect)", info.sysid,
+                 learnt, info.hover_thrust_norm)  # fmt: skip
+        new = dataclasses.replace(info, hover_thrust_norm=learnt, max_thrust_n=max_thrust_n)
+        with self._cond:
+            self._info = new
+        return new
 
     def _home_amsl_m(self) -> float:
         with self._cond:
