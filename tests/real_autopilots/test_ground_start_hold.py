@@ -1,14 +1,16 @@
-"""Opt-in (``MAVFORMATION_ARDUCOPTER_BIN``): the agent takes a real ArduCopter SITL off the
-ground by itself and hands it back in a hold that needs no pilot (issue 14).
+"""Opt-in (``MAVFORMATION_ARDUCOPTER_BIN``, ``MAVFORMATION_PX4_BIN``): the agent takes a real
+autopilot off the ground by itself and hands it back in a hold that needs no pilot (issue 14).
 
 One SITL quad at the scenario's [world] (its home), one agent with no clock flag and no takeoff
-help: GUIDED, arm, NAV_TAKEOFF 3 m above home, the agreed t = 0 (a group of one), GUIDED_NOGPS,
-6 s of hover at its start, then BRAKE. A ground station on SITL's second serial port then
-watches the vehicle for HOLD_WATCH_S: it must stay in BRAKE at its height (LOITER with SITL's
-throttle at minimum descends to the ground). Runs in its own network + PID namespace.
+help: ArduCopter GUIDED, arm, NAV_TAKEOFF 3 m above home (PX4: AUTO.TAKEOFF to home's AMSL +
+3 m), the agreed t = 0 (a group of one), offboard (GUIDED_NOGPS / OFFBOARD), 6 s of hover at its
+start, then the hand-back: ArduCopter BRAKE, PX4 AUTO.LOITER. A ground station then watches the
+vehicle for HOLD_WATCH_S: it must stay in that mode at its height (ArduCopter's LOITER with
+SITL's throttle at minimum descends to the ground). Each run in its own network + PID namespace.
 
     MAVFORMATION_ARDUCOPTER_BIN=/work/sitl/ardupilot/build/sitl/bin/arducopter \\
-        .venv/bin/python -m pytest -q tests/real_autopilots/test_arducopter_ground_start.py -s
+    MAVFORMATION_PX4_BIN=/work/sitl/px4/build/px4_sitl_default/bin/px4 \\
+        .venv/bin/python -m pytest -q tests/real_autopilots/test_ground_start_hold.py -s
 """
 
 from __future__ import annotations
@@ -29,9 +31,12 @@ sys.path.insert(0, str(REPO))
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(600)]
 
-ENV = "MAVFORMATION_ARDUCOPTER_BIN"
 HOLD_WATCH_S = 8.0
-BRAKE = 17
+# kind: (binary's variable, --autopilot, the hold's HEARTBEAT.custom_mode, GCS port)
+KINDS = {
+    "arducopter": ("MAVFORMATION_ARDUCOPTER_BIN", "ardupilot", 17, None),  # BRAKE
+    "px4": ("MAVFORMATION_PX4_BIN", "px4", (4 << 16) | (3 << 24), 14550),  # AUTO.LOITER
+}
 START_Z_M = 3.0
 SCENARIO = f"""
 name = "arducopter_ground_start"
@@ -54,14 +59,15 @@ start_enu_m = [0.0, 0.0, {START_Z_M}]
 """
 
 
-def run_inside(out: Path) -> int:
+def run_inside(kind: str, out: Path) -> int:
     """In the namespace: SITL, the agent, then the ground station's watch (results.json)."""
     from pymavlink import mavutil
 
     from mavformation.config import load_scenario
     from tools.real_autopilots_procs import TRUTH_PORT_BASE, Autopilots, binary
 
-    bin_path = binary(ENV)
+    env, autopilot, _, gcs_port = KINDS[kind]
+    bin_path = binary(env)
     assert bin_path is not None
     scenario = out / "scenario.toml"
     scenario.write_text(SCENARIO)
@@ -70,10 +76,14 @@ def run_inside(out: Path) -> int:
     aps = Autopilots(out)
     res: dict[str, object] = {}
     try:
-        aps.arducopter(bin_path, 0, 1, home)  # type: ignore[arg-type]
-        gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{TRUTH_PORT_BASE}")
+        if kind == "px4":
+            aps.px4(bin_path, 0, home)  # type: ignore[arg-type]
+        else:
+            aps.arducopter(bin_path, 0, 1, home)  # type: ignore[arg-type]
+        port = gcs_port if gcs_port is not None else TRUTH_PORT_BASE
+        gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}")
         cmd = [sys.executable, "-m", "mavformation.cli", "agent", str(scenario),
-               "--vehicle-id", "1", "--api-port", "14540", "--autopilot", "ardupilot",
+               "--vehicle-id", "1", "--api-port", "14540", "--autopilot", autopilot,
                "--out", str(out / "agents"), "--log-level", "INFO"]  # fmt: skip
         agent = aps.start("agent_1", cmd, out)
         t0 = time.monotonic()
@@ -102,22 +112,24 @@ def run_inside(out: Path) -> int:
     return 0
 
 
-def test_arducopter_ground_start_and_a_hold_without_rc(tmp_path: Path) -> None:
+@pytest.mark.parametrize("kind", sorted(KINDS))
+def test_ground_start_and_a_hold_without_rc(kind: str, tmp_path: Path) -> None:
     from tools.real_autopilots_procs import binary
 
-    b = binary(ENV)
+    env, _, hold_mode, _ = KINDS[kind]
+    b = binary(env)
     if b is None:
-        pytest.skip(f"{ENV} is not set to an executable autopilot binary")
+        pytest.skip(f"{env} is not set to an executable autopilot binary")
     if shutil.which("unshare") is None:
         pytest.skip("unshare not found: cannot make the test's network namespace")
     inner = "ip link set lo up && exec " + shlex.join(
-        [sys.executable, "-m", "tests.real_autopilots.test_arducopter_ground_start", str(tmp_path)]
+        [sys.executable, "-m", "tests.real_autopilots.test_ground_start_hold", kind, str(tmp_path)]
     )
     log = tmp_path / "log.txt"
     with log.open("w") as fh:
         p = subprocess.Popen(["unshare", "-n", "-p", "-f", "--kill-child", "bash", "-c", inner],
                              cwd=REPO, stdout=fh, stderr=subprocess.STDOUT,
-                             env=dict(os.environ, **{ENV: str(b)}))  # fmt: skip
+                             env=dict(os.environ, **{env: str(b)}))  # fmt: skip
         try:
             assert p.wait(timeout=550) == 0, log.read_text()[-3000:]
         finally:
@@ -136,11 +148,11 @@ def test_arducopter_ground_start_and_a_hold_without_rc(tmp_path: Path) -> None:
     assert res["agent_rc"] == 0, agent_log[-3000:]
     done = next(json.loads(ln) for ln in agent_log.splitlines() if '"done"' in ln)
     assert done["steps"] > 0
-    assert res["modes"] == [BRAKE]  # handed back in BRAKE and stays there
+    assert res["modes"] == [hold_mode]  # handed back in the hold and stays there
     assert len(alts) > 10
     # it holds its height with no pilot: within 0.5 m of the start height, no descent
     assert min(alts) > START_Z_M - 0.5 and max(alts) - min(alts) < 0.5
 
 
 if __name__ == "__main__":
-    raise SystemExit(run_inside(Path(sys.argv[1])))
+    raise SystemExit(run_inside(sys.argv[1], Path(sys.argv[2])))
