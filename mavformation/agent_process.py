@@ -37,6 +37,7 @@ class AgentOptions:
     mission_start_s: float | None = None  # vehicle time of t = 0; None: agreed over Zenoh
     max_start_offset_m: float = 1.0  # refused farther than this from its start at t = 0
     clock_wait_s: float = 30.0  # longest wait for an agreed t = 0
+    keep_heading: bool = True  # real time: the vehicle's heading unless the scenario sets one
     out_dir: Path | None = None
     end_action: Literal["hold", "land"] = "hold"
     step_timeout_s: float = 2.0  # lockstep: longest wait for a neighbour's state of a step
@@ -88,6 +89,9 @@ def mission_config(o: AgentOptions, retry_connect: bool = False) -> MissionConfi
         clock_wait_s=o.clock_wait_s,
         max_start_offset_m=o.max_start_offset_m,
         neighbour_hint=neighbour_hint(o.zenoh, o.swarm),
+        keep_heading=o.keep_heading and not o.lockstep and c.heading_enu_rad == 0.0,
+        mass_kg=c.mass_kg,
+        g_m_s2=c.g_m_s2,
         end_action=o.end_action,
         step_timeout_s=o.step_timeout_s,
         neighbour_wait_s=o.neighbour_wait_s,

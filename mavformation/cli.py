@@ -227,6 +227,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
                 mission_start_s=args.mission_start_s,
                 clock_wait_s=args.clock_wait_s,
                 connect_timeout_s=connect_timeout_s,
+                keep_heading=args.heading == "keep",
                 max_start_offset_m=args.max_start_offset_m,
                 out_dir=Path(args.out) if args.out else None,
                 end_action=args.end_action,
@@ -373,6 +374,11 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument(
         "--clock-wait-s", type=float, default=30.0, help="longest wait for an agreed t = 0 [s]"
     )
+    ag.add_argument(
+        "--heading", choices=("keep", "scenario"), default="keep",
+        help="real time: fly at the vehicle's own heading (keep; a scenario that sets "
+        "controller.heading_enu_rad gets that) or always the scenario's",
+    )  # fmt: skip
     ag.add_argument(
         "--connect-timeout-s", type=float, default=None,
         help="longest handshake [s] (default 20; with --autopilot ardupilot 150: its EKF origin "

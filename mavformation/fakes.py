@@ -79,6 +79,7 @@ class FakeVehicle:
     setpoints: list[AttitudeThrustSetpoint] = field(default_factory=list)
     mode: str = "manual"
     takeoff_alt_m: float | None = None  # the last takeoff's height above home
+    heading_enu_rad: float = 0.0  # its yaw (attitude_q_enu_flu); the point mass ignores it
     armed: bool = False
     closed: bool = False
 
@@ -172,6 +173,10 @@ class FakeVehicle:
 
     def mode_name(self) -> str:
         return f"mode {self.mode}"
+
+    def attitude_q_enu_flu(self) -> Vec3 | None:
+        h = self.heading_enu_rad / 2.0
+        return np.array([math.cos(h), 0.0, 0.0, math.sin(h)]) if self._connected else None
 
     def latency_stats(self) -> dict[str, float]:
         return {"n": float(len(self.setpoints))}

@@ -74,7 +74,10 @@ from mavformation.mission_protocol import (
     Run,
     Say,
     Stop,
+    hover_setpoint,
     status_line,
+    with_heading,
+    yaw_enu_rad,
 )
 from mavformation.ports import (
     AttitudeThrustSetpoint,
@@ -136,6 +139,7 @@ class Mission:
         self._t0_unix_s = 0.0
         self._next_vote_s = 0.0
         self._sync: ClockSync | None = None
+        self._heading_enu_rad: float | None = None  # kept from the vehicle (keep_heading)
 
     @property
     def waits_on_bus(self) -> bool:
@@ -387,8 +391,16 @@ class Mission:
             if off > self.cfg.max_start_offset_m:
                 self._refuse_start(off)
                 return
+        hover = self.cfg.hover
+        q = self.link.attitude_q_enu_flu() if self.cfg.keep_heading else None
+        if q is not None:  # fly at the heading the vehicle has, not a turn to the scenario's
+            c, self._heading_enu_rad = self.cfg, yaw_enu_rad(q)
+            hover = hover_setpoint(c.mass_kg, c.g_m_s2, self._heading_enu_rad)
+            self.cfg = replace(c, hover=hover)
+            log.info("vehicle %d: keeping its heading %.1f deg (ENU)", c.vehicle_id,
+                     math.degrees(self._heading_enu_rad))  # fmt: skip
         self.phase = Phase.ENGAGING
-        self._run(Op.ENGAGE, self.cfg.hover)
+        self._run(Op.ENGAGE, hover)
 
     def _fly(self, now_s: float) -> None:
         try:
@@ -471,6 +483,8 @@ class Mission:
         assert self.bus is not None
         nbs = self.bus.neighbours_at(own.seq) if c.lockstep else self.bus.neighbours()
         sp, rep = self.agent.step(own, nbs)
+        if self._heading_enu_rad is not None:
+            sp = with_heading(sp, rep.u_enu_m_s2, c, self._heading_enu_rad)
         self.link.send_setpoint(sp)
         self.steps += 1
         if rep.stale:

@@ -54,6 +54,11 @@ class MissionConfig:
     # neighbour's keep-out distance unnoticed.
     max_start_offset_m: float = 1.0
     climb_wait_s: float = 60.0  # ground start: longest climb to the start position
+    # Real time: fly at the vehicle's own heading (read at engage), not the scenario's; the
+    # shell sets it unless the scenario asks for a heading (controller.heading_enu_rad != 0).
+    keep_heading: bool = False
+    mass_kg: float = 1.0  # the hover and the kept heading's attitude (eqs 36-38)
+    g_m_s2: float = 9.81
     neighbour_hint: str = ""  # why neighbours may not be found, and what to pass (the shell's)
     end_action: Literal["hold", "land"] = "hold"
     step_timeout_s: float = 2.0  # lockstep: longest wait for the rule neighbours' step states
@@ -79,6 +84,20 @@ class MissionConfig:
             raise ValueError(f"mission_start_s: must be finite, got {self.mission_start_s!r}")
         if self.end_action not in ("hold", "land"):
             raise ValueError(f"end_action: 'hold' or 'land', got {self.end_action!r}")
+
+
+def yaw_enu_rad(q_enu_flu: np.ndarray) -> float:
+    """Heading of body x (FLU) in the ENU world frame, from (w, x, y, z)."""
+    w, x, y, z = (float(c) for c in q_enu_flu)
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def with_heading(
+    sp: AttitudeThrustSetpoint, u_enu_m_s2: np.ndarray, cfg: MissionConfig, heading_enu_rad: float
+) -> AttitudeThrustSetpoint:
+    """The same thrust vector (eqs 36-37) at another heading (eq 38)."""
+    att = attitude_from_input(u_enu_m_s2, cfg.mass_kg, cfg.g_m_s2, heading_enu_rad)
+    return AttitudeThrustSetpoint(sp.t_s, att.thrust_n, att.q_enu_flu, sp.answers_seq)
 
 
 def hover_setpoint(mass_kg: float, g_m_s2: float, heading_enu_rad: float) -> AttitudeThrustSetpoint:

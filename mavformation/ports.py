@@ -138,6 +138,10 @@ class MissionLink(VehicleLink, Protocol):
         """The vehicle's current mode, for messages."""
         ...
 
+    def attitude_q_enu_flu(self) -> NDArray[np.float64] | None:
+        """The vehicle's attitude (w, x, y, z), body FLU -> world ENU, if it is streamed."""
+        ...
+
     def latency_stats(self) -> dict[str, float]:
         """State arrival -> answering setpoint sent [ms]: n, p50_ms, p99_ms, max_ms."""
         ...

@@ -197,3 +197,32 @@ def test_the_neighbour_hint_names_the_endpoints_or_their_absence() -> None:
     some = neighbour_hint(ZenohSessionConfig(listen=("tcp/127.0.0.1:7460",)), "s1")
     assert "listens on ['tcp/127.0.0.1:7460'] and connects to []" in some
     assert "--swarm s1" in some
+
+
+# --- heading --------------------------------------------------------------------------------------
+
+
+def _yaws_near(a: Agent, heading_enu_rad: float) -> bool:
+    """Every setpoint at this heading: eq 38 fixes the heading of body x projected on the
+    horizontal, the quaternion's yaw differs from it by a second-order tilt term (< 0.01 rad
+    at the few degrees of tilt these flights reach)."""
+    from mavformation.mission_protocol import yaw_enu_rad
+
+    yaws = [yaw_enu_rad(sp.q_enu_flu) for sp in a.vehicle.setpoints]
+    return len(yaws) > 0 and max(abs(y - heading_enu_rad) for y in yaws) < 0.01
+
+
+def test_real_time_keeps_the_vehicles_heading_unless_the_scenario_sets_one() -> None:
+    world = FakeWorld()
+    kept = make_agent(world, scenario(), 1, mission_start_s=1.5, vehicle={"heading_enu_rad": 1.2})
+    assert fly(world, kept) == [EXIT_OK]
+    assert _yaws_near(kept, 1.2)  # the hover stream and every step: no turn to East
+    world2 = FakeWorld()
+    asked = make_agent(world2, scenario("controller.heading_enu_rad=0.5"), 1, mission_start_s=1.5,
+                       vehicle={"heading_enu_rad": 1.2})  # fmt: skip
+    assert fly(world2, asked) == [EXIT_OK]
+    assert _yaws_near(asked, 0.5)
+    world3 = FakeWorld()
+    locked = make_agent(world3, scenario(), 1, lockstep=True, vehicle={"heading_enu_rad": 1.2})
+    assert fly(world3, locked) == [EXIT_OK]
+    assert _yaws_near(locked, 0.0)  # lockstep: exactly the offline run's setpoints
