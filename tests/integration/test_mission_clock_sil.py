@@ -67,7 +67,8 @@ def test_vehicles_booted_apart_start_within_20_ms(tmp_path: Path, sil: SimpleNam
         boots[vid] = boot_unix_s
         starts[vid] = boot_unix_s + clock["mission_start_s"]
         done = next(json.loads(ln) for ln in text.splitlines() if '"done"' in ln)
-        assert done["steps"] >= 0.9 * sc.duration_s / sc.controller.ts_s
+        # the whole mission, flown or missed (a loaded machine skips control steps)
+        assert done["steps"] + done["own_missed"] >= sc.duration_s / sc.controller.ts_s
     assert len({c["t0_unix_s"] for c in clocks.values()}) == 1
     t0 = clocks[1]["t0_unix_s"]
     spread_s = max(starts.values()) - min(starts.values())
@@ -81,3 +82,37 @@ def test_vehicles_booted_apart_start_within_20_ms(tmp_path: Path, sil: SimpleNam
     assert boots[2] - boots[1] >= BOOT_GAPS_S[1] and boots[3] - boots[2] >= BOOT_GAPS_S[2]
     assert spread_s <= START_SPREAD_S
     assert all(abs(s - t0) <= START_SPREAD_S for s in starts.values())
+
+
+def test_agents_of_one_host_agree_through_their_shared_session(
+    tmp_path: Path, sil: SimpleNamespace
+) -> None:
+    """One host, three agents on one Zenoh session (their votes reach each other locally), no
+    clock flag: one agreed t0, every vehicle flies the whole mission."""
+    src = sil.hover_toml(tmp_path / "hover_line3.toml", spacing_m=1.5, d_m=1.0, duration_s=3.0)
+    sc = load_scenario(src)
+    ports = sil.port_block(42)
+    spec = sil.write_spec(sc, tmp_path / "vehicles.json", 0.0)
+    procs = sil.Procs()
+    try:
+        v = procs.start("sim", sil.vehicles_cmd(spec, ports), tmp_path / "sim.log", tier=1)
+        sil.wait_ready(v)
+        cmd = [
+            sil.PY, "-m", "mavformation.cli", "agent", str(src), "--vehicle-ids", "1,2,3",
+            "--api-ports", ",".join(str(ports.api_port_base + i) for i in range(3)),
+            "--swarm", "it-clock-host", "--out", str(tmp_path / "agents"),
+            "--zenoh-listen", ports.zenoh_endpoint(0),
+        ]  # fmt: skip
+        host = procs.start("host", cmd, tmp_path / "host.log")
+        rc = host.popen.wait(timeout=60)
+    finally:
+        procs.stop_all()
+    text = host.text()
+    assert rc == 0, text[-3000:]
+    lines = [json.loads(ln) for ln in text.splitlines() if ln.startswith("{")]
+    clocks = {d["vehicle"]: d["clock"] for d in lines if "clock" in d}
+    assert sorted(clocks) == [1, 2, 3]
+    assert len({c["t0_unix_s"] for c in clocks.values()}) == 1
+    done = {d["vehicle"]: d for d in lines if d.get("done")}
+    n_steps = sc.duration_s / sc.controller.ts_s  # flown or missed (a loaded machine skips some)
+    assert all(done[v]["steps"] + done[v]["own_missed"] >= n_steps for v in (1, 2, 3))
