@@ -38,6 +38,7 @@ class AgentOptions:
     max_start_offset_m: float = 1.0  # refused farther than this from its start at t = 0
     clock_wait_s: float = 30.0  # longest wait for an agreed t = 0
     keep_heading: bool = True  # real time: the vehicle's heading unless the scenario sets one
+    ignore_disturbances: bool = False  # fly a real autopilot without the scenario's disturbances
     out_dir: Path | None = None
     end_action: Literal["hold", "land"] = "hold"
     step_timeout_s: float = 2.0  # lockstep: longest wait for a neighbour's state of a step
@@ -89,6 +90,12 @@ def mission_config(o: AgentOptions, retry_connect: bool = False) -> MissionConfi
         clock_wait_s=o.clock_wait_s,
         max_start_offset_m=o.max_start_offset_m,
         neighbour_hint=neighbour_hint(o.zenoh, o.swarm),
+        disturbances=tuple(
+            f"{d.kind} {list(d.force_enu_n)} N from t = {d.start_s:g} s (vehicle {d.vehicle_id})"
+            for d in sc.disturbances
+            if d.vehicle_id == o.vehicle_id
+        ),
+        ignore_disturbances=o.ignore_disturbances,
         keep_heading=o.keep_heading and not o.lockstep and c.heading_enu_rad == 0.0,
         mass_kg=c.mass_kg,
         g_m_s2=c.g_m_s2,

@@ -228,6 +228,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
                 clock_wait_s=args.clock_wait_s,
                 connect_timeout_s=connect_timeout_s,
                 keep_heading=args.heading == "keep",
+                ignore_disturbances=args.disturbances == "ignore",
                 max_start_offset_m=args.max_start_offset_m,
                 out_dir=Path(args.out) if args.out else None,
                 end_action=args.end_action,
@@ -374,6 +375,11 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument(
         "--clock-wait-s", type=float, default=30.0, help="longest wait for an agreed t = 0 [s]"
     )
+    ag.add_argument(
+        "--disturbances", choices=("refuse", "ignore"), default="refuse",
+        help="a scenario disturbance on a real autopilot (not sim-vehicles): refuse the scenario "
+        "there (default) or fly without it",
+    )  # fmt: skip
     ag.add_argument(
         "--heading", choices=("keep", "scenario"), default="keep",
         help="real time: fly at the vehicle's own heading (keep; a scenario that sets "

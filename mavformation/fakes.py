@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -80,6 +81,7 @@ class FakeVehicle:
     mode: str = "manual"
     takeoff_alt_m: float | None = None  # the last takeoff's height above home
     heading_enu_rad: float = 0.0  # its yaw (attitude_q_enu_flu); the point mass ignores it
+    simulator: bool = True  # connect() says: our simulator (False: a real autopilot)
     armed: bool = False
     closed: bool = False
 
@@ -101,7 +103,7 @@ class FakeVehicle:
             self.clock.advance_to(self.clock.t_s + min(self.connect_takes_s, timeout_s))
             raise VehicleLinkError("no HEARTBEAT (fake)")
         self._connected = True
-        return {"kind": "fake"}
+        return SimpleNamespace(kind="fake", simulator=self.simulator)
 
     def takeoff(self, alt_m: float) -> None:
         self.calls.append("takeoff")

@@ -50,6 +50,7 @@ from mavformation.mission_clock import (
 from mavformation.mission_protocol import (
     ALIVE_CHECK_S,
     AT_START_M,
+    EXIT_CONFIG,
     EXIT_HOST,
     EXIT_LEFT_OFFBOARD,
     EXIT_NEIGHBOURS,
@@ -192,6 +193,8 @@ class Mission:
         elif ev.op is Op.CONNECT:
             if err is None:
                 self._connected = True
+                if self._disturbances_refused(ev.result):
+                    return
                 self._run(Op.OPEN_BUS)
                 self.phase = Phase.OPENING_BUS
             elif self.cfg.retry_connect and self._deadline_s - now_s >= RETRY_MARGIN_S:
@@ -287,6 +290,20 @@ class Mission:
             self.phase = Phase.WAITING_START
             self._last_state_s = now_s
             self._wait_start(now_s)
+
+    def _disturbances_refused(self, info: object) -> bool:
+        """A scenario disturbance on a vehicle that is not our simulator is never dropped
+        silently: refused (exit 2) unless ignore_disturbances."""
+        c = self.cfg
+        if not c.disturbances or c.ignore_disturbances or getattr(info, "simulator", True):
+            return False
+        self._fail(
+            f"agent {c.vehicle_id}: the scenario's disturbance {c.disturbances[0]} cannot be "
+            "applied on this autopilot (the agent does not set SIH_WIND_*/SIM_WIND_*): "
+            "refusing the scenario here; --disturbances ignore flies it without",
+            EXIT_CONFIG,
+        )
+        return True
 
     def _start_offset_m(self) -> float | None:
         """How far the vehicle is from its start position now (None: no state yet)."""

@@ -199,7 +199,7 @@ class MissionDriver:
         link, op, arg = s.link, run.op, run.arg
         if op is Op.CONNECT:
             assert isinstance(arg, float)
-            link.connect(arg)
+            return link.connect(arg)
         elif op is Op.OPEN_BUS:
             self.post(s, BusOpened(s.open_bus()))
         elif op is Op.TAKEOFF:

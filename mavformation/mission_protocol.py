@@ -59,7 +59,13 @@ class MissionConfig:
     keep_heading: bool = False
     mass_kg: float = 1.0  # the hover and the kept heading's attitude (eqs 36-38)
     g_m_s2: float = 9.81
-    neighbour_hint: str = ""  # why neighbours may not be found, and what to pass (the shell's)
+    neighbour_hint: str = ""
+    # This vehicle's scenario disturbances, described; refused on a vehicle that cannot apply
+    # them (a real autopilot: the agent does not set SIH_WIND_* / SIM_WIND_*) unless ignored.
+    disturbances: tuple[str, ...] = ()
+    ignore_disturbances: bool = (
+        False  # why neighbours may not be found, and what to pass (the shell's)
+    )
     end_action: Literal["hold", "land"] = "hold"
     step_timeout_s: float = 2.0  # lockstep: longest wait for the rule neighbours' step states
     neighbour_wait_s: float = 30.0  # longest wait for the rule neighbours to appear

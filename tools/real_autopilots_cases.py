@@ -223,7 +223,7 @@ def fly_px4(bin_path: Path, scenario: Path, out: Path, mission_start_s: float) -
         for i, vid in enumerate(ids):
             cmd = [PY, "-m", "mavformation.cli", "agent", str(scenario), "--vehicle-id", str(vid),
                    "--api-port", str(API_PORT_BASE + i), "--out", str(out / "agents"),
-                   "--mission-start-s", str(mission_start_s),
+                   "--mission-start-s", str(mission_start_s), "--disturbances", "ignore",
                    "--zenoh-listen", f"tcp/127.0.0.1:{7450 + i}"]  # fmt: skip
             for j in range(len(ids)):
                 if j != i:
@@ -282,7 +282,8 @@ def fly_arducopter(bin_path: Path, scenario: Path, out: Path) -> Path:
             start_s = (s.t_s if s else 0.0) + 25.0  # the agent connects, waits, takes GUIDED_NOGPS
         cmd = [PY, "-m", "mavformation.cli", "agent", str(scenario), "--vehicle-id",
                str(v.vehicle_id), "--api-port", str(API_PORT_BASE), "--out", str(out / "agents"),
-               "--mission-start-s", f"{start_s:.3f}", "--autopilot", "ardupilot"]  # fmt: skip
+               "--mission-start-s", f"{start_s:.3f}", "--autopilot", "ardupilot",
+               "--disturbances", "ignore"]  # fmt: skip
         agent = aps.start(f"agent_{v.vehicle_id}", cmd, out)
         agent.popen.wait(timeout=sc.duration_s + 120.0)
         (out / "agents_exit.json").write_text(json.dumps({agent.name: agent.popen.returncode}))

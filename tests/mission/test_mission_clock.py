@@ -226,3 +226,23 @@ def test_real_time_keeps_the_vehicles_heading_unless_the_scenario_sets_one() -> 
     locked = make_agent(world3, scenario(), 1, lockstep=True, vehicle={"heading_enu_rad": 1.2})
     assert fly(world3, locked) == [EXIT_OK]
     assert _yaws_near(locked, 0.0)  # lockstep: exactly the offline run's setpoints
+
+
+def test_disturbances_on_a_real_autopilot_are_refused_by_name_unless_ignored() -> None:
+    from mavformation.mission_protocol import EXIT_CONFIG
+
+    push = ('disturbances=[{vehicle_id = 1, kind = "step", force_enu_n = [0.0, -1.58, 0.0], '
+            "start_s = 0.1, end_s = 0.3}]")  # fmt: skip
+    world = FakeWorld()
+    a = make_agent(world, scenario(push), 1, mission_start_s=1.5, vehicle={"simulator": False})
+    assert fly(world, a) == [EXIT_CONFIG]
+    (err,) = a.said("err")
+    assert "disturbance step [0.0, -1.58, 0.0] N from t = 0.1 s (vehicle 1)" in err
+    assert "--disturbances ignore" in err and a.vehicle.calls == ["connect"]
+    world2 = FakeWorld()
+    ok = make_agent(world2, scenario(push), 1, mission_start_s=1.5, ignore_disturbances=True,
+                    vehicle={"simulator": False})  # fmt: skip
+    assert fly(world2, ok) == [EXIT_OK]
+    world3 = FakeWorld()  # our simulator applies them itself: flown
+    sim = make_agent(world3, scenario(push), 1, mission_start_s=1.5)
+    assert fly(world3, sim) == [EXIT_OK]
