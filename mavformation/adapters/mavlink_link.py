@@ -165,6 +165,11 @@ class MavlinkVehicleLink:
             self._info = info
             self._cond.notify_all()
         log.info("vehicle %d: %s, max thrust %.2f N", info.sysid, info.kind, info.max_thrust_n)
+        if info.kind is AutopilotKind.ARDUPILOT:  # its heading (kept by the mission): not streamed
+            try:
+                self.request_message_rate(mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 10.0)
+            except LinkError as exc:
+                log.warning("vehicle %d: ATTITUDE_QUATERNION not streamed: %s", info.sysid, exc)
         return info
 
     def latest_state(self) -> OwnState | None:

@@ -148,6 +148,9 @@ def test_ground_start_and_a_hold_without_rc(kind: str, tmp_path: Path) -> None:
     assert res["agent_rc"] == 0, agent_log[-3000:]
     done = next(json.loads(ln) for ln in agent_log.splitlines() if '"done"' in ln)
     assert done["steps"] > 0
+    heading = [ln for ln in agent_log.splitlines() if "keeping its heading" in ln]
+    print(heading)
+    assert len(heading) == 1  # flown at the vehicle's own heading: no turn at engage
     assert res["modes"] == [hold_mode]  # handed back in the hold and stays there
     assert len(alts) > 10
     # it holds its height with no pilot: within 0.5 m of the start height, no descent
