@@ -110,3 +110,9 @@ def encode_arducopter_mode(mode: FlightMode, hold_number: int = ARDUCOPTER_LOITE
 def decode_arducopter_mode(number: int) -> FlightMode | None:
     """FlightMode for an ArduCopter mode number, or None if this vehicle does not fly it."""
     return _ARDUCOPTER_DECODING.get(number)
+
+
+def encode_mode(mode: FlightMode, ardupilot: bool, hold_number: int = ARDUCOPTER_LOITER) -> int:
+    """HEARTBEAT.custom_mode of ``mode``: ArduCopter's numbers (``hold_number``: the hold asked
+    for, LOITER or BRAKE) or PX4's main/sub mode."""
+    return encode_arducopter_mode(mode, hold_number) if ardupilot else encode_custom_mode(mode)
