@@ -189,7 +189,7 @@ def test_offset_from_timesync_probes() -> None:
 
 
 def test_the_neighbour_hint_names_the_endpoints_or_their_absence() -> None:
-    from mavformation.adapters.zenoh_bus import ZenohSessionConfig
+    from mavformation.adapters.zenoh_config import ZenohSessionConfig
     from mavformation.agent_process import neighbour_hint
 
     none = neighbour_hint(ZenohSessionConfig(), "default")
