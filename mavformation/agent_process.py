@@ -35,7 +35,11 @@ class AgentOptions:
     zenoh: ZenohSessionConfig
     swarm: str = "default"
     lockstep: bool = False
-    mission_start_s: float = 0.0  # vehicle time of the mission's t = 0 (lockstep: 0)
+    mission_start_s: float | None = None  # vehicle time of t = 0; None: agreed over Zenoh
+    max_start_offset_m: float = 1.0  # refused farther than this from its start at t = 0
+    clock_wait_s: float = 30.0  # longest wait for an agreed t = 0
+    keep_heading: bool = True  # real time: the vehicle's heading unless the scenario sets one
+    ignore_disturbances: bool = False  # fly a real autopilot without the scenario's disturbances
     out_dir: Path | None = None
     end_action: Literal["hold", "land"] = "hold"
     step_timeout_s: float = 2.0  # lockstep: longest wait for a neighbour's state of a step
@@ -51,6 +55,25 @@ class AgentOptions:
     connect_url: str | None = None  # the link as a URL (docs/connections.md) instead of api_port
 
 
+def neighbour_hint(z: ZenohSessionConfig, swarm: str) -> str:
+    """Why an agent on these Zenoh settings may find nobody, and what to pass instead."""
+    if z.config_file is not None:
+        return (f"check the endpoints of {z.config_file} and that every agent runs with "
+                f"--swarm {swarm}")  # fmt: skip
+    if z.mode == "peer" and not z.listen and not z.connect:
+        return (
+            "this agent is a Zenoh peer with no endpoint, and multicast scouting is off "
+            "(docs/zenoh.md), so it can reach no one: give one agent --zenoh-listen "
+            "tcp/127.0.0.1:7447 and the others --zenoh-connect tcp/127.0.0.1:7447 (or run a "
+            "router and pass --zenoh-mode client --zenoh-connect tcp/HOST:7447)"
+        )
+    return (
+        f"this agent listens on {list(z.listen)} and connects to {list(z.connect)} in swarm "
+        f"{swarm!r}: the neighbours' agents must run with --swarm {swarm} and reach it (a peer "
+        "that only listens is found only by those that connect to it)"
+    )
+
+
 def mission_config(o: AgentOptions, retry_connect: bool = False) -> MissionConfig:
     sc, c = o.scenario, o.scenario.controller
     v = next(v for v in sc.vehicles if v.vehicle_id == o.vehicle_id)
@@ -63,8 +86,20 @@ def mission_config(o: AgentOptions, retry_connect: bool = False) -> MissionConfi
         hover=hover_setpoint(c.mass_kg, c.g_m_s2, c.heading_enu_rad),
         lockstep=o.lockstep,
         ground_start=sc.start == "ground",
-        takeoff_alt_amsl_m=sc.world.alt_m + float(v.start_enu_m[2]),
         mission_start_s=o.mission_start_s,
+        group_ids=tuple(sorted(x.vehicle_id for x in sc.vehicles)),
+        clock_wait_s=o.clock_wait_s,
+        max_start_offset_m=o.max_start_offset_m,
+        neighbour_hint=neighbour_hint(o.zenoh, o.swarm),
+        disturbances=tuple(
+            f"{d.kind} {list(d.force_enu_n)} N from t = {d.start_s:g} s (vehicle {d.vehicle_id})"
+            for d in sc.disturbances
+            if d.vehicle_id == o.vehicle_id
+        ),
+        ignore_disturbances=o.ignore_disturbances,
+        keep_heading=o.keep_heading and not o.lockstep and c.heading_enu_rad == 0.0,
+        mass_kg=c.mass_kg,
+        g_m_s2=c.g_m_s2,
         end_action=o.end_action,
         step_timeout_s=o.step_timeout_s,
         neighbour_wait_s=o.neighbour_wait_s,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -197,6 +198,14 @@ def _cmd_agent(args: argparse.Namespace) -> int:
         except SigningKeyError as exc:
             print(f"error: --signing-key: {exc}", file=sys.stderr)
             return EXIT_CONFIG
+    connect_timeout_s = args.connect_timeout_s
+    if connect_timeout_s is None:
+        connect_timeout_s = 150.0 if args.autopilot == "ardupilot" else 20.0
+    for name in ("connect_timeout_s", "clock_wait_s", "max_start_offset_m"):
+        v = getattr(args, name) if name != "connect_timeout_s" else connect_timeout_s
+        if not (math.isfinite(v) and v > 0.0):
+            print(f"error: --{name.replace('_', '-')}: must be > 0, got {v}", file=sys.stderr)
+            return EXIT_CONFIG
     agents = []
     for j, vid in enumerate(vids):
         zenoh = ZenohSessionConfig(
@@ -216,6 +225,11 @@ def _cmd_agent(args: argparse.Namespace) -> int:
                 swarm=args.swarm,
                 lockstep=args.lockstep,
                 mission_start_s=args.mission_start_s,
+                clock_wait_s=args.clock_wait_s,
+                connect_timeout_s=connect_timeout_s,
+                keep_heading=args.heading == "keep",
+                ignore_disturbances=args.disturbances == "ignore",
+                max_start_offset_m=args.max_start_offset_m,
                 out_dir=Path(args.out) if args.out else None,
                 end_action=args.end_action,
                 autopilot=args.autopilot,
@@ -353,7 +367,33 @@ def build_parser() -> argparse.ArgumentParser:
         "vehicle for a session each (per-agent certificates), else one shared session",
     )
     ag.add_argument("--lockstep", action="store_true", help="lockstep (docs/lockstep.md)")
-    ag.add_argument("--mission-start-s", type=float, default=0.0, help="vehicle time of t = 0")
+    ag.add_argument(
+        "--mission-start-s", type=float, default=None,
+        help="expert override: vehicle time of t = 0 (default: t = 0 agreed over Zenoh with "
+        "every agent of the scenario, mapped to the vehicle's clock by TIMESYNC; lockstep: 0)",
+    )  # fmt: skip
+    ag.add_argument(
+        "--clock-wait-s", type=float, default=30.0, help="longest wait for an agreed t = 0 [s]"
+    )
+    ag.add_argument(
+        "--disturbances", choices=("refuse", "ignore"), default="refuse",
+        help="a scenario disturbance on a real autopilot (not sim-vehicles): refuse the scenario "
+        "there (default) or fly without it",
+    )  # fmt: skip
+    ag.add_argument(
+        "--heading", choices=("keep", "scenario"), default="keep",
+        help="real time: fly at the vehicle's own heading (keep; a scenario that sets "
+        "controller.heading_enu_rad gets that) or always the scenario's",
+    )  # fmt: skip
+    ag.add_argument(
+        "--connect-timeout-s", type=float, default=None,
+        help="longest handshake [s] (default 20; with --autopilot ardupilot 150: its EKF origin "
+        "comes ~20-45 s and LOCAL_POSITION_NED ~42 s after boot)",
+    )  # fmt: skip
+    ag.add_argument(
+        "--max-start-offset-m", type=float, default=1.0,
+        help="refuse to start a vehicle farther than this from its start_enu_m [m]",
+    )  # fmt: skip
     ag.add_argument("--out", help="directory for agent_<id>.csv")
     ag.add_argument("--end-action", choices=("hold", "land"), default="hold")
     ag.add_argument(

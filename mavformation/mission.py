@@ -3,12 +3,15 @@
 ``Mission.poll(now_s, events) -> Poll`` is the whole mission of `mavformation agent`, for one
 vehicle, whatever drives it (mavformation/mission_driver.py: one loop for one agent or a host's
 K agents; tests: fakes and a simulated clock). ``now_s`` is the driver's monotonic wall clock;
-the mission clock is the vehicle's (its states' ``t_s`` minus ``mission_start_s``).
+the mission clock is the vehicle's (its states' ``t_s`` minus the mission start on the vehicle's
+clock: agreed over the bus and mapped with the link's clock offset, mavformation/mission_clock.py,
+or ``mission_start_s`` when given; 0 in lockstep).
 
 States (docs/agent_mavlink.md, docs/lockstep.md):
 
-    CONNECTING -> OPENING_BUS -> WAITING_NEIGHBOURS -> [TAKING_OFF] -> [WAITING_START]
-        -> ENGAGING -> FLYING (lockstep: PARKED until the rule neighbours' states of the step)
+    CONNECTING -> OPENING_BUS -> WAITING_NEIGHBOURS -> [TAKING_OFF] -> [SYNCING -> AGREEING]
+        -> [WAITING_START] -> ENGAGING
+        -> FLYING (lockstep: PARKED until the rule neighbours' states of the step)
         -> HANDING_BACK -> DONE
 
 What may block (connect, open the bus, takeoff, offboard + arm, hand-back) is asked for with a
@@ -27,7 +30,8 @@ from __future__ import annotations
 import json
 import logging
 import math
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from typing import Literal
 
@@ -36,7 +40,6 @@ import numpy as np
 from mavformation.agent import FormationAgent, StepReport
 from mavformation.mission_protocol import (
     ALIVE_CHECK_S,
-    AT_START_M,
     EXIT_HOST,
     EXIT_LEFT_OFFBOARD,
     EXIT_NEIGHBOURS,
@@ -44,7 +47,6 @@ from mavformation.mission_protocol import (
     EXIT_VEHICLE,
     REPUBLISH_S,
     RETRY_MARGIN_S,
-    START_LEAD_S,
     Action,
     BusOpened,
     Close,
@@ -62,7 +64,9 @@ from mavformation.mission_protocol import (
     Say,
     Stop,
     status_line,
+    with_heading,
 )
+from mavformation.mission_start import MissionStart
 from mavformation.ports import (
     AttitudeThrustSetpoint,
     MissionBus,
@@ -77,8 +81,15 @@ from mavformation.readiness import ready_line
 log = logging.getLogger("mavformation.agent")
 
 
-class Mission:
-    def __init__(self, cfg: MissionConfig, agent: FormationAgent, link: MissionLink) -> None:
+class Mission(MissionStart):
+    def __init__(
+        self,
+        cfg: MissionConfig,
+        agent: FormationAgent,
+        link: MissionLink,
+        wall_clock: Callable[[], float] = time.time,
+    ) -> None:
+        """``wall_clock``: Unix time, shared by the swarm's hosts (NTP), for the agreed t = 0."""
         self.cfg = cfg
         self.agent = agent
         self.link = link
@@ -94,7 +105,8 @@ class Mission:
         self._connected = False
         self._deadline_s = 0.0  # connect retry / neighbour wait / lockstep step wait
         self._last_state_s = 0.0  # driver time of the last own state (alive checks)
-        self._at_start = False
+        self._last_own: OwnState | None = None
+        self._commanded = False  # a takeoff or offboard was asked for: hand back at the end
         self._parked: OwnState | None = None
         self._republish_s = 0.0
         self._end_code = EXIT_OK
@@ -106,12 +118,14 @@ class Mission:
         self.own_missed = 0  # control steps never solved (gaps of the vehicle's clock, in ts_s)
         self.left_offboard = False
         self.last_rep: StepReport | None = None
+        self._init_start(wall_clock)
 
     @property
     def waits_on_bus(self) -> bool:
         """Whether a neighbour's state or token can move the mission on now (the bus's callback
         wakes the loop only then: in real-time flight the own states pace it)."""
-        return self.phase in (Phase.OPENING_BUS, Phase.WAITING_NEIGHBOURS) or bool(self._parked)
+        waiting = (Phase.OPENING_BUS, Phase.WAITING_NEIGHBOURS, Phase.AGREEING)
+        return self.phase in waiting or bool(self._parked)
 
     # --- the one entry point ------------------------------------------------------------------
 
@@ -144,7 +158,10 @@ class Mission:
             if ev.op is not self._pending:
                 raise ValueError(f"{ev.op.value} done while {self._pending} was pending")
             self._pending = None
-            self._op_done(now_s, ev)
+            if ev.op is Op.SYNC_CLOCK and not self._stop:
+                self._synced(now_s, ev)
+            else:
+                self._op_done(now_s, ev)
 
     def _op_done(self, now_s: float, ev: OpDone) -> None:
         vid, err = self.cfg.vehicle_id, ev.error
@@ -154,6 +171,8 @@ class Mission:
         elif ev.op is Op.CONNECT:
             if err is None:
                 self._connected = True
+                if self._disturbances_refused(ev.result):
+                    return
                 self._run(Op.OPEN_BUS)
                 self.phase = Phase.OPENING_BUS
             elif self.cfg.retry_connect and self._deadline_s - now_s >= RETRY_MARGIN_S:
@@ -189,6 +208,10 @@ class Mission:
     def _advance(self, now_s: float) -> None:
         if self.phase is Phase.WAITING_NEIGHBOURS:
             self._wait_neighbours(now_s)
+        elif self.phase is Phase.TAKING_OFF and self._climbing:
+            self._climb(now_s)
+        elif self.phase is Phase.AGREEING:
+            self._agree(now_s)
         elif self.phase is Phase.WAITING_START:
             self._wait_start(now_s)
         elif self.phase is Phase.FLYING:
@@ -201,43 +224,22 @@ class Mission:
             if now_s >= self._deadline_s:
                 ids, wait_s = list(c.rule_ids), c.neighbour_wait_s
                 msg = f"agent {c.vehicle_id}: neighbours {ids} not present after {wait_s} s"
+                msg += f": {c.neighbour_hint}" if c.neighbour_hint else ""
                 self._fail(msg, EXIT_NEIGHBOURS)
             return
-        self._out.append(OpenTelemetry())
-        if c.ground_start:  # climb to the start position with the vehicle's own takeoff
+        if c.ground_start:
+            # The climb's height is above the vehicle's home (where it stands now), never an
+            # altitude computed from [world]: wait for a state to know where it stands.
+            own = self.link.latest_state()
+            if own is None:
+                return
+            self._last_own, self._last_state_s = own, now_s
+            self._out.append(OpenTelemetry())
             self.phase = Phase.TAKING_OFF
-            self._run(Op.TAKEOFF, c.takeoff_alt_amsl_m)
-        else:
-            self._after_takeoff(now_s)
-
-    def _after_takeoff(self, now_s: float) -> None:
-        if self.cfg.lockstep:
-            self._engage()
-        else:  # real time: on the vehicle's clock, until just before the mission start
-            self.phase = Phase.WAITING_START
-            self._last_state_s = now_s
-            self._wait_start(now_s)
-
-    def _wait_start(self, now_s: float) -> None:
-        own = self.link.latest_state()
-        if own is None:
-            if now_s - self._last_state_s >= ALIVE_CHECK_S:
-                self._last_state_s = now_s
-                if not self.link.vehicle_alive():  # engaging will say what failed
-                    self._engage()
+            self._run(Op.TAKEOFF, float(self._start_enu_m[2] - own.pos_enu_m[2]))
             return
-        self._last_state_s = now_s
-        self._at_start = float(np.linalg.norm(own.pos_enu_m - self._start_enu_m)) < AT_START_M
-        if own.t_s >= self.cfg.mission_start_s - START_LEAD_S:
-            self._engage()
-
-    def _engage(self) -> None:
-        if not self.cfg.lockstep and not self._at_start:
-            log.warning(
-                "mission starts with vehicle %d off its start position", self.cfg.vehicle_id
-            )
-        self.phase = Phase.ENGAGING
-        self._run(Op.ENGAGE, self.cfg.hover)
+        self._out.append(OpenTelemetry())
+        self._after_takeoff(now_s)
 
     def _fly(self, now_s: float) -> None:
         try:
@@ -285,15 +287,16 @@ class Mission:
 
     def _begin_step(self, raw: OwnState) -> OwnState | None:
         """A new own state: count gaps, publish it; before t = 0 hover in place (None: no step)."""
-        c = self.cfg
-        own = replace(raw, t_s=max(raw.t_s - c.mission_start_s, 0.0))
+        c, start_s = self.cfg, self.start_s
+        assert start_s is not None
+        own = replace(raw, t_s=max(raw.t_s - start_s, 0.0))
         last, self._last_own_t_s = self._last_own_t_s, raw.t_s
         if last is not None and raw.t_s > last:
             self.own_missed += max(0, round((raw.t_s - last) / c.ts_s) - 1)
         self.clock.t_s = own.t_s
         assert self.bus is not None
         self.bus.publish(NeighbourState.of(c.vehicle_id, own))
-        if raw.t_s < c.mission_start_s:
+        if raw.t_s < start_s:
             # Offboard taken just before t = 0: hover until the mission starts (the MPC would
             # already chase the moving reference), nothing recorded.
             self.link.send_setpoint(replace(c.hover, t_s=own.t_s, answers_seq=own.seq))
@@ -319,6 +322,8 @@ class Mission:
         assert self.bus is not None
         nbs = self.bus.neighbours_at(own.seq) if c.lockstep else self.bus.neighbours()
         sp, rep = self.agent.step(own, nbs)
+        if self._heading_enu_rad is not None:
+            sp = with_heading(sp, rep.u_enu_m_s2, c, self._heading_enu_rad)
         self.link.send_setpoint(sp)
         self.steps += 1
         if rep.stale:
@@ -366,7 +371,8 @@ class Mission:
         self._end_code = code
         self._parked = None
         self._out.append(CloseTelemetry())
-        if self._connected and not self.left_offboard and self.link.vehicle_alive():
+        flown = self._commanded and not self.left_offboard
+        if self._connected and flown and self.link.vehicle_alive():
             self.phase = Phase.HANDING_BACK
             self._run(Op.HAND_BACK, self.cfg.end_action)
         else:
@@ -383,6 +389,7 @@ class Mission:
     # --- helpers ------------------------------------------------------------------------------
 
     def _run(self, op: Op, arg: float | str | AttitudeThrustSetpoint | None = None) -> None:
+        self._commanded = self._commanded or op in (Op.TAKEOFF, Op.ENGAGE)
         self._pending = op
         self._out.append(Run(op, arg))
 
@@ -398,4 +405,9 @@ class Mission:
             return min(self._republish_s, self._deadline_s)
         if self.phase is Phase.WAITING_NEIGHBOURS:
             return min(self._deadline_s, now_s + ALIVE_CHECK_S)
+        if self.phase is Phase.AGREEING and self._agreement is not None:
+            wall = self._wall()
+            return now_s + max(0.0, self._agreement.wake_at_s(wall) - wall)
+        if self.phase is Phase.WAITING_START and self._agreement is not None:
+            return min(max(self._last_state_s + ALIVE_CHECK_S, now_s), self._next_vote_s)
         return max(self._last_state_s + ALIVE_CHECK_S, now_s)

@@ -28,6 +28,7 @@ class VehicleContext(Protocol):
     counters: Counters
     heartbeat_interval_s: float
     dist_until_s: float  # the test disturbance (MAV_CMD_USER_1) acts until this vehicle time
+    ardupilot_hold_number: int  # ArduCopter: the hold mode asked for (LOITER 5 or BRAKE 17)
 
     @property
     def sysid(self) -> int: ...

@@ -107,6 +107,7 @@ class SimVehicle:
         self._statustext_id = 0
         self.wall_now_s = wall_now_s
         self.gcs_heartbeats = 0
+        self.ardupilot_hold_number = 5  # LOITER until a BRAKE is asked for (px4_modes.py)
         self._publish_step()
 
     # ------------------------------------------------------------------ helpers
@@ -186,7 +187,7 @@ class SimVehicle:
             self.kin.q_ned_frd,
             (float(w[0]), float(w[1]), float(w[2])),
             self.autopilot.armed,
-            encode_mode(self.autopilot.mode, self.ardupilot),
+            encode_mode(self.autopilot.mode, self.ardupilot, self.ardupilot_hold_number),
             self.autopilot.landed_state(self.kin),
             self.origin,
             self.home_ned_m,

@@ -12,6 +12,7 @@ import contextlib
 import logging
 import math
 import threading
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -67,6 +68,7 @@ class LinkReceiver:
     _next_hb_s: float
     _stop: threading.Event
     _on_state: Callable[[], None] | None
+    _timesync: dict[int, tuple[int, float]]  # our TIMESYNC ts1 [ns] -> (tc1 [ns], rx Unix s)
 
     def _unanswering_ms(self) -> int:
         """A time_boot_ms that answers no state (the newest state's + 1 ms): in lockstep it
@@ -146,6 +148,9 @@ class LinkReceiver:
             now = self._clock()
             if mtype == "LOCAL_POSITION_NED":
                 self._on_local_position(m, now)
+            elif mtype == "TIMESYNC":
+                if m.tc1 != 0 and len(self._timesync) < 64:  # an answer to one of our probes
+                    self._timesync[int(m.ts1)] = (int(m.tc1), time.time())
             else:
                 v.on_message(m, now, self._bump)
                 if mtype == "GPS_GLOBAL_ORIGIN":
