@@ -86,6 +86,11 @@ class StepReport:
     constrained_by: tuple[int, ...]  # neighbours whose rows were in this step's QP
     stale: tuple[int, ...]
     missing: tuple[int, ...]
+    # For the view (mavformation/view): Y_N of (27) as planned this step, (N, 3) ENU m, and the
+    # merged collision bounds the QP kept, (3,) or (N, 3) ENU m (+-inf: no row on that axis).
+    predicted_y_enu_m: F64 | None = None
+    safe_lo_enu_m: F64 | None = None
+    safe_hi_enu_m: F64 | None = None
 
 
 def dominant_axis(rel_enu_m: F64, d_m: F64) -> F64:
@@ -266,6 +271,9 @@ class FormationAgent:
             constrained_by=ids,
             stale=stale,
             missing=missing,
+            predicted_y_enu_m=res.predicted_y_enu_m if ok else None,
+            safe_lo_enu_m=lo,
+            safe_hi_enu_m=hi,
         )
         return sp, report
 

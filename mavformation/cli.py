@@ -25,16 +25,22 @@ def _overrides(args: argparse.Namespace) -> list[str]:
 
 def _cmd_scenario_run(args: argparse.Namespace) -> int:
     from mavformation.scenario import run_scenario, terminal_progress
+    from mavformation.view.cli import offline_session
 
     scenario = load_scenario(args.file, _overrides(args))
     out = Path(args.out) if args.out else Path("runs") / scenario.name
-    result = run_scenario(
-        scenario,
-        out,
-        record_timing=not args.reproducible,
-        plots=not args.no_plots,
-        progress=None if args.quiet else terminal_progress(scenario.name),
-    )
+    view = offline_session(args, scenario, out)  # recording.rrd and/or --view (docs/view.md)
+    try:
+        result = run_scenario(
+            scenario,
+            out,
+            record_timing=not args.reproducible,
+            plots=not args.no_plots,
+            progress=None if args.quiet else terminal_progress(scenario.name),
+            observe=view.observe,
+        )
+    finally:
+        view.close()
     s = result.summary
     print(f"run directory: {out}")
     print(f"  min separation (m): {json.dumps(s['min_separation_m'])}")
@@ -301,6 +307,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="leave wall-clock solve times out, so the same file gives the same bytes",
     )
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    from mavformation.view import cli as view_cli
+
+    view_cli.add_view_arguments(run, recording=True)
     run.set_defaults(func=_cmd_scenario_run)
 
     rep = sub.add_parser("report", help="rebuild summary.json and plots from DIR/telemetry.csv")
@@ -450,6 +459,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rt.add_argument("--config", help="a Zenoh JSON5 config file")
     rt.set_defaults(func=_cmd_router)
+    vw = sub.add_parser("view", help="replay a run directory in a rerun viewer (docs/view.md)")
+    view_cli.add_arguments(vw)
+    vw.set_defaults(func=view_cli.run_cli)
     swp = sub.add_parser("sweep", help="fly many scenarios offline and tabulate (docs/sweeps.md)")
     swp.add_argument("spec", help="a sweep spec (TOML), e.g. tools/sweeps/random_1000.toml")
     swp.add_argument("--out", required=True, help="its directory (a sweep resumes in it)")

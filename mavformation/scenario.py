@@ -173,10 +173,12 @@ def run_scenario(
     on_step: Callable[[int, StepReport], None] | None = None,
     medium_faults: FaultSpec | None = None,
     fault_seed: int = 0,
+    observe: Callable[[dict[int, StepReport], dict[int, np.ndarray]], None] | None = None,
 ) -> RunResult:
     """Fly ``scenario`` offline into ``out_dir``. ``medium_faults``: the neighbour states go
     through that network fault model (mavformation/faulty_medium.py), seeded per receiver from
-    ``fault_seed``."""
+    ``fault_seed``. ``observe``: called once per control step with every vehicle's report and
+    its airframe's attitude q_ned_frd (the view's recorder, mavformation/view)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     write_scenario_copy(scenario, out_dir / "scenario.toml")
     ts = scenario.controller.ts_s
@@ -212,12 +214,16 @@ def run_scenario(
             clock_k[0] = k
             for _, loop, _, _ in loops:
                 loop.sense()
+            reports: dict[int, StepReport] = {}
             for vid, loop, _, _ in loops:
                 report = loop.act()
                 assert report is not None
                 writer.write(vid, report)
                 if on_step is not None:
                     on_step(vid, report)
+                reports[vid] = report
+            if observe is not None:
+                observe(reports, {vid: lk.airframe.state.q_ned_frd for vid, _, lk, _ in loops})
             if k == steps:
                 break
             advance_all(links, dists, ts)

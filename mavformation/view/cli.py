@@ -1,0 +1,138 @@
+"""The view's command-line parts: ``--view``/``--no-recording`` flags and ``mavformation view``.
+
+``mavformation view RUN_DIR`` replays a run: its ``recording.rrd``, or, for runs without one
+(older versions, SIL runs), a recording made from its telemetry.csv. It serves the web viewer
+on 127.0.0.1 and prints the URL (``--save FILE``: write the recording only).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from mavformation.config_schema import Scenario
+
+EXIT_VIEW = 2
+
+
+def add_view_arguments(p: argparse.ArgumentParser, *, recording: bool) -> None:
+    """``--view [web|native]``, its ports, and (offline runs) ``--no-recording``."""
+    p.add_argument(
+        "--view", nargs="?", const="web", choices=("web", "native"), default=None,
+        help="stream to a rerun viewer: its web viewer served on 127.0.0.1 (default; the URL "
+        "is printed) or a native viewer window (docs/view.md)",
+    )  # fmt: skip
+    p.add_argument("--view-port", type=int, default=9876, help="viewer gRPC port (127.0.0.1)")
+    p.add_argument("--view-web-port", type=int, default=9090, help="web viewer port (127.0.0.1)")
+    if recording:
+        p.add_argument(
+            "--no-recording", action="store_true",
+            help="do not write recording.rrd into the run directory",
+        )  # fmt: skip
+
+
+def say(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+@dataclass
+class OfflineSession:
+    """The view of one offline run: ``observe`` for run_scenario, ``close`` after it."""
+
+    observe: Callable[..., None] | None
+    close: Callable[[], None]
+
+
+def offline_session(args: argparse.Namespace, scenario: Scenario, out: Path) -> OfflineSession:
+    """Recording into ``out``/recording.rrd (unless --no-recording) and/or a live viewer; a
+    viewer that cannot start is said and the run goes on without it."""
+    want_file = not getattr(args, "no_recording", False)
+    if not want_file and args.view is None:
+        return OfflineSession(None, lambda: None)
+    try:
+        from mavformation.view.offline import RRD_NAME, OfflineView
+        from mavformation.view.viewer import ServedViewer, ViewerError, open_stream
+    except ImportError as exc:  # rerun-sdk missing: the flight does not depend on the view
+        say(f"view: rerun-sdk is not importable ({exc}); flying without a recording")
+        return OfflineSession(None, lambda: None)
+    viewer = None
+    if args.view is not None:
+        try:
+            viewer = ServedViewer(args.view_port, args.view_web_port,
+                                  native=args.view == "native").start()  # fmt: skip
+            say(f"view: {viewer.url}")
+        except ViewerError as exc:
+            say(f"view: {exc}; flying without the live view")
+    out.mkdir(parents=True, exist_ok=True)
+    rec = open_stream(
+        f"{scenario.name}-{uuid.uuid4().hex[:8]}",
+        out / RRD_NAME if want_file else None,
+        viewer.grpc_url if viewer is not None else None,
+    )
+    view = OfflineView(rec, scenario, flush_every=30 if viewer is not None else 1500)
+
+    def close() -> None:
+        view.close()
+        if want_file:
+            say(f"recording: {out / RRD_NAME} (replay: mavformation view {out})")
+        if viewer is not None:
+            if sys.stdin.isatty():
+                say(f"view: serving {viewer.url}; Ctrl-C to stop")
+                try:
+                    viewer.wait()
+                except KeyboardInterrupt:
+                    pass
+            viewer.stop()
+
+    return OfflineSession(view, close)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("dir", help="a run directory (recording.rrd, or telemetry.csv + scenario.toml)")
+    p.add_argument("--save", metavar="FILE", help="write the recording to FILE, serve nothing")
+    p.add_argument("--from-telemetry", action="store_true",
+                   help="rebuild from telemetry.csv even when recording.rrd exists")  # fmt: skip
+    p.add_argument("--native", action="store_true", help="a native viewer window, not the web")
+    p.add_argument("--view-port", type=int, default=9876, help="viewer gRPC port (127.0.0.1)")
+    p.add_argument("--view-web-port", type=int, default=9090, help="web viewer port (127.0.0.1)")
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    from mavformation.view.offline import RRD_NAME
+    from mavformation.view.replay import ReplayError, replay_to_rrd
+    from mavformation.view.viewer import ServedViewer, ViewerError
+
+    run_dir = Path(args.dir)
+    if not run_dir.is_dir():
+        say(f"error: {run_dir}: not a directory")
+        return EXIT_VIEW
+    rrd = run_dir / RRD_NAME
+    if args.save is not None or args.from_telemetry or not rrd.is_file():
+        target = Path(args.save) if args.save is not None else run_dir / "replay.rrd"
+        try:
+            n = replay_to_rrd(run_dir, target)
+        except ReplayError as exc:
+            say(f"error: {exc}")
+            return EXIT_VIEW
+        say(f"recording: {target} ({n} samples from {run_dir / 'telemetry.csv'})")
+        rrd = target
+        if args.save is not None:
+            return 0
+    try:
+        viewer = ServedViewer(args.view_port, args.view_web_port, files=(rrd,),
+                              native=args.native).start()  # fmt: skip
+    except ViewerError as exc:
+        say(f"error: {exc}")
+        return EXIT_VIEW
+    print(viewer.url, flush=True)
+    say("view: serving; Ctrl-C to stop")
+    try:
+        return viewer.wait()
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        viewer.stop()
