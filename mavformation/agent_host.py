@@ -122,7 +122,13 @@ class AgentHost:
             bus.close()
 
         path = None if a.out_dir is None else a.out_dir / f"agent_{a.vehicle_id}.csv"
-        return Slot(mission, make_bus, _say, path, close_bus)
+        slot = Slot(mission, make_bus, _say, path, close_bus)
+        if a.view_url is not None:
+            from mavformation.view.live import agent_view
+
+            slot.view = view = agent_view(a, mission)
+            slot.close_view = view.close
+        return slot
 
     def _hand_over(self, key: str, payload: bytes) -> None:
         """A co-hosted bus put a state: deliver it to the others on the shared session."""

@@ -48,6 +48,8 @@ class AgentOptions:
     fault_seed: int | None = None
     signing_key: bytes | None = field(default=None, repr=False)  # MAVLink 2 signing (32 bytes)
     connect_url: str | None = None  # the link as a URL (docs/connections.md) instead of api_port
+    view_url: str | None = None  # stream this agent's steps to a rerun viewer (docs/view.md)
+    view_recording_id: str = "mavformation"  # the swarm's agents share one recording
 
 
 def mission_config(o: AgentOptions, retry_connect: bool = False) -> MissionConfig:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -231,6 +232,8 @@ def _cmd_agent(args: argparse.Namespace) -> int:
                 # hosted agents: the launcher's seed + vehicle index, as one agent per process
                 fault_seed=None if seed is None else seed + j,
                 signing_key=signing_key,
+                view_url=args.view_connect,
+                view_recording_id=args.view_recording_id,
             )
         )
     if args.vehicle_ids is None:
@@ -249,6 +252,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
 
 def _cmd_swarm(args: argparse.Namespace) -> int:
     from mavformation.swarm import SwarmOptions, run_swarm
+    from mavformation.view.cli import swarm_view
 
     scenario = load_scenario(args.scenario, _overrides(args))
     out = Path(args.out) if args.out else Path("runs") / (scenario.name + "_sil")
@@ -276,7 +280,11 @@ def _cmd_swarm(args: argparse.Namespace) -> int:
         vehicles_per_process=args.vehicles_per_process,
         host_drive=args.host_drive,
     )
-    return run_swarm(scenario, opts)
+    view_args, close_view = swarm_view(args, scenario)  # --view (docs/view.md)
+    try:
+        return run_swarm(scenario, dataclasses.replace(opts, extra_agent_args=view_args))
+    finally:
+        close_view()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -388,6 +396,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="MAVLink 2 signing key (64 hex digits or 32 bytes, mode 0600): sign all sent, "
         "drop unsigned vehicle frames",
     )
+    ag.add_argument(
+        "--view-connect",
+        metavar="URL",
+        help="stream to a rerun viewer, rerun+http://127.0.0.1:9876/proxy (docs/view.md)",
+    )
+    ag.add_argument(
+        "--view-recording-id",
+        default="mavformation",
+        help="the recording the agents of one swarm share",
+    )
     ag.set_defaults(func=_cmd_agent)
 
     sw = sub.add_parser("swarm", help="the SIL swarm: vehicles + one agent per vehicle + Zenoh")
@@ -442,6 +460,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="loop",
         help="with K > 1: one loop serves a host's agents, or one thread per agent",
     )
+    view_cli.add_view_arguments(sw, recording=False)
     sw.set_defaults(func=_cmd_swarm)
 
     be = sub.add_parser(

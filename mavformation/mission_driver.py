@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+from mavformation.agent import StepReport
 from mavformation.mission import Mission
 from mavformation.mission_protocol import (
     ALIVE_CHECK_S,
@@ -69,6 +70,8 @@ class Slot:
     inbox: list[Event] = field(default_factory=list)
     wake_at_s: float = 0.0
     writer: TelemetryWriter | None = None
+    view: Callable[[StepReport], None] | None = None  # mavformation/view/live.py (never blocks)
+    close_view: Callable[[], None] | None = None
 
     @property
     def link(self) -> MissionLink:
@@ -167,6 +170,8 @@ class MissionDriver:
         elif isinstance(a, Record):
             if s.writer is not None:
                 s.writer.write(vid, a.report)
+            if s.view is not None:
+                s.view(a.report)
         elif isinstance(a, OpenTelemetry):
             if s.telemetry_path is not None:
                 s.telemetry_path.parent.mkdir(parents=True, exist_ok=True)
@@ -174,6 +179,8 @@ class MissionDriver:
         elif isinstance(a, CloseTelemetry):
             if s.writer is not None:
                 s.writer.close()
+            if s.close_view is not None:
+                s.close_view()
         elif isinstance(a, Close):
             self._close(s)
         elif isinstance(a, Run):

@@ -26,6 +26,7 @@ class SwarmOptions:
     ready_timeout_s: float = 30.0  # longest wait for a relay, the vehicles or the router
     progress: bool = True
     extra_vehicle_args: tuple[str, ...] = ()
+    extra_agent_args: tuple[str, ...] = ()  # appended to every agent's command (e.g. --view-*)
     # Faults (mavformation/faults.py). MAVLink: one UDP relay per vehicle, run by the launcher,
     # between the vehicle's API stream and its agent, the same spec in both directions; the
     # vehicles then send to relay_port_base + i (default api_port_base + 100). Zenoh: applied

@@ -256,6 +256,7 @@ def _agent_cmd(
         cmd += ["--signing-key", str(files.signing_key)]
     if opts.lockstep:
         cmd.append("--lockstep")
+    cmd += list(opts.extra_agent_args)
     zf = opts.active_zenoh_faults
     if zf is not None:
         cmd += [*fault_flags("zenoh-", zf), "--fault-seed", str(opts.fault_seed + group[0])]

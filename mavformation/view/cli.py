@@ -76,7 +76,10 @@ def offline_session(args: argparse.Namespace, scenario: Scenario, out: Path) -> 
     view = OfflineView(rec, scenario, flush_every=30 if viewer is not None else 1500)
 
     def close() -> None:
-        view.close()
+        try:
+            view.close()
+        except RuntimeError as exc:  # the viewer went away; the file sink has it all
+            say(f"view: {exc}")
         if want_file:
             say(f"recording: {out / RRD_NAME} (replay: mavformation view {out})")
         if viewer is not None:
@@ -111,7 +114,11 @@ def run_cli(args: argparse.Namespace) -> int:
         say(f"error: {run_dir}: not a directory")
         return EXIT_VIEW
     rrd = run_dir / RRD_NAME
-    if args.save is not None or args.from_telemetry or not rrd.is_file():
+    agents = sorted((run_dir / "agents").glob("agent_*.rrd"))  # a SIL run flown with --view
+    files: tuple[Path, ...] = (rrd,)
+    if not rrd.is_file() and agents and args.save is None and not args.from_telemetry:
+        files = tuple(agents)
+    elif args.save is not None or args.from_telemetry or not rrd.is_file():
         target = Path(args.save) if args.save is not None else run_dir / "replay.rrd"
         try:
             n = replay_to_rrd(run_dir, target)
@@ -119,11 +126,11 @@ def run_cli(args: argparse.Namespace) -> int:
             say(f"error: {exc}")
             return EXIT_VIEW
         say(f"recording: {target} ({n} samples from {run_dir / 'telemetry.csv'})")
-        rrd = target
+        files = (target,)
         if args.save is not None:
             return 0
     try:
-        viewer = ServedViewer(args.view_port, args.view_web_port, files=(rrd,),
+        viewer = ServedViewer(args.view_port, args.view_web_port, files=files,
                               native=args.native).start()  # fmt: skip
     except ViewerError as exc:
         say(f"error: {exc}")
@@ -136,3 +143,35 @@ def run_cli(args: argparse.Namespace) -> int:
         return 0
     finally:
         viewer.stop()
+
+
+def swarm_view(
+    args: argparse.Namespace, scenario: Scenario
+) -> tuple[tuple[str, ...], Callable[[], None]]:
+    """``swarm --view``: the viewer served here; the agents' flags to stream into it."""
+    if args.view is None:
+        return (), lambda: None
+    try:
+        from mavformation.view.viewer import ServedViewer, ViewerError
+    except ImportError as exc:
+        say(f"view: rerun-sdk is not importable ({exc}); flying without the live view")
+        return (), lambda: None
+    try:
+        viewer = ServedViewer(args.view_port, args.view_web_port,
+                              native=args.view == "native").start()  # fmt: skip
+    except ViewerError as exc:
+        say(f"view: {exc}; flying without the live view")
+        return (), lambda: None
+    say(f"view: {viewer.url}")
+    rid = f"{scenario.name}-{uuid.uuid4().hex[:8]}"
+
+    def close() -> None:
+        if sys.stdin.isatty():
+            say(f"view: serving {viewer.url}; Ctrl-C to stop")
+            try:
+                viewer.wait()
+            except KeyboardInterrupt:
+                pass
+        viewer.stop()
+
+    return ("--view-connect", viewer.grpc_url, "--view-recording-id", rid), close

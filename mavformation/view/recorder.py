@@ -203,9 +203,10 @@ class SwarmRecorder:
         self._pairs.clear()
         self._pending = 0
 
-    def close(self) -> None:
+    def close(self, timeout_s: float = 60.0) -> None:
+        """Send the rest and wait (bounded) until the sinks have it."""
         self.flush()
-        self.rec.flush()
+        self.rec.flush(timeout_sec=timeout_s)
 
     # --- columns ---------------------------------------------------------------------------
 
