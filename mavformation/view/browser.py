@@ -77,6 +77,7 @@ class Page:
         self._profile = tempfile.TemporaryDirectory(prefix="mf-chromium-")
         to_chrome_r, to_chrome_w = os.pipe()
         from_chrome_r, from_chrome_w = os.pipe()
+
         # Chromium reads commands on fd 3 and writes replies on fd 4.
         def child_fds() -> None:
             os.dup2(to_chrome_r, 3)
@@ -172,8 +173,11 @@ class Page:
 
     def open(self, url: str) -> None:
         target = self.call("Target.createTarget", {"url": "about:blank"}, session=False)
-        att = self.call("Target.attachToTarget",
-                        {"targetId": target["targetId"], "flatten": True}, session=False)
+        att = self.call(
+            "Target.attachToTarget",
+            {"targetId": target["targetId"], "flatten": True},
+            session=False,
+        )
         self._session = att["sessionId"]
         for m in ("Runtime.enable", "Log.enable", "Page.enable"):
             self.call(m)
