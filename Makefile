@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test lint swarm scenario bench bench-sil soak soak-test fault-sweep fuzz docs-tables clean
+.PHONY: setup test lint swarm scenario bench bench-sil soak soak-test fault-sweep fuzz docs-tables browser-test view-screenshot clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -45,6 +45,14 @@ soak: $(STAMP)
 # The same soak as a test with its bounds (opt-in: tests/integration/test_soak.py).
 soak-test: $(STAMP)
 	MAVFORMATION_SOAK=1 $(BIN)/python -m pytest -q tests/integration/test_soak.py
+
+# The served web viewer in headless Chromium (opt-in: tests/view/test_browser.py; docs/view.md),
+# and the Fig 11 replay screenshot of docs/figures. Both need Debian's chromium.
+browser-test: $(STAMP)
+	MAVFORMATION_BROWSER=1 $(BIN)/python -m pytest -q tests/view/test_browser.py
+
+view-screenshot: $(STAMP)
+	$(BIN)/python tools/view_screenshot.py
 
 # Fig 10 in real time under issue 5's faults, over seeds, with each neighbour prediction.
 fault-sweep: $(STAMP)

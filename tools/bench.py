@@ -157,8 +157,8 @@ def main() -> int:
     ap.add_argument(
         "--only",
         nargs="+",
-        choices=("step", "qp", "offline", "zenoh", "lockstep", "sil"),
-        default=("step", "qp", "offline", "zenoh", "lockstep", "sil"),
+        choices=("step", "qp", "offline", "zenoh", "lockstep", "sil", "view"),
+        default=("step", "qp", "offline", "zenoh", "lockstep", "sil", "view"),
         help="run only these sections (default: all)",
     )
     args = ap.parse_args()
@@ -189,6 +189,13 @@ def main() -> int:
         print(f"  {lk}")
     if "sil" in args.only:
         bench_sil_capacity(out, args.quick)
+    if "view" in args.only:  # the view's cost to the control step (tools/bench_view.py)
+        sys.path.insert(0, str(ROOT / "tools"))
+        from bench_view import bench_view
+
+        print("\nThe view (docs/view.md): Fig 11 offline, one control step of 3 vehicles (us)")
+        out["view_step_us"] = vw = bench_view(args.quick)
+        print(f"  {vw}")
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
     print(f"\nwritten: {args.out}")
     return 0

@@ -44,7 +44,17 @@ def blueprint(scenario: Scenario) -> rrb.Blueprint:
     """3D swarm on the left; separation vs D, tilt vs the cone and thrust on the right."""
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(origin=P.WORLD, name="swarm (ENU, m)"),
+            rrb.Spatial3DView(
+                origin=P.WORLD,
+                name="swarm (ENU, m)",
+                # The camera follows the formation: behind-left of the structure, looking at it.
+                eye_controls=rrb.EyeControls3D(
+                    position=[-3.0, -4.0, 4.0],
+                    look_target=[0.0, 0.0, 0.0],
+                    eye_up=[0.0, 0.0, 1.0],
+                    tracking_entity=P.STRUCTURE,
+                ),
+            ),
             rrb.Vertical(
                 rrb.TimeSeriesView(origin="plots/pairs", name="pair separation vs D (m)"),
                 rrb.TimeSeriesView(
@@ -60,6 +70,7 @@ def blueprint(scenario: Scenario) -> rrb.Blueprint:
             ),
             column_shares=[3, 2],
         ),
+        rrb.TimePanel(timeline=P.TIMELINE),
         collapse_panels=True,
     )
 

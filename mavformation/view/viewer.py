@@ -155,6 +155,8 @@ def open_stream(
     import rerun as rr
 
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
+    rr.set_log_time_enabled(False, recording=rec)  # one timeline: mission time t
+    rr.set_log_tick_enabled(False, recording=rec)
     sinks: list[object] = []
     if rrd_path is not None:
         sinks.append(rr.FileSink(str(rrd_path)))
