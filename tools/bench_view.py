@@ -1,8 +1,9 @@
 """The view's cost to the control loop (docs/view.md): step p50/p99 with and without it.
 
-Fig 11 offline (3 vehicles), the wall time of each control step (all agents' sense + solve +
-act, the observer, the airframes' advance) measured between the runner's per-step progress
-callbacks, in three runs of the same flight:
+Fig 11 offline (3 vehicles), each control step (all agents' sense + solve + act, the observer,
+the airframes' advance) measured between the runner's per-step progress callbacks, as wall time
+and as the control thread's own CPU time (``thread_time``: robust on a loaded machine), and the
+observer call alone, in runs of the same flight:
 - ``none``: no observer;
 - ``recording``: the offline recorder (recording.rrd, batched columns);
 - ``live``: what a SIL agent runs: each vehicle's LiveView (a background thread each, its
@@ -26,7 +27,7 @@ from mavformation.scenario import run_scenario
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def _pct(a: list[float]) -> dict[str, float]:
+def _pct(a: list[float]) -> dict[str, float]:  # s -> us
     x = np.asarray(a) * 1e6
     return {"p50": round(float(np.percentile(x, 50)), 1),
             "p99": round(float(np.percentile(x, 99)), 1)}  # fmt: skip
@@ -40,9 +41,12 @@ def step_times(mode: str, duration_s: float) -> dict[str, float]:
     sc = load_scenario(ROOT / "tools/scenarios/paper_fig11.toml",
                        [f"duration_s={duration_s}", "controller.solver=daqp"])  # fmt: skip
     marks: list[float] = []
+    cpu: list[float] = []
+    obs: list[float] = []
 
     def progress(done: int, total: int) -> None:
         marks.append(time.perf_counter())
+        cpu.append(time.thread_time())  # the control thread's own CPU (not the view's threads)
 
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
@@ -65,19 +69,32 @@ def step_times(mode: str, duration_s: float) -> dict[str, float]:
                 for vid, r in reports.items():
                     views[vid](r)
 
+        timed = None
+        if observe is not None:
+            inner = observe
+
+            def timed(reports, q_ned):  # type: ignore[no-untyped-def]
+                t0 = time.perf_counter()
+                inner(reports, q_ned)
+                obs.append(time.perf_counter() - t0)
+
         run_scenario(sc, out, plots=False, record_timing=False, progress=progress,
-                     observe=observe)  # fmt: skip
+                     observe=timed)  # fmt: skip
         for c in closers:
             c()
-    return _pct(list(np.diff(marks)))
+    res = {"wall": _pct(list(np.diff(marks))), "cpu": _pct(list(np.diff(cpu)))}
+    if obs:
+        res["observer"] = _pct(obs)  # the view's own share of the step (control thread)
+    return res
 
 
 def bench_view(quick: bool) -> dict[str, object]:
     duration = 10.0 if quick else 20.0
     res: dict[str, object] = {m: step_times(m, duration) for m in ("none", "recording", "live")}
-    base = res["none"]["p99"]  # type: ignore[index]
+    res["none_again"] = step_times("none", duration)  # the machine's drift between runs
+    base = res["none"]["cpu"]["p99"]  # type: ignore[index]
     for m in ("recording", "live"):
-        res[f"{m}_p99_over_none"] = round(res[m]["p99"] / base, 3)  # type: ignore[index]
+        res[f"{m}_cpu_p99_over_none"] = round(res[m]["cpu"]["p99"] / base, 3)  # type: ignore[index]
     return res
 
 

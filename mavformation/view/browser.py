@@ -198,20 +198,24 @@ class Page:
         """Poll ``expr`` in the page until it is truthy (the page gives no event for it)."""
         deadline = time.monotonic() + timeout_s
         while True:
-            v = self.evaluate(expr)
+            try:
+                v = self.evaluate(expr, timeout_s=max(1.0, deadline - time.monotonic()))
+            except BrowserError:  # the page's thread busy (Wasm compiling) past the deadline
+                v = None
             if v:
                 return v
             if time.monotonic() > deadline:
                 raise BrowserError(f"page: {expr} still false after {timeout_s:.0f} s")
             time.sleep(0.25)
 
-    def viewer_recording(self) -> bytes:
+    def viewer_recording(self, timeout_s: float = 60.0) -> bytes:
         """The recording the viewer holds, through its own API (``save_recording``)."""
         b64 = self.evaluate(
             "(() => { const b = window.__mf_handle.save_recording(); let s = '';"
             " for (let i = 0; i < b.length; i += 32768)"
             "   s += String.fromCharCode.apply(null, b.subarray(i, i + 32768));"
-            " return btoa(s); })()"
+            " return btoa(s); })()",
+            timeout_s,
         )
         return base64.b64decode(b64)
 

@@ -58,7 +58,7 @@ def check_web_viewer(
             with tempfile.TemporaryDirectory() as tmp:
                 got = Path(tmp) / "viewer.rrd"
                 while True:  # the viewer's recording grows as the proxy streams the file in
-                    got.write_bytes(page.viewer_recording())
+                    got.write_bytes(page.viewer_recording(timeout_s=120.0))
                     try:
                         ents = read_recording(got)
                     except Exception:  # an empty store (no recording yet) does not decode
