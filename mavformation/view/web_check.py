@@ -58,11 +58,11 @@ def check_web_viewer(
             with tempfile.TemporaryDirectory() as tmp:
                 got = Path(tmp) / "viewer.rrd"
                 while True:  # the viewer's recording grows as the proxy streams the file in
-                    got.write_bytes(page.viewer_recording(timeout_s=120.0))
                     try:
+                        got.write_bytes(page.viewer_recording(timeout_s=120.0))
                         ents = read_recording(got)
-                    except Exception:  # an empty store (no recording yet) does not decode
-                        ents = {}
+                    except Exception:  # no active recording yet: save_recording throws, or
+                        ents = {}  # gives an empty store that does not decode
                     if sum(1 for e in ents.values() if e.rows) >= min_entities:
                         break
                     if time.monotonic() > deadline:
