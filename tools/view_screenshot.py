@@ -27,6 +27,7 @@ def main() -> int:
     ap.add_argument("--out", default=str(ROOT / "docs" / "figures" / "paper_fig11_view.png"))
     ap.add_argument("--until-s", type=float, default=12.0)
     ap.add_argument("--settle-s", type=float, default=20.0, help="wait for frames, s")
+    ap.add_argument("--timeout-s", type=float, default=900.0, help="longest wait for the load, s")
     args = ap.parse_args()
     exe = chromium()
     if exe is None:
@@ -42,7 +43,8 @@ def main() -> int:
         finally:
             view.close()
         res = check_web_viewer(out / RRD_NAME, exe, screenshot=Path(args.out),
-                               settle_s=args.settle_s, min_entities=40)  # fmt: skip
+                               settle_s=args.settle_s, min_entities=48, timeout_s=args.timeout_s,
+                               shoot_on_timeout=True)  # fmt: skip
     print(f"viewer started after {res.started_s:.1f} s, recording loaded after "
           f"{res.loaded_s:.1f} s, {sum(1 for e in res.entities.values() if e.rows)} entities; "
           f"console errors: {res.errors or 'none'}")  # fmt: skip

@@ -43,7 +43,8 @@ def check_web_viewer(
     min_entities: int = 1,
     screenshot: Path | None = None,
     settle_s: float = 0.0,
-    size: tuple[int, int] = (1600, 900),
+    size: tuple[int, int] = (1280, 720),
+    shoot_on_timeout: bool = False,
 ) -> WebCheck:
     with ServedViewer(grpc_port, web_port, files=(rrd,)) as viewer:
         with Page(exe, width=size[0], height=size[1]) as page:
@@ -66,8 +67,11 @@ def check_web_viewer(
                     if sum(1 for e in ents.values() if e.rows) >= min_entities:
                         break
                     if time.monotonic() > deadline:
+                        if shoot_on_timeout and screenshot is not None:
+                            page.screenshot(screenshot)
                         raise BrowserError(
-                            f"the viewer holds {len(ents)} entities after {timeout_s:.0f} s"
+                            f"the viewer holds {sum(1 for e in ents.values() if e.rows)} "
+                            f"entities with data after {timeout_s:.0f} s"
                         )
                     time.sleep(1.0)  # no event for it: the viewer's store is polled
             loaded = time.monotonic() - t0
