@@ -25,7 +25,17 @@ class ViewerError(Exception):
 
 
 def rerun_binary() -> Path:
-    """The ``rerun`` executable installed with rerun-sdk (beside this Python, else on PATH)."""
+    """The ``rerun`` executable installed with rerun-sdk: the binary itself (``rerun_cli/rerun``;
+    the ``rerun`` script beside Python is a wrapper that a terminate would orphan it from),
+    else ``rerun`` beside this Python or on PATH."""
+    try:
+        import rerun_cli
+
+        binary = Path(rerun_cli.__file__).parent / "rerun"
+        if binary.is_file():
+            return binary
+    except ImportError:
+        pass
     here = Path(sys.executable).parent / "rerun"
     if here.is_file():
         return here
@@ -111,8 +121,9 @@ class ServedViewer:
                     "--web-viewer-port", str(self.web_port)]  # fmt: skip
         args += [str(f) for f in self.files]
         out = subprocess.DEVNULL if self.log_path is None else self.log_path.open("wb")
+        # Its own session: stop() ends the viewer and anything it started, by its group.
         self.proc = subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL)  # fmt: skip
+                                     stdin=subprocess.DEVNULL, start_new_session=True)  # fmt: skip
         ports = [self.grpc_port] if self.native else [self.grpc_port, self.web_port]
         deadline = time.monotonic() + self.start_timeout_s
         while not all(_accepts(p) for p in ports):
@@ -134,11 +145,14 @@ class ServedViewer:
         p, self.proc = self.proc, None
         if p is None or p.poll() is not None:
             return
-        p.terminate()
+        import os
+        import signal
+
+        os.killpg(p.pid, signal.SIGTERM)
         try:
             p.wait(5.0)
         except subprocess.TimeoutExpired:
-            p.kill()
+            os.killpg(p.pid, signal.SIGKILL)
             p.wait()
 
     def __enter__(self) -> ServedViewer:

@@ -84,6 +84,7 @@ def test_port_in_use_is_named_with_the_flag_that_moves_it():
 
 
 def test_viewer_missing_is_a_clear_message(monkeypatch, tmp_path):
+    monkeypatch.setitem(sys.modules, "rerun_cli", None)  # import rerun_cli -> ImportError
     monkeypatch.setattr(sys, "executable", str(tmp_path / "python"))
     monkeypatch.setattr(V.shutil, "which", lambda _name: None)
     with pytest.raises(V.ViewerError, match="rerun viewer is not installed.*pip install rerun-sdk"):
@@ -111,3 +112,15 @@ def test_view_on_a_taken_port_says_so_and_flies(tmp_path, capsys):
     assert "flying without the live view" in err
     rec = read_recording(out / "recording.rrd")  # the recording is still written
     assert rec[P.body(1)].rows == 51
+
+
+def test_served_viewer_listens_on_loopback_and_stops_whole(tmp_path):
+    with _listening_port() as a, _listening_port() as b:
+        grpc, web = a.getsockname()[1], b.getsockname()[1]
+    viewer = V.ServedViewer(grpc, web, files=(), log_path=tmp_path / "viewer.log").start()
+    try:
+        assert viewer.url.startswith(f"http://127.0.0.1:{web}/?url=rerun%2Bhttp")
+        assert not V.port_free(grpc) and not V.port_free(web)  # the viewer holds both
+    finally:
+        viewer.stop()
+    assert V.port_free(grpc) and V.port_free(web)  # the binary itself exited, not a wrapper
