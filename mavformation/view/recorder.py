@@ -1,8 +1,9 @@
 """A swarm's samples as a rerun recording (entity paths, units, frames: ``paths``, docs/view.md).
 
 Samples are buffered and sent as columns (``rr.send_columns``) every ``flush_every`` samples: a
-log call per item costs ~0.4 ms in rerun's Python layer, a column of a few hundred rows about
-the same as one call. Static parts (frame, geometry, slots, limits, blueprint) go out once.
+log call per item would cross rerun's Python layer ~15 times per vehicle per step, a column of
+a few hundred rows costs about one call. Static parts (frame, geometry, slots, blueprint) go
+out once.
 """
 
 from __future__ import annotations
