@@ -78,6 +78,6 @@ def pair(i: int, j: int, what: str) -> str:
 
 TRAIL_S = 10.0  # trail length, s
 TRAIL_EVERY_S = 0.1  # trail sampling (and logging) period, s
-BAND_SPAN_M = 3.0  # half-width of a band's unbounded sides, m
+BAND_SPAN_M = 1.0  # half-width of a band's unbounded sides, m
 ARROW_M_PER_N = 0.5  # disturbance arrow length per newton, m/N
 AXES = "xyz"

@@ -43,6 +43,7 @@ def _times(t: list[float]) -> list[rr.TimeColumn]:
 
 def blueprint(scenario: Scenario) -> rrb.Blueprint:
     """3D swarm on the left; separation vs D, tilt vs the cone and thrust on the right."""
+    ids = [v.vehicle_id for v in scenario.vehicles]
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial3DView(
@@ -60,12 +61,12 @@ def blueprint(scenario: Scenario) -> rrb.Blueprint:
                 rrb.TimeSeriesView(origin="plots/pairs", name="pair separation vs D (m)"),
                 rrb.TimeSeriesView(
                     origin="plots/vehicles",
-                    contents="+ plots/vehicles/*/tilt_deg/**",
+                    contents=[f"+ plots/vehicles/{vid}/tilt_deg/**" for vid in ids],
                     name="tilt vs cone (deg)",
                 ),
                 rrb.TimeSeriesView(
                     origin="plots/vehicles",
-                    contents="+ plots/vehicles/*/thrust_n/**",
+                    contents=[f"+ plots/vehicles/{vid}/thrust_n/**" for vid in ids],
                     name="thrust (N)",
                 ),
             ),
@@ -145,7 +146,7 @@ class SwarmRecorder:
                 (P.plan(vid), rr.LineStrips3D.from_fields(colors=col, radii=0.01)),
                 (P.trail(vid), rr.LineStrips3D.from_fields(colors=col, radii=0.005)),
                 (P.reference(vid), rr.Points3D.from_fields(colors=col, radii=0.04)),
-                (P.band(vid), rr.Boxes3D.from_fields(colors=col)),
+                (P.band(vid), rr.Boxes3D.from_fields(colors=col, fill_mode="majorwireframe")),
                 (P.constraints(vid), rr.LineStrips3D.from_fields(colors=(250, 250, 80))),
                 (P.disturbance(vid), rr.Arrows3D.from_fields(colors=(255, 60, 60))),
             )
