@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -26,16 +27,22 @@ def _overrides(args: argparse.Namespace) -> list[str]:
 
 def _cmd_scenario_run(args: argparse.Namespace) -> int:
     from mavformation.scenario import run_scenario, terminal_progress
+    from mavformation.view.cli import offline_session
 
     scenario = load_scenario(args.file, _overrides(args))
     out = Path(args.out) if args.out else Path("runs") / scenario.name
-    result = run_scenario(
-        scenario,
-        out,
-        record_timing=not args.reproducible,
-        plots=not args.no_plots,
-        progress=None if args.quiet else terminal_progress(scenario.name),
-    )
+    view = offline_session(args, scenario, out)  # recording.rrd and/or --view (docs/view.md)
+    try:
+        result = run_scenario(
+            scenario,
+            out,
+            record_timing=not args.reproducible,
+            plots=not args.no_plots,
+            progress=None if args.quiet else terminal_progress(scenario.name),
+            observe=view.observe,
+        )
+    finally:
+        view.close()
     s = result.summary
     print(f"run directory: {out}")
     print(f"  min separation (m): {json.dumps(s['min_separation_m'])}")
@@ -239,6 +246,8 @@ def _cmd_agent(args: argparse.Namespace) -> int:
                 # hosted agents: the launcher's seed + vehicle index, as one agent per process
                 fault_seed=None if seed is None else seed + j,
                 signing_key=signing_key,
+                view_url=args.view_connect,
+                view_recording_id=args.view_recording_id,
             )
         )
     if args.vehicle_ids is None:
@@ -257,6 +266,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
 
 def _cmd_swarm(args: argparse.Namespace) -> int:
     from mavformation.swarm import SwarmOptions, run_swarm
+    from mavformation.view.cli import swarm_view
 
     scenario = load_scenario(args.scenario, _overrides(args))
     out = Path(args.out) if args.out else Path("runs") / (scenario.name + "_sil")
@@ -284,7 +294,11 @@ def _cmd_swarm(args: argparse.Namespace) -> int:
         vehicles_per_process=args.vehicles_per_process,
         host_drive=args.host_drive,
     )
-    return run_swarm(scenario, opts)
+    view_args, close_view = swarm_view(args, scenario)  # --view (docs/view.md)
+    try:
+        return run_swarm(scenario, dataclasses.replace(opts, extra_agent_args=view_args))
+    finally:
+        close_view()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -315,6 +329,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="leave wall-clock solve times out, so the same file gives the same bytes",
     )
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    from mavformation.view import cli as view_cli
+
+    view_cli.add_view_arguments(run, recording=True)
     run.set_defaults(func=_cmd_scenario_run)
 
     rep = sub.add_parser("report", help="rebuild summary.json and plots from DIR/telemetry.csv")
@@ -419,6 +436,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="MAVLink 2 signing key (64 hex digits or 32 bytes, mode 0600): sign all sent, "
         "drop unsigned vehicle frames",
     )
+    ag.add_argument(
+        "--view-connect",
+        metavar="URL",
+        help="stream to a rerun viewer, rerun+http://127.0.0.1:9876/proxy (docs/view.md)",
+    )
+    ag.add_argument(
+        "--view-recording-id",
+        default="mavformation",
+        help="the recording the agents of one swarm share",
+    )
     ag.set_defaults(func=_cmd_agent)
 
     sw = sub.add_parser("swarm", help="the SIL swarm: vehicles + one agent per vehicle + Zenoh")
@@ -473,6 +500,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="loop",
         help="with K > 1: one loop serves a host's agents, or one thread per agent",
     )
+    view_cli.add_view_arguments(sw, recording=False)
     sw.set_defaults(func=_cmd_swarm)
 
     be = sub.add_parser(
@@ -490,6 +518,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rt.add_argument("--config", help="a Zenoh JSON5 config file")
     rt.set_defaults(func=_cmd_router)
+    vw = sub.add_parser("view", help="replay a run directory in a rerun viewer (docs/view.md)")
+    view_cli.add_arguments(vw)
+    vw.set_defaults(func=view_cli.run_cli)
     swp = sub.add_parser("sweep", help="fly many scenarios offline and tabulate (docs/sweeps.md)")
     swp.add_argument("spec", help="a sweep spec (TOML), e.g. tools/sweeps/random_1000.toml")
     swp.add_argument("--out", required=True, help="its directory (a sweep resumes in it)")

@@ -162,8 +162,8 @@ def main() -> int:
     ap.add_argument(
         "--only",
         nargs="+",
-        choices=("step", "qp", "offline", "e2e", "big", "zenoh", "lockstep", "sil"),
-        default=("step", "qp", "offline", "e2e", "big", "zenoh", "lockstep", "sil"),
+        choices=("step", "qp", "offline", "e2e", "big", "zenoh", "lockstep", "sil", "view"),
+        default=("step", "qp", "offline", "e2e", "big", "zenoh", "lockstep", "sil", "view"),
         help="run only these sections (default: all)",
     )
     args = ap.parse_args()
@@ -199,6 +199,13 @@ def main() -> int:
         print(f"  {lk}")
     if "sil" in args.only:
         bench_sil_capacity(out, args.quick)
+    if "view" in args.only:  # the view's cost to the control step (tools/bench_view.py)
+        sys.path.insert(0, str(ROOT / "tools"))
+        from bench_view import bench_view
+
+        print("\nThe view (docs/view.md): Fig 11 offline, one control step of 3 vehicles (us)")
+        out["view_step_us"] = vw = bench_view(args.quick)
+        print(f"  {vw}")
     out["load_avg_1min_end"] = round(os.getloadavg()[0], 1)
     print("\nAgainst issue 12's targets\n" + targets_table(out))
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
