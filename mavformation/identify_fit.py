@@ -25,7 +25,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.signal import lfilter, lfilter_zi
 
 F64 = NDArray[np.float64]
 
@@ -87,6 +86,8 @@ def _lagged_integrals(t_cmd_s: F64, u: F64, t0_s: float, n_fine: int, tau_s: flo
         a = u_fine
     else:  # exact discretisation of tau a' + a = u under zero-order hold
         alpha = math.exp(-FINE_DT_S / tau_s)
+        from scipy.signal import lfilter, lfilter_zi  # ~1 s to import: only a fit needs it
+
         num, den = [0.0, 1.0 - alpha], [1.0, -alpha]  # a[i] = alpha a[i-1] + (1-alpha) u[i-1]
         a, _ = lfilter(num, den, u_fine, zi=lfilter_zi(num, den) * float(u[0]))
     return np.concatenate(([0.0], np.cumsum(a[:-1]) * FINE_DT_S))

@@ -1,10 +1,11 @@
 """A run's plots drawn beside it: a child process imports matplotlib while the run flies.
 
 ``PlotJob.start()`` at the start of a run spawns ``python -m mavformation.plot_worker FIGURE..``
-per share of the figures (two children: the position-time figure, which has three axes, and the
-other two), each importing matplotlib and the report while the swarm flies and then waiting for
-one line on stdin: a run directory. ``PlotJob.draw(run_dir)`` sends it once telemetry.csv is
-closed, so the plots never hold up the telemetry, and waits for the PNGs, drawn side by side.
+per share of the figures (one child for all three: two children imported matplotlib twice and
+took 10.2 s against 7.2 s for one on a 2-core machine with one core busy, Fig 9(b)), which
+imports matplotlib and the report while the swarm flies and then waits for one line on stdin: a
+run directory. ``PlotJob.draw(run_dir)`` sends it once telemetry.csv is closed, so the plots
+never hold up the telemetry, and waits for the PNGs.
 A child reads the directory as ``mavformation report`` does (scenario.toml, telemetry.csv).
 """
 
@@ -15,7 +16,7 @@ import sys
 from pathlib import Path
 
 DRAW_TIMEOUT_S = 300.0  # a 250-vehicle run's plots take tens of seconds
-SHARES = (("position_time",), ("trajectories_xy", "separation"))  # report.FIGURES, per child
+SHARES = (("position_time", "trajectories_xy", "separation"),)  # report.FIGURES, per child
 
 
 class PlotError(RuntimeError):
