@@ -1,9 +1,8 @@
 """A run's plots drawn beside it: a child process imports matplotlib while the run flies.
 
 ``PlotJob.start()`` at the start of a run spawns ``python -m mavformation.plot_worker FIGURE..``
-per share of the figures (one child for all three: two children imported matplotlib twice and
-took 10.2 s against 7.2 s for one on a 2-core machine with one core busy, Fig 9(b)), which
-imports matplotlib and the report while the swarm flies and then waits for one line on stdin: a
+per share of the figures (one child for all three: two import matplotlib twice, docs/speed.md),
+which imports matplotlib and the report while the swarm flies and then waits for one line on stdin: a
 run directory. ``PlotJob.draw(run_dir)`` sends it once telemetry.csv is closed, so the plots
 never hold up the telemetry, and waits for the PNGs.
 A child reads the directory as ``mavformation report`` does (scenario.toml, telemetry.csv).
