@@ -19,10 +19,10 @@ from types import FrameType
 
 from mavlink_common import signing
 from mavlink_common.url import parse_mavlink_url
-from sim_vehicles.disturbance import Disturbance
-from sim_vehicles.geo import GeoPoint
-from sim_vehicles.params import VehicleParams
-from sim_vehicles.profiles import DEFAULT_PROFILE, PROFILE_NAMES
+from sim_vehicles.physics.disturbance import Disturbance
+from sim_vehicles.physics.geo import GeoPoint
+from sim_vehicles.physics.params import VehicleParams
+from sim_vehicles.physics.profiles import DEFAULT_PROFILE, PROFILE_NAMES
 from sim_vehicles.runner import Runner
 from sim_vehicles.spec import RunSpec, SpecError, load_spec
 from sim_vehicles.vehicle import SimVehicle
@@ -366,7 +366,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{f', profile {c.profile}' if c.profile != DEFAULT_PROFILE else ''}",
             flush=True,
         )
-    # Ready: the launcher's one protocol (mavformation/readiness.py), a JSON line on stdout.
+    # Ready: the launcher's one protocol (mavformation/launch/readiness.py), a JSON line on stdout.
     print(json.dumps({"ready": "sim-vehicles", "vehicles": [c.sysid for c in configs]}), flush=True)
     try:
         stats = runner.run(a.duration)

@@ -13,7 +13,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from sim_vehicles.mavlink_endpoint import MavLink
+from sim_vehicles.mavlink.endpoint import MavLink
 from sim_vehicles.vehicle import SimVehicle
 
 MAX_LAG_STEPS = 5

@@ -16,10 +16,10 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from sim_vehicles.disturbance import Disturbance, GustForce, RampForce, StepForce
-from sim_vehicles.geo import GeoPoint
-from sim_vehicles.params import VehicleParams
-from sim_vehicles.profiles import DEFAULT_PROFILE, PROFILE_NAMES, check_params, get_profile
+from sim_vehicles.physics.disturbance import Disturbance, GustForce, RampForce, StepForce
+from sim_vehicles.physics.geo import GeoPoint
+from sim_vehicles.physics.params import VehicleParams
+from sim_vehicles.physics.profiles import DEFAULT_PROFILE, PROFILE_NAMES, check_params, get_profile
 
 SPEC_VERSION = 1
 Vec3 = tuple[float, float, float]
@@ -67,7 +67,7 @@ class VehicleSpec:
     yaw_rad: float
     """Initial NED yaw [rad]."""
     profile: str
-    """Inner loop + airframe (sim_vehicles/profiles.py); default: the command line's."""
+    """Inner loop + airframe (sim_vehicles/physics/profiles.py); default: the command line's."""
     params: VehicleParams
     """The profile's airframe overridden by the file's ``params``."""
     disturbances: tuple[Disturbance, ...]

@@ -14,18 +14,18 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_common import signing
-from sim_vehicles import commands, params_protocol, telemetry
-from sim_vehicles.autopilot import Autopilot, Kinematics
-from sim_vehicles.disturbance import Disturbance, force_at
-from sim_vehicles.fleet import profile_airframe
-from sim_vehicles.geo import GeoPoint, offset
-from sim_vehicles.mavlink_endpoint import Counters, MavLink, TlogWriter
-from sim_vehicles.params import VehicleParams
-from sim_vehicles.profiles import advertised_hover_thrust, get_profile
-from sim_vehicles.px4_modes import encode_mode
-from sim_vehicles.setpoints import SetpointRejected, validate_attitude_target
+from sim_vehicles.autopilot.param_table import PX4_LIVE_PARAMS, vehicle_param_table
+from sim_vehicles.autopilot.px4_modes import encode_mode
+from sim_vehicles.autopilot.setpoints import SetpointRejected, validate_attitude_target
+from sim_vehicles.autopilot.state_machine import Autopilot, Kinematics
+from sim_vehicles.mavlink import commands, params_protocol, telemetry
+from sim_vehicles.mavlink.endpoint import Counters, MavLink, TlogWriter
+from sim_vehicles.physics.disturbance import Disturbance, force_at
+from sim_vehicles.physics.fleet import profile_airframe
+from sim_vehicles.physics.geo import GeoPoint, offset
+from sim_vehicles.physics.params import VehicleParams
+from sim_vehicles.physics.profiles import advertised_hover_thrust, get_profile
 from sim_vehicles.vehicle_config import MAV_AUTOPILOT_ARDUPILOTMEGA, VehicleConfig
-from sim_vehicles.vehicle_params_table import PX4_LIVE_PARAMS, vehicle_param_table
 
 log = logging.getLogger("sim_vehicles")
 
@@ -160,15 +160,12 @@ class SimVehicle:
     def _kinematics(self) -> Kinematics:
         s = self.airframe.state
         p, v, q = s.pos_ned_m, s.vel_ned_m_s, s.q_ned_frd
+        q4 = (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
         estimate = getattr(self.airframe.inner_loop, "estimate", None)
         if estimate is not None:  # the px4 profile reports its estimate, as PX4 (px4_estimator)
-            q = estimate((float(q[0]), float(q[1]), float(q[2]), float(q[3])))
-        return Kinematics(
-            (float(p[0]), float(p[1]), float(p[2])),
-            (float(v[0]), float(v[1]), float(v[2])),
-            (float(q[0]), float(q[1]), float(q[2]), float(q[3])),
-            self.airframe.on_ground,
-        )
+            q4 = estimate(q4)
+        pos, vel = (float(p[0]), float(p[1]), float(p[2])), (float(v[0]), float(v[1]), float(v[2]))
+        return Kinematics(pos, vel, q4, self.airframe.on_ground)
 
     @property
     def ardupilot(self) -> bool:
@@ -238,15 +235,10 @@ class SimVehicle:
     def _publish_step(self) -> None:
         """Telemetry of the current step; in lockstep LOCAL_POSITION_NED goes on the API link
         every step (it is the state the agent must answer)."""
-        snap = self.snapshot()
-        t = self.t_s
+        snap, t, lpos = self.snapshot(), self.t_s, telemetry.MSG_LOCAL_POSITION_NED
         for link in self.links:
             for msg_id in self.schedules[link.name].due(t):
-                if not (
-                    self.cfg.lockstep
-                    and link is self.api
-                    and msg_id == telemetry.MSG_LOCAL_POSITION_NED
-                ):
+                if not (self.cfg.lockstep and link is self.api and msg_id == lpos):
                     self.send_stream(link, msg_id, snap)
         if self.cfg.lockstep:
             self.send_stream(self.api, telemetry.MSG_LOCAL_POSITION_NED, snap)

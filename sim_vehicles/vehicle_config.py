@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from sim_vehicles.disturbance import Disturbance
-from sim_vehicles.geo import GeoPoint
-from sim_vehicles.mavlink_endpoint import Address
-from sim_vehicles.params import VehicleParams
-from sim_vehicles.profiles import DEFAULT_PROFILE
+from sim_vehicles.mavlink.endpoint import Address
+from sim_vehicles.physics.disturbance import Disturbance
+from sim_vehicles.physics.geo import GeoPoint
+from sim_vehicles.physics.params import VehicleParams
+from sim_vehicles.physics.profiles import DEFAULT_PROFILE
 
 MAV_AUTOPILOT_GENERIC = 0
 MAV_AUTOPILOT_PX4 = 12
@@ -43,7 +43,7 @@ class VehicleConfig:
     """Plant parameters (None: the profile's airframe); the ``vparams`` argument of SimVehicle
     wins."""
     profile: str = DEFAULT_PROFILE
-    """Inner loop and airframe (sim_vehicles/profiles.py: ideal, px4, arducopter)."""
+    """Inner loop and airframe (sim_vehicles/physics/profiles.py: ideal, px4, arducopter)."""
     signing_key: bytes | None = field(default=None, repr=False)
     """MAVLink 2 signing key (32 bytes; None: no signing). See mavlink_common/signing.py."""
     api_url: str | None = None

@@ -13,7 +13,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mavformation.config import (
+from mavformation.core.params import (
+    CollisionRule,
+    FormationSlot,
+    MpcConfig,
+    StructureTrajectory,
+)
+from mavformation.scenario.load import (
     ConfigError,
     DisturbanceSpec,
     Scenario,
@@ -22,13 +28,7 @@ from mavformation.config import (
     load_scenario,
     loads_scenario,
 )
-from mavformation.core.params import (
-    CollisionRule,
-    FormationSlot,
-    MpcConfig,
-    StructureTrajectory,
-)
-from sim_vehicles.params import VehicleParams
+from sim_vehicles.physics.params import VehicleParams
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "tools" / "scenarios"
@@ -907,7 +907,7 @@ def test_the_toml_writer_round_trips_every_scenario_file(path: Path) -> None:
 
 
 def test_set_overrides_values_and_the_copy_is_the_scenario_as_flown(tmp_path: Path) -> None:
-    from mavformation.config import write_scenario_copy
+    from mavformation.scenario.load import write_scenario_copy
 
     fig10 = SCENARIOS / "paper_fig10.toml"
     sets = ("controller.neighbour_prediction=constant_velocity", "duration_s=12.5",

@@ -9,9 +9,9 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from mavformation.faults import FaultInjector, FaultSpec
-from mavformation.readiness import parse_ready
-from mavformation.udp_relay import UdpRelay, parse_address
+from mavformation.launch.faults import FaultInjector, FaultSpec
+from mavformation.launch.readiness import parse_ready
+from mavformation.launch.udp_relay import UdpRelay, parse_address
 
 N = 10_000
 
@@ -246,9 +246,9 @@ def _free_endpoint() -> str:
 def test_zenoh_bus_receive_faults_drop_delay_and_count() -> None:
     import numpy as np
 
-    from mavformation.adapters.zenoh_bus import ZenohNeighbourBus
-    from mavformation.adapters.zenoh_config import mesh_peer_configs
-    from mavformation.ports import NeighbourState, SimClock
+    from mavformation.adapters.zenoh.bus import ZenohNeighbourBus
+    from mavformation.adapters.zenoh.config import mesh_peer_configs
+    from mavformation.agent.ports import NeighbourState, SimClock
 
     cfg_a, cfg_b = mesh_peer_configs([_free_endpoint(), _free_endpoint()])
     spec = FaultSpec(loss=0.2, delay_ms=20, jitter_ms=50, duplicate=0.05)
@@ -298,9 +298,9 @@ def test_zenoh_bus_receive_faults_drop_delay_and_count() -> None:
 
 
 def test_swarm_and_agent_fault_flags_build_the_specs() -> None:
-    from mavformation.cli import build_parser
-    from mavformation.swarm import fault_flags
-    from mavformation.udp_relay import fault_spec_from_args
+    from mavformation.cli.main import build_parser
+    from mavformation.launch.swarm import fault_flags
+    from mavformation.launch.udp_relay import fault_spec_from_args
 
     p = build_parser()
     args = p.parse_args(
@@ -327,7 +327,7 @@ def test_relay_command_line_runs_and_reports(pair: _Pair) -> None:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     agent_port = pair.agent.getsockname()[1]
-    cmd = [sys.executable, "-m", "mavformation.udp_relay", "--listen", str(port),
+    cmd = [sys.executable, "-m", "mavformation.launch.udp_relay", "--listen", str(port),
            "--forward", f"127.0.0.1:{agent_port}", "--loss", "0.5", "--seed", "1"]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     try:
@@ -352,7 +352,7 @@ def test_relay_command_line_rejects_bad_flags() -> None:
     import subprocess
     import sys
 
-    cmd = [sys.executable, "-m", "mavformation.udp_relay", "--listen", "26999", "--forward",
+    cmd = [sys.executable, "-m", "mavformation.launch.udp_relay", "--listen", "26999", "--forward",
            "127.0.0.1:26998", "--jitter-ms", "-3"]  # fmt: skip
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=30)
     assert r.returncode == 2 and "fault jitter_ms" in r.stderr and "Traceback" not in r.stderr

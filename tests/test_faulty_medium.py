@@ -1,7 +1,7 @@
-"""The offline medium through a faulty network (mavformation/faulty_medium.py): delivery at the
-first step at or after send time + delay, losses at the spec's rate, per-receiver draws,
-out-of-order states dropped; and an offline flight under 20 % loss + 50 ms jitter differs from
-the clean one while the clean path stays the fault-free medium."""
+"""The offline medium through a faulty network (mavformation/scenario/faulty_medium.py): delivery at
+the first step at or after send time + delay, losses at the spec's rate, per-receiver draws,
+out-of-order states dropped; and an offline flight under 20 % loss + 50 ms jitter differs from the
+clean one while the clean path stays the fault-free medium."""
 
 from __future__ import annotations
 
@@ -9,11 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
-from mavformation.config import load_scenario
-from mavformation.faults import FaultSpec
-from mavformation.faulty_medium import FaultyMediumBus
-from mavformation.ports import NeighbourState
-from mavformation.scenario import run_scenario
+from mavformation.agent.ports import NeighbourState
+from mavformation.launch.faults import FaultSpec
+from mavformation.scenario.faulty_medium import FaultyMediumBus
+from mavformation.scenario.load import load_scenario
+from mavformation.scenario.offline import run_scenario
 
 REPO = Path(__file__).resolve().parent.parent
 TS = 0.02

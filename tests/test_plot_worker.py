@@ -1,4 +1,4 @@
-"""The run's plots from the child process (mavformation/plot_worker.py): drawn after the
+"""The run's plots from the child process (mavformation/scenario/plot_worker.py): drawn after the
 telemetry is closed, errors reported with the run directory, nothing left running."""
 
 from __future__ import annotations
@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from mavformation.config import load_scenario
-from mavformation.plot_worker import PlotError, PlotJob
-from mavformation.scenario import run_scenario
+from mavformation.scenario.load import load_scenario
+from mavformation.scenario.offline import run_scenario
+from mavformation.scenario.plot_worker import PlotError, PlotJob
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "tools" / "scenarios"
 PNG = b"\x89PNG\r\n\x1a\n"

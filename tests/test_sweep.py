@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mavformation.cli import main as cli_main
-from mavformation.config import loads_scenario
-from mavformation.report import Track
+from mavformation.cli.main import main as cli_main
+from mavformation.scenario.load import loads_scenario
+from mavformation.scenario.report import Track
 from mavformation.sweep.generate import random_scenario_doc, random_scenario_text
 from mavformation.sweep.metrics import flight_metrics
 from mavformation.sweep.run import run_sweep

@@ -20,12 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
-from mavformation.agent import AgentConfig, FormationAgent
-from mavformation.config import load_scenario
+from mavformation.agent.control import AgentConfig, FormationAgent
+from mavformation.agent.ports import NeighbourState, OwnState
 from mavformation.core.formation import VirtualStructure
 from mavformation.core.params import CollisionRule, Formation, FormationSlot, MpcConfig
-from mavformation.ports import NeighbourState, OwnState
-from mavformation.scenario import run_scenario
+from mavformation.scenario.load import load_scenario
+from mavformation.scenario.offline import run_scenario
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_targets import bench_big, bench_e2e, targets_table  # noqa: E402
@@ -108,9 +108,9 @@ def zenoh_latency(n: int) -> dict[str, float]:
     """Round trip of a neighbour state between two Zenoh peer buses on loopback, at 50 Hz."""
     import socket
 
-    from mavformation.adapters.zenoh_bus import ZenohNeighbourBus
-    from mavformation.adapters.zenoh_config import mesh_peer_configs
-    from mavformation.ports import SimClock
+    from mavformation.adapters.zenoh.bus import ZenohNeighbourBus
+    from mavformation.adapters.zenoh.config import mesh_peer_configs
+    from mavformation.agent.ports import SimClock
 
     ports = []
     for _ in range(2):

@@ -1,6 +1,6 @@
 """Lockstep timing of a real ``sim-vehicles --lockstep`` process (docs/lockstep.md).
 
-The protocol is tested in tests/sim_vehicles/test_mavlink_lockstep.py; its timings live here:
+The protocol is tested in tests/simulator/test_mavlink_lockstep.py; its timings live here:
 - steps per second with an agent that answers each state at once (lockstep runs faster than
   real time: > 50 steps/s);
 - the period at which a waiting vehicle re-sends its current state (100 ms);
@@ -24,8 +24,8 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil  # noqa: E402
 
-from mavformation.loopback import free_port_block  # noqa: E402
-from mavformation.readiness import parse_ready  # noqa: E402
+from mavformation.launch.loopback import free_port_block  # noqa: E402
+from mavformation.launch.readiness import parse_ready  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 MASK = 0b0000_0111  # attitude target: ignore body rates

@@ -33,9 +33,9 @@ sys.path.insert(0, str(ROOT / "tools"))
 
 from make_formation import scenario_text  # noqa: E402
 
-from mavformation.config import loads_scenario  # noqa: E402
-from mavformation.procstat import newest_mission_t, rss_mib  # noqa: E402
-from mavformation.swarm import SwarmOptions, run_swarm  # noqa: E402
+from mavformation.launch.procstat import newest_mission_t, rss_mib  # noqa: E402
+from mavformation.launch.swarm import SwarmOptions, run_swarm  # noqa: E402
+from mavformation.scenario.load import loads_scenario  # noqa: E402
 
 
 def _cpu_s(out_dir: Path) -> dict[str, float]:

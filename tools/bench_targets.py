@@ -48,7 +48,7 @@ def end_to_end(scenario: str, plots: bool, runs: int = 3) -> dict[str, float]:
     return {"best_s": round(walls[0], 3), "median_s": round(walls[len(walls) // 2], 3)}
 
 
-def import_time(module: str = "mavformation.scenario") -> float:
+def import_time(module: str = "mavformation.scenario.offline") -> float:
     """Wall time of a fresh interpreter importing ``module`` (the CLI's fixed cost), s."""
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-c", f"import {module}"], check=True)
@@ -58,8 +58,8 @@ def import_time(module: str = "mavformation.scenario") -> float:
 _BIG = """
 import dataclasses, json, resource, sys, tempfile, time
 from pathlib import Path
-from mavformation.config import load_scenario
-from mavformation.scenario import run_scenario
+from mavformation.scenario.load import load_scenario
+from mavformation.scenario.offline import run_scenario
 name, solver, dur = sys.argv[1], sys.argv[2], float(sys.argv[3])
 sc = load_scenario(Path(sys.argv[4]) / f"{name}.toml")
 c = dataclasses.replace(sc.controller, solver=solver)

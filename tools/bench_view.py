@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mavformation.config import load_scenario
-from mavformation.scenario import run_scenario
+from mavformation.scenario.load import load_scenario
+from mavformation.scenario.offline import run_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 

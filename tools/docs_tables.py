@@ -30,8 +30,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from mavformation.config import load_scenario  # noqa: E402
-from mavformation.config_schema import Scenario  # noqa: E402
+from mavformation.scenario.load import load_scenario  # noqa: E402
+from mavformation.scenario.schema import Scenario  # noqa: E402
 
 SCENARIOS = REPO / "tools" / "scenarios"
 README = REPO / "README.md"
@@ -155,7 +155,7 @@ PAPER_SCENARIOS = (
 def offline_runs(root: Path, reuse: Path | None = None) -> RunDir:
     """A RunDir that runs each scenario once, reproducibly, under ``root`` (or takes
     ``reuse/<name>`` when it has a telemetry.csv)."""
-    from mavformation.scenario import run_scenario
+    from mavformation.scenario.offline import run_scenario
 
     done: dict[str, Path] = {}
 
@@ -186,11 +186,11 @@ FOLDERS = {
     "tests/integration": "real processes: vehicles, agents, routers, the launcher",
     "tests/launch": "the launcher's plan and supervisor",
     "tests/identify": "mavformation identify: the fit, and against a real sim-vehicles",
-    "tests/mavlink_common": "connection URLs and byte links on real sockets and a pseudo-terminal",
+    "tests/shared": "connection URLs and byte links on real sockets and a pseudo-terminal",
     "tests/mission": "the mission state machine on the shipped fakes",
     "tests/real_autopilots": "opt-in: PX4 SIH and ArduCopter SITL (MAVFORMATION_*_BIN)",
     "tools/sweeps": "sweep specs (docs/sweeps.md)",
-    "tests/sim_vehicles": "the simulated autopilot: physics and MAVLink",
+    "tests/simulator": "the simulated autopilot: physics and MAVLink",
     "docs": "specifications and design notes",
     "docs/figures": "plots of the paper runs",
 }

@@ -28,11 +28,11 @@ def _atheris_target(name: str) -> None:
     import atheris
 
     with atheris.instrument_imports():
-        from mavformation import wire
-        from mavformation.adapters.mavlink_transport import Counters, MavlinkTransport
-        from mavformation.config import ConfigError, loads_scenario
+        from mavformation.adapters.mavlink.transport import Counters, MavlinkTransport
+        from mavformation.adapters.zenoh import wire
+        from mavformation.scenario.load import ConfigError, loads_scenario
         from mavlink_common.links import UdpLink
-        from sim_vehicles import mavlink_endpoint
+        from sim_vehicles.mavlink import endpoint as mavlink_endpoint
 
     if name == "decoder":
 

@@ -1,7 +1,7 @@
 """Issue 10's targets for the lag-aware MPC on the offline runner's 6-DOF vehicle (docs/mpc.md).
 
-Every case is flown offline (mavformation.scenario.run_scenario) with the plant and controller
-settings given as scenario --set items:
+Every case is flown offline (mavformation.scenario.offline.run_scenario) with the plant and
+controller settings given as scenario --set items:
 - "single": paper_fig8's vehicle 2 alone (1.5 m off its slot at t = 0); after 8 s: mean
   commanded tilt, sway (largest peak-to-peak tracking error on any axis), largest tracking
   error, share of rescued QPs, QP p50 (wall clock, this machine);
@@ -21,10 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
-from mavformation.config import load_scenario
-from mavformation.config_schema import Scenario
 from mavformation.core.params import Formation
-from mavformation.scenario import run_scenario
+from mavformation.scenario.load import load_scenario
+from mavformation.scenario.offline import run_scenario
+from mavformation.scenario.schema import Scenario
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "tools" / "scenarios"
 Rows = dict[int, np.ndarray]  # per vehicle: t, x, y, z, ref x, y, z, tilt, rescued, qp_us

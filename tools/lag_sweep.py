@@ -24,11 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from mavformation.agent import AgentConfig, FormationAgent
-from mavformation.config import load_scenario
+from mavformation.agent.control import AgentConfig, FormationAgent
+from mavformation.agent.ports import OwnState
 from mavformation.core.formation import VirtualStructure
 from mavformation.core.thrust import input_from_attitude
-from mavformation.ports import OwnState
+from mavformation.scenario.load import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 H_S = 0.002  # plant integration step

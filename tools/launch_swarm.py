@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import sys
 
-from mavformation.cli import main
+from mavformation.cli.main import main
 
 if __name__ == "__main__":
     sys.exit(main(["swarm", *sys.argv[1:]]))

@@ -21,12 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
-from mavformation.config import load_scenario
-from mavformation.scenario import run_scenario
-from sim_vehicles.airframe import Airframe
-from sim_vehicles.inner_loops import Px4InnerLoop
-from sim_vehicles.profiles import PROFILE_NAMES, get_profile
-from sim_vehicles.step_response import StepFigures, attitude_step, thrust_step
+from mavformation.scenario.load import load_scenario
+from mavformation.scenario.offline import run_scenario
+from sim_vehicles.physics.airframe import Airframe
+from sim_vehicles.physics.inner_loops import Px4InnerLoop
+from sim_vehicles.physics.profiles import PROFILE_NAMES, get_profile
+from sim_vehicles.physics.step_response import StepFigures, attitude_step, thrust_step
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -77,7 +77,7 @@ REAL_PX4 = {
 
 def real_table() -> str:
     """The px4 profile's figures beside PX4 SIH's as measured (REAL_PX4)."""
-    from sim_vehicles.profiles import advertised_hover_thrust
+    from sim_vehicles.physics.profiles import advertised_hover_thrust
 
     prof = get_profile("px4")
     p = prof.airframe
@@ -126,9 +126,9 @@ def replay_table(real_json: Path, profiles: tuple[str, ...]) -> str:
 
     from mavformation.core.frames import q_ned_frd_from_q_enu_flu
     from mavformation.core.thrust import attitude_from_input
-    from sim_vehicles.attitude_control import AttitudeThrustCmd
-    from sim_vehicles.profiles import advertised_hover_thrust
-    from sim_vehicles.step_response import roll_deg
+    from sim_vehicles.physics.attitude_control import AttitudeThrustCmd
+    from sim_vehicles.physics.profiles import advertised_hover_thrust
+    from sim_vehicles.physics.step_response import roll_deg
 
     data = json.loads(real_json.read_text())
     rec, truth = data["record"], data["truth"]
@@ -144,7 +144,7 @@ def replay_table(real_json: Path, profiles: tuple[str, ...]) -> str:
     for name in profiles:
         prof = get_profile(name)
         p = prof.airframe
-        from sim_vehicles.fleet import profile_airframe
+        from sim_vehicles.physics.fleet import profile_airframe
 
         a = profile_airframe(name, p, (0.0, 0.0, -10.0), yaw0, ground_z_ned_m=None)
         a._s[6:10] = list(_quat_ned_frd_from_rpy(*(float(v) for v in rpy[k0])))  # noqa: SLF001

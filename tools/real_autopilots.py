@@ -44,9 +44,9 @@ def _bin_or_exit(kind: str) -> Path:
 
 
 def cmd_measure(args: argparse.Namespace) -> int:
-    from mavformation.adapters.mavlink_link import MavlinkVehicleLink
-    from mavformation.config import load_scenario
-    from mavformation.identify import IdentifyConfig
+    from mavformation.adapters.mavlink.link import MavlinkVehicleLink
+    from mavformation.agent.identify import IdentifyConfig
+    from mavformation.scenario.load import load_scenario
     from tools.real_autopilots_measure import (
         MSG_ATTITUDE,
         MSG_HIL_STATE_QUATERNION,
@@ -130,7 +130,7 @@ def _settings(scenario: Path) -> str:
     import dataclasses
     import subprocess
 
-    from mavformation.config import load_scenario
+    from mavformation.scenario.load import load_scenario
 
     c = dataclasses.asdict(load_scenario(scenario, []).controller)
     keys = [k for k in c if k.startswith(("inner_loop", "rho", "eta", "delta_u", "solver",
@@ -142,7 +142,7 @@ def _settings(scenario: Path) -> str:
 
 
 def cmd_table(args: argparse.Namespace) -> int:
-    from mavformation.config import load_scenario
+    from mavformation.scenario.load import load_scenario
     from tools import real_autopilots_cases as cases
 
     runs = Path(args.runs)
@@ -269,7 +269,7 @@ def _drag_floor() -> str:
     """The commanded tilt that fig8's slot costs on SIH's drag alone (no sway at all)."""
     import math
 
-    from mavformation.config import load_scenario
+    from mavformation.scenario.load import load_scenario
     from tools.real_autopilots_cases import SIH_KDV_N_S_M
 
     sc = load_scenario(FIG8, [])

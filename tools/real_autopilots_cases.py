@@ -38,12 +38,12 @@ SIH_KDV_N_S_M = 1.0  # PX4 SIH default drag: F = -KDV (v + w_from); 1 m/s of win
 
 def profiles_available() -> list[str]:
     """The sim-vehicles profiles this checkout offers (``ideal`` always)."""
-    from mavformation import config_schema
+    from mavformation.scenario import schema as config_schema
 
     names = {f.name for f in dataclasses.fields(config_schema.VehicleSpec)}
     if "profile" not in names:
         return ["ideal"]
-    from sim_vehicles.profiles import PROFILE_NAMES  # type: ignore[attr-defined,unused-ignore]
+    from sim_vehicles.physics.profiles import PROFILE_NAMES  # type: ignore[attr-defined,unused-ignore]
 
     return list(PROFILE_NAMES)
 
@@ -217,8 +217,8 @@ def fly_px4(
     (F = SIH_KDV v_wind on the 1 kg quad), switched on and off on the vehicle's own clock.
     ``truth``: also record SIH's truth beside PX4's estimate (real_autopilots_truth.py) into
     ``out/truth_<id>.json`` (home in ``out/homes.json``)."""
-    from mavformation.config import load_scenario
-    from mavformation.geo import geodetic_from_enu
+    from mavformation.scenario.load import load_scenario
+    from mavlink_common.geo import geodetic_from_enu
     from tools.real_autopilots_procs import TRUTH_PORT_BASE
     from tools.real_autopilots_truth import RawRecorder
 
@@ -276,7 +276,7 @@ def fly_px4(
 
 
 def merge(agents_dir: Path, dst: Path) -> Path:
-    from mavformation.swarm import merge_telemetry
+    from mavformation.launch.swarm import merge_telemetry
 
     merge_telemetry(agents_dir, dst)
     return dst
@@ -285,9 +285,9 @@ def merge(agents_dir: Path, dst: Path) -> Path:
 def fly_arducopter(bin_path: Path, scenario: Path, out: Path) -> Path:
     """One ArduCopter SITL, taken off by this script in GUIDED (issue 14: the agent cannot take
     it off the ground yet), then one agent with an air start from its hover."""
-    from mavformation.adapters.mavlink_link import MavlinkVehicleLink
-    from mavformation.config import load_scenario
-    from mavformation.geo import geodetic_from_enu
+    from mavformation.adapters.mavlink.link import MavlinkVehicleLink
+    from mavformation.scenario.load import load_scenario
+    from mavlink_common.geo import geodetic_from_enu
     from tools.real_autopilots_measure import connect_patiently, link_config, take_off
 
     sc = load_scenario(scenario, [])

@@ -25,13 +25,13 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from mavformation.adapters.mavlink_link import MavlinkLinkConfig, MavlinkVehicleLink
-from mavformation.adapters.mavlink_session import LinkError
-from mavformation.adapters.mavlink_view import px4_mode_is
-from mavformation.geo import GeoPoint
-from mavformation.identify import IdentifyConfig, IdentifyFailed, IdentifyRefused, identify
-from mavformation.identify_cli import record_json
-from mavformation.identify_fit import AxisFit, FitError, fit_axis
+from mavformation.adapters.mavlink.link import MavlinkLinkConfig, MavlinkVehicleLink
+from mavformation.adapters.mavlink.session import LinkError
+from mavformation.adapters.mavlink.view import px4_mode_is
+from mavformation.agent.identify import IdentifyConfig, IdentifyFailed, IdentifyRefused, identify
+from mavformation.agent.identify_fit import AxisFit, FitError, fit_axis
+from mavformation.cli.identify import record_json
+from mavlink_common.geo import GeoPoint
 
 MSG_HIL_STATE_QUATERNION, MSG_ATTITUDE = 115, 30
 GUIDED = 4

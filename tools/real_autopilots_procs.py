@@ -24,7 +24,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mavformation.geo import GeoPoint
+from mavlink_common.geo import GeoPoint
 
 PX4_ENV, ARDUCOPTER_ENV = "MAVFORMATION_PX4_BIN", "MAVFORMATION_ARDUCOPTER_BIN"
 API_PORT_BASE, TRUTH_PORT_BASE = 14540, 19410

@@ -36,7 +36,7 @@ EXTRA = ("paper_fig9b@daqp", "paper_fig9b@px4")
 
 def case_sets(case: str) -> tuple[str, tuple[str, ...]]:
     """A case name -> (scenario name, --set items)."""
-    from mavformation.config import profile_overrides
+    from mavformation.scenario.load import profile_overrides
 
     name, _, extra = case.partition("@")
     if extra == "daqp":
@@ -52,8 +52,8 @@ def digest(path: Path) -> str:
 
 def run_case(case: str, out_dir: Path) -> Path:
     """Fly ``case`` reproducibly (no wall-clock timings, no plots); its telemetry.csv."""
-    from mavformation.config import load_scenario
-    from mavformation.scenario import run_scenario
+    from mavformation.scenario.load import load_scenario
+    from mavformation.scenario.offline import run_scenario
 
     name, sets = case_sets(case)
     run_scenario(

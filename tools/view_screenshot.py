@@ -12,8 +12,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-from mavformation.config import load_scenario
-from mavformation.scenario import run_scenario
+from mavformation.scenario.load import load_scenario
+from mavformation.scenario.offline import run_scenario
 from mavformation.view.browser import chromium
 from mavformation.view.offline import RRD_NAME, OfflineView
 from mavformation.view.viewer import open_stream

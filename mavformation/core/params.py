@@ -1,6 +1,6 @@
 """Frozen, validated parameters of the paper's controller and formation (units in names).
 
-Loaded from TOML only in ``mavformation/config.py``; defaults are the paper's (Section IV).
+Loaded from TOML only in ``mavformation/scenario/load.py``; defaults are the paper's (Section IV).
 Each ``__post_init__`` raises ``ValueError("<field>: <rule>")`` so the loader can name the key.
 """
 

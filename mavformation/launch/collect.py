@@ -10,11 +10,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from mavformation.config_schema import Scenario
 from mavformation.launch.options import SwarmOptions
 from mavformation.launch.supervisor import Child
-from mavformation.report import build_report
-from mavformation.telemetry import COLUMNS
+from mavformation.scenario.report import build_report
+from mavformation.scenario.schema import Scenario
+from mavformation.scenario.telemetry import COLUMNS
 
 
 def merge_telemetry(agent_dir: Path, out: Path) -> int:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from mavformation.faults import FaultSpec
+from mavformation.launch.faults import FaultSpec
 
 
 @dataclass(frozen=True)
@@ -27,10 +27,10 @@ class SwarmOptions:
     progress: bool = True
     extra_vehicle_args: tuple[str, ...] = ()
     extra_agent_args: tuple[str, ...] = ()  # appended to every agent's command (e.g. --view-*)
-    # Faults (mavformation/faults.py). MAVLink: one UDP relay per vehicle, run by the launcher,
-    # between the vehicle's API stream and its agent, the same spec in both directions; the
-    # vehicles then send to relay_port_base + i (default api_port_base + 100). Zenoh: applied
-    # by every agent to the neighbour states it receives. Seeds: fault_seed + vehicle index.
+    # Faults (mavformation/launch/faults.py). MAVLink: one UDP relay per vehicle, run by the
+    # launcher, between the vehicle's API stream and its agent, the same spec in both directions;
+    # the vehicles then send to relay_port_base + i (default api_port_base + 100). Zenoh: applied by
+    # every agent to the neighbour states it receives. Seeds: fault_seed + vehicle index.
     mavlink_faults: FaultSpec | None = None
     zenoh_faults: FaultSpec | None = None
     relay_port_base: int | None = None

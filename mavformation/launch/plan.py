@@ -17,10 +17,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from mavformation.config_schema import Scenario
 from mavformation.core.frames import enu_to_ned
-from mavformation.faults import FaultSpec
+from mavformation.launch.faults import FaultSpec
 from mavformation.launch.options import SwarmOptions
+from mavformation.scenario.schema import Scenario
 
 Role = Literal["relay", "vehicles", "router", "agent"]
 START_ORDER: tuple[Role, ...] = ("relay", "vehicles", "router", "agent")
@@ -36,7 +36,7 @@ class PlanError(ValueError):
 @dataclass(frozen=True)
 class ChildSpec:
     """One child process: its log is ``<name>.log``; ready after its ready line(s)
-    (mavformation/readiness.py): one per vehicle for an agent (host), else one."""
+    (mavformation/launch/readiness.py): one per vehicle for an agent (host), else one."""
 
     name: str
     role: Role
@@ -175,7 +175,7 @@ def plan_swarm(
         # launcher's GIL adds tens of ms of jitter on a loaded machine).
         for i, vid in enumerate(ids):
             rcmd = (
-                python, "-m", "mavformation.udp_relay",
+                python, "-m", "mavformation.launch.udp_relay",
                 "--listen", f"127.0.0.1:{opts.relay_base + i}",
                 "--forward", f"127.0.0.1:{opts.api_port_base + i}",
                 "--seed", str(2 * (opts.fault_seed + i)), "--duration", f"{bound:.0f}",

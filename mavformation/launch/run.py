@@ -10,13 +10,13 @@ import threading
 import time
 from pathlib import Path
 
-from mavformation import swarm_security as security
-from mavformation.config import write_scenario_copy
-from mavformation.config_schema import Scenario
+from mavformation.launch import security
 from mavformation.launch.collect import collect
 from mavformation.launch.options import SwarmOptions
 from mavformation.launch.plan import ChildSpec, PlanError, RunFiles, check_options, plan_swarm
 from mavformation.launch.supervisor import Child, StartFailed, Supervisor
+from mavformation.scenario.load import write_scenario_copy
+from mavformation.scenario.schema import Scenario
 
 _WATCH_S = 0.1  # the longest the watch goes without looking at Ctrl-C and the progress line
 _STARTING = {

@@ -1,10 +1,10 @@
 """One supervisor for every child of the swarm: start, await readiness, watch, stop in order.
 
-Each child's stdout is read by a thread of its own: ready lines (mavformation/readiness.py) mark
-it ready, other JSON lines are kept by kind (an agent's status, bus counters and final report,
-a relay's counters), every line also goes to the child's log, ``<out>/<name>.log``, which also
-takes its stderr. ``Supervisor`` is a context manager: leaving it, by any path, stops every child
-still running (in ``STOP_ORDER``), joins the readers and closes every log.
+Each child's stdout is read by a thread of its own: ready lines (mavformation/launch/readiness.py)
+mark it ready, other JSON lines are kept by kind (an agent's status, bus counters and final report,
+a relay's counters), every line also goes to the child's log, ``<out>/<name>.log``, which also takes
+its stderr. ``Supervisor`` is a context manager: leaving it, by any path, stops every child still
+running (in ``STOP_ORDER``), joins the readers and closes every log.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from mavformation.launch.plan import STOP_ORDER, ChildSpec
-from mavformation.readiness import parse_ready
+from mavformation.launch.readiness import parse_ready
 
 _WATCH_S = 0.1  # longest a wait goes without looking at exits and interrupts
 

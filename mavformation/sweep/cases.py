@@ -11,10 +11,10 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from mavformation.config import loads_scenario
-from mavformation.faults import FaultSpec
-from mavformation.report import read_tracks
-from mavformation.scenario import run_scenario
+from mavformation.launch.faults import FaultSpec
+from mavformation.scenario.load import loads_scenario
+from mavformation.scenario.offline import run_scenario
+from mavformation.scenario.report import read_tracks
 from mavformation.sweep.generate import random_scenario_text
 from mavformation.sweep.metrics import flight_metrics
 from mavformation.sweep.spec import RandomFormations, SweepSpec

@@ -17,9 +17,9 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from mavformation.config import loads_scenario
-from mavformation.config_schema import Scenario
 from mavformation.core.formation import VirtualStructure
+from mavformation.scenario.load import loads_scenario
+from mavformation.scenario.schema import Scenario
 from mavformation.sweep.spec import RandomFormations
 
 HEIGHT_M = 3.0

@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from mavformation.config_schema import Scenario
-from mavformation.report import Track
+from mavformation.scenario.report import Track
+from mavformation.scenario.schema import Scenario
 
 
 def _on_common_grid(tracks: dict[int, Track]) -> tuple[np.ndarray, dict[int, np.ndarray]]:

@@ -154,7 +154,7 @@ def _on_dask(
 
 
 def main(args: Any) -> int:
-    """The CLI's ``sweep`` subcommand (arguments from mavformation/cli.py)."""
+    """The CLI's ``sweep`` subcommand (arguments from mavformation/cli/main.py)."""
     try:
         spec = load_sweep_spec(args.spec)
     except ValueError as exc:

@@ -13,7 +13,7 @@ every error names the file, the key and the rule, before anything runs.
     ...
 
     [faults]                                # neighbour states through a faulty network
-    loss = 0.2                              #   (mavformation.faults.FaultSpec fields)
+    loss = 0.2                              #   (mavformation.launch.faults.FaultSpec fields)
     jitter_ms = 50.0
 
     [[grid]]                                # parameter grids over existing scenario files
@@ -30,7 +30,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from mavformation.faults import FaultSpec
+from mavformation.launch.faults import FaultSpec
 
 MAX_SEED = 2**32 - 1
 MAX_CASES = 100_000
@@ -166,7 +166,7 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
 
 def _faults(table: object, fail: Any) -> FaultSpec:
     if not isinstance(table, dict):
-        raise fail("faults", "must be a table of mavformation.faults.FaultSpec fields")
+        raise fail("faults", "must be a table of mavformation.launch.faults.FaultSpec fields")
     known = [f.name for f in fields(FaultSpec)]
     for key in table:
         if key not in known:

@@ -14,7 +14,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from mavformation.config_schema import Scenario
+from mavformation.scenario.schema import Scenario
 
 EXIT_VIEW = 2
 

@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from mavformation.agent import StepReport
-from mavformation.config_schema import Scenario
+from mavformation.agent.control import StepReport
+from mavformation.scenario.schema import Scenario
 
 log = logging.getLogger("mavformation.view")
 F64 = NDArray[np.float64]

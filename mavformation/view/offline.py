@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from mavformation.agent import StepReport
-from mavformation.config_schema import Scenario
+from mavformation.agent.control import StepReport
+from mavformation.scenario.schema import Scenario
 from mavformation.view.recorder import SwarmRecorder
 from mavformation.view.samples import attitude_from_ned, from_report
 

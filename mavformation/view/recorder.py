@@ -19,13 +19,13 @@ import rerun as rr
 import rerun.blueprint as rrb
 from numpy.typing import NDArray
 
-from mavformation.config_schema import Scenario
 from mavformation.core.formation import VirtualStructure
 from mavformation.core.frames import ned_to_enu
-from mavformation.scenario import to_plant_disturbance
+from mavformation.scenario.offline import to_plant_disturbance
+from mavformation.scenario.schema import Scenario
 from mavformation.view import paths as P
 from mavformation.view.samples import VehicleSample, tilt_deg_of
-from sim_vehicles.disturbance import Disturbance, force_at
+from sim_vehicles.physics.disturbance import Disturbance, force_at
 
 F64 = NDArray[np.float64]
 PALETTE = [(230, 80, 60), (60, 140, 230), (80, 190, 90), (230, 170, 40), (170, 90, 210),

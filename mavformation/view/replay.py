@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mavformation.config import load_scenario
+from mavformation.scenario.load import load_scenario
 from mavformation.view.recorder import SwarmRecorder
 from mavformation.view.samples import VehicleSample
 from mavformation.view.viewer import open_stream

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from mavformation.agent import StepReport
+from mavformation.agent.control import StepReport
 from mavformation.core.frames import q_enu_flu_from_q_ned_frd
 from mavformation.core.params import MpcConfig
 from mavformation.core.thrust import attitude_from_input

@@ -1,4 +1,4 @@
-"""The agent side of MAVLink 2 signing: key files (mavformation.signing_keys), the config field,
+"""The agent side of MAVLink 2 signing: key files (mavlink_common.signing_keys), the config field,
 and MavlinkVehicleLink with a key against a signed simulated vehicle (in-process, real UDP on
 127.0.0.1, random free ports; the runner thread is always stopped)."""
 
@@ -16,11 +16,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mavformation.adapters.mavlink_link import LinkError, MavlinkLinkConfig, MavlinkVehicleLink
-from mavformation.geo import GeoPoint
-from mavformation.ports import AttitudeThrustSetpoint
-from mavformation.signing_keys import SigningKeyError, generate_key_file, load_key
-from sim_vehicles.geo import GeoPoint as SimGeoPoint
+from mavformation.adapters.mavlink.link import LinkError, MavlinkLinkConfig, MavlinkVehicleLink
+from mavformation.agent.ports import AttitudeThrustSetpoint
+from mavlink_common.geo import GeoPoint
+from mavlink_common.signing_keys import SigningKeyError, generate_key_file, load_key
+from sim_vehicles.physics.geo import GeoPoint as SimGeoPoint
 from sim_vehicles.runner import Runner
 from sim_vehicles.vehicle import SimVehicle
 from sim_vehicles.vehicle_config import VehicleConfig

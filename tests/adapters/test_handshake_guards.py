@@ -13,9 +13,9 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from mavformation.adapters.mavlink_handshake import SIM_UID_TAG
-from mavformation.adapters.mavlink_link import LinkError, MavlinkLinkConfig, MavlinkVehicleLink
-from mavformation.geo import GeoPoint, geodetic_from_enu
+from mavformation.adapters.mavlink.handshake import SIM_UID_TAG
+from mavformation.adapters.mavlink.link import LinkError, MavlinkLinkConfig, MavlinkVehicleLink
+from mavlink_common.geo import GeoPoint, geodetic_from_enu
 
 WORLD = GeoPoint(-23.2108, -45.8761, 600.0)  # the scenarios' default [world] (ITA)
 ZURICH = GeoPoint(47.397742, 8.545594, 488.0)  # PX4 SITL's default home

@@ -29,17 +29,17 @@ import pytest  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from mavformation.adapters.mavlink_link import (  # noqa: E402
+from mavformation.adapters.mavlink.link import (  # noqa: E402
     AutopilotKind,
     LinkError,
     MavlinkLinkConfig,
     MavlinkVehicleLink,
 )
-from mavformation.adapters.mavlink_view import decode_param, encode_param  # noqa: E402
+from mavformation.adapters.mavlink.view import decode_param, encode_param  # noqa: E402
+from mavformation.agent.ports import AttitudeThrustSetpoint, OwnState  # noqa: E402
 from mavformation.core.frames import quat_mul  # noqa: E402
-from mavformation.geo import GeoPoint, enu_from_geodetic, geodetic_from_enu  # noqa: E402
-from mavformation.loopback import port_free
-from mavformation.ports import AttitudeThrustSetpoint, OwnState  # noqa: E402
+from mavformation.launch.loopback import port_free
+from mavlink_common.geo import GeoPoint, enu_from_geodetic, geodetic_from_enu  # noqa: E402
 from tests.support.procs import read_ready
 
 pytestmark = pytest.mark.integration
@@ -192,8 +192,8 @@ def pct(xs: list[float]) -> str:
 
 # ---------------------------------------------------------------------------- pure pieces
 def test_geo_inverse_of_the_simulators_flat_earth() -> None:
-    from sim_vehicles.geo import GeoPoint as SimGeo
-    from sim_vehicles.geo import offset
+    from sim_vehicles.physics.geo import GeoPoint as SimGeo
+    from sim_vehicles.physics.geo import offset
 
     for n, e, d in [(3.0, 4.0, 0.0), (-250.0, 800.0, -12.0), (0.0, 0.0, 5.0)]:
         g = offset(SimGeo(WORLD.lat_deg, WORLD.lon_deg, WORLD.alt_m), n, e, d)
@@ -205,7 +205,7 @@ def test_geo_inverse_of_the_simulators_flat_earth() -> None:
 
 
 def test_param_encoding_bytewise_and_c_cast() -> None:
-    from sim_vehicles.vehicle_params_table import PARAM_TYPE_INT32, ParamSpec, encode_wire_value
+    from sim_vehicles.autopilot.param_table import PARAM_TYPE_INT32, ParamSpec, encode_wire_value
 
     spec = ParamSpec("X", PARAM_TYPE_INT32, 0, -1e9, 1e9, "")
     for v in (0, 1, 2, 8, 20, -5, 475_000_000):

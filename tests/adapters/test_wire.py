@@ -1,4 +1,5 @@
-"""Payload v1 codec and key space (mavformation/wire.py): exact round trips, every reject reason."""
+"""Payload v1 codec and key space (mavformation/adapters/zenoh/wire.py): exact round trips, every
+reject reason."""
 
 from __future__ import annotations
 
@@ -12,9 +13,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from mavformation import wire
-from mavformation.ports import NeighbourState
-from mavformation.wire import PayloadError, PayloadReason, decode_state, encode_state
+from mavformation.adapters.zenoh import wire
+from mavformation.adapters.zenoh.wire import PayloadError, PayloadReason, decode_state, encode_state
+from mavformation.agent.ports import NeighbourState
 
 finite = st.floats(allow_nan=False, allow_infinity=False)
 ids = st.integers(min_value=1, max_value=wire.MAX_VEHICLE_ID)
@@ -183,5 +184,5 @@ def test_vehicle_id_from_key(key: str, expected: int | None) -> None:
 
 
 def test_wire_does_not_import_zenoh() -> None:
-    code = "import sys, mavformation.wire; sys.exit('zenoh' in sys.modules)"
+    code = "import sys, mavformation.adapters.zenoh.wire; sys.exit('zenoh' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0

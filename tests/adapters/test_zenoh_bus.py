@@ -17,16 +17,16 @@ import numpy as np
 import pytest
 import zenoh
 
-from mavformation import wire
-from mavformation.adapters.zenoh_bus import ZenohNeighbourBus
-from mavformation.adapters.zenoh_config import (
+from mavformation.adapters.zenoh import wire
+from mavformation.adapters.zenoh.bus import ZenohNeighbourBus
+from mavformation.adapters.zenoh.config import (
     ZenohSessionConfig,
     build_zenoh_config,
     loopback_peer_configs,
     mesh_peer_configs,
 )
-from mavformation.ports import InMemoryBus, NeighbourBus, NeighbourState, SimClock
-from mavformation.router import READY_PREFIX, run_router
+from mavformation.agent.ports import InMemoryBus, NeighbourBus, NeighbourState, SimClock
+from mavformation.launch.router import READY_PREFIX, run_router
 
 SWARM = "test"
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -251,7 +251,8 @@ def test_wait_for_step(open_buses) -> None:
 def test_client_mode_through_a_router_subprocess() -> None:
     ep = free_endpoint()
     code = (
-        f"from mavformation.router import run_router; raise SystemExit(run_router([{ep!r}], None))"
+        "from mavformation.launch.router import run_router; "
+        f"raise SystemExit(run_router([{ep!r}], None))"
     )
     router = subprocess.Popen(
         [sys.executable, "-c", code], cwd=REPO, stderr=subprocess.PIPE, text=True

@@ -22,13 +22,13 @@ import zenoh
 from cryptography import x509
 from cryptography.x509.oid import NameOID
 
-from mavformation import wire
-from mavformation import zenoh_certs as zc
-from mavformation import zenoh_secure as zs
-from mavformation.adapters.zenoh_bus import ZenohNeighbourBus
-from mavformation.adapters.zenoh_config import ZenohSessionConfig
-from mavformation.ports import NeighbourState, SimClock
-from mavformation.router import READY_PREFIX
+from mavformation.adapters.zenoh import certs as zc
+from mavformation.adapters.zenoh import secure as zs
+from mavformation.adapters.zenoh import wire
+from mavformation.adapters.zenoh.bus import ZenohNeighbourBus
+from mavformation.adapters.zenoh.config import ZenohSessionConfig
+from mavformation.agent.ports import NeighbourState, SimClock
+from mavformation.launch.router import READY_PREFIX
 
 SWARM = "sec"
 IDS = (1, 2, 3)
@@ -67,7 +67,7 @@ def secure_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[zs.SecureRu
         directory, SWARM, IDS, router_listen=[f"tls/127.0.0.1:{free_port()}"]
     )
     code = (
-        "import sys; from mavformation.router import run_router; "
+        "import sys; from mavformation.launch.router import run_router; "
         "raise SystemExit(run_router([], sys.argv[1]))"
     )
     router = subprocess.Popen(

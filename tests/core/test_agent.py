@@ -11,7 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mavformation.agent import HARD_TOL_N, AgentConfig, FormationAgent, StepReport
+from mavformation.agent.control import HARD_TOL_N, AgentConfig, FormationAgent, StepReport
+from mavformation.agent.ports import NeighbourState, OwnState
 from mavformation.core.formation import VirtualStructure
 from mavformation.core.model import discretise, interleave
 from mavformation.core.mpc import MpcStep, SolveStatus
@@ -23,7 +24,6 @@ from mavformation.core.params import (
     StructureTrajectory,
 )
 from mavformation.core.thrust import input_from_attitude, thrust_vector_n
-from mavformation.ports import NeighbourState, OwnState
 
 CFG = MpcConfig()
 TS = CFG.ts_s
@@ -288,7 +288,7 @@ def test_no_nan_ever(
 
 
 def test_dominant_axis_keeps_d_only_on_the_axis_with_most_margin() -> None:
-    from mavformation.agent import dominant_axis
+    from mavformation.agent.control import dominant_axis
 
     d = np.array([1.0, 2.0, 0.0])
     # 3 m apart in x (3 D_x), 4 m in y (2 D_y): x has the most margin

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
-from mavformation.config import load_scenario
-from mavformation.report import read_tracks
-from mavformation.scenario import run_scenario
+from mavformation.scenario.load import load_scenario
+from mavformation.scenario.offline import run_scenario
+from mavformation.scenario.report import read_tracks
 
 REPO = Path(__file__).resolve().parents[2]
 

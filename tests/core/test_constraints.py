@@ -331,7 +331,7 @@ def test_batched_bounds_equal_the_loops(
 ) -> None:
     """merged_bounds / merged_motion_bounds / dominant_axes equal the per-neighbour loops
     (collision_bounds, neighbour_motion_bounds, agent.dominant_axis) exactly."""
-    from mavformation.agent import dominant_axis
+    from mavformation.agent.control import dominant_axis
     from mavformation.core.constraints import (
         dominant_axes,
         merged_bounds,

@@ -13,8 +13,8 @@ import scipy.linalg
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mavformation.agent import AgentConfig, FormationAgent, StepReport
-from mavformation.config import ConfigError, load_scenario, loads_scenario
+from mavformation.agent.control import AgentConfig, FormationAgent, StepReport
+from mavformation.agent.ports import OwnState
 from mavformation.core.formation import VirtualStructure
 from mavformation.core.inner_loop import INNER_LOOP_PRESETS, InnerLoopObserver
 from mavformation.core.model import (
@@ -27,7 +27,7 @@ from mavformation.core.model import (
 from mavformation.core.mpc import FormationMpc, early_steps
 from mavformation.core.params import MpcConfig
 from mavformation.core.thrust import input_from_attitude
-from mavformation.ports import OwnState
+from mavformation.scenario.load import ConfigError, load_scenario, loads_scenario
 
 TS = 0.02
 ROOT = Path(__file__).resolve().parents[2]

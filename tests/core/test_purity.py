@@ -11,7 +11,7 @@ FORBIDDEN = ("pymavlink", "zenoh")
 _PROBE = """
 import json, sys
 import mavformation.core.mpc, mavformation.core.thrust, mavformation.core.formation
-import mavformation.agent
+import mavformation.agent.control
 print(json.dumps(sorted(sys.modules)))
 """
 
@@ -22,7 +22,7 @@ def test_core_and_agent_import_neither_pymavlink_nor_zenoh() -> None:
         [sys.executable, "-c", _PROBE], capture_output=True, text=True, timeout=60, check=True
     )
     modules = json.loads(out.stdout)
-    assert "mavformation.agent" in modules and "mavformation.core.mpc" in modules
+    assert "mavformation.agent.control" in modules and "mavformation.core.mpc" in modules
     loaded = [m for m in modules if m.split(".")[0] in FORBIDDEN]
     assert loaded == []
 

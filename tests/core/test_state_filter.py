@@ -8,14 +8,14 @@ import math
 
 import numpy as np
 
-from mavformation.agent import AgentConfig, FormationAgent
+from mavformation.agent.control import AgentConfig, FormationAgent
+from mavformation.agent.ports import OwnState
 from mavformation.core.formation import VirtualStructure
 from mavformation.core.inner_loop import InnerLoopObserver
 from mavformation.core.model import lagged_model
 from mavformation.core.params import Formation, FormationSlot, MpcConfig, StructureTrajectory
 from mavformation.core.state_filter import PositionObserver
 from mavformation.core.thrust import input_from_attitude
-from mavformation.ports import OwnState
 
 TS = 0.02
 TAU = (0.12, 0.12, 0.05)

@@ -23,8 +23,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from mavformation.adapters.mavlink_link import MavlinkLinkConfig, MavlinkVehicleLink
-from mavformation.geo import GeoPoint
+from mavformation.adapters.mavlink.link import MavlinkLinkConfig, MavlinkVehicleLink
+from mavlink_common.geo import GeoPoint
 
 from . import (
     F32,

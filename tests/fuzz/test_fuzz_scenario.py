@@ -19,7 +19,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from mavformation.config import ConfigError, Scenario, load_scenario, loads_scenario
+from mavformation.scenario.load import ConfigError, Scenario, load_scenario, loads_scenario
 
 from . import F64, MIN_CI_INPUTS, Tally, budget_s, fuzz_settings, mutate_bytes, run_rounds, to_toml
 from .conftest import REPO

@@ -19,10 +19,10 @@ import zenoh
 from hypothesis import given
 from hypothesis import strategies as st
 
-from mavformation import wire
-from mavformation.adapters.zenoh_bus import COUNTER_NAMES, ZenohNeighbourBus
-from mavformation.adapters.zenoh_config import ZenohSessionConfig, build_zenoh_config
-from mavformation.ports import NeighbourState, SimClock
+from mavformation.adapters.zenoh import wire
+from mavformation.adapters.zenoh.bus import COUNTER_NAMES, ZenohNeighbourBus
+from mavformation.adapters.zenoh.config import ZenohSessionConfig, build_zenoh_config
+from mavformation.agent.ports import NeighbourState, SimClock
 
 from . import F64, MIN_CI_INPUTS, Tally, budget_s, fuzz_settings, mutate_bytes, run_rounds
 from .conftest import free_block

@@ -1,4 +1,4 @@
-"""The inner-loop fit (mavformation/identify_fit.py) on synthetic records: pure logic, no I/O.
+"""The inner-loop fit (mavformation/agent/identify_fit.py) on synthetic records: pure logic, no I/O.
 
 The data are the model itself (first-order lag + pure delay, gain, offset) plus white noise, so
 the truth is known exactly; each 95 % interval must contain it (up to one grid step, the grid's
@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mavformation.identify import IdentifyConfig
-from mavformation.identify_fit import FitBounds, FitError, fit_axis, simulate_velocity
+from mavformation.agent.identify import IdentifyConfig
+from mavformation.agent.identify_fit import FitBounds, FitError, fit_axis, simulate_velocity
 
 TS = 0.02
 T = np.arange(0.0, 9.0, TS)

@@ -1,7 +1,7 @@
 """`mavformation identify` against a real ``sim-vehicles`` process (real UDP, real pymavlink
 framing, real processes; run inside ``unshare -n`` like every socket test).
 
-Truth for the `ideal` vehicle (sim_vehicles/params.py), derived from its physics:
+Truth for the `ideal` vehicle (sim_vehicles/physics/params.py), derived from its physics:
 - roll/pitch: a PD loop with the damping on the measured rate, wn^2 / (tau_m s^3 + s^2 + 2 zeta
   wn s + wn^2) from attitude command to attitude: its mean delay (first moment of the impulse
   response, d/ds ln(den) at 0) is 2 zeta / wn, whatever the motor lag tau_m. Lateral
@@ -24,12 +24,12 @@ from pathlib import Path
 
 import pytest
 
-from mavformation.adapters.mavlink_link import MavlinkLinkConfig, MavlinkVehicleLink
-from mavformation.adapters.mavlink_view import px4_mode_is
-from mavformation.config import load_scenario
-from mavformation.geo import GeoPoint
-from mavformation.identify import IdentifyConfig, IdentifyFailed, identify
-from sim_vehicles.params import VehicleParams
+from mavformation.adapters.mavlink.link import MavlinkLinkConfig, MavlinkVehicleLink
+from mavformation.adapters.mavlink.view import px4_mode_is
+from mavformation.agent.identify import IdentifyConfig, IdentifyFailed, identify
+from mavformation.scenario.load import load_scenario
+from mavlink_common.geo import GeoPoint
+from sim_vehicles.physics.params import VehicleParams
 from tests.support.ports import port_block
 from tests.support.procs import REPO, Procs, wait_ready
 

@@ -31,10 +31,10 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from mavformation import wire  # noqa: E402
-from mavformation.config import load_scenario  # noqa: E402
-from mavformation.config_schema import Scenario  # noqa: E402
-from mavformation.swarm import vehicle_spec  # noqa: E402
+from mavformation.adapters.zenoh import wire  # noqa: E402
+from mavformation.launch.swarm import vehicle_spec  # noqa: E402
+from mavformation.scenario.load import load_scenario  # noqa: E402
+from mavformation.scenario.schema import Scenario  # noqa: E402
 from tests.support import ports as support_ports  # noqa: E402
 from tests.support import procs as support_procs  # noqa: E402
 from tests.support.ports import PortBlock  # noqa: E402
@@ -192,7 +192,7 @@ def compare_runs(a: Path, b: Path) -> tuple[float, set[tuple[str, int]]]:
 
 @dataclass
 class AgentLog:
-    ready: list[dict[str, Any]] = field(default_factory=list)  # mavformation/readiness.py
+    ready: list[dict[str, Any]] = field(default_factory=list)  # mavformation/launch/readiness.py
     status: list[dict[str, Any]] = field(default_factory=list)
     done: dict[str, Any] | None = None
     bus: dict[str, int] | None = None
@@ -235,7 +235,7 @@ OSQP_EQUAL_M = 2e-3
 
 
 def _offline_fig9b(tmp_path_factory: pytest.TempPathFactory, sets: tuple[str, ...]) -> Path:
-    from mavformation.scenario import run_scenario
+    from mavformation.scenario.offline import run_scenario
 
     out = tmp_path_factory.mktemp("offline_fig9b")
     t0 = time.monotonic()
@@ -391,7 +391,7 @@ class ZenohTap:
     def __init__(self, swarm: str, connect: list[str]) -> None:
         import zenoh
 
-        from mavformation.adapters.zenoh_config import build_zenoh_config
+        from mavformation.adapters.zenoh.config import build_zenoh_config
 
         self.swarm = swarm
         self.session = zenoh.open(build_zenoh_config("peer", [], connect))

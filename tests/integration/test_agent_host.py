@@ -33,9 +33,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from mavformation.config import load_scenario
-from mavformation.procstat import children, cmdline
-from mavformation.swarm import run_swarm
+from mavformation.launch.procstat import children, cmdline
+from mavformation.launch.swarm import run_swarm
+from mavformation.scenario.load import load_scenario
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 

@@ -43,10 +43,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from mavformation.config import load_scenario
-from mavformation.faults import FaultSpec
-from mavformation.procstat import children, cmdline
-from mavformation.swarm import run_swarm
+from mavformation.launch.faults import FaultSpec
+from mavformation.launch.procstat import children, cmdline
+from mavformation.launch.swarm import run_swarm
+from mavformation.scenario.load import load_scenario
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
@@ -118,7 +118,7 @@ def failure_run(
             for i in range(len(sc.vehicles)):
                 relay = procs.start(
                     f"relay_{i + 1}",
-                    [sil.PY, "-m", "mavformation.udp_relay",
+                    [sil.PY, "-m", "mavformation.launch.udp_relay",
                      "--listen", f"127.0.0.1:{relay_base + i}",
                      "--forward", f"127.0.0.1:{ports.api_port_base + i}",
                      "--loss", MAVLINK_LOSS, "--seed", str(11 + i), "--duration", "120"],

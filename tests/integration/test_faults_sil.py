@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mavformation.config import load_scenario
-from mavformation.faults import FaultSpec
-from mavformation.loopback import free_swarm_ports
-from mavformation.swarm import SwarmOptions, run_swarm
+from mavformation.launch.faults import FaultSpec
+from mavformation.launch.loopback import free_swarm_ports
+from mavformation.launch.swarm import SwarmOptions, run_swarm
+from mavformation.scenario.load import load_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "tools" / "scenarios"
 

@@ -23,9 +23,9 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from mavformation.adapters.mavlink_link import MavlinkLinkConfig, MavlinkVehicleLink
-from mavformation.geo import GeoPoint
-from mavformation.ports import AttitudeThrustSetpoint
+from mavformation.adapters.mavlink.link import MavlinkLinkConfig, MavlinkVehicleLink
+from mavformation.agent.ports import AttitudeThrustSetpoint
+from mavlink_common.geo import GeoPoint
 
 pytestmark = pytest.mark.integration
 WORLD = GeoPoint(47.397742, 8.545594, 488.0)

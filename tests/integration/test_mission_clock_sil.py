@@ -15,8 +15,8 @@ from types import SimpleNamespace
 
 import pytest
 
-from mavformation.config import load_scenario
-from mavformation.swarm import vehicle_spec
+from mavformation.launch.swarm import vehicle_spec
+from mavformation.scenario.load import load_scenario
 
 pytestmark = pytest.mark.integration
 

@@ -34,7 +34,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from mavformation.config import load_scenario
+from mavformation.scenario.load import load_scenario
 from tests.support.procs import ready_lines
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]

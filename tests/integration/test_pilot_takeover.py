@@ -17,7 +17,7 @@ from types import SimpleNamespace
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from mavformation.config import load_scenario
+from mavformation.scenario.load import load_scenario
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 

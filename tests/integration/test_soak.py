@@ -27,9 +27,9 @@ from types import SimpleNamespace
 
 import pytest
 
-from mavformation.config import load_scenario
-from mavformation.procstat import newest_mission_t, rss_mib
-from mavformation.swarm import run_swarm
+from mavformation.launch.procstat import newest_mission_t, rss_mib
+from mavformation.launch.swarm import run_swarm
+from mavformation.scenario.load import load_scenario
 
 # Opt-in (`make soak-test`): two and a half minutes of the suite's time.
 pytestmark = pytest.mark.skipif(
@@ -114,7 +114,7 @@ def test_ten_vehicles_for_120_s_in_real_time(tmp_path: Path, sil: SimpleNamespac
     assert max(growth.values()) <= MEM_BOUND_MIB, {names.get(p): g for p, g in growth.items()}
     assert min(summary["min_separation_m"].values()) > 2 * sc.protection_radius_m
     # and they flew the formation (the first soak found vehicles pinned at their starts: the
-    # vehicles' loop starved its input while catching up ticks; tests/sim_vehicles/
+    # vehicles' loop starved its input while catching up ticks; tests/simulator/
     # test_runner_loaded.py). Offline the grid tracks within ~1 cm; 0.25 m allows real time.
     track = summary["max_tracking_error_m"]
     assert max(track.values()) <= TRACK_BOUND_M, track

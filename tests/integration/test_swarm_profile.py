@@ -13,7 +13,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from mavformation.config import load_scenario
+from mavformation.scenario.load import load_scenario
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 
@@ -23,7 +23,7 @@ PX4 = ("vehicle_defaults.profile=px4",)
 def test_lockstep_swarm_on_the_px4_profile_is_the_offline_run(
     tmp_path: Path, sil: SimpleNamespace
 ) -> None:
-    from mavformation.scenario import run_scenario
+    from mavformation.scenario.offline import run_scenario
 
     fig8 = sil.scenario_variant(sil.SCENARIOS / "paper_fig8.toml", tmp_path / "fig8.toml",
                                 duration_s=6.0, settle_time_s=3.0)  # fmt: skip

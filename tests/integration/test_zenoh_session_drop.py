@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from mavformation.config import load_scenario
+from mavformation.scenario.load import load_scenario
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 

@@ -22,8 +22,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from mavformation import wire
-from mavformation.ports import NeighbourState
+from mavformation.adapters.zenoh import wire
+from mavformation.agent.ports import NeighbourState
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 

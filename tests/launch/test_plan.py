@@ -8,10 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mavformation.config import load_scenario
-from mavformation.config_schema import Scenario
 from mavformation.core.frames import enu_to_ned
-from mavformation.faults import FaultSpec
+from mavformation.launch.faults import FaultSpec
 from mavformation.launch.options import SwarmOptions
 from mavformation.launch.plan import (
     START_ORDER,
@@ -22,6 +20,8 @@ from mavformation.launch.plan import (
     plan_swarm,
     vehicle_spec,
 )
+from mavformation.scenario.load import load_scenario
+from mavformation.scenario.schema import Scenario
 
 REPO = Path(__file__).resolve().parents[2]
 FIG9B = REPO / "tools" / "scenarios" / "paper_fig9b.toml"
@@ -107,7 +107,7 @@ def test_mavlink_faults_put_one_relay_per_vehicle(fig9b: Scenario, tmp_path: Pat
     relays = plan.of("relay")
     assert [c.name for c in plan.children[:3]] == ["relay_1", "relay_2", "relay_3"]
     for i, r in enumerate(relays):
-        assert r.cmd[:3] == (PY, "-m", "mavformation.udp_relay") and r.await_ready
+        assert r.cmd[:3] == (PY, "-m", "mavformation.launch.udp_relay") and r.await_ready
         assert flag(r.cmd, "--listen") == f"127.0.0.1:{14640 + i}"
         assert flag(r.cmd, "--forward") == f"127.0.0.1:{14540 + i}"
         assert flag(r.cmd, "--seed") == str(2 * (7 + i))  # each direction: seed, seed + 1
@@ -176,7 +176,7 @@ def test_secure_mode_adds_the_router(fig9b: Scenario, tmp_path: Path) -> None:
     assert r.cmd == (
         PY,
         "-m",
-        "mavformation.cli",
+        "mavformation.cli.main",
         "router",
         "--config",
         str(tmp_path / "router.json5"),

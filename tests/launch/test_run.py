@@ -10,10 +10,10 @@ from pathlib import Path
 
 import pytest
 
-from mavformation.config import load_scenario
-from mavformation.faults import FaultSpec
+from mavformation.launch.faults import FaultSpec
+from mavformation.launch.readiness import parse_ready
 from mavformation.launch.run import run_swarm
-from mavformation.readiness import parse_ready
+from mavformation.scenario.load import load_scenario
 from tests.support.ports import random_block
 
 REPO = Path(__file__).resolve().parents[2]

@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 
 from mavformation.launch.plan import ChildSpec, Role
+from mavformation.launch.readiness import emit_ready, parse_ready, ready_line
 from mavformation.launch.supervisor import StartFailed, Supervisor
-from mavformation.readiness import emit_ready, parse_ready, ready_line
 
 
 def script(body: str) -> tuple[str, ...]:
@@ -24,7 +24,7 @@ def ready_then_wait(role: str, record: Path | None = None, **info: object) -> tu
     on_term = f"open({str(record)!r}, 'a').write({role!r} + '\\n'), " if record else ""
     return script(
         "import signal, sys, threading\n"
-        "from mavformation.readiness import emit_ready\n"
+        "from mavformation.launch.readiness import emit_ready\n"
         "done = threading.Event()\n"
         f"signal.signal(signal.SIGTERM, lambda *_: ({on_term}done.set()))\n"
         f"emit_ready({role!r}, **{info!r})\n"
@@ -96,7 +96,7 @@ def test_group_ready_then_stopped_in_order(tmp_path: Path) -> None:
 def test_agent_host_is_ready_with_every_vehicle(tmp_path: Path) -> None:
     body = (
         "import sys, time\n"
-        "from mavformation.readiness import emit_ready\n"
+        "from mavformation.launch.readiness import emit_ready\n"
         "emit_ready('agent', vehicle=1)\n"
         "sys.stdin.close()\n"
         'print(\'{"vehicle": 1, "t_s": 0.5, "mode": "x"}\', flush=True)\n'
@@ -140,7 +140,7 @@ def test_not_ready_in_time_and_interrupted(tmp_path: Path) -> None:
 def test_a_child_ignoring_sigterm_is_killed(tmp_path: Path) -> None:
     stubborn = script(
         "import signal, time\n"
-        "from mavformation.readiness import emit_ready\n"
+        "from mavformation.launch.readiness import emit_ready\n"
         "signal.signal(signal.SIGTERM, signal.SIG_IGN)\n"
         "emit_ready('relay')\n"
         "time.sleep(60)\n"

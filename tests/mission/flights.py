@@ -1,4 +1,4 @@
-"""Missions on the fakes (mavformation/fakes.py) through the agents' own driver, in simulated
+"""Missions on the fakes (mavformation/agent/fakes.py) through the agents' own driver, in simulated
 time: the helpers of tests/mission."""
 
 from __future__ import annotations
@@ -9,17 +9,17 @@ from typing import Any
 
 import numpy as np
 
-from mavformation.adapters.zenoh_config import ZenohSessionConfig
-from mavformation.agent import AgentConfig, FormationAgent
-from mavformation.agent_process import AgentOptions, mission_config
-from mavformation.config import loads_scenario
-from mavformation.config_schema import Scenario
+from mavformation.adapters.zenoh.config import ZenohSessionConfig
+from mavformation.agent.control import AgentConfig, FormationAgent
+from mavformation.agent.fakes import FakeVehicle, FakeWorld
+from mavformation.agent.mission import Mission
+from mavformation.agent.mission_driver import MissionDriver, Slot, spawn_inline
+from mavformation.agent.mission_protocol import Phase
+from mavformation.agent.ports import MissionBus, NeighbourBusError, NeighbourState
+from mavformation.agent.process import AgentOptions, mission_config
 from mavformation.core.formation import VirtualStructure
-from mavformation.fakes import FakeVehicle, FakeWorld
-from mavformation.mission import Mission
-from mavformation.mission_driver import MissionDriver, Slot, spawn_inline
-from mavformation.mission_protocol import Phase
-from mavformation.ports import MissionBus, NeighbourBusError, NeighbourState
+from mavformation.scenario.load import loads_scenario
+from mavformation.scenario.schema import Scenario
 
 DURATION_S = 0.4
 TS_S = 0.02

@@ -1,14 +1,14 @@
-"""Every path of the mission state machine (mavformation/mission.py), on the fakes of
-mavformation/fakes.py, through the same driver the agent processes use, in simulated time:
+"""Every path of the mission state machine (mavformation/agent/mission.py), on the fakes of
+mavformation/agent/fakes.py, through the same driver the agent processes use, in simulated time:
 the flights (real time, lockstep, neighbours, loss, takeover, stop)."""
 
 from __future__ import annotations
 
 import pytest
 
-from mavformation.fakes import FakeWorld
-from mavformation.mission_driver import MissionDriver, spawn_inline
-from mavformation.mission_protocol import (
+from mavformation.agent.fakes import FakeWorld
+from mavformation.agent.mission_driver import MissionDriver, spawn_inline
+from mavformation.agent.mission_protocol import (
     EXIT_LEFT_OFFBOARD,
     EXIT_NEIGHBOURS,
     EXIT_OK,

@@ -1,5 +1,5 @@
-"""The agreed mission clock (mavformation/mission_clock.py) and the start refusals, on the fakes:
-vehicles booted at different times start the mission at one instant; no agreement, a vehicle
+"""The agreed mission clock (mavformation/agent/mission_clock.py) and the start refusals, on the
+fakes: vehicles booted at different times start the mission at one instant; no agreement, a vehicle
 off its start, or a refusing agent end before anyone arms."""
 
 from __future__ import annotations
@@ -8,8 +8,8 @@ import math
 
 import pytest
 
-from mavformation.fakes import FakeWorld
-from mavformation.mission_clock import (
+from mavformation.agent.fakes import FakeWorld
+from mavformation.agent.mission_clock import (
     Agreed,
     AgreementConfig,
     ClockAgreement,
@@ -18,7 +18,7 @@ from mavformation.mission_clock import (
     Refused,
     offset_from_probes,
 )
-from mavformation.mission_protocol import EXIT_NEIGHBOURS, EXIT_OK, EXIT_VEHICLE
+from mavformation.agent.mission_protocol import EXIT_NEIGHBOURS, EXIT_OK, EXIT_VEHICLE
 from mission.flights import STEPS, TS_S, Agent, fly, make_agent, scenario
 
 BOOTS_S = {1: 0.0, 2: -7.3, 3: -60.011}  # world time of each vehicle's boot (up to 60 s apart)
@@ -189,8 +189,8 @@ def test_offset_from_timesync_probes() -> None:
 
 
 def test_the_neighbour_hint_names_the_endpoints_or_their_absence() -> None:
-    from mavformation.adapters.zenoh_config import ZenohSessionConfig
-    from mavformation.agent_process import neighbour_hint
+    from mavformation.adapters.zenoh.config import ZenohSessionConfig
+    from mavformation.agent.process import neighbour_hint
 
     none = neighbour_hint(ZenohSessionConfig(), "default")
     assert "no endpoint, and multicast scouting is off" in none and "--zenoh-listen" in none
@@ -206,7 +206,7 @@ def _yaws_near(a: Agent, heading_enu_rad: float) -> bool:
     """Every setpoint at this heading: eq 38 fixes the heading of body x projected on the
     horizontal, the quaternion's yaw differs from it by a second-order tilt term (< 0.01 rad
     at the few degrees of tilt these flights reach)."""
-    from mavformation.mission_protocol import yaw_enu_rad
+    from mavformation.agent.mission_protocol import yaw_enu_rad
 
     yaws = [yaw_enu_rad(sp.q_enu_flu) for sp in a.vehicle.setpoints]
     return len(yaws) > 0 and max(abs(y - heading_enu_rad) for y in yaws) < 0.01
@@ -229,7 +229,7 @@ def test_real_time_keeps_the_vehicles_heading_unless_the_scenario_sets_one() -> 
 
 
 def test_disturbances_on_a_real_autopilot_are_refused_by_name_unless_ignored() -> None:
-    from mavformation.mission_protocol import EXIT_CONFIG
+    from mavformation.agent.mission_protocol import EXIT_CONFIG
 
     push = ('disturbances=[{vehicle_id = 1, kind = "step", force_enu_n = [0.0, -1.58, 0.0], '
             "start_s = 0.1, end_s = 0.3}]")  # fmt: skip

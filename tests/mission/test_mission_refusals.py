@@ -11,13 +11,13 @@ from typing import Any
 
 import pytest
 
-from mavformation.core.mpc import SolveStatus
-from mavformation.fakes import FakeWorld
-from mavformation.mission_protocol import (
+from mavformation.agent.fakes import FakeWorld
+from mavformation.agent.mission_protocol import (
     EXIT_HOST,
     EXIT_OK,
     EXIT_VEHICLE,
 )
+from mavformation.core.mpc import SolveStatus
 from mission.flights import STEPS, fly, make_agent, scenario
 
 
@@ -135,7 +135,7 @@ def test_a_line_to_a_stream_no_one_reads_is_dropped_not_raised() -> None:
     import io
     import os
 
-    from mavformation.agent_process import write_line
+    from mavformation.agent.process import write_line
 
     r, w = os.pipe()
     os.close(r)

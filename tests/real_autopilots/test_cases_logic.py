@@ -12,7 +12,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
-from mavformation.config import load_scenario  # noqa: E402
+from mavformation.scenario.load import load_scenario  # noqa: E402
 from tools.real_autopilots_cases import (  # noqa: E402
     cut_scenario,
     fig10_metrics,

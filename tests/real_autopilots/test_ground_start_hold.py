@@ -63,7 +63,7 @@ def run_inside(kind: str, out: Path) -> int:
     """In the namespace: SITL, the agent, then the ground station's watch (results.json)."""
     from pymavlink import mavutil
 
-    from mavformation.config import load_scenario
+    from mavformation.scenario.load import load_scenario
     from tools.real_autopilots_procs import TRUTH_PORT_BASE, Autopilots, binary
 
     env, autopilot, _, gcs_port = KINDS[kind]

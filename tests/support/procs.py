@@ -1,4 +1,4 @@
-"""Real processes for tests: start, await the ready line (mavformation/readiness.py), stop.
+"""Real processes for tests: start, await the ready line (mavformation/launch/readiness.py), stop.
 
 ``Procs`` holds what one test started; its ``stop_all``, called in a ``finally``, leaves none
 running: SIGTERM to each process group by tier (agents first, so they hand their vehicles
@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from mavformation.readiness import parse_ready
+from mavformation.launch.readiness import parse_ready
 
 REPO = Path(__file__).resolve().parents[2]
 PY = sys.executable

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from mavformation.config import load_scenario
-from mavformation.scenario import run_scenario
+from mavformation.scenario.load import load_scenario
+from mavformation.scenario.offline import run_scenario
 from mavformation.view import paths as P
 from mavformation.view.browser import chromium
 from mavformation.view.offline import RRD_NAME, OfflineView

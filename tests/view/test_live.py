@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mavformation.agent import StepReport
-from mavformation.cli import main
-from mavformation.config import load_scenario
+from mavformation.agent.control import StepReport
+from mavformation.cli.main import main
 from mavformation.core.mpc import SolveStatus
+from mavformation.scenario.load import load_scenario
 from mavformation.view import paths as P
 from mavformation.view import viewer as V
 from mavformation.view.live import LiveView

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mavformation.config import load_scenario
-from mavformation.scenario import run_scenario
+from mavformation.scenario.load import load_scenario
+from mavformation.scenario.offline import run_scenario
 from mavformation.view import paths as P
 from mavformation.view.offline import RRD_NAME, OfflineView
 from mavformation.view.readback import read_recording

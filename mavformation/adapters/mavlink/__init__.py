@@ -1,0 +1,1 @@
+"""The agent's MAVLink adapter (the only user of pymavlink)."""

@@ -1,0 +1,1 @@
+"""The agent's Zenoh adapter: bus, payload, configs, secured mode."""

@@ -1,0 +1,184 @@
+"""What goes on the wire between agents: the Zenoh key space and the state payload v1.
+
+Pure: standard library ``struct``/``math``/``re`` and numpy only (no zenoh). See docs/zenoh.md.
+
+Payload v1, little-endian, fixed size ``PAYLOAD_V1_SIZE`` = 66 bytes:
+
+====== ==== ====== ====================================================
+offset size type   field
+====== ==== ====== ====================================================
+0      2    bytes  magic ``b"MF"``
+2      1    u8     version = 1
+3      1    u8     flags (reserved: sent as 0, ignored on receipt)
+4      2    u16    sender vehicle id (1..65535; 0 is reserved)
+6      4    u32    seq (rises by one per published state)
+10     8    f64    t_s: swarm-clock time of the measurement [s]
+18     24   3xf64  pos_enu_m: x East, y North, z Up [m]
+42     24   3xf64  vel_enu_m_s [m/s]
+====== ==== ====== ====================================================
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import struct
+from enum import StrEnum
+
+import numpy as np
+
+from mavformation.agent.ports import NeighbourState
+
+MAGIC = b"MF"
+VERSION = 1
+_V1 = struct.Struct("<2sBBHId3d3d")
+PAYLOAD_V1_SIZE = _V1.size  # 66
+_HEADER_SIZE = 4  # magic + version + flags: enough to tell what the rest should be
+MAX_VEHICLE_ID = 0xFFFF
+MAX_SEQ = 0xFFFF_FFFF
+
+KEY_ROOT = "mavformation"
+_SWARM_RE = re.compile(r"[A-Za-z0-9_-]+")
+
+
+class PayloadReason(StrEnum):
+    """Why a received payload was rejected (also the bus's drop-counter names)."""
+
+    SHORT = "short"
+    LONG = "long"
+    MAGIC = "magic"
+    VERSION = "version"
+    NON_FINITE = "non_finite"
+    BAD_ID = "bad_id"
+
+
+class PayloadError(ValueError):
+    """A payload that is not a valid v1 state; ``reason`` says which check failed."""
+
+    def __init__(self, reason: PayloadReason, detail: str) -> None:
+        super().__init__(f"bad state payload ({reason.value}): {detail}")
+        self.reason = reason
+
+
+def _check_vec3(name: str, v: np.ndarray) -> tuple[float, float, float]:
+    arr = np.asarray(v, dtype=np.float64)
+    if arr.shape != (3,):
+        raise ValueError(f"{name} must have shape (3,), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+    return float(arr[0]), float(arr[1]), float(arr[2])
+
+
+def encode_state(state: NeighbourState) -> bytes:
+    """Encode a state as payload v1; ValueError if it cannot be represented faithfully."""
+    if not 1 <= state.vehicle_id <= MAX_VEHICLE_ID:
+        raise ValueError(f"vehicle_id must be in 1..{MAX_VEHICLE_ID}, got {state.vehicle_id}")
+    if not 0 <= state.seq <= MAX_SEQ:
+        raise ValueError(f"seq must be in 0..{MAX_SEQ}, got {state.seq}")
+    if not math.isfinite(state.t_s):
+        raise ValueError(f"t_s must be finite, got {state.t_s}")
+    pos = _check_vec3("pos_enu_m", state.pos_enu_m)
+    vel = _check_vec3("vel_enu_m_s", state.vel_enu_m_s)
+    return _V1.pack(MAGIC, VERSION, 0, state.vehicle_id, state.seq, float(state.t_s), *pos, *vel)
+
+
+def _frozen_vec3(values: tuple[float, ...]) -> np.ndarray:
+    arr = np.array(values, dtype=np.float64)
+    arr.flags.writeable = False  # shared between threads by the bus: keep it immutable
+    return arr
+
+
+def decode_state(buf: bytes) -> NeighbourState:
+    """Decode payload v1; PayloadError(reason) for anything that is not a valid v1 state.
+
+    The returned arrays are read-only.
+    """
+    n = len(buf)
+    if n < _HEADER_SIZE:
+        raise PayloadError(PayloadReason.SHORT, f"{n} bytes, header needs {_HEADER_SIZE}")
+    if buf[0:2] != MAGIC:
+        raise PayloadError(PayloadReason.MAGIC, f"starts with {bytes(buf[0:2])!r}, not {MAGIC!r}")
+    if buf[2] != VERSION:
+        raise PayloadError(PayloadReason.VERSION, f"version {buf[2]}, this build reads {VERSION}")
+    if n < PAYLOAD_V1_SIZE:
+        raise PayloadError(PayloadReason.SHORT, f"{n} bytes, v1 is {PAYLOAD_V1_SIZE}")
+    if n > PAYLOAD_V1_SIZE:
+        raise PayloadError(PayloadReason.LONG, f"{n} bytes, v1 is {PAYLOAD_V1_SIZE}")
+    _, _, _flags, sender, seq, t_s, px, py, pz, vx, vy, vz = _V1.unpack(buf)
+    if sender == 0:
+        raise PayloadError(PayloadReason.BAD_ID, "sender id 0 is reserved")
+    floats = (t_s, px, py, pz, vx, vy, vz)
+    if not all(map(math.isfinite, floats)):
+        raise PayloadError(PayloadReason.NON_FINITE, f"t, pos, vel = {floats}")
+    return NeighbourState(
+        vehicle_id=sender,
+        t_s=t_s,
+        pos_enu_m=_frozen_vec3((px, py, pz)),
+        vel_enu_m_s=_frozen_vec3((vx, vy, vz)),
+        seq=seq,
+    )
+
+
+# --- key space -------------------------------------------------------------------------------
+
+
+def validate_swarm(swarm: str) -> str:
+    """Return ``swarm`` if it is a valid swarm name ([A-Za-z0-9_-]+), else ValueError."""
+    if not isinstance(swarm, str) or _SWARM_RE.fullmatch(swarm) is None:
+        raise ValueError(f"swarm name must match [A-Za-z0-9_-]+, got {swarm!r}")
+    return swarm
+
+
+def _vehicle_key(swarm: str, vehicle_id: int, leaf: str) -> str:
+    validate_swarm(swarm)
+    if not 1 <= vehicle_id <= MAX_VEHICLE_ID:
+        raise ValueError(f"vehicle id must be in 1..{MAX_VEHICLE_ID}, got {vehicle_id}")
+    return f"{KEY_ROOT}/{swarm}/vehicles/{vehicle_id}/{leaf}"
+
+
+def state_key(swarm: str, vehicle_id: int) -> str:
+    """``mavformation/<swarm>/vehicles/<id>/state``: where vehicle ``id`` publishes its state."""
+    return _vehicle_key(swarm, vehicle_id, "state")
+
+
+def alive_key(swarm: str, vehicle_id: int) -> str:
+    """``mavformation/<swarm>/vehicles/<id>/alive``: vehicle ``id``'s liveliness token."""
+    return _vehicle_key(swarm, vehicle_id, "alive")
+
+
+def clock_key(swarm: str, vehicle_id: int) -> str:
+    """``mavformation/<swarm>/vehicles/<id>/clock``: vehicle ``id``'s vote on the mission start
+    (mavformation/agent/mission_clock.py)."""
+    return _vehicle_key(swarm, vehicle_id, "clock")
+
+
+def clock_wildcard(swarm: str) -> str:
+    """Key expression matching every vehicle's clock vote in the swarm."""
+    return f"{KEY_ROOT}/{validate_swarm(swarm)}/vehicles/*/clock"
+
+
+def state_wildcard(swarm: str) -> str:
+    """Key expression matching every vehicle's state in the swarm."""
+    return f"{KEY_ROOT}/{validate_swarm(swarm)}/vehicles/*/state"
+
+
+def alive_wildcard(swarm: str) -> str:
+    """Key expression matching every vehicle's liveliness token in the swarm."""
+    return f"{KEY_ROOT}/{validate_swarm(swarm)}/vehicles/*/alive"
+
+
+def vehicle_id_from_key(key: str, swarm: str, leaf: str) -> int | None:
+    """The id in ``mavformation/<swarm>/vehicles/<id>/<leaf>``, or None if the key is not that.
+
+    The id must be written canonically (decimal, no sign, no leading zero) and be in range.
+    """
+    parts = key.split("/")
+    if len(parts) != 5 or parts[0] != KEY_ROOT or parts[1] != swarm:
+        return None
+    if parts[2] != "vehicles" or parts[4] != leaf:
+        return None
+    seg = parts[3]
+    if not seg.isascii() or not seg.isdigit() or str(int(seg)) != seg:
+        return None
+    vid = int(seg)
+    return vid if 1 <= vid <= MAX_VEHICLE_ID else None

@@ -1,0 +1,1 @@
+"""One vehicle's agent: the control law, the mission state machine, ports."""

@@ -1,0 +1,326 @@
+"""One vehicle's formation controller, written against ports (see ports.py).
+
+``FormationAgent.step`` is the control law: measured own state + neighbours' states -> MPC ->
+attitude/thrust setpoint. ``AgentLoop`` wires it to a VehicleLink and a NeighbourBus; the offline
+runner, the lockstep SIL and the real-time SIL all run this same code.
+
+Neighbour policy (conservative): a neighbour that has been heard from is avoided for as long as
+the agent runs, however old its last state (it may still be near). A late state (network delay,
+loss) is dead-reckoned with its velocity for its age, up to ``neighbour_stale_after_s`` (with
+``neighbour_prediction = "constant_velocity"`` the horizon's extrapolation covers the age); once it
+is older than that, its D grows by how far it may have moved since (at most
+``stale_margin_max_m``). Staleness is reported, never a reason to drop the constraint.
+A neighbour never heard from is not avoided (nothing is known about it) and is reported missing.
+
+Solver failure policy: if the QP's status is not usable, or its increments break the hard thrust
+rows by more than ``HARD_TOL_N``, the agent applies the previous plan's next input (u(k-1) plus the
+next planned increment), or holds u(k-1) when no plan is left; the command is then saturated into
+the true thrust cone. A stopped iterate whose increments exceed the hard Delta u bound is
+clipped to it (reported as saturated). No NaN is ever sent.
+
+Inner loop (docs/mpc.md): with ``inner_loop_tau_s`` / ``inner_loop_delay_steps`` the MPC's state
+also holds the vehicle's lagged accelerations and delayed commands. ``FormationAgent.inner_loop``
+(an ``InnerLoopObserver``) derives them from the commands this agent returned, so it assumes the
+vehicle flew each of them (and held the last one through lost states). It starts at hover.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mavformation.agent.ports import (
+    AttitudeThrustSetpoint,
+    NeighbourBus,
+    NeighbourState,
+    OwnState,
+    VehicleLink,
+)
+from mavformation.core.constraints import dominant_axes, merged_bounds, merged_motion_bounds
+from mavformation.core.formation import VirtualStructure
+from mavformation.core.inner_loop import InnerLoopObserver
+from mavformation.core.model import incremental_state
+from mavformation.core.mpc import FormationMpc, MpcStep, SolveStatus
+from mavformation.core.params import CollisionRule, MpcConfig
+from mavformation.core.state_filter import PositionObserver
+from mavformation.core.thrust import attitude_from_input, saturate_input
+
+F64 = NDArray[np.float64]
+HARD_TOL_N = 1e-2  # tolerated thrust-row violation of a solution, N
+DELTA_U_TOL_M_S2 = 1e-3  # tolerated excess of |Delta u| over delta_u_max, m/s^2
+# Missed steps the inner-loop observer replays with the held command: past ~5 s of silence every
+# lag of the presets has settled to the held command, so more steps change nothing.
+MAX_HELD_STEPS = 250
+# Sample intervals within this of Ts count as one step (vehicle clocks tick in ms; lockstep and
+# the offline runner give Ts exactly, up to the float sum of their clocks).
+GAP_TOL_S = 2.5e-4
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    vehicle_id: int
+    mpc: MpcConfig
+    collision: tuple[CollisionRule, ...] = ()
+    neighbour_stale_after_s: float = 0.5  # older states are flagged stale (still avoided)
+    # A stale neighbour's D grows by how far it may have gone since: |v| t + a t^2 / 2 per axis
+    # (t past the stale threshold, a = the lateral authority g tan(phi_max)), at most this much.
+    stale_margin_max_m: float = 1.0
+
+
+@dataclass(frozen=True)
+class StepReport:
+    t_s: float
+    pos_enu_m: F64
+    vel_enu_m_s: F64
+    ref_enu_m: F64
+    u_enu_m_s2: F64
+    thrust_n: float
+    tilt_deg: float
+    status: SolveStatus
+    iterations: int
+    solve_time_us: float
+    max_violation_m: float
+    rescued: bool  # OSQP stopped early; the rescue solver's exact solution was flown
+    fallback: bool  # the command is the failure policy's, not this step's solution
+    saturated: bool  # the last-line saturation changed the command
+    constrained_by: tuple[int, ...]  # neighbours whose rows were in this step's QP
+    stale: tuple[int, ...]
+    missing: tuple[int, ...]
+    # For the view (mavformation/view): Y_N of (27) as planned this step, (N, 3) ENU m, and the
+    # merged collision bounds the QP kept, (3,) or (N, 3) ENU m (+-inf: no row on that axis).
+    predicted_y_enu_m: F64 | None = None
+    safe_lo_enu_m: F64 | None = None
+    safe_hi_enu_m: F64 | None = None
+
+
+def dominant_axis(rel_enu_m: F64, d_m: F64) -> F64:
+    """D kept on one axis only: the one (among d_a > 0) where the pair is farthest apart
+    relative to d_a. The paper's rule separates on every axis with d_a > 0 at once, which is not
+    rotation invariant: a formation that turns 90 deg swaps its pairs' axes."""
+    out = np.zeros(3)
+    cand = [a for a in range(3) if d_m[a] > 0.0]
+    if cand:
+        a = max(cand, key=lambda k: abs(float(rel_enu_m[k])) / float(d_m[k]))
+        out[a] = d_m[a]
+    return out
+
+
+class FormationAgent:
+    def __init__(self, cfg: AgentConfig, structure: VirtualStructure) -> None:
+        self.cfg = cfg
+        self.structure = structure
+        self.mpc = FormationMpc(cfg.mpc)
+        n = cfg.mpc.horizon_n
+        self._times = cfg.mpc.ts_s * np.arange(0, n + 1, dtype=np.float64)  # k, k+1..k+N
+        self._preview = self._times[1:]  # k+1..k+N
+        self._u_prev = np.zeros(3)  # u*(k-1): hover (f = m g e3) before the first step
+        self._prev: OwnState | None = None
+        self._plan: list[F64] = []  # remaining planned increments Delta u(k+1..k+M-1)
+        # The inner loop's states of the augmented x (lagged accelerations, delayed commands),
+        # from this agent's own commands (none for the paper's model).
+        self.inner_loop = InnerLoopObserver(
+            cfg.mpc.ts_s, cfg.mpc.inner_loop_tau_s, cfg.mpc.inner_loop_delay_steps
+        )
+        # r, v of (23): the vehicle's, or observed from its position (core.state_filter).
+        self.observer = PositionObserver(
+            cfg.mpc.ts_s, cfg.mpc.inner_loop_tau_s, cfg.mpc.inner_loop_delay_steps,
+            cfg.mpc.velocity_from_position_tau_s,
+        )  # fmt: skip
+        self._pos_prev, self._vel_prev = np.zeros(3), np.zeros(3)
+        self.failures = 0
+
+    def _stale_margin_m(self, vel_enu_m_s: F64, age_s: float) -> F64:
+        """Conservative growth of D for a neighbour silent for ``age_s`` (see AgentConfig)."""
+        t = age_s - self.cfg.neighbour_stale_after_s
+        a = self.cfg.mpc.g_m_s2 * math.tan(math.radians(self.cfg.mpc.phi_max_deg))
+        grow = np.abs(vel_enu_m_s) * t + 0.5 * a * t * t
+        return np.minimum(grow, self.cfg.stale_margin_max_m)
+
+    def reference_horizon(self, t_s: float) -> F64:
+        """[r_d]_N of (35): (N, 3) references for k+1..k+N (or r_d(k) held, without preview)."""
+        return self._references(t_s)[1:]
+
+    def _references(self, t_s: float) -> F64:
+        """r_d(k) and [r_d]_N in one evaluation: (N + 1, 3), row 0 the current reference."""
+        vid = self.cfg.vehicle_id
+        if self.cfg.mpc.reference_preview:
+            return self.structure.reference_enu_m(vid, t_s + self._times)
+        r = self.structure.reference_enu_m(vid, np.array([t_s]))
+        return np.repeat(r, self.cfg.mpc.horizon_n + 1, axis=0)
+
+    def _collision_rows(
+        self, own: OwnState, neighbours: Mapping[int, NeighbourState]
+    ) -> tuple[F64, F64, tuple[int, ...], tuple[int, ...], tuple[int, ...]]:
+        ids: list[int] = []
+        stale: list[int] = []
+        missing: list[int] = []
+        heard: list[NeighbourState] = []
+        pos_rows: list[F64] = []
+        d_rows: list[tuple[float, ...] | F64] = []
+        hold = self.cfg.mpc.neighbour_prediction == "hold"
+        for rule in self.cfg.collision:
+            if not rule.enabled or own.t_s < rule.active_from_s:
+                continue
+            nb = neighbours.get(rule.neighbour_id)
+            if nb is None:
+                missing.append(rule.neighbour_id)
+                continue
+            age_s = own.t_s - nb.t_s
+            d_row: tuple[float, ...] | F64 = rule.d_m
+            pos_j = nb.pos_enu_m
+            if hold and age_s > 0.0:
+                # A late state (network delay, loss): hold r_j(k) of (4)-(12), dead-reckoned
+                # from the last state for its age (up to the stale threshold; D grows beyond).
+                pos_j = nb.pos_enu_m + nb.vel_enu_m_s * min(age_s, self.cfg.neighbour_stale_after_s)
+            if age_s > self.cfg.neighbour_stale_after_s:
+                stale.append(rule.neighbour_id)
+                d_m = np.asarray(rule.d_m, dtype=float)
+                d_row = d_m + (d_m > 0) * self._stale_margin_m(nb.vel_enu_m_s, age_s)
+            ids.append(rule.neighbour_id)
+            heard.append(nb)
+            pos_rows.append(pos_j)
+            d_rows.append(d_row)
+        mpc = self.cfg.mpc
+        k = len(heard)
+        if k == 0:  # nothing to avoid: the bounds the batched functions give for K = 0
+            shape = (mpc.horizon_n, 3) if mpc.neighbour_prediction == "constant_velocity" else 3
+            return np.full(shape, -np.inf), np.full(shape, np.inf), (), tuple(stale), tuple(missing)
+        # The active neighbours stacked (K, 3): the batched bounds of core.constraints.
+        pos = np.array(pos_rows, dtype=np.float64).reshape(k, 3)
+        d = np.array(d_rows, dtype=np.float64).reshape(k, 3)
+        if mpc.collision_axes == "dominant":
+            d = dominant_axes(own.pos_enu_m - pos, d)
+        rule_zero = "ignore" if mpc.collision_axes == "dominant" else mpc.zero_axis_rule
+        if mpc.neighbour_prediction == "constant_velocity":
+            vel = np.array([nb.vel_enu_m_s for nb in heard], dtype=np.float64).reshape(k, 3)
+            age = np.array([max(0.0, own.t_s - nb.t_s) for nb in heard], dtype=np.float64)
+            lo, hi = merged_motion_bounds(
+                own.pos_enu_m, pos, d, vel, age, self._preview, mpc.neighbour_extrapolation_s,
+                rule_zero,
+            )  # fmt: skip
+        else:
+            lo, hi = merged_bounds(own.pos_enu_m, pos, d, rule_zero)
+        return lo, hi, tuple(ids), tuple(stale), tuple(missing)
+
+    def step(
+        self, own: OwnState, neighbours: Mapping[int, NeighbourState]
+    ) -> tuple[AttitudeThrustSetpoint, StepReport]:
+        cfg = self.cfg.mpc
+        prev = self._prev
+        gap_s = 0.0 if prev is None else own.t_s - prev.t_s
+        # r, v of (23): the vehicle's, or observed from its position (core.state_filter)
+        pos, vel = self.observer.update(
+            own.pos_enu_m, own.vel_enu_m_s, self.inner_loop.previous(), self._u_prev, gap_s
+        )
+        if prev is None:  # first step: x(k-1) from the velocity, as if it had been steady
+            prev_pos = pos - vel * cfg.ts_s
+            prev_vel = vel
+        else:
+            prev_pos, prev_vel = self._pos_prev, self._vel_prev
+            if gap_s > 0.0 and abs(gap_s - cfg.ts_s) > GAP_TOL_S:
+                # Delta x of (23) is one step's increment: take the mean rate over the
+                # vehicle's own sample interval (x(k) - x(k-1)) Ts / gap, be the gap a lost
+                # state or the jitter of the vehicle's stream (PX4 SIH: 16-24 ms samples).
+                f = cfg.ts_s / gap_s
+                prev_pos = pos - f * (pos - prev_pos)
+                prev_vel = vel - f * (vel - prev_vel)
+            if gap_s > 1.5 * cfg.ts_s:
+                # The vehicle flew u(k-1) through the missed steps; so does the observer.
+                missed = min(int(round(gap_s / cfg.ts_s)) - 1, MAX_HELD_STEPS)
+                self.inner_loop.hold(missed, self._u_prev)
+        xi = incremental_state(pos, vel, prev_pos, prev_vel, self.inner_loop.increment())  # (23)
+        self._pos_prev, self._vel_prev = pos, vel
+        if self.observer.enabled:
+            # y(k): the reported position (the observed one lags a constant unmodelled
+            # acceleration c by lambda^2 c gap^2 / b, core.state_filter; its increments do not)
+            xi[-3:] = own.pos_enu_m
+        refs = self._references(own.t_s)
+        ref = refs[1:]
+        lo, hi, ids, stale, missing = self._collision_rows(own, neighbours)
+        res: MpcStep = self.mpc.solve(xi, self._u_prev, ref, lo, hi)
+        # A MAX_ITER / TIME_LIMIT iterate is used when it keeps the hard thrust rows: ADMM's
+        # iterate is then close to optimal (soft rows are reported, and bounded by the slack).
+        acceptable = res.status.usable or res.status in (
+            SolveStatus.MAX_ITER,
+            SolveStatus.TIME_LIMIT,
+        )
+        ok = (
+            acceptable
+            and res.hard_violation_n <= HARD_TOL_N
+            and bool(np.all(np.isfinite(res.delta_u)))
+        )
+        du_clipped = False
+        if ok:
+            du = res.delta_u
+            if res.delta_u_violation_m_s2 > DELTA_U_TOL_M_S2:  # a stopped iterate: project it
+                du = np.clip(du, -cfg.delta_u_max_m_s2, cfg.delta_u_max_m_s2)
+                du_clipped = True
+            u = self._u_prev + du[:3]
+            self._plan = [du[3 * j : 3 * j + 3] for j in range(1, cfg.control_horizon_m)]
+        else:
+            self.failures += 1
+            u = self._u_prev + (self._plan.pop(0) if self._plan else np.zeros(3))
+        u, saturated = saturate_input(
+            u, cfg.mass_kg, cfg.g_m_s2, math.radians(cfg.phi_max_deg), cfg.f_min_n, cfg.f_max_n
+        )
+        att = attitude_from_input(u, cfg.mass_kg, cfg.g_m_s2, cfg.heading_enu_rad)  # (36)-(38)
+        self._u_prev = u  # u*(k) = u*(k-1) + Delta u*(k)
+        self.inner_loop.advance(u)
+        self._prev = own
+        sp = AttitudeThrustSetpoint(own.t_s, att.thrust_n, att.q_enu_flu, own.seq)
+        report = StepReport(
+            t_s=own.t_s,
+            pos_enu_m=own.pos_enu_m,
+            vel_enu_m_s=own.vel_enu_m_s,
+            ref_enu_m=refs[0],
+            u_enu_m_s2=u,
+            thrust_n=att.thrust_n,
+            tilt_deg=math.degrees(att.tilt_rad),
+            status=res.status,
+            iterations=res.iterations,
+            solve_time_us=res.solve_time_us,
+            max_violation_m=res.max_violation_m,
+            rescued=res.rescued,
+            fallback=not ok,
+            saturated=saturated or du_clipped,
+            constrained_by=ids,
+            stale=stale,
+            missing=missing,
+            predicted_y_enu_m=res.predicted_y_enu_m if ok else None,
+            safe_lo_enu_m=lo,
+            safe_hi_enu_m=hi,
+        )
+        return sp, report
+
+
+class AgentLoop:
+    """The agent on its ports: ``sense`` reads and shares the own state, ``act`` solves and sends.
+
+    Split in two so that lockstep can wait for every neighbour's state of the same step between
+    them (see docs/lockstep.md).
+    """
+
+    def __init__(self, agent: FormationAgent, link: VehicleLink, bus: NeighbourBus) -> None:
+        self.agent = agent
+        self.link = link
+        self.bus = bus
+        self._own: OwnState | None = None
+
+    def sense(self) -> OwnState | None:
+        own = self.link.latest_state()
+        if own is not None:
+            self._own = own
+            self.bus.publish(NeighbourState.of(self.agent.cfg.vehicle_id, own))
+        return own
+
+    def act(self) -> StepReport | None:
+        own, self._own = self._own, None
+        if own is None:
+            return None
+        sp, report = self.agent.step(own, self.bus.neighbours())
+        self.link.send_setpoint(sp)
+        return report

@@ -1,0 +1,155 @@
+"""`mavformation agent --vehicle-ids 1,2,3`: several vehicles' agents in one process
+(docs/agent_host.md). `mavformation agent --vehicle-id N` is a host of one.
+
+Each hosted agent is its own mission (mavformation/agent/mission.py) with its own MAVLink link, bus,
+telemetry CSV, status/``done``/``bus`` lines and exit status. What the host shares:
+
+- one Zenoh session (default): each agent's bus declares its own publisher, subscriber and
+  liveliness token on it; zenoh does not route a session's puts to its own (remote-only)
+  subscribers, so each bus's ``on_publish`` hands the put to the co-hosted buses' ``deliver``
+  (the same receive path). With one Zenoh config per agent (the secured mode's per-agent
+  certificates), every agent keeps a session of its own.
+- one flight loop (``drive="loop"``, mavformation/agent/mission_driver.py) serving every agent;
+  ``drive="threads"``: one loop per agent, each in a thread of its own.
+Exit status: the highest of its agents' (mission_protocol.py), 1 if its shared session failed.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from dataclasses import dataclass
+from typing import Literal
+
+import zenoh
+
+from mavformation.adapters.mavlink.session import LinkError
+from mavformation.adapters.zenoh.bus import ZenohNeighbourBus
+from mavformation.adapters.zenoh.config import BusError, close_session, open_session
+from mavformation.agent.mission_driver import MissionDriver, Slot, watch_parent
+from mavformation.agent.mission_protocol import EXIT_HOST, EXIT_VEHICLE
+from mavformation.agent.ports import MissionBus
+from mavformation.agent.process import AgentOptions, build_mission, open_bus, write_line
+
+
+@dataclass(frozen=True)
+class HostOptions:
+    agents: tuple[AgentOptions, ...]
+    shared_session: bool = True  # one Zenoh session for all (agents[0].zenoh), else one each
+    drive: Literal["loop", "threads"] = "loop"
+    exit_with_parent: bool = False
+    retry_connect: bool = True  # a host's handshakes, all at once, can time out on a loaded machine
+
+
+def _say(stream: str, line: str) -> None:
+    write_line(sys.stdout if stream == "out" else sys.stderr, line)
+
+
+class AgentHost:
+    def __init__(self, opts: HostOptions) -> None:
+        if not opts.agents:
+            raise ValueError("a host needs at least one agent")
+        self.opts = opts
+        self.session: zenoh.Session | None = None
+        self.siblings: list[ZenohNeighbourBus] = []  # the buses on the shared session
+        self._lock = threading.Lock()
+        n = 1 if opts.drive == "loop" else len(opts.agents)
+        self.drivers = [MissionDriver() for _ in range(n)]
+
+    def request_stop(self) -> None:
+        for d in self.drivers:
+            d.request_stop()
+
+    def run(self) -> int:
+        if self.opts.shared_session:
+            try:
+                self.session = open_session(self.opts.agents[0].zenoh)
+            except BusError as exc:
+                _say("err", f"agent host: {exc}")
+                return EXIT_HOST
+        rcs: list[int] = []
+        try:
+            for i, a in enumerate(self.opts.agents):
+                driver = self.drivers[i % len(self.drivers)]
+                try:
+                    driver.add(self._slot(a, driver))
+                except LinkError as exc:  # the API port cannot be bound
+                    _say("err", f"agent {a.vehicle_id}: {exc}")
+                    rcs.append(EXIT_VEHICLE)
+            rcs += self._drive()
+        finally:
+            session, self.session = self.session, None
+            if session is not None:
+                close_session(session)
+        return max(rcs)
+
+    def _drive(self) -> list[int]:
+        """Driver 0 in this thread (it stays responsive to signals), the others in their own."""
+        out: dict[int, list[int]] = {}
+
+        def run(i: int) -> None:
+            out[i] = self.drivers[i].run()
+
+        threads = [threading.Thread(target=run, args=(i,), name=f"agent-loop-{i}")
+                   for i in range(1, len(self.drivers))]  # fmt: skip
+        for t in threads:
+            t.start()
+        run(0)
+        for t in threads:
+            t.join()
+        return [rc for i in range(len(self.drivers)) for rc in out.get(i, [EXIT_HOST])]
+
+    def _slot(self, a: AgentOptions, driver: MissionDriver) -> Slot:
+        mission = build_mission(a, driver.wake.set, self.opts.retry_connect)
+        shared = self.session is not None
+
+        def on_change() -> None:  # a neighbour's state or token: wake only if it matters now
+            if mission.waits_on_bus:
+                driver.wake.set()
+
+        def make_bus() -> MissionBus:
+            bus = open_bus(a, mission.clock, on_change, self.session,
+                           self._hand_over if shared else None)  # fmt: skip
+            if shared:
+                with self._lock:
+                    self.siblings.append(bus)
+            return bus
+
+        def close_bus(bus: MissionBus) -> None:
+            with self._lock:
+                self.siblings[:] = [b for b in self.siblings if b is not bus]
+            bus.close()
+
+        path = None if a.out_dir is None else a.out_dir / f"agent_{a.vehicle_id}.csv"
+        slot = Slot(mission, make_bus, _say, path, close_bus)
+        if a.view_url is not None:
+            from mavformation.view.live import agent_view
+
+            slot.view = view = agent_view(a, mission)
+            slot.close_view = view.close
+        return slot
+
+    def _hand_over(self, key: str, payload: bytes) -> None:
+        """A co-hosted bus put a state: deliver it to the others on the shared session."""
+        with self._lock:
+            buses = tuple(self.siblings)
+        for bus in buses:
+            if key != bus.own_key:
+                bus.deliver(key, payload)
+
+
+def run_host(opts: HostOptions) -> int:
+    host = AgentHost(opts)
+
+    def _stop(signum: int, _frame: object) -> None:
+        host.request_stop()
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    if opts.exit_with_parent:
+        watch_parent(host.request_stop)
+    return host.run()
+
+
+__all__ = ["AgentHost", "HostOptions", "run_host"]

@@ -1,0 +1,1 @@
+"""The `mavformation` command line."""

@@ -1,0 +1,108 @@
+"""`mavformation swarm`: the SIL swarm in one command."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+from mavformation.cli.common import PROFILES, positive_int, scenario_overrides
+from mavformation.launch.udp_relay import add_fault_arguments, fault_spec_from_args
+from mavformation.scenario.load import load_scenario
+
+
+def _cmd_swarm(args: argparse.Namespace) -> int:
+    from mavformation.launch.swarm import SwarmOptions, run_swarm
+    from mavformation.view.cli import swarm_view
+
+    scenario = load_scenario(args.scenario, scenario_overrides(args))
+    out = Path(args.out) if args.out else Path("runs") / (scenario.name + "_sil")
+    try:
+        mav_faults = fault_spec_from_args(args, "mavlink-")
+        zenoh_faults = fault_spec_from_args(args, "zenoh-")
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    opts = SwarmOptions(
+        lockstep=args.lockstep,
+        out_dir=out,
+        swarm_name=args.swarm,
+        api_port_base=args.api_port_base,
+        api_local_base=args.api_local_base,
+        gcs_port=args.gcs_port,
+        gcs_local_base=args.gcs_local_base,
+        zenoh_port_base=args.zenoh_port_base,
+        progress=not args.quiet,
+        mavlink_faults=mav_faults if mav_faults.active else None,
+        zenoh_faults=zenoh_faults if zenoh_faults.active else None,
+        fault_seed=args.fault_seed,
+        signing_key=args.signing_key,
+        secure=args.secure,
+        vehicles_per_process=args.vehicles_per_process,
+        host_drive=args.host_drive,
+    )
+    view_args, close_view = swarm_view(args, scenario)  # --view (docs/view.md)
+    try:
+        return run_swarm(scenario, dataclasses.replace(opts, extra_agent_args=view_args))
+    finally:
+        close_view()
+
+
+def add_swarm_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    from mavformation.view import cli as view_cli
+
+    sw = sub.add_parser("swarm", help="the SIL swarm: vehicles + one agent per vehicle + Zenoh")
+    sw.add_argument("scenario")
+    sw.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE",
+        help="override a scenario value, e.g. controller.neighbour_prediction=constant_velocity",
+    )  # fmt: skip
+    sw.add_argument(
+        "--profile", choices=PROFILES, metavar="NAME",
+        help="fly every vehicle on this profile and model its inner loop in the MPC: "
+        "ideal, px4, arducopter (--set items first; docs/vehicle_profiles.md)",
+    )  # fmt: skip
+    sw.add_argument(
+        "--lockstep", action="store_true", help="advance in lockstep, as fast as it can"
+    )
+    sw.add_argument("--out", help="run directory (default runs/<name>_sil)")
+    sw.add_argument("--swarm", default="default")
+    sw.add_argument("--api-port-base", type=int, default=14540)
+    sw.add_argument("--api-local-base", type=int, default=14580, help="vehicles' API sockets")
+    sw.add_argument("--gcs-local-base", type=int, default=18570, help="vehicles' GCS sockets")
+    sw.add_argument("--gcs-port", type=int, default=14550)
+    sw.add_argument("--zenoh-port-base", type=int, default=7450)
+    sw.add_argument("--quiet", action="store_true")
+    # Faults: --mavlink-* through a UDP relay per vehicle (both directions), --zenoh-* on every
+    # agent's received neighbour states (mavformation/launch/faults.py).
+    add_fault_arguments(sw, "mavlink-")
+    add_fault_arguments(sw, "zenoh-")
+    sw.add_argument("--fault-seed", type=int, default=0, help="seed of the fault draws")
+    sw.add_argument(
+        "--signing-key",
+        metavar="FILE|generate",
+        help="sign every vehicle<->agent link; 'generate': a fresh key in <out>/signing.key",
+    )
+    sw.add_argument(
+        "--secure",
+        action="store_true",
+        help="Zenoh over TLS through a router, one certificate per agent, access control "
+        "(each agent may put only its own state; docs/zenoh.md)",
+    )
+    sw.add_argument(
+        "--vehicles-per-process",
+        type=positive_int,
+        default=1,
+        metavar="K",
+        help="agents per process: ceil(n/K) agent hosts of K vehicles, one Zenoh session "
+        "each (default 1: one process per agent; docs/agent_host.md)",
+    )
+    sw.add_argument(
+        "--host-drive",
+        choices=("loop", "threads"),
+        default="loop",
+        help="with K > 1: one loop serves a host's agents, or one thread per agent",
+    )
+    view_cli.add_view_arguments(sw, recording=False)
+    sw.set_defaults(func=_cmd_swarm)

@@ -1,0 +1,1 @@
+"""Scenarios: TOML to frozen dataclasses, offline runner, telemetry, report."""

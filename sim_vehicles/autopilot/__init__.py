@@ -1,0 +1,1 @@
+"""The simulated autopilot: modes, offboard, position hold, parameters."""

@@ -1,0 +1,1 @@
+"""The simulated vehicles' MAVLink side: endpoints, streams, handlers."""

@@ -1,0 +1,1 @@
+"""The simulated vehicles' physics: pure (no sockets, clock or MAVLink)."""
