@@ -39,6 +39,7 @@ from mavformation.core.inner_loop import InnerLoopObserver
 from mavformation.core.model import incremental_state
 from mavformation.core.mpc import FormationMpc, MpcStep, SolveStatus
 from mavformation.core.params import CollisionRule, MpcConfig
+from mavformation.core.separation import SeparationPlanner, SeparationRows
 from mavformation.core.thrust import attitude_from_input, saturate_input
 from mavformation.ports import (
     AttitudeThrustSetpoint,
@@ -100,11 +101,29 @@ def dominant_axis(rel_enu_m: F64, d_m: F64) -> F64:
     return out
 
 
+def _separation_planner(cfg: AgentConfig) -> SeparationPlanner | None:
+    """The half-space rule's planner (``separation_rule = "halfspace"``), budgeted for every
+    enabled rule of this vehicle; None with the paper's rule or without rules."""
+    mpc = cfg.mpc
+    ids = tuple(dict.fromkeys(r.neighbour_id for r in cfg.collision if r.enabled))
+    if mpc.separation_rule != "halfspace" or not ids:
+        return None
+    return SeparationPlanner(
+        ids, mpc.horizon_n, mpc.ts_s, mpc.separation_rows_per_neighbour,
+        mpc.deadlock_after_s, math.radians(mpc.deadlock_rotation_deg), mpc.deadlock_progress_m,
+        mpc.deadlock_release_m,
+    )  # fmt: skip
+
+
 class FormationAgent:
     def __init__(self, cfg: AgentConfig, structure: VirtualStructure) -> None:
         self.cfg = cfg
         self.structure = structure
-        self.mpc = FormationMpc(cfg.mpc)
+        self.separation = _separation_planner(cfg)  # None with the paper's rule
+        budget = 0 if self.separation is None else len(self.separation.neighbour_ids)
+        self.mpc = FormationMpc(cfg.mpc, budget)
+        self._sep_rows: SeparationRows | None = None
+        self._slot_err_m = 0.0
         n = cfg.mpc.horizon_n
         self._times = cfg.mpc.ts_s * np.arange(0, n + 1, dtype=np.float64)  # k, k+1..k+N
         self._preview = self._times[1:]  # k+1..k+N
@@ -177,6 +196,16 @@ class FormationAgent:
         # The active neighbours stacked (K, 3): the batched bounds of core.constraints.
         pos = np.array(pos_rows, dtype=np.float64).reshape(k, 3)
         d = np.array(d_rows, dtype=np.float64).reshape(k, 3)
+        if self.separation is not None:  # the rotation-invariant rule: its own rows
+            vel = np.array([nb.vel_enu_m_s for nb in heard], dtype=np.float64).reshape(k, 3)
+            if hold:
+                vel = np.zeros_like(vel)
+            age = np.array([max(0.0, own.t_s - nb.t_s) for nb in heard], dtype=np.float64)
+            self._sep_rows = self.separation.rows(
+                own.t_s, own.pos_enu_m, self._slot_err_m, tuple(ids), pos, vel,
+                age if not hold else np.zeros(k), d, mpc.neighbour_extrapolation_s,
+            )  # fmt: skip
+            return np.full(3, -np.inf), np.full(3, np.inf), tuple(ids), tuple(stale), tuple(missing)
         if mpc.collision_axes == "dominant":
             d = dominant_axes(own.pos_enu_m - pos, d)
         rule_zero = "ignore" if mpc.collision_axes == "dominant" else mpc.zero_axis_rule
@@ -216,8 +245,10 @@ class FormationAgent:
         )  # (23)
         refs = self._references(own.t_s)
         ref = refs[1:]
+        self._slot_err_m = float(np.linalg.norm(own.pos_enu_m - refs[0]))
+        self._sep_rows = None
         lo, hi, ids, stale, missing = self._collision_rows(own, neighbours)
-        res: MpcStep = self.mpc.solve(xi, self._u_prev, ref, lo, hi)
+        res: MpcStep = self.mpc.solve(xi, self._u_prev, ref, lo, hi, self._sep_rows)
         # A MAX_ITER / TIME_LIMIT iterate is used when it keeps the hard thrust rows: ADMM's
         # iterate is then close to optimal (soft rows are reported, and bounded by the slack).
         acceptable = res.status.usable or res.status in (
@@ -237,6 +268,8 @@ class FormationAgent:
                 du_clipped = True
             u = self._u_prev + du[:3]
             self._plan = [du[3 * j : 3 * j + 3] for j in range(1, cfg.control_horizon_m)]
+            if self.separation is not None:
+                self.separation.remember_plan(res.predicted_y_enu_m)
         else:
             self.failures += 1
             u = self._u_prev + (self._plan.pop(0) if self._plan else np.zeros(3))

@@ -28,6 +28,8 @@ from mavformation.core.qp_backends import (
     QpResult,
     SolveStatus,
 )
+from mavformation.core.separation import SeparationRows, step_indices
+from mavformation.core.separation_qp import SeparationBlock, extend_qp
 
 __all__ = ["FormationMpc", "MpcStep", "SolveStatus"]
 
@@ -53,7 +55,9 @@ class MpcStep:
 class FormationMpc:
     """One vehicle's controller; thread-unsafe, one instance per vehicle."""
 
-    def __init__(self, cfg: MpcConfig) -> None:
+    def __init__(self, cfg: MpcConfig, separation_neighbours: int = 0) -> None:
+        """``separation_neighbours``: the row budget of ``separation_rule = "halfspace"`` (the
+        vehicle's rule count; 0 with the paper's rule)."""
         self.cfg = cfg
         n, m = cfg.horizon_n, cfg.control_horizon_m
         self._n, self._m = n, m
@@ -62,18 +66,30 @@ class FormationMpc:
         self._GtG2, self._W, self._Gt2eta, self._GtPhi2eta = qp.GtG2, qp.W, qp.Gt2eta, qp.GtPhi2eta
         self._A = qp.A
         P = qp.P
+        P_dense, A_dense = qp.P_dense, qp.A_dense
         nu = 3 * m
+        self._sep: SeparationBlock | None = None
+        if cfg.separation_rule == "halfspace" and separation_neighbours > 0:
+            steps = step_indices(n, cfg.separation_rows_per_neighbour)
+            self._sep = extend_qp(
+                P, self._A, qp.G, qp.W, separation_neighbours, steps, cfg.slack_quad_weight
+            )
+            P, self._A = self._sep.P, self._sep.A_csc
+            P_dense, A_dense = self._sep.P_dense, self._sep.A_dense
+        n_base_rows = qp.A.shape[0]
         # The slack weight enters q only on axes with a finite soft bound (see solve()), so that an
         # idle slack does not carry a huge multiplier that slows ADMM down.
         ns = qp.n_slack
-        self._q = np.zeros(nu + ns)
+        self._q = np.zeros(self._A.shape[1])
         n_rows = self._A.shape[0]
         self._l = np.full(n_rows, -np.inf)
         self._u = np.full(n_rows, np.inf)
         du_max = cfg.delta_u_max_m_s2 if cfg.delta_u_max_m_s2 > 0 else np.inf
-        self._l[-nu - ns : -nu] = 0.0
-        self._l[-nu:] = -du_max
-        self._u[-nu:] = du_max
+        self._l[n_base_rows - nu - ns : n_base_rows - nu] = 0.0
+        self._l[n_base_rows - nu : n_base_rows] = -du_max
+        self._u[n_base_rows - nu : n_base_rows] = du_max
+        if self._sep is not None:  # sigma_j >= 0, after the half-space rows
+            self._l[self._sep.row0 + self._sep.n_rows :] = 0.0
         self._rows_out = 3 * n
         self._rows_thr = self.thrust.A.shape[0]
         # Farthest a vehicle can leave its free prediction within the horizon: 1/2 a_max T^2.
@@ -87,7 +103,7 @@ class FormationMpc:
         nt = self._rows_thr
         self._l_out, self._u_out = self._l[: 3 * n], self._u[3 * n : 6 * n]
         self._l_thr, self._u_thr = self._l[6 * n : 6 * n + nt], self._u[6 * n : 6 * n + nt]
-        self._q_du, self._q_slack = self._q[:nu], self._q[nu:].reshape(-1, 3)
+        self._q_du, self._q_slack = self._q[:nu], self._q[nu : nu + ns].reshape(-1, 3)
         self._t_rows = np.empty(nt)
         self._box_lo3, self._box_hi3 = self._box_lo.reshape(n, 3), self._box_hi.reshape(n, 3)
         self._lo_flat, self._hi_flat = self._lo.reshape(3 * n), self._hi.reshape(3 * n)
@@ -100,10 +116,10 @@ class FormationMpc:
         self._backend: QpBackend
         self._rescue: QpBackend | None = None
         if cfg.solver == "daqp":
-            self._backend = DaqpBackend(qp.P_dense, qp.A_dense, max_iter=cfg.osqp_max_iter)
+            self._backend = DaqpBackend(P_dense, A_dense, max_iter=cfg.osqp_max_iter)
         else:
             if cfg.rescue_solver == "daqp":
-                self._rescue = DaqpBackend(qp.P_dense, qp.A_dense, max_iter=cfg.osqp_max_iter)
+                self._rescue = DaqpBackend(P_dense, A_dense, max_iter=cfg.osqp_max_iter)
             self._backend = OsqpBackend(
                 P,
                 self._A,
@@ -129,13 +145,15 @@ class FormationMpc:
         ref_enu_m: F64,
         safe_lo_enu_m: F64,
         safe_hi_enu_m: F64,
+        separation: SeparationRows | None = None,
     ) -> MpcStep:
         """Solve (35) s.t. (32) and Problem 1's rows.
 
         xi: incremental state of (23), (9,) for the paper's model, more with the inner loop's
         states (``core.inner_loop``); ref_enu_m: (N, 3) references [r_d]_N for k+1..k+N;
         safe_lo/hi: merged collision bounds, per axis (3,) from ``collision_bounds`` or per
-        predicted step (N, 3) from ``neighbour_motion_bounds``.
+        predicted step (N, 3) from ``neighbour_motion_bounds``; separation: this step's
+        half-spaces (``separation_rule = "halfspace"``, ``core.separation``).
         """
         n, nu = self._n, 3 * self._m
         F = np.dot(self.Phi, xi, out=self._F)  # (29)
@@ -160,6 +178,13 @@ class FormationMpc:
         in_reach = (self._l_out3.max(axis=0) > -reach) | (self._u_out3.min(axis=0) < reach)
         np.multiply(in_reach, self.cfg.slack_weight_per_m, out=self._q_slack)
         self.thrust.bounds_into(u_prev_enu_m_s2, self._l_thr_mt, self._u_thr_mt)
+        sep = self._sep
+        if sep is not None:
+            if separation is None:
+                separation = sep.idle_rows()
+            data = sep.write(separation, F, self._l, self._q, self.cfg.slack_weight_per_m)
+            if isinstance(self._backend, OsqpBackend):
+                self._backend.update_a(data[sep.data_idx], sep.data_idx)
         res = self._backend.solve(self._q, self._l, self._u)
         rescued = False
         if self._rescue is not None and res.status is not SolveStatus.SOLVED:
@@ -191,6 +216,8 @@ class FormationMpc:
         du_max = self.cfg.delta_u_max_m_s2
         du_viol = max(0.0, float(np.abs(du).max()) - du_max) if du_max > 0 else 0.0
         viol = max(float((lo - y).max()), float((y - hi).max()), 0.0)
+        if sep is not None and separation is not None:
+            viol = max(viol, sep.violation_m(separation, y))
         return MpcStep(
             u_enu_m_s2=u_prev_enu_m_s2 + du[:3],
             delta_u=du,

@@ -58,6 +58,20 @@ class MpcConfig:
     # "dominant" (only the axis where the pair is farthest apart relative to d_a, chosen each
     # step: rotation robust, for large turning formations).
     collision_axes: Literal["all", "dominant"] = "all"
+    # The separation rule (docs/mpc.md): "paper" (the per-axis rows (4)-(12), merged) or
+    # "halfspace" (rotation invariant: per neighbour and per predicted step a half-space whose
+    # normal follows the line between the pair, D read as the ellipsoid's semi-axes;
+    # core/separation.py). With "halfspace", collision_axes and zero_axis_rule do not apply.
+    separation_rule: Literal["paper", "halfspace"] = "paper"
+    separation_rows_per_neighbour: int = 20  # S: half-spaces per neighbour, every N/S-th step
+    # Deadlock rule of "halfspace" (docs/mpc.md, "Deadlock"): a neighbour whose rows bind while
+    # the vehicle has not come deadlock_progress_m closer to its slot for deadlock_after_s gets
+    # its normals turned by deadlock_rotation_deg about +z (the right-hand rule), until the
+    # vehicle is back within deadlock_release_m of its slot or the rows stop binding.
+    deadlock_after_s: float = 2.0
+    deadlock_rotation_deg: float = 20.0
+    deadlock_progress_m: float = 0.05
+    deadlock_release_m: float = 0.1
     # Altitude first (m, 0 = off, the paper): every predicted height is held within this band
     # of its reference by a soft row (the z slack), so that lateral demand at the thrust cone's
     # edge cannot buy lateral force with climb (docs/mpc.md, "Altitude first").
@@ -101,6 +115,25 @@ class MpcConfig:
         if self.collision_axes not in ("all", "dominant"):
             raise ValueError(
                 f"collision_axes: must be 'all' or 'dominant', got {self.collision_axes!r}"
+            )
+        if self.separation_rule not in ("paper", "halfspace"):
+            raise ValueError(
+                f"separation_rule: must be 'paper' or 'halfspace', got {self.separation_rule!r}"
+            )
+        if self.separation_rows_per_neighbour < 1:
+            raise ValueError(
+                "separation_rows_per_neighbour: must be >= 1, "
+                f"got {self.separation_rows_per_neighbour}"
+            )
+        for name in ("deadlock_after_s", "deadlock_progress_m", "deadlock_release_m"):
+            v = getattr(self, name)
+            _finite(name, v)
+            if v < 0:
+                raise ValueError(f"{name}: must be >= 0, got {v}")
+        _finite("deadlock_rotation_deg", self.deadlock_rotation_deg)
+        if not -90.0 < self.deadlock_rotation_deg < 90.0:
+            raise ValueError(
+                f"deadlock_rotation_deg: must be in (-90, 90) deg, got {self.deadlock_rotation_deg}"
             )
         if self.solver not in ("osqp", "daqp"):
             raise ValueError(f"solver: must be 'osqp' or 'daqp', got {self.solver!r}")

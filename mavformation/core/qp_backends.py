@@ -104,6 +104,10 @@ class OsqpBackend:
         status = _OSQP_STATUS.get(int(info.status_val), SolveStatus.FAILED)
         return QpResult(x, status, int(info.iter), float(info.solve_time) * 1e6)
 
+    def update_a(self, values: F64, idx: NDArray[np.int64]) -> None:
+        """New values for A's entries at ``idx`` of its CSC data (the sparsity is fixed)."""
+        self._solver.update(Ax=values, Ax_idx=idx)
+
     def warm_start(self, x: F64, y: F64 | None = None) -> None:
         """Start the next solve from ``x`` (and duals ``y``; else OSQP's own are kept)."""
         if y is None:

@@ -3,7 +3,9 @@
 - ``rule_margin_m``: the realised margin of the worst collision rule while it was active. For the
   paper's per-axis rule |r_i,a - r_j,a| - d_a per constrained axis, combined as the rule is
   enforced: the smallest over the axes (``collision_axes = "all"``) or the largest
-  (``"dominant"``: one axis kept apart is the rule). Negative: the rule was broken by that much.
+  (``"dominant"``: one axis kept apart is the rule). For ``separation_rule = "halfspace"`` the
+  ellipsoid's (|E (r_i - r_j)| - 1) min d_a, E = diag(1/d_a) over the axes with d_a > 0: for
+  D = [d, d, 0] the horizontal distance minus d. Negative: the rule was broken by that much.
 - ``recovered``: every vehicle within ``recovery_tol_m`` (3-D) of its slot reference at every
   sample from ``recovery_window_s`` after the last push ends (None without a push that ends);
   ``recovery_s``: from the last push's end until the error stays within the tolerance.
@@ -34,6 +36,7 @@ def _on_common_grid(tracks: dict[int, Track]) -> tuple[np.ndarray, dict[int, np.
 def rule_margin_m(scenario: Scenario, grid: np.ndarray, pos: dict[int, np.ndarray]) -> float:
     worst = math.inf
     dominant = scenario.controller.collision_axes == "dominant"
+    halfspace = scenario.controller.separation_rule == "halfspace"
     for v in scenario.vehicles:
         for rule in v.collision:
             if not rule.enabled or v.vehicle_id not in pos or rule.neighbour_id not in pos:
@@ -43,8 +46,12 @@ def rule_margin_m(scenario: Scenario, grid: np.ndarray, pos: dict[int, np.ndarra
             if not on.any() or not axes:
                 continue
             gap = np.abs(pos[v.vehicle_id][on] - pos[rule.neighbour_id][on])[:, axes]
-            margin = gap - np.asarray([rule.d_m[a] for a in axes])
-            per_t = margin.max(axis=1) if dominant else margin.min(axis=1)
+            d = np.asarray([rule.d_m[a] for a in axes])
+            if halfspace:
+                per_t = (np.linalg.norm(gap / d, axis=1) - 1.0) * float(d.min())
+            else:
+                margin = gap - d
+                per_t = margin.max(axis=1) if dominant else margin.min(axis=1)
             worst = min(worst, float(per_t.min()))
     return worst
 

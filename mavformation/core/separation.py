@@ -1,0 +1,204 @@
+"""Rotation-invariant separation rule (``separation_rule = "halfspace"``, docs/mpc.md).
+
+An alternative to the paper's per-axis rows (4)-(12): for neighbour j and each of S predicted
+steps k+s, one half-space whose normal follows the line between the pair (the linearised
+separating hyperplane of BVC / LSC):
+
+    nu_s^T (y_i(k+s) - p_j(k+s)) >= delta_s - sigma_j,   sigma_j >= 0,
+
+- E = diag(1/d_a) over the axes with d_a > 0 (0 elsewhere): D = [d, d, 0] is a vertical
+  cylinder of radius d, D = [0, d, 0] the paper's slab |y_i - y_j| >= d; the rule keeps the
+  pair outside the ellipsoid |E (y_i - p_j)| >= 1.
+- rel_s = ybar_i(k+s) - p_j(k+s): the own previous plan (shifted one step) against the
+  neighbour's predicted position (held, or at its measured velocity: ``neighbour_prediction``);
+  m_s = E rel_s / |E rel_s| and the row's unit normal and distance in metres are
+  nu_s = E m_s / |E m_s|, delta_s = 1 / |E m_s| (= d for a cylinder).
+- Since |E x| >= m^T E x for a unit m, every point of the half-space is outside the ellipsoid:
+  the linearisation is conservative (LSC's argument).
+- sigma_j is one slack per neighbour with the soft rows' exact L-inf penalty.
+
+Deadlock (docs/mpc.md, "Deadlock"): when rows of a neighbour are binding and the vehicle has made
+no progress toward its slot for ``deadlock_after_s``, every normal against that neighbour is
+rotated by ``deadlock_rotation_deg`` about +z (the right-hand rule of BVC): both vehicles of a
+blocked pair then slide to their own right and pass. The rotation is released once the vehicle
+is back within ``deadlock_release_m`` of its slot or the rows stop binding.
+
+The QP keeps its structure: a fixed budget of S rows and one slack per neighbour (the vehicle's
+rule count), rows of absent or inactive neighbours parked at -inf; each step writes the rows'
+coefficients (A values, same sparsity) and bounds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+F64 = NDArray[np.float64]
+_TINY = 1e-9
+
+
+def step_indices(horizon_n: int, rows_per_neighbour: int) -> NDArray[np.int64]:
+    """Predicted steps (1-based, k+s) that carry a half-space: every N/S-th, ending at N."""
+    s = min(rows_per_neighbour, horizon_n)
+    return np.unique(np.round(np.linspace(horizon_n / s, horizon_n, s)).astype(np.int64))
+
+
+def ellipsoid_scale(d_m: F64) -> F64:
+    """(K, 3) -> (K, 3): the diagonal of E = diag(1/d_a), 0 where d_a = 0."""
+    with np.errstate(divide="ignore"):
+        return np.where(d_m > 0.0, 1.0 / np.where(d_m > 0.0, d_m, 1.0), 0.0)
+
+
+def halfspaces(rel_enu_m: F64, fallback_enu_m: F64, scale: F64) -> tuple[F64, F64]:
+    """Unit normals nu (K, S, 3) and distances delta (K, S) of the linearised rule.
+
+    rel_enu_m (K, S, 3): own planned minus neighbour predicted positions; fallback_enu_m (K, 3):
+    the measured relative position, used where rel has no component in the rule's axes; where
+    neither has, the normal is +x rotated to the own vehicle's side by id order (the caller
+    passes such a fallback)."""
+    e = scale[:, None, :]
+    er = rel_enu_m * e
+    norm = np.linalg.norm(er, axis=2, keepdims=True)
+    fb = fallback_enu_m * scale
+    fb_norm = np.linalg.norm(fb, axis=1, keepdims=True)
+    fb_unit = np.where(fb_norm > _TINY, fb / np.maximum(fb_norm, _TINY), _first_axis(scale))
+    m = np.where(norm > _TINY, er / np.maximum(norm, _TINY), fb_unit[:, None, :])
+    n = m * e  # E m
+    n_norm = np.linalg.norm(n, axis=2)
+    return n / n_norm[:, :, None], 1.0 / n_norm
+
+
+def _first_axis(scale: F64) -> F64:
+    """(K, 3): the unit vector of each rule's first constrained axis."""
+    out = np.zeros_like(scale)
+    a = np.argmax(scale > 0.0, axis=1)
+    out[np.arange(scale.shape[0]), a] = 1.0
+    return out
+
+
+def rotate_z(v: F64, angle_rad: F64) -> F64:
+    """Rotate (..., 3) vectors about +z by angle (broadcast over the leading axes)."""
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    out = v.copy()
+    out[..., 0] = c * v[..., 0] - s * v[..., 1]
+    out[..., 1] = s * v[..., 0] + c * v[..., 1]
+    return out
+
+
+@dataclass(frozen=True)
+class SeparationRows:
+    """This step's half-spaces, one block of S rows per budgeted neighbour (K_max, S)."""
+
+    normal_enu: F64  # (K_max, S, 3) unit normals nu_s
+    rhs_m: F64  # (K_max, S): nu_s^T p_j(k+s) + delta_s; -inf where the row is idle
+    active: NDArray[np.bool_]  # (K_max,) the neighbour's rows are in the QP
+
+
+@dataclass
+class DeadlockState:
+    """Per neighbour: since when the pair has been blocked, and whether its normals turn."""
+
+    blocked_since_s: float | None = None
+    rotated: bool = False
+    best_err_m: float = math.inf
+
+
+@dataclass
+class SeparationPlanner:
+    """Builds each step's :class:`SeparationRows` for one vehicle (stateful: its previous plan
+    and the deadlock monitor). ``neighbour_ids`` fixes the row budget and the blocks' order."""
+
+    neighbour_ids: tuple[int, ...]
+    horizon_n: int
+    ts_s: float
+    rows_per_neighbour: int
+    deadlock_after_s: float
+    deadlock_rotation_rad: float
+    deadlock_progress_m: float
+    deadlock_release_m: float
+    binding_tol_m: float = 0.02
+    steps: NDArray[np.int64] = field(init=False)
+    _prev_plan: F64 | None = field(init=False, default=None)
+    _deadlock: dict[int, DeadlockState] = field(init=False, default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.steps = step_indices(self.horizon_n, self.rows_per_neighbour)
+        self._deadlock = {j: DeadlockState() for j in self.neighbour_ids}
+
+    @property
+    def n_rows(self) -> int:
+        return len(self.neighbour_ids) * int(self.steps.size)
+
+    def remember_plan(self, predicted_y_enu_m: F64) -> None:
+        """The plan just solved (N, 3): next step's normals follow it, shifted by one step."""
+        self._prev_plan = predicted_y_enu_m
+
+    def rotated(self) -> tuple[int, ...]:
+        """Neighbours whose normals are turned by the deadlock rule this step."""
+        return tuple(j for j, st in self._deadlock.items() if st.rotated)
+
+    def rows(
+        self,
+        t_s: float,
+        own_pos_enu_m: F64,
+        slot_err_m: float,
+        ids: tuple[int, ...],
+        nb_pos_enu_m: F64,
+        nb_vel_enu_m_s: F64,
+        age_s: F64,
+        d_m: F64,
+        extrapolation_s: float,
+    ) -> SeparationRows:
+        """Rows against the active neighbours ``ids`` (a subset of the budget, in any order),
+        each (K, 3) / (K,) as the paper's rows take them; ``nb_vel`` zero for the hold rule."""
+        k_max, n_s = len(self.neighbour_ids), int(self.steps.size)
+        normal = np.zeros((k_max, n_s, 3))
+        normal[:, :, 0] = 1.0  # idle rows keep a fixed, harmless pattern
+        rhs = np.full((k_max, n_s), -np.inf)
+        active = np.zeros(k_max, dtype=bool)
+        if ids:
+            slot = np.array([self.neighbour_ids.index(j) for j in ids])
+            t = np.clip(age_s[:, None] + self.steps[None, :] * self.ts_s, 0.0, extrapolation_s)
+            p_j = nb_pos_enu_m[:, None, :] + nb_vel_enu_m_s[:, None, :] * t[:, :, None]
+            own_plan = self._own_plan(own_pos_enu_m)  # (S, 3)
+            rel = own_plan[None, :, :] - p_j
+            nu, delta = halfspaces(rel, own_pos_enu_m - nb_pos_enu_m, ellipsoid_scale(d_m))
+            turn = np.array([self._deadlock[j].rotated for j in ids])
+            if turn.any():
+                nu = np.where(
+                    turn[:, None, None], rotate_z(nu, np.asarray(self.deadlock_rotation_rad)), nu
+                )
+            b = np.einsum("ksa,ksa->ks", nu, p_j) + delta
+            normal[slot], rhs[slot], active[slot] = nu, b, True
+            margin = np.einsum("ksa,sa->ks", nu, own_plan) - b  # the previous plan's slack
+            self._monitor(t_s, slot_err_m, ids, margin.min(axis=1))
+        return SeparationRows(normal, rhs, active)
+
+    def _own_plan(self, own_pos_enu_m: F64) -> F64:
+        """ybar_i at the rows' steps: the previous plan shifted by one step (its last point held),
+        or the own position before the first plan."""
+        if self._prev_plan is None:
+            return np.repeat(own_pos_enu_m[None, :], self.steps.size, axis=0)
+        n = self._prev_plan.shape[0]
+        out: F64 = self._prev_plan[np.minimum(self.steps, n - 1)]
+        return out
+
+    def _monitor(self, t_s: float, slot_err_m: float, ids: tuple[int, ...], margin_m: F64) -> None:
+        """The deadlock rule's clock: a binding neighbour and no progress toward the slot."""
+        for j, mg in zip(ids, margin_m.tolist(), strict=True):
+            st = self._deadlock[j]
+            binding = mg <= self.binding_tol_m
+            if st.rotated:
+                if slot_err_m <= self.deadlock_release_m or not binding:
+                    self._deadlock[j] = DeadlockState()
+                continue
+            if not binding or slot_err_m <= self.deadlock_release_m:
+                st.blocked_since_s, st.best_err_m = None, math.inf
+                continue
+            if st.blocked_since_s is None or slot_err_m < st.best_err_m - self.deadlock_progress_m:
+                st.blocked_since_s, st.best_err_m = t_s, min(slot_err_m, st.best_err_m)
+            elif t_s - st.blocked_since_s >= self.deadlock_after_s:
+                st.rotated = True
