@@ -215,6 +215,20 @@ class Scenario:
         if not rule.enabled or rule.active_from_s > 0.0:
             return
         other = self.vehicle(rule.neighbour_id)
+        if self.controller.separation_rule == "halfspace":
+            # The ellipsoid |E (r_i - r_j)| >= 1, E = diag(1/d_a) over the axes with d_a > 0.
+            scaled = [
+                (v.start_enu_m[a] - other.start_enu_m[a]) / rule.d_m[a]
+                for a in range(3)
+                if rule.d_m[a] > 0.0
+            ]
+            if not scaled or math.hypot(*scaled) >= 1.0:
+                return
+            raise ValueError(
+                f"vehicles[{i}].collision[{j}].active_from_s: vehicles {v.vehicle_id} and "
+                f"{other.vehicle_id} start inside each other's separation ellipsoid (d_m), so "
+                "the rule would be broken from t = 0; set active_from_s > 0 or move the starts"
+            )
         if self.controller.collision_axes == "dominant":
             # Only the axis with the most margin is constrained: one clear axis is enough.
             gaps = [
