@@ -110,7 +110,7 @@ def _separation_planner(cfg: AgentConfig) -> SeparationPlanner | None:
         return None
     return SeparationPlanner(
         ids, mpc.horizon_n, mpc.ts_s, mpc.separation_rows_per_neighbour,
-        mpc.deadlock_after_s, math.radians(mpc.deadlock_rotation_deg), mpc.deadlock_progress_m,
+        mpc.deadlock_after_s, math.radians(mpc.deadlock_turn_deg), mpc.deadlock_progress_m,
         mpc.deadlock_release_m,
     )  # fmt: skip
 
@@ -123,7 +123,7 @@ class FormationAgent:
         budget = 0 if self.separation is None else len(self.separation.neighbour_ids)
         self.mpc = FormationMpc(cfg.mpc, budget)
         self._sep_rows: SeparationRows | None = None
-        self._slot_err_m = 0.0
+        self._slot_enu_m = np.zeros(3)  # r_d(k), for the deadlock rule
         n = cfg.mpc.horizon_n
         self._times = cfg.mpc.ts_s * np.arange(0, n + 1, dtype=np.float64)  # k, k+1..k+N
         self._preview = self._times[1:]  # k+1..k+N
@@ -202,7 +202,7 @@ class FormationAgent:
                 vel = np.zeros_like(vel)
             age = np.array([max(0.0, own.t_s - nb.t_s) for nb in heard], dtype=np.float64)
             self._sep_rows = self.separation.rows(
-                own.t_s, own.pos_enu_m, self._slot_err_m, tuple(ids), pos, vel,
+                own.t_s, own.pos_enu_m, self._slot_enu_m, tuple(ids), pos, vel,
                 age if not hold else np.zeros(k), d, mpc.neighbour_extrapolation_s,
             )  # fmt: skip
             return np.full(3, -np.inf), np.full(3, np.inf), tuple(ids), tuple(stale), tuple(missing)
@@ -245,9 +245,11 @@ class FormationAgent:
         )  # (23)
         refs = self._references(own.t_s)
         ref = refs[1:]
-        self._slot_err_m = float(np.linalg.norm(own.pos_enu_m - refs[0]))
+        self._slot_enu_m = refs[0]
         self._sep_rows = None
         lo, hi, ids, stale, missing = self._collision_rows(own, neighbours)
+        if self.separation is not None:  # the deadlock rule's right-hand turn (else unchanged)
+            ref = self.separation.steer(ref)
         res: MpcStep = self.mpc.solve(xi, self._u_prev, ref, lo, hi, self._sep_rows)
         # A MAX_ITER / TIME_LIMIT iterate is used when it keeps the hard thrust rows: ADMM's
         # iterate is then close to optimal (soft rows are reported, and bounded by the slack).

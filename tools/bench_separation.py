@@ -39,7 +39,7 @@ def bench(solver: str, k: int, steps: int) -> tuple[list[float], list[float]]:
     hs = FormationMpc(cfg_hs, separation_neighbours=k)
     planner = SeparationPlanner(
         tuple(range(2, k + 2)), cfg_hs.horizon_n, cfg_hs.ts_s,
-        cfg_hs.separation_rows_per_neighbour, 2.0, 0.3, 0.05, 0.1,
+        cfg_hs.separation_rows_per_neighbour, 2.0, 1.0, 0.05, 0.1,
     )  # fmt: skip
     n = cfg_hs.horizon_n
     own = np.array([0.0, 0.0, 2.0])
@@ -55,7 +55,7 @@ def bench(solver: str, k: int, steps: int) -> tuple[list[float], list[float]]:
         lo, hi = merged_motion_bounds(own, pos, d, vel, age, horizon, 1.0)
         paper.solve(xi, np.zeros(3), ref, lo, hi)
         t1 = time.perf_counter()
-        rows = planner.rows(0.0, own, 0.0, ids, pos, vel, age, d, 1.0)
+        rows = planner.rows(0.0, own, own, ids, pos, vel, age, d, 1.0)
         res = hs.solve(xi, np.zeros(3), ref, np.full(3, -np.inf), np.full(3, np.inf), rows)
         planner.remember_plan(res.predicted_y_enu_m)
         t2 = time.perf_counter()

@@ -64,12 +64,13 @@ class MpcConfig:
     # core/separation.py). With "halfspace", collision_axes and zero_axis_rule do not apply.
     separation_rule: Literal["paper", "halfspace"] = "paper"
     separation_rows_per_neighbour: int = 20  # S: half-spaces per neighbour, every N/S-th step
-    # Deadlock rule of "halfspace" (docs/mpc.md, "Deadlock"): a neighbour whose rows bind while
-    # the vehicle has not come deadlock_progress_m closer to its slot for deadlock_after_s gets
-    # its normals turned by deadlock_rotation_deg about +z (the right-hand rule), until the
-    # vehicle is back within deadlock_release_m of its slot or the rows stop binding.
+    # Deadlock rule of "halfspace" (docs/mpc.md, "Deadlock"): while a neighbour's rows bind and
+    # the vehicle has not come deadlock_progress_m closer to its slot for deadlock_after_s, its
+    # reference horizon is turned deadlock_turn_deg to the right about the vehicle (the
+    # right-hand rule), until it is back within deadlock_release_m of its slot or the rows stop
+    # binding.
     deadlock_after_s: float = 2.0
-    deadlock_rotation_deg: float = 20.0
+    deadlock_turn_deg: float = 60.0
     deadlock_progress_m: float = 0.05
     deadlock_release_m: float = 0.1
     # Altitude first (m, 0 = off, the paper): every predicted height is held within this band
@@ -130,10 +131,10 @@ class MpcConfig:
             _finite(name, v)
             if v < 0:
                 raise ValueError(f"{name}: must be >= 0, got {v}")
-        _finite("deadlock_rotation_deg", self.deadlock_rotation_deg)
-        if not -90.0 < self.deadlock_rotation_deg < 90.0:
+        _finite("deadlock_turn_deg", self.deadlock_turn_deg)
+        if not -180.0 < self.deadlock_turn_deg < 180.0:
             raise ValueError(
-                f"deadlock_rotation_deg: must be in (-90, 90) deg, got {self.deadlock_rotation_deg}"
+                f"deadlock_turn_deg: must be in (-180, 180) deg, got {self.deadlock_turn_deg}"
             )
         if self.solver not in ("osqp", "daqp"):
             raise ValueError(f"solver: must be 'osqp' or 'daqp', got {self.solver!r}")

@@ -17,11 +17,15 @@ separating hyperplane of BVC / LSC):
   the linearisation is conservative (LSC's argument).
 - sigma_j is one slack per neighbour with the soft rows' exact L-inf penalty.
 
-Deadlock (docs/mpc.md, "Deadlock"): when rows of a neighbour are binding and the vehicle has made
-no progress toward its slot for ``deadlock_after_s``, every normal against that neighbour is
-rotated by ``deadlock_rotation_deg`` about +z (the right-hand rule of BVC): both vehicles of a
-blocked pair then slide to their own right and pass. The rotation is released once the vehicle
-is back within ``deadlock_release_m`` of its slot or the rows stop binding.
+Deadlock (docs/mpc.md, "Deadlock"): when rows of a neighbour are binding with the slot beyond them
+(and the rule's ellipsoid has a way round: two constrained axes or more), and the vehicle has made
+no progress toward its slot for ``deadlock_after_s``, its reference horizon is turned by
+``deadlock_turn_deg`` to the right (clockwise seen from above) about the vehicle: the right-hand
+rule of BVC, which moves the goal, not the rows (a turned row would no longer contain the
+vehicle, and its slack would let the pair collide). Both vehicles of a blocked pair slide along
+their half-spaces to their own right and pass. The turn is released once the vehicle is closer to
+its slot, by ``deadlock_progress_m``, than when it was stuck (it is past the block), or within
+``deadlock_release_m`` of it.
 
 The QP keeps its structure: a fixed budget of S rows and one slack per neighbour (the vehicle's
 rule count), rows of absent or inactive neighbours parked at -inf; each step writes the rows'
@@ -57,8 +61,7 @@ def halfspaces(rel_enu_m: F64, fallback_enu_m: F64, scale: F64) -> tuple[F64, F6
 
     rel_enu_m (K, S, 3): own planned minus neighbour predicted positions; fallback_enu_m (K, 3):
     the measured relative position, used where rel has no component in the rule's axes; where
-    neither has, the normal is +x rotated to the own vehicle's side by id order (the caller
-    passes such a fallback)."""
+    neither has, the rule's first constrained axis."""
     e = scale[:, None, :]
     er = rel_enu_m * e
     norm = np.linalg.norm(er, axis=2, keepdims=True)
@@ -103,7 +106,8 @@ class DeadlockState:
 
     blocked_since_s: float | None = None
     rotated: bool = False
-    best_err_m: float = math.inf
+    best_err_m: float = math.inf  # the slot error when the block began (then its best)
+    pivot_enu_m: F64 | None = None  # where the vehicle was stuck: the turn's centre
 
 
 @dataclass
@@ -116,12 +120,13 @@ class SeparationPlanner:
     ts_s: float
     rows_per_neighbour: int
     deadlock_after_s: float
-    deadlock_rotation_rad: float
+    deadlock_turn_rad: float
     deadlock_progress_m: float
     deadlock_release_m: float
     binding_tol_m: float = 0.02
     steps: NDArray[np.int64] = field(init=False)
     _prev_plan: F64 | None = field(init=False, default=None)
+    _waypoint_enu_m: F64 | None = field(init=False, default=None)
     _deadlock: dict[int, DeadlockState] = field(init=False, default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -137,14 +142,25 @@ class SeparationPlanner:
         self._prev_plan = predicted_y_enu_m
 
     def rotated(self) -> tuple[int, ...]:
-        """Neighbours whose normals are turned by the deadlock rule this step."""
+        """Neighbours the deadlock rule is steering round this step."""
         return tuple(j for j, st in self._deadlock.items() if st.rotated)
+
+    def steer(self, ref_enu_m: F64) -> F64:
+        """The reference horizon (N, 3), turned right by ``deadlock_turn_rad`` (horizontal
+        plane) about where the vehicle got stuck, while a neighbour is in deadlock: a waypoint
+        to the right of the block, as far from it as the slot. Else unchanged."""
+        pivot = next((st.pivot_enu_m for st in self._deadlock.values() if st.rotated), None)
+        if pivot is None:
+            return ref_enu_m
+        out: F64 = pivot + rotate_z(ref_enu_m - pivot, np.asarray(-self.deadlock_turn_rad))
+        self._waypoint_enu_m = out[0]
+        return out
 
     def rows(
         self,
         t_s: float,
         own_pos_enu_m: F64,
-        slot_err_m: float,
+        slot_enu_m: F64,
         ids: tuple[int, ...],
         nb_pos_enu_m: F64,
         nb_vel_enu_m_s: F64,
@@ -153,7 +169,8 @@ class SeparationPlanner:
         extrapolation_s: float,
     ) -> SeparationRows:
         """Rows against the active neighbours ``ids`` (a subset of the budget, in any order),
-        each (K, 3) / (K,) as the paper's rows take them; ``nb_vel`` zero for the hold rule."""
+        each (K, 3) / (K,) as the paper's rows take them; ``nb_vel`` zero for the hold rule;
+        ``slot_enu_m`` the vehicle's reference now (for the deadlock rule)."""
         k_max, n_s = len(self.neighbour_ids), int(self.steps.size)
         normal = np.zeros((k_max, n_s, 3))
         normal[:, :, 0] = 1.0  # idle rows keep a fixed, harmless pattern
@@ -166,15 +183,17 @@ class SeparationPlanner:
             own_plan = self._own_plan(own_pos_enu_m)  # (S, 3)
             rel = own_plan[None, :, :] - p_j
             nu, delta = halfspaces(rel, own_pos_enu_m - nb_pos_enu_m, ellipsoid_scale(d_m))
-            turn = np.array([self._deadlock[j].rotated for j in ids])
-            if turn.any():
-                nu = np.where(
-                    turn[:, None, None], rotate_z(nu, np.asarray(self.deadlock_rotation_rad)), nu
-                )
             b = np.einsum("ksa,ksa->ks", nu, p_j) + delta
             normal[slot], rhs[slot], active[slot] = nu, b, True
+            # A neighbour blocks the way when the previous plan lies on one of its rows, the slot
+            # is beyond that row's plane (the row, not a push, keeps the vehicle from it), and
+            # its ellipsoid has a way round (two or more constrained axes; a slab has none).
             margin = np.einsum("ksa,sa->ks", nu, own_plan) - b  # the previous plan's slack
-            self._monitor(t_s, slot_err_m, ids, margin.min(axis=1))
+            beyond = nu[:, 0, :] @ (slot_enu_m - own_pos_enu_m) < 0.0
+            round_ = (d_m > 0.0).sum(axis=1) >= 2
+            blocks = (margin.min(axis=1) <= self.binding_tol_m) & beyond & round_
+            err = _dist(own_pos_enu_m, slot_enu_m)
+            self._monitor(t_s, own_pos_enu_m, err, ids, blocks)
         return SeparationRows(normal, rhs, active)
 
     def _own_plan(self, own_pos_enu_m: F64) -> F64:
@@ -186,14 +205,24 @@ class SeparationPlanner:
         out: F64 = self._prev_plan[np.minimum(self.steps, n - 1)]
         return out
 
-    def _monitor(self, t_s: float, slot_err_m: float, ids: tuple[int, ...], margin_m: F64) -> None:
-        """The deadlock rule's clock: a binding neighbour and no progress toward the slot."""
-        for j, mg in zip(ids, margin_m.tolist(), strict=True):
+    def _monitor(
+        self,
+        t_s: float,
+        own_pos_enu_m: F64,
+        slot_err_m: float,
+        ids: tuple[int, ...],
+        blocks: NDArray[np.bool_],
+    ) -> None:
+        """The deadlock rule's clock: a blocking neighbour and no progress toward the slot."""
+        for j, binding in zip(ids, blocks.tolist(), strict=True):
             st = self._deadlock[j]
-            binding = mg <= self.binding_tol_m
-            if st.rotated:
-                if slot_err_m <= self.deadlock_release_m or not binding:
+            if st.rotated:  # released once past the block (closer to the slot than when stuck)
+                past = slot_err_m <= st.best_err_m - self.deadlock_progress_m
+                wp = self._waypoint_enu_m
+                reached = wp is not None and _dist(own_pos_enu_m, wp) <= self.deadlock_release_m
+                if past or reached or slot_err_m <= self.deadlock_release_m:
                     self._deadlock[j] = DeadlockState()
+                    self._waypoint_enu_m = None
                 continue
             if not binding or slot_err_m <= self.deadlock_release_m:
                 st.blocked_since_s, st.best_err_m = None, math.inf
@@ -201,4 +230,8 @@ class SeparationPlanner:
             if st.blocked_since_s is None or slot_err_m < st.best_err_m - self.deadlock_progress_m:
                 st.blocked_since_s, st.best_err_m = t_s, min(slot_err_m, st.best_err_m)
             elif t_s - st.blocked_since_s >= self.deadlock_after_s:
-                st.rotated = True
+                st.rotated, st.pivot_enu_m = True, own_pos_enu_m.copy()
+
+
+def _dist(a: F64, b: F64) -> float:
+    return float(np.linalg.norm(a - b))

@@ -116,12 +116,12 @@ def test_a_vehicle_does_not_fly_into_a_neighbour_in_its_path(solver: str) -> Non
     lo, hi = np.full(3, -np.inf), np.full(3, np.inf)
     free = FormationMpc(MpcConfig(solver=solver)).solve(xi, np.zeros(3), ref, lo, hi)
     dist_free = np.linalg.norm(free.predicted_y_enu_m[:, :2] - nb[0, :2], axis=1).min()
-    planner = SeparationPlanner((7,), n, cfg.ts_s, 10, 2.0, 0.3, 0.05, 0.1)
+    planner = SeparationPlanner((7,), n, cfg.ts_s, 10, 2.0, 1.0, 0.05, 0.1)
     mpc = FormationMpc(cfg, separation_neighbours=1)
     own = np.array([0.0, 0.0, 2.0])
     for _ in range(3):  # the normals follow the previous plan
         rows = planner.rows(
-            0.0, own, 3.0, (7,), nb, np.zeros((1, 3)), np.zeros(1), np.array([[1.0, 1.0, 0.0]]),
+            0.0, own, ref[0], (7,), nb, np.zeros((1, 3)), np.zeros(1), np.array([[1.0, 1.0, 0.0]]),
             1.0,
         )  # fmt: skip
         step = mpc.solve(xi, np.zeros(3), ref, lo, hi, rows)
@@ -140,17 +140,36 @@ def test_paper_rule_qp_is_unchanged() -> None:
     assert (a.n_rows, a.n_variables) == (b.n_rows, b.n_variables)
 
 
-def test_deadlock_rule_turns_the_normals_after_no_progress() -> None:
-    planner = SeparationPlanner((2,), 80, 0.02, 10, 2.0, math.radians(20), 0.05, 0.1)
+def test_deadlock_rule_turns_the_goal_right_after_no_progress() -> None:
+    """Blocked (the rows bind, the slot is beyond them) without progress for 2 s: the
+    reference horizon turns 60 deg clockwise about where the vehicle got stuck; released once
+    the vehicle is closer to its slot than when it was stuck."""
+    planner = SeparationPlanner((2,), 80, 0.02, 10, 2.0, math.radians(60), 0.05, 0.1)
     own = np.array([0.0, 0.0, 2.0])
+    slot = np.array([3.0, 0.0, 2.0])  # beyond the neighbour
     nb = np.array([[1.0, 0.0, 2.0]])  # touching the 1 m cylinder: the rows bind
     args = (np.zeros((1, 3)), np.zeros(1), np.array([[1.0, 1.0, 0.0]]), 1.0)
-    first = planner.rows(0.0, own, 2.0, (2,), nb, *args)
-    for k in range(1, 102):  # 2 s at 50 Hz, 2 m from the slot, no progress
-        rows = planner.rows(0.02 * k, own, 2.0, (2,), nb, *args)
+    ref = np.tile(slot, (80, 1))
+    for k in range(0, 100):  # just under 2 s at 50 Hz, no progress
+        planner.rows(0.02 * k, own, slot, (2,), nb, *args)
+        assert planner.rotated() == ()
+        assert planner.steer(ref) is ref
+    planner.rows(2.0, own, slot, (2,), nb, *args)
     assert planner.rotated() == (2,)
-    assert first.normal_enu[0, 0] == pytest.approx([-1.0, 0.0, 0.0])
-    turned = rotate_z(np.array([-1.0, 0.0, 0.0]), np.asarray(math.radians(20)))
-    assert rows.normal_enu[0, 0] == pytest.approx(turned)
-    planner.rows(2.1, own, 0.05, (2,), nb, *args)  # back at the slot: released
+    turned = planner.steer(ref)[0]
+    assert turned == pytest.approx([3.0 * 0.5, -3.0 * math.sqrt(3) / 2, 2.0])  # to the right
+    planner.rows(2.04, np.array([1.0, -1.5, 2.0]), slot, (2,), nb, *args)  # past: released
     assert planner.rotated() == ()
+
+
+def test_a_pushed_vehicle_is_not_in_deadlock() -> None:
+    """The rows bind but the slot is on the vehicle's own side of them (a push, not a block),
+    or the rule is a slab (no way round): the deadlock clock never runs."""
+    for d, slot in (([1.0, 1.0, 0.0], [-0.5, 0.0, 2.0]), ([0.0, 1.0, 0.0], [0.0, 3.0, 2.0])):
+        planner = SeparationPlanner((2,), 80, 0.02, 10, 2.0, math.radians(60), 0.05, 0.1)
+        own = np.array([0.0, 0.0, 2.0])
+        nb = np.array([[1.0, 1.0, 2.0]]) if d[0] == 0.0 else np.array([[1.0, 0.0, 2.0]])
+        args = (np.zeros((1, 3)), np.zeros(1), np.array([d]), 1.0)
+        for k in range(0, 200):
+            planner.rows(0.02 * k, own, np.array(slot), (2,), nb, *args)
+        assert planner.rotated() == ()
