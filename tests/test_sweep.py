@@ -265,3 +265,39 @@ def test_a_sweep_under_network_faults(tmp_path: Path) -> None:
     bad = _spec(tmp_path, SMALL + "[faults]\nloss = 2.0\n", "bad.toml")
     with pytest.raises(ValueError, match=r"faults\.loss: a probability must be in \[0, 1\]"):
         load_sweep_spec(bad)
+
+
+def test_halfspace_rule_margin_is_the_ellipsoids() -> None:
+    """separation_rule = "halfspace", D = [1, 1, 0]: the margin is the horizontal distance less
+    1 m (a pair 0.8 m apart on each axis is 1.131 m apart: inside the paper's box, outside the
+    cylinder)."""
+    text = """
+name = "diag"
+duration_s = 4.0
+settle_time_s = 1.0
+[controller]
+separation_rule = "halfspace"
+[formation.trajectory]
+origin_enu_m = [0.0, 0.0, 2.0]
+[[formation.slots]]
+vehicle_id = 1
+offset_m = [0.0, 0.0, 0.0]
+[[formation.slots]]
+vehicle_id = 2
+offset_m = [0.8, 0.8, 0.0]
+[[vehicles]]
+vehicle_id = 1
+start_enu_m = [0.0, 0.0, 2.0]
+[[vehicles.collision]]
+neighbour_id = 2
+d_m = [1.0, 1.0, 0.0]
+[[vehicles]]
+vehicle_id = 2
+start_enu_m = [0.8, 0.8, 2.0]
+"""
+    sc = loads_scenario(text, "diag")
+    t = np.arange(0.0, 4.0001, 0.02)
+    r1 = np.tile([0.0, 0.0, 2.0], (len(t), 1))
+    r2 = np.tile([0.8, 0.8, 2.5], (len(t), 1))  # z is not a rule axis
+    m = flight_metrics(sc, {1: _track(t, r1, r1), 2: _track(t, r2, r2)}, 8.0, 0.3)
+    assert m["rule_margin_m"] == pytest.approx(0.8 * 2**0.5 - 1.0, abs=1e-5)
