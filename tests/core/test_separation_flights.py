@@ -92,17 +92,21 @@ def test_fig10_halfspace_keeps_1m_and_vehicle_2_its_height(tmp_path: Path) -> No
 def test_the_deadlock_rule_gets_a_vehicle_out_of_a_concave_trap(tmp_path: Path) -> None:
     """tools/scenarios/halfspace_wedge.toml: without the rule vehicle 2 stays at the apex of two
     neighbours' half-spaces, over 3 m from its slot; with it, it goes round and is in its slot
-    by 20 s, never closer to either than the rule's 1 m less the rule tolerance of the sweeps
+    by 14 s, never closer to either than the rule's 1 m less the rule tolerance of the sweeps
     (5 cm, docs/sweeps.md)."""
     path = REPO / "tools/scenarios/halfspace_wedge.toml"
     out = {}
-    for name, sets in (("rule", []), ("off", ["controller.deadlock_after_s=1000"])):
+    runs = (
+        ("rule", ["duration_s=16.0", "settle_time_s=14.0"]),
+        ("off", ["duration_s=12.0", "settle_time_s=10.0", "controller.deadlock_after_s=1000"]),
+    )
+    for name, sets in runs:
         run_scenario(load_scenario(path, sets), tmp_path / name, plots=False, record_timing=False)
         out[name] = read_tracks(tmp_path / name / "telemetry.csv")
     v2 = out["off"][2]
     assert float(np.linalg.norm(v2.pos[-1] - v2.ref[-1])) > 3.0
     v2 = out["rule"][2]
-    late = v2.t_s >= 20.0
+    late = v2.t_s >= 14.0
     assert float(np.linalg.norm(v2.pos - v2.ref, axis=1)[late].max()) < 0.05
     for j in (1, 3):
         dist = np.linalg.norm(v2.pos[:, :2] - out["rule"][j].pos[:, :2], axis=1)
