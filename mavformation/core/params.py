@@ -58,6 +58,21 @@ class MpcConfig:
     # "dominant" (only the axis where the pair is farthest apart relative to d_a, chosen each
     # step: rotation robust, for large turning formations).
     collision_axes: Literal["all", "dominant"] = "all"
+    # The separation rule (docs/mpc.md): "paper" (the per-axis rows (4)-(12), merged) or
+    # "halfspace" (rotation invariant: per neighbour and per predicted step a half-space whose
+    # normal follows the line between the pair, D read as the ellipsoid's semi-axes;
+    # core/separation.py). With "halfspace", collision_axes and zero_axis_rule do not apply.
+    separation_rule: Literal["paper", "halfspace"] = "paper"
+    separation_rows_per_neighbour: int = 20  # S: half-spaces per neighbour, every N/S-th step
+    # Deadlock rule of "halfspace" (docs/mpc.md, "Deadlock"): while a neighbour's rows bind and
+    # the vehicle has not come deadlock_progress_m closer to its slot for deadlock_after_s, its
+    # reference horizon is turned deadlock_turn_deg to the right about the vehicle (the
+    # right-hand rule), until it is back within deadlock_release_m of its slot or the rows stop
+    # binding.
+    deadlock_after_s: float = 2.0
+    deadlock_turn_deg: float = 60.0
+    deadlock_progress_m: float = 0.05
+    deadlock_release_m: float = 0.1
     # Altitude first (m, 0 = off, the paper): every predicted height is held within this band
     # of its reference by a soft row (the z slack), so that lateral demand at the thrust cone's
     # edge cannot buy lateral force with climb (docs/mpc.md, "Altitude first").
@@ -104,6 +119,25 @@ class MpcConfig:
         if self.collision_axes not in ("all", "dominant"):
             raise ValueError(
                 f"collision_axes: must be 'all' or 'dominant', got {self.collision_axes!r}"
+            )
+        if self.separation_rule not in ("paper", "halfspace"):
+            raise ValueError(
+                f"separation_rule: must be 'paper' or 'halfspace', got {self.separation_rule!r}"
+            )
+        if self.separation_rows_per_neighbour < 1:
+            raise ValueError(
+                "separation_rows_per_neighbour: must be >= 1, "
+                f"got {self.separation_rows_per_neighbour}"
+            )
+        for name in ("deadlock_after_s", "deadlock_progress_m", "deadlock_release_m"):
+            v = getattr(self, name)
+            _finite(name, v)
+            if v < 0:
+                raise ValueError(f"{name}: must be >= 0, got {v}")
+        _finite("deadlock_turn_deg", self.deadlock_turn_deg)
+        if not -180.0 < self.deadlock_turn_deg < 180.0:
+            raise ValueError(
+                f"deadlock_turn_deg: must be in (-180, 180) deg, got {self.deadlock_turn_deg}"
             )
         if self.solver not in ("osqp", "daqp"):
             raise ValueError(f"solver: must be 'osqp' or 'daqp', got {self.solver!r}")
