@@ -19,8 +19,6 @@ from __future__ import annotations
 import signal
 import sys
 import threading
-from dataclasses import dataclass
-from typing import Literal
 
 import zenoh
 
@@ -29,17 +27,9 @@ from mavformation.adapters.zenoh.bus import ZenohNeighbourBus
 from mavformation.adapters.zenoh.config import BusError, close_session, open_session
 from mavformation.agent.mission_driver import MissionDriver, Slot, watch_parent
 from mavformation.agent.mission_protocol import EXIT_HOST, EXIT_VEHICLE
+from mavformation.agent.options import AgentOptions, HostOptions
 from mavformation.agent.ports import MissionBus
-from mavformation.agent.process import AgentOptions, build_mission, open_bus, write_line
-
-
-@dataclass(frozen=True)
-class HostOptions:
-    agents: tuple[AgentOptions, ...]
-    shared_session: bool = True  # one Zenoh session for all (agents[0].zenoh), else one each
-    drive: Literal["loop", "threads"] = "loop"
-    exit_with_parent: bool = False
-    retry_connect: bool = True  # a host's handshakes, all at once, can time out on a loaded machine
+from mavformation.agent.process import build_mission, open_bus, write_line
 
 
 def _say(stream: str, line: str) -> None:

@@ -27,7 +27,8 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     import logging
 
     from mavformation.adapters.zenoh.config import ZenohSessionConfig
-    from mavformation.agent.process import AgentOptions, instance_port, run_agent
+    from mavformation.agent.options import AgentOptions
+    from mavformation.agent.process import instance_port, run_agent
 
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(message)s")
     scenario = load_scenario(args.scenario, scenario_overrides(args))
@@ -157,7 +158,8 @@ def _cmd_agent(args: argparse.Namespace) -> int:
         )
     if args.vehicle_ids is None:
         return run_agent(agents[0])
-    from mavformation.agent.host import HostOptions, run_host
+    from mavformation.agent.host import run_host
+    from mavformation.agent.options import HostOptions
 
     return run_host(
         HostOptions(

@@ -15,8 +15,8 @@ from mavformation.agent.fakes import FakeVehicle, FakeWorld
 from mavformation.agent.mission import Mission
 from mavformation.agent.mission_driver import MissionDriver, Slot, spawn_inline
 from mavformation.agent.mission_protocol import Phase
+from mavformation.agent.options import AgentOptions, mission_config
 from mavformation.agent.ports import MissionBus, NeighbourBusError, NeighbourState
-from mavformation.agent.process import AgentOptions, mission_config
 from mavformation.core.formation import VirtualStructure
 from mavformation.scenario.load import loads_scenario
 from mavformation.scenario.schema import Scenario

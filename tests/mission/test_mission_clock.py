@@ -190,7 +190,7 @@ def test_offset_from_timesync_probes() -> None:
 
 def test_the_neighbour_hint_names_the_endpoints_or_their_absence() -> None:
     from mavformation.adapters.zenoh.config import ZenohSessionConfig
-    from mavformation.agent.process import neighbour_hint
+    from mavformation.agent.options import neighbour_hint
 
     none = neighbour_hint(ZenohSessionConfig(), "default")
     assert "no endpoint, and multicast scouting is off" in none and "--zenoh-listen" in none
