@@ -1,9 +1,9 @@
 """Flat-earth (local tangent plane) maps between geodetic points and ENU offsets (pure).
 
-The same approximation as ``sim_vehicles/physics/geo.py`` (sphere of radius 6371 km, east scaled by
-the cosine of the *reference* latitude), so that :func:`enu_from_geodetic` is the exact inverse of
-the simulator's ``offset``. Error against WGS-84 ~ (d / R)^2: centimetres at 1 km, ample for a
-swarm.
+A sphere of radius 6371 km, east scaled by the cosine of the *reference* latitude; the simulated
+vehicles place themselves with ``offset`` (NED) and the agent reads them back with
+:func:`enu_from_geodetic`, its exact inverse. Error against WGS-84 ~ (d / R)^2: centimetres at
+1 km, ample for a swarm.
 """
 
 from __future__ import annotations
@@ -65,3 +65,13 @@ def geodetic_from_enu(ref: LatLonAlt, east_m: float, north_m: float, up_m: float
     )
     lon = (lon + 180.0) % 360.0 - 180.0
     return GeoPoint(lat, lon, ref.alt_m + up_m)
+
+
+def offset(ref: LatLonAlt, north_m: float, east_m: float, down_m: float) -> GeoPoint:
+    """The point ``(north, east, down)`` metres from ``ref`` (the vehicles' NED form)."""
+    return geodetic_from_enu(ref, east_m, north_m, -down_m)
+
+
+def to_lat_lon_alt(origin: LatLonAlt, pos_ned_m: tuple[float, float, float]) -> GeoPoint:
+    """Global position of a local NED position relative to ``origin``."""
+    return offset(origin, pos_ned_m[0], pos_ned_m[1], pos_ned_m[2])

@@ -18,9 +18,9 @@ import sys
 from types import FrameType
 
 from mavlink_common import signing
+from mavlink_common.geo import GeoPoint
 from mavlink_common.url import parse_mavlink_url
 from sim_vehicles.physics.disturbance import Disturbance
-from sim_vehicles.physics.geo import GeoPoint
 from sim_vehicles.physics.params import VehicleParams
 from sim_vehicles.physics.profiles import DEFAULT_PROFILE, PROFILE_NAMES
 from sim_vehicles.runner import Runner

@@ -16,8 +16,8 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
+from mavlink_common.geo import GeoPoint
 from sim_vehicles.physics.disturbance import Disturbance, GustForce, RampForce, StepForce
-from sim_vehicles.physics.geo import GeoPoint
 from sim_vehicles.physics.params import VehicleParams
 from sim_vehicles.physics.profiles import DEFAULT_PROFILE, PROFILE_NAMES, check_params, get_profile
 

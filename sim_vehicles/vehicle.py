@@ -14,6 +14,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_common import signing
+from mavlink_common.geo import GeoPoint, offset
 from sim_vehicles.autopilot.param_table import PX4_LIVE_PARAMS, vehicle_param_table
 from sim_vehicles.autopilot.px4_modes import encode_mode
 from sim_vehicles.autopilot.setpoints import SetpointRejected, validate_attitude_target
@@ -22,7 +23,6 @@ from sim_vehicles.mavlink import commands, params_protocol, telemetry
 from sim_vehicles.mavlink.endpoint import Counters, MavLink, TlogWriter
 from sim_vehicles.physics.disturbance import Disturbance, force_at
 from sim_vehicles.physics.fleet import profile_airframe
-from sim_vehicles.physics.geo import GeoPoint, offset
 from sim_vehicles.physics.params import VehicleParams
 from sim_vehicles.physics.profiles import advertised_hover_thrust, get_profile
 from sim_vehicles.vehicle_config import MAV_AUTOPILOT_ARDUPILOTMEGA, VehicleConfig

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from mavlink_common.geo import GeoPoint
 from sim_vehicles.mavlink.endpoint import Address
 from sim_vehicles.physics.disturbance import Disturbance
-from sim_vehicles.physics.geo import GeoPoint
 from sim_vehicles.physics.params import VehicleParams
 from sim_vehicles.physics.profiles import DEFAULT_PROFILE
 

@@ -13,7 +13,7 @@ import struct
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from sim_vehicles.physics.geo import GeoPoint
+from mavlink_common.geo import GeoPoint
 from sim_vehicles.physics.profiles import InnerLoopGains, Px4Gains, advertised_params
 
 PARAM_TYPE_INT32 = 6  # MAV_PARAM_TYPE_INT32

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 from typing import Protocol
 
+from mavlink_common.geo import GeoPoint
 from sim_vehicles.autopilot.param_table import ParamTable
 from sim_vehicles.autopilot.state_machine import Autopilot, Kinematics
 from sim_vehicles.mavlink.endpoint import Counters, MavLink
 from sim_vehicles.mavlink.telemetry import StreamSchedule
-from sim_vehicles.physics.geo import GeoPoint
 
 
 class VehicleContext(Protocol):

@@ -12,8 +12,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavlink_common.geo import GeoPoint, to_lat_lon_alt
 from sim_vehicles.autopilot.rotations import Quat, Vec3, quat_to_euler_rad
-from sim_vehicles.physics.geo import GeoPoint, to_lat_lon_alt
 
 MSG_HEARTBEAT = 0
 MSG_SYS_STATUS = 1

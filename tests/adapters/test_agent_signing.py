@@ -19,8 +19,8 @@ import pytest
 from mavformation.adapters.mavlink.link import LinkError, MavlinkLinkConfig, MavlinkVehicleLink
 from mavformation.agent.ports import AttitudeThrustSetpoint
 from mavlink_common.geo import GeoPoint
+from mavlink_common.geo import GeoPoint as SimGeoPoint
 from mavlink_common.signing_keys import SigningKeyError, generate_key_file, load_key
-from sim_vehicles.physics.geo import GeoPoint as SimGeoPoint
 from sim_vehicles.runner import Runner
 from sim_vehicles.vehicle import SimVehicle
 from sim_vehicles.vehicle_config import VehicleConfig

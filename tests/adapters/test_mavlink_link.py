@@ -192,8 +192,8 @@ def pct(xs: list[float]) -> str:
 
 # ---------------------------------------------------------------------------- pure pieces
 def test_geo_inverse_of_the_simulators_flat_earth() -> None:
-    from sim_vehicles.physics.geo import GeoPoint as SimGeo
-    from sim_vehicles.physics.geo import offset
+    from mavlink_common.geo import GeoPoint as SimGeo
+    from mavlink_common.geo import offset
 
     for n, e, d in [(3.0, 4.0, 0.0), (-250.0, 800.0, -12.0), (0.0, 0.0, 5.0)]:
         g = offset(SimGeo(WORLD.lat_deg, WORLD.lon_deg, WORLD.alt_m), n, e, d)

@@ -21,7 +21,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim_vehicles.physics.geo import GeoPoint
+from mavlink_common.geo import GeoPoint
 from sim_vehicles.runner import Runner
 from sim_vehicles.vehicle import SimVehicle
 from sim_vehicles.vehicle_config import VehicleConfig

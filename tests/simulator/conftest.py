@@ -17,7 +17,7 @@ os.environ.setdefault("MAVLINK20", "1")  # mavutil speaks MAVLink 2 like the veh
 
 import pytest  # noqa: E402
 
-from sim_vehicles.physics.geo import GeoPoint  # noqa: E402
+from mavlink_common.geo import GeoPoint  # noqa: E402
 from sim_vehicles.runner import Runner  # noqa: E402
 from sim_vehicles.vehicle import SimVehicle
 from sim_vehicles.vehicle_config import VehicleConfig  # noqa: E402

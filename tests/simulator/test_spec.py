@@ -17,12 +17,12 @@ from typing import Any
 import numpy as np
 import pytest
 
+from mavlink_common.geo import GeoPoint, offset
 from sim_vehicles import cli
 from sim_vehicles.autopilot.setpoints import AttitudeSetpoint, validate_attitude_target
 from sim_vehicles.physics.airframe import Airframe
 from sim_vehicles.physics.attitude_control import AttitudeThrustCmd
 from sim_vehicles.physics.disturbance import Disturbance, GustForce, RampForce, StepForce, force_at
-from sim_vehicles.physics.geo import GeoPoint, offset
 from sim_vehicles.physics.params import VehicleParams
 from sim_vehicles.spec import SpecError, load_spec
 from tests.support.procs import ready_lines
