@@ -1,5 +1,5 @@
 """`python -m mavformation.cli`."""
 
-from mavformation.cli.main.main import main
+from mavformation.cli.main import main
 
 raise SystemExit(main())

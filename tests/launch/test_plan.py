@@ -176,7 +176,7 @@ def test_secure_mode_adds_the_router(fig9b: Scenario, tmp_path: Path) -> None:
     assert r.cmd == (
         PY,
         "-m",
-        "mavformation.cli.main",
+        "mavformation.cli",
         "router",
         "--config",
         str(tmp_path / "router.json5"),
