@@ -72,7 +72,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     """tools/bench.py of this source checkout (the benchmarks are not part of the package)."""
     import runpy
 
-    script = Path(__file__).resolve().parents[1] / "tools" / "bench.py"
+    script = Path(__file__).resolve().parents[2] / "tools" / "bench.py"
     if not script.is_file():
         print(f"error: {script}: not found (benchmarks need a source checkout)", file=sys.stderr)
         return EXIT_CONFIG
