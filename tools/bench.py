@@ -77,10 +77,10 @@ def qp_instances(limit: int) -> list[tuple[np.ndarray, ...]]:
     seen: list[tuple[np.ndarray, ...]] = []
     orig = mpc_mod.FormationMpc.solve
 
-    def record(self, xi, u_prev, ref, lo, hi):  # type: ignore[no-untyped-def]
+    def record(self, xi, u_prev, ref, lo, hi, separation=None):  # type: ignore[no-untyped-def]
         if np.isfinite(np.asarray(lo)).any() and len(seen) < limit:
             seen.append(tuple(np.array(a, dtype=float) for a in (xi, u_prev, ref, lo, hi)))
-        return orig(self, xi, u_prev, ref, lo, hi)
+        return orig(self, xi, u_prev, ref, lo, hi, separation)
 
     mpc_mod.FormationMpc.solve = record  # type: ignore[method-assign]
     try:

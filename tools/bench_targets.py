@@ -134,9 +134,11 @@ def targets_table(b: dict[str, Any]) -> str:
                  PEERS["sil"], _met(ok)))  # fmt: skip
     lk = _get(b, "lockstep")
     lrtf = None if not isinstance(lk, dict) else lk.get("real_time_factor")
-    ours = "—" if lrtf is None else f"{lrtf}x"
+    # The bench's lockstep section is the vehicle side alone (an instant answerer): an upper
+    # bound on the swarm's factor, not the 3-vehicle swarm with its MPC agents.
+    ours = "—" if lrtf is None else f"vehicle side alone (instant answers): {lrtf}x; swarm not run"
     rows.append(("lockstep SIL, 3 vehicles", ">= 10x real time", ours, PEERS["lockstep"],
-                 _met(None if lrtf is None else lrtf >= 10)))  # fmt: skip
+                 _met(None)))  # fmt: skip
     lines = [
         "| what | target | ours (this run) | peers (published) | |",
         "| --- | --- | --- | --- | --- |",
