@@ -53,7 +53,9 @@ class SimVehicle:
             self.origin = offset(cfg.world_ref, n, e, 0.0)
             start = (0.0, 0.0, d)
         self.home_ned_m = (start[0], start[1], 0.0)
-        self.airframe = profile_airframe(cfg.profile, self.vp, start, cfg.yaw_rad)
+        self.airframe = profile_airframe(
+            cfg.profile, self.vp, start, cfg.yaw_rad, seed_pos_ned_m=cfg.start_world_ned_m
+        )
         self.counters = Counters(name=f"vehicle {cfg.sysid}")
         hover = advertised_hover_thrust(prof.gains, self.vp)
         self.table = vehicle_param_table(cfg.sysid, hover, self.origin, prof.gains, cfg.step_s)

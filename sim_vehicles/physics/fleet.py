@@ -22,6 +22,7 @@ def profile_airframe(
     yaw_rad: float = 0.0,
     *,
     ground_z_ned_m: float | None = 0.0,
+    seed_pos_ned_m: ArrayLike | None = None,
 ) -> Airframe:
     """An Airframe of ``params`` flying the inner loop of the profile named ``profile``
     (sim_vehicles.physics.profiles; ``ideal``: exactly ``Airframe(params, ...)``)."""
@@ -29,8 +30,11 @@ def profile_airframe(
     check_params(profile, params)
     if prof.gains is None:
         return Airframe(params, pos_ned_m, yaw_rad, ground_z_ned_m=ground_z_ned_m)
-    # Each vehicle's estimator error from its own seed: its start position in mm (deterministic).
-    p0 = [int(round(1000.0 * float(c))) for c in np.asarray(pos_ned_m, dtype=float)[:2]]
+    # Each vehicle's estimator error from its own seed: its start position in the world in mm
+    # (``seed_pos_ned_m``, else ``pos_ned_m``), so a SIL vehicle in its own local frame draws
+    # the error its offline twin draws.
+    seed_pos = pos_ned_m if seed_pos_ned_m is None else seed_pos_ned_m
+    p0 = [int(round(1000.0 * float(c))) for c in np.asarray(seed_pos, dtype=float)[:2]]
     seed = (p0[0] * 1_000_003 + p0[1]) & 0xFFFFFFFF
     loop = make_inner_loop(prof.gains, advertised_hover_thrust(prof.gains, params), seed)
     return Airframe(
