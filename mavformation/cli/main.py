@@ -167,6 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     if argv[:1] == ["bench"]:  # every flag after it is the benchmark's own (tools/bench.py)
         return _cmd_bench(argparse.Namespace(bench_args=argv[1:]))
     args = build_parser().parse_args(argv)
+    args.argv = list(argv)  # a command that re-runs itself (swarm in a network namespace)
     try:
         rc: int = args.func(args)
     except ConfigError as err:

@@ -16,6 +16,10 @@ def _cmd_swarm(args: argparse.Namespace) -> int:
     from mavformation.launch.swarm import SwarmOptions, run_swarm
     from mavformation.view.cli import swarm_view
 
+    if args.vehicles != "sim":  # the autopilots bind 0.0.0.0: a loopback-only namespace
+        from mavformation.launch.autopilots import ensure_netns
+
+        ensure_netns([sys.executable, "-m", "mavformation.cli", *getattr(args, "argv", [])])
     scenario = load_scenario(args.scenario, scenario_overrides(args))
     out = Path(args.out) if args.out else Path("runs") / (scenario.name + "_sil")
     try:
@@ -41,12 +45,20 @@ def _cmd_swarm(args: argparse.Namespace) -> int:
         secure=args.secure,
         vehicles_per_process=args.vehicles_per_process,
         host_drive=args.host_drive,
+        vehicles=args.vehicles,
+        autopilot_bin=_autopilot_bin(args),
+        ignore_disturbances=args.ignore_disturbances,
     )
     view_args, close_view = swarm_view(args, scenario)  # --view (docs/view.md)
     try:
         return run_swarm(scenario, dataclasses.replace(opts, extra_agent_args=view_args))
     finally:
         close_view()
+
+
+def _autopilot_bin(args: argparse.Namespace) -> Path | None:
+    given = {"px4-sih": args.px4_bin, "ardupilot-sitl": args.arducopter_bin}.get(args.vehicles)
+    return Path(given) if given else None
 
 
 def add_swarm_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -104,5 +116,22 @@ def add_swarm_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
         default="loop",
         help="with K > 1: one loop serves a host's agents, or one thread per agent",
     )
+    # Real autopilots, one per vehicle (docs/real_autopilots.md; launch/autopilots.py)
+    sw.add_argument(
+        "--vehicles", choices=("sim", "px4-sih", "ardupilot-sitl"), default="sim",
+        help="sim: sim-vehicles (default); px4-sih: PX4 SITL with SIH; ardupilot-sitl: "
+        "ArduCopter SITL; one autopilot per vehicle, homed at its start, run in a private "
+        "network namespace",
+    )  # fmt: skip
+    sw.add_argument("--px4-bin", metavar="PATH", help="PX4 SITL binary (or MAVFORMATION_PX4_BIN)")
+    sw.add_argument(
+        "--arducopter-bin", metavar="PATH",
+        help="ArduCopter SITL binary (or MAVFORMATION_ARDUCOPTER_BIN)",
+    )  # fmt: skip
+    sw.add_argument(
+        "--ignore-disturbances", action="store_true",
+        help="real autopilots: fly without the scenario's disturbances (default: as their "
+        "simulated wind, or refused if the wind cannot apply one)",
+    )  # fmt: skip
     view_cli.add_view_arguments(sw, recording=False)
     sw.set_defaults(func=_cmd_swarm)

@@ -42,14 +42,28 @@ class SwarmOptions:
     # each host one Zenoh session (secured mode: one session per agent, its own certificate).
     vehicles_per_process: int = 1
     host_drive: str = "loop"  # hosts: "loop" (one loop serves all) or "threads" (one each)
+    # The vehicles (docs/real_autopilots.md): "sim" (one sim-vehicles process) or one real
+    # autopilot per vehicle, "px4-sih" / "ardupilot-sitl", from ``autopilot_bin``. Their
+    # disturbances are played as simulated wind (launch/sitl_wind.py) unless ignored.
+    vehicles: str = "sim"
+    autopilot_bin: Path | None = None
+    ignore_disturbances: bool = False
 
     def __post_init__(self) -> None:
         if self.vehicles_per_process < 1:
             raise ValueError(f"vehicles_per_process must be >= 1, got {self.vehicles_per_process}")
         if self.host_drive not in ("loop", "threads"):
             raise ValueError(f"host_drive must be 'loop' or 'threads', got {self.host_drive!r}")
+        if self.vehicles not in ("sim", "px4-sih", "ardupilot-sitl"):
+            raise ValueError(
+                f"vehicles must be sim, px4-sih or ardupilot-sitl, got {self.vehicles!r}"
+            )
         if not self.stop_timeout_s > 0 or not self.ready_timeout_s > 0:
             raise ValueError("stop_timeout_s and ready_timeout_s must be > 0 s")
+
+    @property
+    def real_autopilots(self) -> bool:
+        return self.vehicles != "sim"
 
     @property
     def active_mavlink_faults(self) -> FaultSpec | None:

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from mavformation.core.frames import enu_to_ned
+from mavformation.launch.autopilots import AGENT_AUTOPILOT, READY_TEXT, autopilot_children
 from mavformation.launch.faults import FaultSpec
 from mavformation.launch.options import SwarmOptions
 from mavformation.scenario.schema import Scenario
@@ -43,6 +44,9 @@ class ChildSpec:
     cmd: tuple[str, ...]
     vehicle_ids: tuple[int, ...] = ()
     await_ready: bool = True  # the next group starts only once this child is ready
+    cwd: Path | None = None  # its working directory (None: the launcher's)
+    env: tuple[tuple[str, str], ...] = ()  # added to the launcher's environment
+    ready_text: str | None = None  # ready once a stdout line contains this (no ready line)
 
     @property
     def ready_count(self) -> int:
@@ -59,6 +63,8 @@ class RunFiles:
     signing_key: Path | None = None
     router_config: Path | None = None  # secured mode
     agent_zenoh_configs: Mapping[int, Path] = field(default_factory=dict)  # secured mode
+    autopilot_bin: Path | None = None  # real autopilots: the checked binary
+    autopilot_instances: tuple[int, ...] = ()  # real autopilots: each vehicle's instance number
 
     @property
     def agents_dir(self) -> Path:
@@ -132,6 +138,17 @@ def vehicle_spec(scenario: Scenario, mission_start_s: float) -> dict[str, Any]:
 
 def check_options(scenario: Scenario, opts: SwarmOptions) -> None:
     """PlanError if these options cannot fly this scenario (before any file is written)."""
+    if opts.real_autopilots:
+        flag = f"--vehicles {opts.vehicles}"
+        why = next((w for bad, w in (
+            (opts.lockstep, "--lockstep (a real autopilot runs on its own clock)"),
+            (opts.vehicles_per_process > 1, "--vehicles-per-process > 1"),
+            (opts.active_mavlink_faults is not None, "--mavlink-* faults (the autopilots "
+             "choose their own ports; no relay in between)"),
+            (opts.signing_key is not None, "--signing-key (the autopilots hold no key)"),
+        ) if bad), None)  # fmt: skip
+        if why is not None:
+            raise PlanError(f"{flag}: cannot be flown with {why}")
     if scenario.start == "ground" and opts.lockstep:
         raise PlanError(
             f"{scenario.source}: start: a ground start needs real time (the vehicles' own "
@@ -182,8 +199,21 @@ def plan_swarm(
                 *fault_flags("", mav_faults),
             )  # fmt: skip
             children.append(ChildSpec(f"relay_{vid}", "relay", rcmd, (vid,)))
-    vcmd = _vehicles_cmd(scenario, opts, files, python, bound)
-    children.append(ChildSpec("sim-vehicles", "vehicles", vcmd, tuple(ids)))
+    if opts.real_autopilots:
+        assert files.autopilot_bin is not None, "prepare_files checks the binary"
+        aps = autopilot_children(
+            opts.vehicles, files.autopilot_bin, scenario.world,
+            [(v.vehicle_id, v.start_enu_m) for v in scenario.vehicles],
+            files.autopilot_instances, files.out_dir, opts.gcs_port,
+        )  # fmt: skip
+        for ap, vid in zip(aps, ids, strict=True):
+            children.append(ChildSpec(ap.name, "vehicles", ap.cmd, (vid,), cwd=ap.cwd, env=ap.env,
+                                      ready_text=READY_TEXT[opts.vehicles]))  # fmt: skip
+        api_ports = [ap.api_port for ap in aps]
+    else:
+        vcmd = _vehicles_cmd(scenario, opts, files, python, bound)
+        children.append(ChildSpec("sim-vehicles", "vehicles", vcmd, tuple(ids)))
+        api_ports = [opts.api_port_base + i for i in range(n)]
     if opts.secure:
         rcmd = (python, "-m", "mavformation.cli", "router", "--config", str(files.router_config))
         children.append(ChildSpec("zenoh-router", "router", rcmd))
@@ -193,7 +223,8 @@ def plan_swarm(
     endpoints = [f"tcp/127.0.0.1:{opts.zenoh_port_base + j}" for j in range(len(groups))]
     for h, group in enumerate(groups):
         vids = tuple(ids[i] for i in group)
-        acmd = _agent_cmd(opts, files, python, lead, group, vids, h, endpoints)
+        acmd = _agent_cmd(opts, files, python, lead, [api_ports[i] for i in group], vids, h,
+                          endpoints)  # fmt: skip
         name = f"agent_{vids[0]}" if k == 1 else f"agents_{vids[0]}-{vids[-1]}"
         # Agents are not awaited: each connects and waits for its neighbours by itself.
         children.append(ChildSpec(name, "agent", acmd, vids, await_ready=False))
@@ -228,24 +259,29 @@ def _agent_cmd(
     files: RunFiles,
     python: str,
     lead_s: float,
-    group: list[int],
+    ports: list[int],
     vids: tuple[int, ...],
     me: int,
     endpoints: list[str],
 ) -> tuple[str, ...]:
-    """The agent (one vehicle) or agent host (``--vehicle-ids``) of vehicle indices ``group``;
-    ``me``: its index among the Zenoh peers."""
+    """The agent (one vehicle) or agent host (``--vehicle-ids``) of vehicles ``vids``, their
+    vehicles' API links on ``ports``; ``me``: its index among the Zenoh peers."""
     cmd = [python, "-m", "mavformation.cli", "agent", str(files.scenario_file)]
     if opts.vehicles_per_process == 1:
-        cmd += ["--vehicle-id", str(vids[0]), "--api-port", str(opts.api_port_base + group[0])]
+        cmd += ["--vehicle-id", str(vids[0]), "--api-port", str(ports[0])]
     else:
         cmd += ["--vehicle-ids", ",".join(map(str, vids)), "--api-ports",
-                ",".join(str(opts.api_port_base + j) for j in group),
-                "--host-drive", opts.host_drive]  # fmt: skip
-    cmd += [
-        "--swarm", opts.swarm_name, "--out", str(files.agents_dir),
-        "--mission-start-s", str(lead_s), "--exit-with-parent",
-    ]  # fmt: skip
+                ",".join(map(str, ports)), "--host-drive", opts.host_drive]  # fmt: skip
+    cmd += ["--swarm", opts.swarm_name, "--out", str(files.agents_dir), "--exit-with-parent"]
+    if opts.real_autopilots:
+        # t = 0 agreed over Zenoh (the autopilots boot on their own clocks); the disturbances
+        # are the launcher's wind (launch/sitl_gcs.py), or ignored as asked.
+        slow = opts.vehicles == "ardupilot-sitl"  # its EKF origin ~20-45 s after boot
+        cmd += ["--autopilot", AGENT_AUTOPILOT[opts.vehicles], "--disturbances", "ignore",
+                "--clock-wait-s", "120" if slow else "60",
+                "--neighbour-wait-s", "120" if slow else "30"]  # fmt: skip
+    else:
+        cmd += ["--mission-start-s", str(lead_s)]
     if opts.secure:  # one session per agent, each with its own certificate
         for vid in vids:
             cmd += ["--zenoh-mode", "client", "--zenoh-config", str(files.agent_zenoh_configs[vid])]
@@ -259,5 +295,9 @@ def _agent_cmd(
     cmd += list(opts.extra_agent_args)
     zf = opts.active_zenoh_faults
     if zf is not None:
-        cmd += [*fault_flags("zenoh-", zf), "--fault-seed", str(opts.fault_seed + group[0])]
+        cmd += [
+            *fault_flags("zenoh-", zf),
+            "--fault-seed",
+            str(opts.fault_seed + me * opts.vehicles_per_process),
+        ]
     return tuple(cmd)

@@ -14,6 +14,8 @@ from mavformation.launch import security
 from mavformation.launch.collect import collect
 from mavformation.launch.options import SwarmOptions
 from mavformation.launch.plan import ChildSpec, PlanError, RunFiles, check_options, plan_swarm
+from mavformation.launch.sitl_prep import AutopilotPrep, prepare_autopilots
+from mavformation.launch.sitl_run import start_winds
 from mavformation.launch.supervisor import Child, StartFailed, Supervisor
 from mavformation.scenario.load import write_scenario_copy
 from mavformation.scenario.schema import Scenario
@@ -26,9 +28,11 @@ _STARTING = {
 }
 
 
-def prepare_files(scenario: Scenario, opts: SwarmOptions) -> RunFiles:
+def prepare_files(
+    scenario: Scenario, opts: SwarmOptions, prep: AutopilotPrep | None = None
+) -> RunFiles:
     """The run directory and every file the plan refers to but the vehicle spec (SigningKeyError,
-    a ValueError, for a bad --signing-key)."""
+    a ValueError, for a bad --signing-key); real autopilots: a working directory each."""
     out = opts.out_dir
     (out / "agents").mkdir(parents=True, exist_ok=True)
     key = security.signing_key_path(opts.signing_key, out)
@@ -40,7 +44,11 @@ def prepare_files(scenario: Scenario, opts: SwarmOptions) -> RunFiles:
         ids = [v.vehicle_id for v in scenario.vehicles]
         sec = security.prepare_zenoh(out, opts.swarm_name, ids, opts.zenoh_port_base)
         router_config, agent_configs = sec.router_config, dict(sec.agent_configs)
-    return RunFiles(out, src, out / "vehicles.json", key, router_config, agent_configs)
+    if prep is None:
+        return RunFiles(out, src, out / "vehicles.json", key, router_config, agent_configs)
+    files = RunFiles(out, src, out / "vehicles.json", key, router_config, agent_configs,
+                     prep.bin_path, prep.instances)  # fmt: skip
+    return files
 
 
 def progress_line(agents: list[Child], t0: float) -> str:
@@ -68,24 +76,35 @@ def progress_line(agents: list[Child], t0: float) -> str:
 def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
     """The SIL swarm of ``scenario``; the exit status (0 ok, 1 a child failed, 2 bad options,
     130 interrupted)."""
+    prep = None
     try:
         check_options(scenario, opts)
+        if opts.real_autopilots:
+            prep = prepare_autopilots(scenario, opts)
     except PlanError as exc:
-        print(str(exc), file=sys.stderr)
+        print(f"error: {exc}", file=sys.stderr)
         return 2
+    if prep is not None:
+        scenario = prep.scenario
+        for note in prep.notes:
+            print(f"note: {note}", file=sys.stderr)
     try:
-        files = prepare_files(scenario, opts)
+        files = prepare_files(scenario, opts, prep)
     except ValueError as exc:  # SigningKeyError is a ValueError
         print(f"error: --signing-key: {exc}", file=sys.stderr)
         return 2
     plan = plan_swarm(scenario, opts, files)
-    files.spec_file.write_text(json.dumps(plan.vehicle_spec, indent=2) + "\n")
+    if prep is None:
+        files.spec_file.write_text(json.dumps(plan.vehicle_spec, indent=2) + "\n")
+    for c in plan.children:
+        if c.cwd is not None:
+            c.cwd.mkdir(parents=True, exist_ok=True)
     interrupted = threading.Event()
     old = signal.signal(signal.SIGINT, lambda *_: interrupted.set())
     rc = 0
     try:
         with Supervisor(opts.out_dir, stop_timeout_s=opts.stop_timeout_s) as sup:
-            rc = _supervise(sup, plan.children, opts, interrupted)
+            rc = _supervise(sup, plan.children, opts, interrupted, prep)
             sup.stop_all()
             relays, agents = sup.of("relay"), sup.of("agent")
         # Leaving the supervisor joined every reader: the records are final.
@@ -97,7 +116,11 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
 
 
 def _supervise(
-    sup: Supervisor, specs: tuple[ChildSpec, ...], opts: SwarmOptions, interrupted: threading.Event
+    sup: Supervisor,
+    specs: tuple[ChildSpec, ...],
+    opts: SwarmOptions,
+    interrupted: threading.Event,
+    prep: AutopilotPrep | None = None,
 ) -> int:
     """Start the groups in order, then watch the agents until they end (or a vehicle does, or
     Ctrl-C); the exit status so far."""
@@ -113,17 +136,40 @@ def _supervise(
             return 130 if interrupted.is_set() else 1
     agents = [sup.start(s) for s in specs if s.role == "agent"]
     vehicles = sup.of("vehicles")
+    winds = None if prep is None else start_winds(sup, opts, prep)
+    try:
+        return _watch(sup, agents, vehicles, opts, interrupted, t0)
+    finally:
+        if winds is not None:
+            winds.close()
+
+
+def _watch(
+    sup: Supervisor,
+    agents: list[Child],
+    vehicles: list[Child],
+    opts: SwarmOptions,
+    interrupted: threading.Event,
+    t0: float,
+) -> int:
+    """Watch the agents until they end, a vehicle process does (sim-vehicles: the swarm; an
+    autopilot: its agent fails by itself, the others fly on, unless none is left), or Ctrl-C."""
     last_print = 0.0
     tty = sys.stderr.isatty()
     rc = 0
+    gone: set[str] = set()
     while not all(a.eof for a in agents):
         if interrupted.is_set():
             print("\ninterrupted: stopping agents, then vehicles", file=sys.stderr)
             rc = 130
             break
-        if any(v.eof or not v.running() for v in vehicles):
-            print("sim-vehicles exited during the mission", file=sys.stderr)
-            rc = 1
+        ended = [v for v in vehicles if v.eof or not v.running()]
+        for v in ended:
+            if v.name not in gone:
+                gone.add(v.name)
+                print(f"{v.name} exited during the mission (see {v.log.name})", file=sys.stderr)
+                rc = 1
+        if ended and len(ended) == len(vehicles):
             break
         now = time.monotonic()
         if opts.progress and now - last_print >= (0.5 if tty else 5.0):
@@ -131,7 +177,10 @@ def _supervise(
             line = sup.snapshot(lambda: progress_line(agents, t0))
             sys.stderr.write(("\r" + line[:200]) if tty else line + "\n")
             sys.stderr.flush()
-        sup.wait_for(lambda: all(a.eof for a in agents) or any(v.eof for v in vehicles), _WATCH_S)
+        sup.wait_for(
+            lambda: all(a.eof for a in agents) or len(gone) < sum(v.eof for v in vehicles),
+            _WATCH_S,
+        )
     if opts.progress and tty:
         sys.stderr.write("\n")
     for a in agents:  # those that closed their output are exiting by themselves: reap them

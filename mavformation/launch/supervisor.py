@@ -40,6 +40,7 @@ class Child:
     done: dict[int, dict[str, Any]] = field(default_factory=dict)
     bus: dict[int, dict[str, Any]] = field(default_factory=dict)
     relay: dict[str, Any] = field(default_factory=dict)
+    clock: dict[int, dict[str, Any]] = field(default_factory=dict)  # agents: the agreed t = 0
     eof: bool = False  # its stdout closed (it exited, or is exiting)
 
     @property
@@ -61,6 +62,9 @@ class Child:
         if not s.startswith("{"):
             if s:
                 self.lines.append(s)
+                text = self.spec.ready_text
+                if text is not None and text in s and not self.ready:
+                    self.ready.append({"ready": self.spec.role, "line": s})
             return
         ready = parse_ready(s)
         if ready is not None:
@@ -78,6 +82,8 @@ class Child:
             self.relay = msg["relay"]
         elif not isinstance(vid, int):
             return
+        elif isinstance(msg.get("clock"), dict):
+            self.clock[vid] = msg["clock"]
         elif msg.get("done"):
             self.done[vid] = msg
         elif "bus" in msg:
@@ -120,7 +126,9 @@ class Supervisor:
                 stderr=log,
                 stdin=subprocess.DEVNULL,
                 text=True,
-                env=self.env,
+                errors="replace",
+                env=dict(self.env, **dict(spec.env)) if spec.env else self.env,
+                cwd=spec.cwd,
                 start_new_session=True,  # a Ctrl-C reaches the launcher only: it stops them
             )
         except BaseException:
