@@ -32,6 +32,7 @@ from mavformation.launch.sitl_wind import (
     describe,
     wind_schedule,
 )
+from mavformation.scenario.load import load_scenario
 from mavformation.scenario.schema import Scenario
 
 Schedule = list[tuple[float, dict[str, float]]]
@@ -88,6 +89,13 @@ def ports_in_use(scenario: Scenario, opts: SwarmOptions, instances: tuple[int, .
     ]
 
 
+def as_ground_start(scenario: Scenario) -> Scenario:
+    """The scenario with start = "ground", as an override (the run directory's copy says so)."""
+    if not Path(scenario.source).is_file():
+        return dataclasses.replace(scenario, start="ground")
+    return load_scenario(scenario.source, [*scenario.overrides, 'start="ground"'])
+
+
 def prepare_autopilots(scenario: Scenario, opts: SwarmOptions) -> AutopilotPrep:
     """The checks and choices of a real-autopilot swarm (PlanError on any refusal)."""
     kind = opts.vehicles
@@ -103,7 +111,7 @@ def prepare_autopilots(scenario: Scenario, opts: SwarmOptions) -> AutopilotPrep:
         notes.append(f'{scenario.source}: start = "{scenario.start}" flown as "ground": the '
                      "autopilots boot landed at their homes; each agent takes its vehicle up to "
                      "its start_enu_m")  # fmt: skip
-        scenario = dataclasses.replace(scenario, start="ground")
+        scenario = as_ground_start(scenario)
     schedules: dict[int, Schedule] = {}
     if scenario.disturbances and opts.ignore_disturbances:
         notes.append("disturbances ignored (--ignore-disturbances): " +

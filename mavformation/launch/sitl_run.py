@@ -17,8 +17,8 @@ from typing import Any
 
 from mavformation.launch.options import SwarmOptions
 from mavformation.launch.sitl_gcs import GcsLink, WindPlayer
-from mavformation.launch.sitl_prep import AutopilotPrep, Schedule, wind_model, winds
-from mavformation.launch.sitl_wind import SihWind
+from mavformation.launch.sitl_prep import AutopilotPrep, Schedule, wind_model
+from mavformation.launch.sitl_wind import SihWind, wind_schedule
 from mavformation.launch.supervisor import Supervisor
 
 VEHICLE_WAIT_S = 60.0  # the GCS link's first heartbeat of a pushed vehicle
@@ -61,8 +61,9 @@ class SitlWinds:
                     self._error(f"winds: vehicle {vid}: SIH_KDV/SIH_MASS unread: not pushed")
                     continue
                 model = SihWind(kdv_n_s_m=kdv, mass_kg=mass)
-                sched = winds(dataclasses.replace(sc, vehicles=tuple(
-                    v for v in sc.vehicles if v.vehicle_id == vid)), kind, model)[vid]  # fmt: skip
+                mass_kg = next(v.params.mass_kg for v in sc.vehicles if v.vehicle_id == vid)
+                ds = [d for d in sc.disturbances if d.vehicle_id == vid]
+                sched = wind_schedule(ds, model, mass_kg, sc.duration_s)
             self.models[vid] = {"model": type(model).__name__, **dataclasses.asdict(model)}
             schedules[vid] = sched
         if not self._closed.is_set():
