@@ -515,6 +515,15 @@ def main(argv: list[str] | None = None) -> int:
     )
     t.add_argument("--skip-arducopter", action="store_true")
     t.set_defaults(func=cmd_table)
+    from tools import real_autopilots_swarm as swarm_fig
+
+    w = sub.add_parser("swarm", help="Fig 10 as `mavformation swarm` per vehicle kind")
+    w.add_argument("--out", default=str(REPO / "docs" / "real_autopilots_swarm.md"))
+    w.add_argument("--json", help="raw results (default: --out with .json)")
+    w.add_argument("--runs", default=str(REPO / "runs" / "real_autopilots_swarm"))
+    w.add_argument("--only", nargs="+", choices=[c[1] for c in swarm_fig.CASES])
+    w.add_argument("--from-json", metavar="JSON", help="render saved results, fly nothing")
+    w.set_defaults(func=swarm_fig.main)
     args = p.parse_args(argv)
     ensure_netns([sys.executable, str(Path(__file__).resolve()), *(argv or sys.argv[1:])])
     rc: int = args.func(args)
