@@ -104,10 +104,13 @@ NOTES = (
     "- Fig 10's push on PX4 SIH is SIH wind: SIH_WIND_N/E = -F_N/E / SIH_KDV (SIH's wind blows "
     "*from* north/east; drag 1 N/(m/s) on the 1 kg quad), set over MAVLink on the vehicle's own "
     "mission clock, from the step's start to its end.",
-    "- ArduCopter SITL (GUIDED_NOGPS, GUID_OPTIONS bit 3: thrust as thrust): today's agent "
-    "cannot take it off the ground (issue 14), so the script takes it off in GUIDED with "
-    "NAV_TAKEOFF (2.5 m above home) and the agent starts from that hover (air start).",
-    "- Fig 10 on ArduCopter SITL (SIM_WIND_*) is not flown by this script yet.",
+    "- ArduCopter SITL (GUIDED_NOGPS, GUID_OPTIONS bit 3: thrust as thrust): the fig8 slot's "
+    "script takes it off in GUIDED with NAV_TAKEOFF (2.5 m above home) and the agent starts "
+    "from that hover (air start).",
+    "- Fig 10 on three PX4 SIH and three ArduCopter SITL as one `mavformation swarm --vehicles "
+    "...` command each (ground start by the agents, SIH_WIND / SIM_WIND pushes), beside our "
+    "profiles flown the same way: [real_autopilots_swarm.md](real_autopilots_swarm.md) "
+    "(`tools/real_autopilots.py swarm`).",
     "- Timing of SIH's truth: PX4 leaves HIL_STATE_QUATERNION.time_usec at 0, so its samples "
     "are timed by arrival, mapped to PX4's clock by the median (arrival - time_boot_ms) of the "
     "ATTITUDE messages of the same link. Where that mapping spreads (the row above the "
