@@ -10,6 +10,7 @@ anything starts.
 from __future__ import annotations
 
 import dataclasses
+import socket
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -85,8 +86,21 @@ def ports_in_use(scenario: Scenario, opts: SwarmOptions, instances: tuple[int, .
     return [
         f"{proto.upper()} 127.0.0.1:{port} ({what})"
         for proto, port, what in wanted
-        if not (port_free(port, tcp=True) if proto == "tcp" else port_free(port, tcp=False))
+        if not (tcp_listen_free(port) if proto == "tcp" else port_free(port, tcp=False))
     ]
+
+
+def tcp_listen_free(port: int) -> bool:
+    """Whether a TCP listener can take ``port`` on 127.0.0.1 as Zenoh and SITL do (with
+    SO_REUSEADDR: the TIME_WAIT connections of a previous run do not count)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(("127.0.0.1", port))
+            s.listen(1)
+        except OSError:
+            return False
+    return True
 
 
 def as_ground_start(scenario: Scenario) -> Scenario:

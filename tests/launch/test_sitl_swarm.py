@@ -154,11 +154,21 @@ def test_px4_instances_skip_those_another_px4_holds(
     os.close(fd)
 
 
-def test_port_in_use_is_refused_naming_it(fig10: Scenario, tmp_path: Path, fake_bin: Path) -> None:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 14541))
+@pytest.mark.parametrize(
+    ("kind", "port", "says"),
+    [(socket.SOCK_DGRAM, 14541, r"UDP 127\.0\.0\.1:14541 \(agent 2's API link\)"),
+     (socket.SOCK_STREAM, 7451, r"TCP 127\.0\.0\.1:7451 \(a Zenoh listener"),
+     (socket.SOCK_STREAM, 5773, r"TCP 127\.0\.0\.1:5773 \(ardupilot-sitl of vehicle 2\)")],
+)  # fmt: skip
+def test_port_in_use_is_refused_naming_it(
+    fig10: Scenario, tmp_path: Path, fake_bin: Path, kind: int, port: int, says: str
+) -> None:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", port))
+        if kind == socket.SOCK_STREAM:
+            s.listen(1)
         opts = SwarmOptions(out_dir=tmp_path, vehicles="ardupilot-sitl", autopilot_bin=fake_bin)
-        with pytest.raises(PlanError, match=r"UDP 127\.0\.0\.1:14541 \(agent 2's API link\)"):
+        with pytest.raises(PlanError, match=says):
             prepare_autopilots(fig10, opts)
 
 
