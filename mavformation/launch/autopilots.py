@@ -222,13 +222,16 @@ def ensure_netns(argv: list[str]) -> None:
         raise SystemExit("error: re-run in a new network namespace, but it has more than lo")
     if shutil.which("unshare") is None:
         raise SystemExit("error: unshare not found: cannot make a private network namespace")
-    for flags in ("-n", "-rn"):
-        if subprocess.run(["unshare", flags, "true"], capture_output=True).returncode == 0:
+    # A PID namespace too where allowed: if this process dies, even by SIGKILL, the kernel
+    # ends every autopilot and agent in it (the namespace's first process is gone).
+    kill = ["-p", "-f", "--kill-child"]
+    for flags in (["-n", *kill], ["-rn", *kill], ["-n"], ["-rn"]):
+        if subprocess.run(["unshare", *flags, "true"], capture_output=True).returncode == 0:
             inner = "ip link set lo up && exec " + shlex.join(argv)
             env = dict(os.environ, **{NETNS_FLAG: "1"})
             with contextlib.suppress(KeyboardInterrupt):
                 raise SystemExit(
-                    subprocess.run(["unshare", flags, "bash", "-c", inner], env=env).returncode
+                    subprocess.run(["unshare", *flags, "bash", "-c", inner], env=env).returncode
                 )
             raise SystemExit(130)
     raise SystemExit("error: cannot create a network namespace (unshare -n and -rn refused)")
