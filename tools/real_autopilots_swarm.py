@@ -144,7 +144,7 @@ def render(doc: dict[str, Any], shown: str) -> str:
         for e in r.get("winds", []):
             late = e["confirmed_late_s"]
             when = "never" if late is None else f"{1e3 * late:.1f} ms after it"
-            lines.append(f"- {name}: t = {e['t_s']:g} s, {e['param']} = {e['value']:g}, "
+            lines.append(f"- {name}: t = {e['t_s']:g} s, {e['param']} = {e['value'] + 0.0:g}, "
                          f"echoed {when}")  # fmt: skip
     lines.append("")
     return "\n".join(lines)

@@ -88,7 +88,11 @@ class SihWind:
     ) -> dict[str, float]:
         k = self.mass_kg / vehicle_mass_kg
         f_n, f_e = k * f_enu_n[1], k * f_enu_n[0]
-        return {"SIH_WIND_N": -f_n / self.kdv_n_s_m, "SIH_WIND_E": -f_e / self.kdv_n_s_m}
+        # + 0.0: no -0.0 (a calm wind reads 0)
+        return {
+            "SIH_WIND_N": -f_n / self.kdv_n_s_m + 0.0,
+            "SIH_WIND_E": -f_e / self.kdv_n_s_m + 0.0,
+        }
 
 
 @dataclass(frozen=True)

@@ -68,3 +68,15 @@ def test_fig10_metrics_distance_and_height() -> None:
     m = fig10_metrics({1: one, 2: two}, 5.0)
     assert m["min_dy_12_m"] == pytest.approx(0.9)
     assert m["max_height_error_2_m"] == pytest.approx(0.4)
+
+
+def test_swarm_figures_doc_is_its_json_rendered() -> None:
+    """docs/real_autopilots_swarm.md is `tools/real_autopilots.py swarm --from-json` of the
+    results beside it: no number typed by hand."""
+    import json
+
+    from tools.real_autopilots_swarm import render
+
+    doc = json.loads((REPO / "docs" / "real_autopilots_swarm.json").read_text())
+    text = render(doc, "tools/real_autopilots.py swarm --from-json")
+    assert (REPO / "docs" / "real_autopilots_swarm.md").read_text() == text
