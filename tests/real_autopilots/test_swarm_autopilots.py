@@ -43,7 +43,7 @@ WIND_LATE_S = 0.1
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(600)]
 
 
-@pytest.mark.parametrize("kind", sorted(KINDS))
+@pytest.mark.parametrize("kind", sorted(KINDS), ids=["arducopter", "px4"])  # as the other tests
 def test_fig10_swarm_in_one_command(kind: str, tmp_path: Path) -> None:
     env, flag = KINDS[kind]
     b = binary(env)
