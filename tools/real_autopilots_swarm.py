@@ -29,8 +29,11 @@ CASES: tuple[tuple[str, str, list[str]], ...] = (
     ("our `px4` (sim-vehicles)", "sim_px4", ["--profile", "px4"]),
     ("our `arducopter` (sim-vehicles)", "sim_arducopter", ["--profile", "arducopter"]),
     ("PX4 SIH", "px4_sih", ["--vehicles", "px4-sih"]),
+    ("PX4 SIH, `--profile px4`", "px4_sih_lag", ["--vehicles", "px4-sih", "--profile", "px4"]),
     ("ArduCopter SITL", "arducopter_sitl", ["--vehicles", "ardupilot-sitl"]),
-)
+    ("ArduCopter SITL, `--profile arducopter`", "arducopter_sitl_lag",
+     ["--vehicles", "ardupilot-sitl", "--profile", "arducopter"]),
+)  # fmt: skip
 
 
 def done_lines(run: Path) -> list[dict[str, Any]]:
@@ -110,9 +113,9 @@ def render(doc: dict[str, Any], shown: str) -> str:
         "time: our profiles on sim-vehicles (`--profile NAME`), PX4 SIH (`--vehicles px4-sih`) and",
         "ArduCopter SITL (`--vehicles ardupilot-sitl`), one autopilot per vehicle homed at its",
         "start, taken off by its agent, t = 0 agreed over Zenoh, vehicle 2's push as the",
-        "simulator's wind (mavformation/launch/sitl_wind.py). The controller is the scenario's",
-        "own for the autopilots (no inner-loop model); `--profile` also sets the MPC's",
-        "inner-loop model for our profiles. Rerun:",
+        "simulator's wind (mavformation/launch/sitl_wind.py). `--profile NAME` sets the MPC's",
+        "inner-loop model (and, on sim-vehicles, the vehicles' profile); without it the MPC is",
+        "the scenario's own, the paper's double integrator. Rerun:",
         "",
         "    MAVFORMATION_PX4_BIN=.../bin/px4 MAVFORMATION_ARDUCOPTER_BIN=.../bin/arducopter \\",
         "        .venv/bin/python tools/real_autopilots.py swarm",
