@@ -101,6 +101,8 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
             c.cwd.mkdir(parents=True, exist_ok=True)
     interrupted = threading.Event()
     old = signal.signal(signal.SIGINT, lambda *_: interrupted.set())
+    # SIGTERM as Ctrl-C: the autopilots have no --exit-with-parent, they must be stopped
+    old_term = signal.signal(signal.SIGTERM, lambda *_: interrupted.set())
     rc = 0
     try:
         with Supervisor(opts.out_dir, stop_timeout_s=opts.stop_timeout_s) as sup:
@@ -110,6 +112,7 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
         # Leaving the supervisor joined every reader: the records are final.
     finally:
         signal.signal(signal.SIGINT, old)
+        signal.signal(signal.SIGTERM, old_term)
     if not agents:  # a child failed to start: there is no flight to collect
         return rc
     return collect(scenario, opts, relays, agents, rc)
