@@ -99,6 +99,23 @@ def fly(slug: str, extra: list[str], runs: Path, bins: dict[str, str | None]) ->
     return row
 
 
+def push_m_s2(name: str) -> float | None:
+    """Vehicle 2's push as an acceleration, |F| / m, on the scenario its row flies (a profile
+    changes the vehicles' airframe, and with it the mass the same force pushes)."""
+    import math
+
+    from mavformation.scenario.load import load_scenario, profile_overrides
+
+    extra = next((c[2] for c in CASES if c[0] == name), None)
+    if extra is None:
+        return None
+    prof = extra[extra.index("--profile") + 1] if "--profile" in extra else None
+    sc = load_scenario(FIG10, list(profile_overrides(prof)) if prof else [])
+    d = next(d for d in sc.disturbances if d.vehicle_id == 2)
+    m = next(v.params.mass_kg for v in sc.vehicles if v.vehicle_id == 2)
+    return math.hypot(*d.force_enu_n) / m
+
+
 def _f(v: Any, fmt: str) -> str:
     return "-" if v is None else format(v, fmt)
 
@@ -125,18 +142,23 @@ def render(doc: dict[str, Any], shown: str) -> str:
         "load column (1-minute load average during the run); a row flown at a load well above 2",
         "is load-affected, and its control figures with it.",
         "",
-        "| vehicles | max tracking error after 8 s [m] | min 1-2 distance along y, rule on "
-        "[m] (>= 0.95) | vehicle 2 max height error [m] | max rule violation [m] | latency "
-        "p50 / p99 [ms] | missed steps | QP p50 [ms] | load (1 min) |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "The push is the scenario's force on the scenario's vehicle: `--profile arducopter`",
+        "flies 3 kg airframes (docs/vehicle_profiles.md), so the same force is a smaller",
+        "acceleration there (column 2) and a weaker wind on ArduCopter SITL.",
+        "",
+        "| vehicles | vehicle 2's push [m/s^2] | max tracking error after 8 s [m] | min 1-2 "
+        "distance along y, rule on [m] (>= 0.95) | vehicle 2 max height error [m] | max rule "
+        "violation [m] | latency p50 / p99 [ms] | missed steps | QP p50 [ms] | load (1 min) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for name, r in doc["results"].items():
+        push = _f(push_m_s2(name), ".2f")
         if "error" in r:
-            lines.append(f"| {name} | {r['error'].splitlines()[0][:120]} | | | | | | | |")
+            lines.append(f"| {name} | {push} | {r['error'].splitlines()[0][:120]} | | | | | | | |")
             continue
         miss = "-" if r["missed_share"] is None else f"{100 * r['missed_share']:.1f} %"
         lines.append(
-            f"| {name} | {r['max_tracking_error_m']:.3f} | {r['min_dy_12_m']:.3f} | "
+            f"| {name} | {push} | {r['max_tracking_error_m']:.3f} | {r['min_dy_12_m']:.3f} | "
             f"{r['max_height_error_2_m']:.3f} | {r['max_constraint_violation_m']:.3f} | "
             f"{_f(r['latency_p50_ms'], '.1f')} / {_f(r['latency_p99_ms'], '.1f')} | {miss} | "
             f"{r['qp_p50_ms']:.2f} | {r['load_1min']} |"
