@@ -219,3 +219,36 @@ def test_cli_missing_binary_exits_2_before_anything_starts(tmp_path: Path) -> No
     assert r.returncode == 2, r.stderr
     assert f"--px4-bin {tmp_path / 'missing'}: no such file" in r.stderr
     assert not out.exists()
+
+
+@pytest.mark.integration
+def test_sigterm_stops_the_swarm_as_ctrl_c_does(tmp_path: Path) -> None:
+    """SIGTERM to the launcher (its autopilots have no --exit-with-parent): the agents are
+    stopped first, then the vehicles, status 130, and no child of the run is left."""
+    import signal
+    import time
+
+    from tests.launch.test_run import running_with
+    from tests.support.ports import random_block
+
+    out = tmp_path / "run"
+    ports = random_block()
+    cmd = [sys.executable, "-m", "mavformation.cli", "swarm", str(REPO / "tools" / "scenarios" /
+           "paper_fig9b.toml"), "--out", str(out), "--quiet", *ports.cli_args(),
+           "--zenoh-port-base", str(ports.zenoh_port_base)]  # fmt: skip
+    p = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        log = out / "agent_1.log"
+        while not (log.exists() and '"ready": "agent"' in log.read_text()):
+            assert p.poll() is None and time.monotonic() < deadline, p.stdout and p.stdout.read()
+            time.sleep(0.1)
+        p.send_signal(signal.SIGTERM)
+        text, _ = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 130, text
+    assert "interrupted: stopping agents, then vehicles" in text
+    assert running_with(str(out / "agents")) == [] and running_with(str(out / "tlog")) == []
