@@ -16,12 +16,18 @@ def _cmd_swarm(args: argparse.Namespace) -> int:
     from mavformation.launch.swarm import SwarmOptions, run_swarm
     from mavformation.view.cli import swarm_view
 
+    for given, kind in ((args.px4_bin, "px4-sih"), (args.arducopter_bin, "ardupilot-sitl")):
+        if given and args.vehicles != kind:
+            flag = "--px4-bin" if kind == "px4-sih" else "--arducopter-bin"
+            print(f"error: {flag} flies only with --vehicles {kind}", file=sys.stderr)
+            return 2
     if args.vehicles != "sim":  # the autopilots bind 0.0.0.0: a loopback-only namespace
         from mavformation.launch.autopilots import ensure_netns
 
         ensure_netns([sys.executable, "-m", "mavformation.cli", *getattr(args, "argv", [])])
     scenario = load_scenario(args.scenario, scenario_overrides(args))
-    out = Path(args.out) if args.out else Path("runs") / (scenario.name + "_sil")
+    tail = "_sil" if args.vehicles == "sim" else "_" + args.vehicles.replace("-", "_")
+    out = Path(args.out) if args.out else Path("runs") / (scenario.name + tail)
     try:
         mav_faults = fault_spec_from_args(args, "mavlink-")
         zenoh_faults = fault_spec_from_args(args, "zenoh-")

@@ -252,3 +252,14 @@ def test_sigterm_stops_the_swarm_as_ctrl_c_does(tmp_path: Path) -> None:
     assert p.returncode == 130, text
     assert "interrupted: stopping agents, then vehicles" in text
     assert running_with(str(out / "agents")) == [] and running_with(str(out / "tlog")) == []
+
+
+def test_cli_binary_flag_without_its_vehicles(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from mavformation.cli.main import main
+
+    out = tmp_path / "run"
+    rc = main(["swarm", str(FIG10), "--px4-bin", "/x/px4", "--out", str(out)])
+    assert rc == 2 and "--px4-bin flies only with --vehicles px4-sih" in capsys.readouterr().err
+    assert not out.exists()
