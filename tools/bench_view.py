@@ -2,19 +2,24 @@
 
 Fig 11 offline (3 vehicles), each control step (all agents' sense + solve + act, the observer,
 the airframes' advance) measured between the runner's per-step progress callbacks, as wall time
-and as the control thread's own CPU time (``thread_time``: robust on a loaded machine), and the
-observer call alone, in runs of the same flight:
-- ``none``: no observer;
-- ``recording``: the offline recorder (recording.rrd, batched columns);
-- ``live``: what a SIL agent runs: each vehicle's LiveView (a background thread each, its
-  recorder writing a file), the control thread only queueing.
+and as the control thread's own CPU time (``thread_time``), and the observer call alone. Modes:
+- ``none``: no observer (flown twice per round: ``none`` and ``none_b``, whose ratio is the
+  noise of the measurement itself);
+- ``recording``: the offline recorder (recording.rrd; the writer process behind a shared ring);
+- ``live``: what a SIL agent runs: each vehicle's LiveView (a writer process each), the control
+  loop only copying into the ring.
 
-    .venv/bin/python tools/bench_view.py [--quick]      (also: tools/bench.py --only view)
+The modes are interleaved in rounds, in a rotated order, so that the machine's drift (it is
+shared) falls on every mode alike. Ratios are p99(mode) / p99(none) over all rounds' steps
+pooled, with the spread of the per-round ratios (min..max).
+
+    .venv/bin/python tools/bench_view.py [--quick] [--rounds N]   (also: tools/bench.py --only view)
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -25,18 +30,18 @@ from mavformation.scenario.load import load_scenario
 from mavformation.scenario.offline import run_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
+MODES = ("none", "recording", "live", "none_b")
 
 
-def _pct(a: list[float]) -> dict[str, float]:  # s -> us
-    x = np.asarray(a) * 1e6
+def _pct(x_s: np.ndarray) -> dict[str, float]:  # s -> us
+    x = np.asarray(x_s) * 1e6
     return {"p50": round(float(np.percentile(x, 50)), 1),
             "p99": round(float(np.percentile(x, 99)), 1)}  # fmt: skip
 
 
-def step_times(mode: str, duration_s: float) -> dict[str, float]:
+def step_times(mode: str, duration_s: float) -> dict[str, np.ndarray | int]:
     from mavformation.view.live import LiveView
     from mavformation.view.offline import RRD_NAME, OfflineView
-    from mavformation.view.viewer import open_stream
 
     sc = load_scenario(ROOT / "tools/scenarios/paper_fig11.toml",
                        [f"duration_s={duration_s}", "controller.solver=daqp"])  # fmt: skip
@@ -46,29 +51,29 @@ def step_times(mode: str, duration_s: float) -> dict[str, float]:
 
     def progress(done: int, total: int) -> None:
         marks.append(time.perf_counter())
-        cpu.append(time.thread_time())  # the control thread's own CPU (not the view's threads)
+        cpu.append(time.thread_time())  # the control thread's own CPU (not the writers')
 
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
         observe = None
-        closers = []
+        feeds = []
         if mode == "recording":
-            observe = OfflineView(open_stream("bench", out / RRD_NAME), sc)
-            closers.append(observe.close)
+            observe = OfflineView(sc, out / RRD_NAME, recording_id="bench")
+            feeds.append(observe.feed)
         elif mode == "live":
             views = {
-                v.vehicle_id: LiveView(
-                    sc, v.vehicle_id,
-                    (lambda vid=v.vehicle_id: open_stream("bench", out / f"agent_{vid}.rrd")),
-                )
+                v.vehicle_id: LiveView(sc, v.vehicle_id, rrd_path=out / f"agent_{v.vehicle_id}.rrd",
+                                       recording_id="bench")
                 for v in sc.vehicles
             }  # fmt: skip
-            closers += [v.close for v in views.values()]
+            feeds += [v.feed for v in views.values()]
 
             def observe(reports, q_ned):  # type: ignore[no-untyped-def]
                 for vid, r in reports.items():
                     views[vid](r)
 
+        for f in feeds:  # a quiet start: the writers have imported rerun before the flight
+            f.wait_ready()
         timed = None
         if observe is not None:
             inner = observe
@@ -80,30 +85,62 @@ def step_times(mode: str, duration_s: float) -> dict[str, float]:
 
         run_scenario(sc, out, plots=False, record_timing=False, progress=progress,
                      observe=timed)  # fmt: skip
-        for c in closers:
-            c()
-    res = {"wall": _pct(list(np.diff(marks))), "cpu": _pct(list(np.diff(cpu)))}
-    if obs:
-        res["observer"] = _pct(obs)  # the view's own share of the step (control thread)
-    return res
+        dropped = sum(f.dropped for f in feeds)
+        waits = sum(f.waits for f in feeds)
+        for f in feeds:
+            f.close()
+            assert f.failed is None, f.failed
+    return {"wall": np.diff(marks), "cpu": np.diff(cpu), "observer": np.asarray(obs),
+            "dropped": dropped, "waits": waits}  # fmt: skip
 
 
-def bench_view(quick: bool) -> dict[str, object]:
-    duration = 10.0 if quick else 20.0
-    res: dict[str, object] = {m: step_times(m, duration) for m in ("none", "recording", "live")}
-    res["none_again"] = step_times("none", duration)  # the machine's drift between runs
-    base = res["none"]["cpu"]["p99"]  # type: ignore[index]
-    for m in ("recording", "live"):
-        res[f"{m}_cpu_p99_over_none"] = round(res[m]["cpu"]["p99"] / base, 3)  # type: ignore[index]
+def _ratio(a: np.ndarray, b: np.ndarray) -> float:
+    return round(float(np.percentile(a, 99) / np.percentile(b, 99)), 3)
+
+
+def bench_view(quick: bool, rounds: int | None = None) -> dict[str, object]:
+    duration = 10.0 if quick else 16.0  # Fig 11's push acts from 8 to 14 s
+    rounds = rounds or (2 if quick else 5)
+    runs: dict[str, list[dict[str, np.ndarray | int]]] = {m: [] for m in MODES}
+    load = [os.getloadavg()[0]]
+    for r in range(rounds):
+        for m in MODES[r % len(MODES) :] + MODES[: r % len(MODES)]:  # rotated order
+            runs[m].append(step_times(m, duration))
+        load.append(os.getloadavg()[0])
+    res: dict[str, object] = {
+        "rounds": rounds, "steps_per_run": int(round(duration / 0.02)),
+        "load_avg_1min": [round(min(load), 1), round(max(load), 1)],
+    }  # fmt: skip
+    pooled = {m: {k: np.concatenate([x[k] for x in runs[m]]) for k in ("wall", "cpu", "observer")}
+              for m in MODES}  # fmt: skip
+    for m in MODES:
+        row: dict[str, object] = {"wall": _pct(pooled[m]["wall"]), "cpu": _pct(pooled[m]["cpu"])}
+        if pooled[m]["observer"].size:
+            row["observer"] = _pct(pooled[m]["observer"])  # the control loop's own share
+            row["dropped"] = sum(int(x["dropped"]) for x in runs[m])
+            row["waited"] = sum(int(x["waits"]) for x in runs[m])
+        res[m] = row
+    for m in ("recording", "live", "none_b"):  # none_b: the noise
+        for k in ("wall", "cpu"):
+            per = [_ratio(a[k], b[k]) for a, b in zip(runs[m], runs["none"], strict=True)]  # type: ignore[arg-type]
+            res[f"{m}_{k}_p99_over_none"] = {
+                "pooled": _ratio(pooled[m][k], pooled["none"][k]),
+                "rounds_min": min(per), "rounds_max": max(per),
+            }  # fmt: skip
+        if m != "none_b":  # the observer's p99 as a share of the step's (no ratio noise)
+            res[f"{m}_observer_p99_over_step_p99"] = round(
+                float(np.percentile(pooled[m]["observer"], 99)
+                      / np.percentile(pooled["none"]["wall"], 99)), 4)  # fmt: skip
     return res
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--rounds", type=int, default=None)
     args = ap.parse_args()
     print("Fig 11 offline, one control step of 3 vehicles (us):")
-    for k, v in bench_view(args.quick).items():
+    for k, v in bench_view(args.quick, args.rounds).items():
         print(f"  {k}: {v}")
     return 0
 

@@ -16,7 +16,6 @@ from mavformation.scenario.load import load_scenario
 from mavformation.scenario.offline import run_scenario
 from mavformation.view.browser import chromium
 from mavformation.view.offline import RRD_NAME, OfflineView
-from mavformation.view.viewer import open_stream
 from mavformation.view.web_check import check_web_viewer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -37,7 +36,7 @@ def main() -> int:
                        [f"duration_s={args.until_s}"])  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
-        view = OfflineView(open_stream("paper_fig11", out / RRD_NAME), sc)
+        view = OfflineView(sc, out / RRD_NAME, recording_id="paper_fig11")
         try:
             run_scenario(sc, out, plots=False, record_timing=False, observe=view)
         finally:

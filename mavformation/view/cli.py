@@ -8,6 +8,7 @@ on 127.0.0.1 and prints the URL (``--save FILE``: write the recording only).
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import sys
 import uuid
 from collections.abc import Callable
@@ -55,9 +56,12 @@ def offline_session(args: argparse.Namespace, scenario: Scenario, out: Path) -> 
         return OfflineSession(None, lambda: None)
     try:
         from mavformation.view.offline import RRD_NAME, OfflineView
-        from mavformation.view.viewer import ServedViewer, ViewerError, open_stream
+        from mavformation.view.viewer import ServedViewer, ViewerError
     except ImportError as exc:  # rerun-sdk missing: the flight does not depend on the view
         say(f"view: rerun-sdk is not importable ({exc}); flying without a recording")
+        return OfflineSession(None, lambda: None)
+    if importlib.util.find_spec("rerun") is None:  # the writer process would fail to start
+        say("view: rerun-sdk is not installed (pip install rerun-sdk); flying without a recording")
         return OfflineSession(None, lambda: None)
     viewer = None
     if args.view is not None:
@@ -68,19 +72,19 @@ def offline_session(args: argparse.Namespace, scenario: Scenario, out: Path) -> 
         except ViewerError as exc:
             say(f"view: {exc}; flying without the live view")
     out.mkdir(parents=True, exist_ok=True)
-    rec = open_stream(
-        f"{scenario.name}-{uuid.uuid4().hex[:8]}",
+    view = OfflineView(
+        scenario,
         out / RRD_NAME if want_file else None,
-        viewer.grpc_url if viewer is not None else None,
+        connect_url=viewer.grpc_url if viewer is not None else None,
+        recording_id=f"{scenario.name}-{uuid.uuid4().hex[:8]}",
     )
-    view = OfflineView(rec, scenario, flush_every=30 if viewer is not None else 1500)
 
     def close() -> None:
         try:
             view.close()
-        except RuntimeError as exc:  # the viewer went away; the file sink has it all
+        except RuntimeError as exc:  # the writer failed: said, the flight is not affected
             say(f"view: {exc}")
-        if want_file:
+        if want_file and view.feed.failed is None:
             say(f"recording: {out / RRD_NAME} (replay: mavformation view {out})")
         if viewer is not None:
             if sys.stdin.isatty():

@@ -17,7 +17,7 @@ from mavformation.scenario.offline import run_scenario
 from mavformation.view import paths as P
 from mavformation.view.browser import chromium
 from mavformation.view.offline import RRD_NAME, OfflineView
-from mavformation.view.viewer import open_stream, port_free
+from mavformation.view.viewer import port_free
 from mavformation.view.web_check import check_web_viewer
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -41,7 +41,7 @@ def _free_port() -> int:
 def test_web_viewer_loads_the_recording(tmp_path):
     sc = load_scenario(ROOT / "tools/scenarios/paper_fig11.toml",
                        ["duration_s=9.0", "controller.solver=daqp"])  # fmt: skip
-    view = OfflineView(open_stream("browser-test", tmp_path / RRD_NAME), sc)
+    view = OfflineView(sc, tmp_path / RRD_NAME, recording_id="browser-test")
     try:
         run_scenario(sc, tmp_path, plots=False, record_timing=False, observe=view)
     finally:

@@ -3,9 +3,10 @@ start is a clear message while the flight goes on. Socket tests bind 127.0.0.1 o
 
 from __future__ import annotations
 
+import os
+import signal
 import socket
 import sys
-import threading
 from pathlib import Path
 
 import numpy as np
@@ -35,19 +36,26 @@ def _report(k: int) -> StepReport:
     )  # fmt: skip
 
 
+def _stopped(view: LiveView) -> int:
+    """Stop the view's writer process (SIGSTOP) and wait until it is stopped; its pid."""
+    pid = view.feed.pid
+    assert pid is not None
+    os.kill(pid, signal.SIGSTOP)
+    _, status = os.waitpid(pid, os.WUNTRACED)
+    assert os.WIFSTOPPED(status)
+    return pid
+
+
 def test_live_view_drops_when_behind_and_records_what_it_kept(tmp_path):
     sc = load_scenario(FIG8)
-    release = threading.Event()
-
-    def slow_stream():  # the recorder is stuck (a slow viewer) until released
-        release.wait(30.0)
-        return V.open_stream("live-test", tmp_path / "a.rrd")
-
-    view = LiveView(sc, 1, slow_stream, queue_size=3, period_s=0.05)
-    for k in range(10):
-        view(_report(k))  # returns at once even though nothing is being consumed
-    assert view.dropped == 7
-    release.set()
+    view = LiveView(sc, 1, rrd_path=tmp_path / "a.rrd", slots=3)
+    pid = _stopped(view)  # the writer is stuck (a slow viewer, a loaded machine)
+    try:
+        for k in range(10):
+            view(_report(k))  # returns at once even though nothing is being consumed
+        assert view.dropped == 7
+    finally:
+        os.kill(pid, signal.SIGCONT)
     view.close()
     assert view.failed is None
     rec = read_recording(tmp_path / "a.rrd")
@@ -55,16 +63,62 @@ def test_live_view_drops_when_behind_and_records_what_it_kept(tmp_path):
     assert rec[P.body(1)].t_range_s == pytest.approx((0.0, 0.04))
 
 
-def test_live_view_failure_is_reported_not_raised(tmp_path):
-    sc = load_scenario(FIG8)
+def test_an_agents_view_logs_its_pairs_from_the_neighbours_it_holds(tmp_path):
+    class Heard:  # a neighbour state as the bus holds it (only its position is read)
+        def __init__(self, pos: list[float]) -> None:
+            self.pos_enu_m = np.array(pos)
 
-    def broken():
-        raise OSError("no viewer")
-
-    view = LiveView(sc, 1, broken, period_s=0.05)
+    heard = {2: Heard([0.0, 3.0, 2.0]), 3: Heard([0.0, 2.0, 2.5])}
+    view = LiveView(load_scenario(FIG8), 1, rrd_path=tmp_path / "a.rrd",
+                    neighbours=lambda: heard)  # fmt: skip
+    for k in range(20):
+        view(_report(k))
     view.close()
-    assert view.failed == "OSError: no viewer"
-    view(_report(0))  # after a failure the loop's call is a no-op
+    rec = read_recording(tmp_path / "a.rrd", values=True)
+    for j, d in ((2, 1.0), (3, 0.5)):  # |(0, 2, 2) - heard[j]|
+        pair = rec[P.pair(1, j, "distance")]
+        assert pair.rows == 20
+        np.testing.assert_allclose([v[0] for v in pair.values], d)
+
+
+def test_a_writer_gone_is_reported_and_the_loop_goes_on(tmp_path, capsys):
+    sc = load_scenario(FIG8)
+    view = LiveView(sc, 1, rrd_path=tmp_path / "a.rrd")
+    pid = view.feed.pid
+    assert pid is not None
+    os.kill(pid, signal.SIGKILL)
+    assert view.feed.proc is not None
+    view.feed.proc.wait()
+    view(_report(0))  # the pipe's reader is gone: said once, not raised
+    assert view.failed is not None and "writer process stopped" in view.failed
+    view(_report(1))  # after a failure the loop's call is a no-op
+    view.close()
+    assert capsys.readouterr().err.count("the flight goes on without it") == 1
+
+
+def test_a_writer_that_cannot_write_says_why(tmp_path, capfd):
+    sc = load_scenario(FIG8)
+    view = LiveView(sc, 1, rrd_path=tmp_path / "no" / "such" / "dir" / "a.rrd")
+    for k in range(3):
+        view(_report(k))
+    view.close()
+    assert view.failed is not None  # the writer exited non-zero, or its pipe broke first
+    err = capfd.readouterr().err  # the writer's own stderr (the same terminal)
+    assert "view: writer stopped" in err and "no/such/dir/a.rrd" in err
+
+
+def test_a_viewer_that_is_not_there_does_not_hold_the_file(tmp_path):
+    """A gRPC sink to a closed port blocks seconds while it connects; the file is complete and
+    the writer ends within its bound."""
+    with _listening_port() as s:
+        port = s.getsockname()[1]  # closed again: nothing listens there
+    view = LiveView(load_scenario(FIG8), 1, rrd_path=tmp_path / "a.rrd",
+                    connect_url=V.grpc_url(port))  # fmt: skip
+    for k in range(50):
+        view(_report(k))
+    view.close()
+    assert view.failed is None
+    assert read_recording(tmp_path / "a.rrd")[P.body(1)].rows == 50
 
 
 def _listening_port() -> socket.socket:

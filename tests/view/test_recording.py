@@ -16,7 +16,6 @@ from mavformation.view import paths as P
 from mavformation.view.offline import RRD_NAME, OfflineView
 from mavformation.view.readback import read_recording
 from mavformation.view.replay import ReplayError, replay_to_rrd
-from mavformation.view.viewer import open_stream
 
 ROOT = Path(__file__).resolve().parents[2]
 FIG11 = ROOT / "tools" / "scenarios" / "paper_fig11.toml"
@@ -29,7 +28,7 @@ STEPS = int(round(DURATION_S / 0.02)) + 1  # t = 0 .. 9 s inclusive
 def fig11_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
     out = tmp_path_factory.mktemp("fig11")
     sc = load_scenario(FIG11, [f"duration_s={DURATION_S}", "controller.solver=daqp"])
-    view = OfflineView(open_stream("test", out / RRD_NAME), sc)
+    view = OfflineView(sc, out / RRD_NAME, recording_id="test")
     try:
         run_scenario(sc, out, plots=False, record_timing=False, observe=view)
     finally:

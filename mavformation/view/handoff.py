@@ -1,0 +1,312 @@
+"""The control loop's hand-off to the view: a step copied into shared memory; a writer process
+(mavformation/view/writer.py) turns it into rerun columns.
+
+Building a step's samples and rerun's arrow columns is Python work that holds the GIL, so a
+thread would not take it off the control loop. Here the control loop copies each step in place
+into a slot of a ring (a memfd both processes map) and writes one byte to a pipe; the writer
+wakes on its own clock (``POLL_S``), not on each byte, so the loop never causes a context switch.
+When the ring is full (the writer is behind) the step is dropped and counted (``dropped``); an
+offline run, which is not real time, may wait instead (``wait_when_full``).
+
+Synchronisation: one byte on the ``wake`` pipe per slot written, one byte on the ``done`` pipe
+per slot the writer has copied out. The pipes' system calls order the shared-memory accesses
+between the two processes, and neither pipe can fill: at most ``slots`` bytes are ever unread,
+and ``slots`` <= MAX_SLOTS is below a pipe's smallest capacity (one page).
+"""
+
+from __future__ import annotations
+
+import mmap
+import os
+import pickle
+import select
+import subprocess
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mavformation.agent.control import StepReport
+from mavformation.scenario.schema import Scenario
+
+F64 = NDArray[np.float64]
+MAX_SLOTS = 2048
+POLL_S = 0.05  # the writer takes what the ring holds this often
+RING_BYTES = 8 << 20  # the ring's size budget (a large offline swarm gets fewer slots)
+
+# One vehicle's block (float64 offsets). Absent values: Q_KIND 0, HAS_BOUNDS 0, HAS_PLAN 0.
+VID, T, POS, REF, U, THRUST, TILT, Q_KIND, Q, HAS_BOUNDS, LO, HI, HAS_PLAN, N_CON = (
+    0, 1, 2, 5, 8, 11, 12, 13, 14, 18, 19, 22, 25, 26)  # fmt: skip
+FIXED = 27  # then the constrained_by ids (max_ids), then the plan Y_N (3 N)
+Q_NONE, Q_ENU_FLU, Q_NED_FRD = 0.0, 1.0, 2.0
+N_BLOCKS, N_OTHERS = 0, 1  # a slot's header; then the blocks, then (id, x, y, z) per neighbour
+
+
+@dataclass(frozen=True)
+class Layout:
+    """A slot's shape: ``blocks`` vehicles (offline: all; an agent: its own) and up to
+    ``others`` neighbour positions (an agent's view of its neighbours; offline: none)."""
+
+    horizon_n: int
+    max_ids: int
+    blocks: int
+    others: int
+
+    @property
+    def block_len(self) -> int:
+        return FIXED + self.max_ids + 3 * self.horizon_n
+
+    @property
+    def slot_len(self) -> int:
+        return 2 + self.blocks * self.block_len + 4 * self.others
+
+    def block(self, slot: F64, i: int) -> F64:
+        return slot[2 + i * self.block_len : 2 + (i + 1) * self.block_len]
+
+    def others_rows(self, slot: F64) -> F64:
+        start = 2 + self.blocks * self.block_len
+        return slot[start : start + 4 * self.others].reshape(self.others, 4)
+
+
+@dataclass(frozen=True)
+class WriterJob:
+    """What the writer process is told (pickled on its stdin)."""
+
+    scenario: Scenario
+    layout: Layout
+    slots: int
+    rrd_path: Path | None
+    connect_url: str | None
+    recording_id: str
+    period_s: float  # send to a viewer at least this often (wall time)
+    flush_every: int  # ... and every this many samples
+
+
+class BlockView:
+    """Views into one block of a slot: assignments there are the whole packing."""
+
+    def __init__(self, b: F64, layout: Layout) -> None:
+        self.b = b
+        self.pos, self.ref, self.u = b[POS : POS + 3], b[REF : REF + 3], b[U : U + 3]
+        self.q, self.lo, self.hi = b[Q : Q + 4], b[LO : LO + 3], b[HI : HI + 3]
+        self.con = b[FIXED : FIXED + layout.max_ids]
+        start = FIXED + layout.max_ids
+        self.plan = b[start : start + 3 * layout.horizon_n].reshape(layout.horizon_n, 3)
+
+    def pack(self, vid: int, r: StepReport, q: F64 | None, q_kind: float) -> None:
+        b = self.b
+        b[VID], b[T], b[THRUST], b[TILT] = vid, r.t_s, r.thrust_n, r.tilt_deg
+        self.pos[:] = r.pos_enu_m
+        self.ref[:] = r.ref_enu_m
+        self.u[:] = r.u_enu_m_s2
+        if q is None:
+            b[Q_KIND] = Q_NONE
+        else:
+            b[Q_KIND] = q_kind
+            self.q[:] = q
+        lo, hi = r.safe_lo_enu_m, r.safe_hi_enu_m
+        if lo is None or hi is None:
+            b[HAS_BOUNDS] = 0.0
+        else:
+            b[HAS_BOUNDS] = 1.0
+            self.lo[:] = lo if lo.ndim == 1 else lo[0]  # (N, 3) bounds: the k+1 row
+            self.hi[:] = hi if hi.ndim == 1 else hi[0]
+        y = r.predicted_y_enu_m
+        if y is None:
+            b[HAS_PLAN] = 0.0
+        else:
+            b[HAS_PLAN] = 1.0
+            self.plan[:] = y
+        con = r.constrained_by
+        b[N_CON] = len(con)
+        if con:
+            self.con[: len(con)] = con
+
+
+class _Slot:
+    """One slot of the ring and the views that fill it in place."""
+
+    def __init__(self, row: F64, layout: Layout) -> None:
+        self.row = row
+        self.fields = [BlockView(layout.block(row, i), layout) for i in range(layout.blocks)]
+        self.others = layout.others_rows(row)
+
+
+class ViewFeed:
+    """The control loop's end of the hand-off; the writer process runs behind it."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        *,
+        rrd_path: Path | None,
+        connect_url: str | None = None,
+        recording_id: str = "mavformation",
+        per_agent: bool = False,
+        wait_when_full: bool = False,
+        slots: int | None = None,
+        period_s: float = 0.2,
+        flush_every: int = 1500,
+    ) -> None:
+        n_ids = len(scenario.vehicles)
+        self.layout = lay = Layout(
+            scenario.controller.horizon_n,
+            n_ids,
+            1 if per_agent else n_ids,
+            max(n_ids - 1, 0) if per_agent else 0,
+        )
+        row_bytes = 8 * lay.slot_len
+        self.slots = slots or max(16, min(MAX_SLOTS, RING_BYTES // row_bytes))
+        if not 1 <= self.slots <= MAX_SLOTS:
+            raise ValueError(f"slots: must be in 1..{MAX_SLOTS}, got {self.slots}")
+        self.wait_when_full = wait_when_full
+        self.dropped = 0  # steps not recorded because the ring was full
+        self.waits = 0  # steps that waited for the writer (wait_when_full)
+        self.failed: str | None = None  # why the view stopped (the flight goes on)
+        self._written = self._done = 0
+        mem_fd = os.memfd_create("mavformation-view", 0)
+        wake_r, self._wake_w = os.pipe()
+        self._done_r, done_w = os.pipe()
+        try:
+            os.ftruncate(mem_fd, self.slots * row_bytes)
+            self._mm = mmap.mmap(mem_fd, self.slots * row_bytes)
+            self._ring = np.frombuffer(self._mm, dtype=np.float64).reshape(self.slots, -1)
+            os.set_blocking(self._wake_w, False)
+            os.set_blocking(self._done_r, False)
+            job = WriterJob(scenario, lay, self.slots, rrd_path, connect_url, recording_id,
+                            period_s, flush_every)  # fmt: skip
+            self.proc: subprocess.Popen[bytes] | None = subprocess.Popen(
+                [sys.executable, "-m", "mavformation.view.writer",
+                 str(mem_fd), str(wake_r), str(done_w)],
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, pass_fds=(mem_fd, wake_r, done_w),
+                env=_child_env(),
+            )  # fmt: skip
+            assert self.proc.stdin is not None
+            self.proc.stdin.write(pickle.dumps(job))
+            self.proc.stdin.close()
+        finally:
+            for fd in (mem_fd, wake_r, done_w):
+                os.close(fd)
+        self._ring.fill(0.0)  # touch every page now, not in the control loop
+        self._slot_views: list[_Slot | None] = [None] * self.slots
+
+    # --- the control loop's calls: copies and one write, never a wait unless asked -----
+
+    def put_step(self, reports: Mapping[int, StepReport], q_ned_frd: Mapping[int, F64]) -> None:
+        """Every vehicle's step (offline), with its airframe's attitude."""
+        slot = self._next()
+        if slot is None:
+            return
+        for f, (vid, r) in zip(slot.fields, reports.items(), strict=False):
+            f.pack(vid, r, q_ned_frd.get(vid), Q_NED_FRD)
+        slot.row[N_BLOCKS] = min(len(reports), self.layout.blocks)
+        self._send()
+
+    def put(self, vid: int, r: StepReport, q_enu_flu: F64 | None,
+            others_enu_m: Mapping[int, F64]) -> None:  # fmt: skip
+        """One agent's step, with its vehicle's attitude and the neighbour positions it holds."""
+        slot = self._next()
+        if slot is None:
+            return
+        slot.fields[0].pack(vid, r, q_enu_flu, Q_ENU_FLU)
+        slot.row[N_BLOCKS] = 1.0
+        rows = slot.others
+        m = 0
+        for j, p in others_enu_m.items():
+            if m == len(rows):
+                break
+            rows[m, 0] = j
+            rows[m, 1:] = p
+            m += 1
+        slot.row[N_OTHERS] = m
+        self._send()
+
+    def _next(self) -> _Slot | None:
+        """The slot to fill, or None: the view has failed, or the ring is full (dropped)."""
+        if self.failed is not None:
+            return None
+        if self._written - self._done >= self.slots and not self._room():
+            self.dropped += 1
+            return None
+        k = self._written % self.slots
+        slot = self._slot_views[k]
+        if slot is None:
+            slot = self._slot_views[k] = _Slot(self._ring[k], self.layout)
+        return slot
+
+    def _send(self) -> None:
+        """The filled slot is the writer's: one byte on the wake pipe."""
+        try:
+            os.write(self._wake_w, b"\x01")
+        except BlockingIOError:  # cannot happen (see the module's note); count, never wait
+            self.dropped += 1
+            return
+        except OSError as exc:  # the writer is gone: the flight goes on without the view
+            self._fail(f"the view's writer process stopped ({exc})")
+            return
+        self._written += 1
+
+    def _room(self) -> bool:
+        """Catch up with the writer's progress; wait for it only when asked to."""
+        while True:
+            try:
+                self._done += len(os.read(self._done_r, MAX_SLOTS))
+            except BlockingIOError:
+                pass
+            if self._written - self._done < self.slots:
+                return True
+            if not self.wait_when_full or self.proc is None or self.proc.poll() is not None:
+                return False
+            self.waits += 1
+            select.select([self._done_r], [], [], 1.0)
+
+    def wait_ready(self, timeout_s: float = 30.0) -> bool:
+        """Wait until the writer has its stream open (it says so on its stdout); a flight
+        need not wait (the ring holds the first steps), a benchmark does, for a quiet start."""
+        if self.proc is None or self.proc.stdout is None:
+            return False
+        ready, _, _ = select.select([self.proc.stdout], [], [], timeout_s)
+        return bool(ready) and self.proc.stdout.readline() == b"ready\n"
+
+    def _fail(self, why: str) -> None:
+        self.failed = why
+        print(f"view: {why}; the flight goes on without it", file=sys.stderr, flush=True)
+
+    # --- the end -----------------------------------------------------------------------
+
+    def close(self, timeout_s: float = 60.0) -> int | None:
+        """Let the writer finish (bounded); its exit status (None: it was stopped)."""
+        proc, self.proc = self.proc, None
+        if proc is None:
+            return None
+        os.close(self._wake_w)  # end of input: the writer sends the rest and exits
+        try:
+            rc: int | None = proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+            rc = None
+            self._fail(f"the view's writer did not finish within {timeout_s:.0f} s")
+        os.close(self._done_r)
+        if proc.stdout is not None:
+            proc.stdout.close()
+        del self._ring, self._slot_views
+        self._mm.close()
+        if rc not in (0, None) and self.failed is None:
+            self.failed = f"the view's writer exited with status {rc}"
+        return rc
+
+    @property
+    def pid(self) -> int | None:
+        return None if self.proc is None else self.proc.pid
+
+
+def _child_env() -> dict[str, str]:
+    """The writer imports this package from where this process found it."""
+    root = str(Path(__file__).resolve().parents[2])
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
+    return env
