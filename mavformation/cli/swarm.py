@@ -41,6 +41,7 @@ def _cmd_swarm(args: argparse.Namespace) -> int:
         secure=args.secure,
         vehicles_per_process=args.vehicles_per_process,
         host_drive=args.host_drive,
+        recording=not args.no_recording,
     )
     view_args, close_view = swarm_view(args, scenario)  # --view (docs/view.md)
     try:
@@ -104,5 +105,5 @@ def add_swarm_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
         default="loop",
         help="with K > 1: one loop serves a host's agents, or one thread per agent",
     )
-    view_cli.add_view_arguments(sw, recording=False)
+    view_cli.add_view_arguments(sw, recording=True)
     sw.set_defaults(func=_cmd_swarm)

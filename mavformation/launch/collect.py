@@ -89,4 +89,8 @@ def collect(
     if rows:
         print(f"  summary: {out / 'summary.json'}")
         print(f"  plots: {out}/trajectories_xy.png, separation.png, position_time.png")
+    if rows and opts.recording:  # recording.rrd from the merged telemetry (docs/view.md)
+        from mavformation.view.replay import record_run
+
+        record_run(out)
     return rc

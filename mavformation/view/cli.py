@@ -120,8 +120,8 @@ def run_cli(args: argparse.Namespace) -> int:
     rrd = run_dir / RRD_NAME
     agents = sorted((run_dir / "agents").glob("agent_*.rrd"))  # a SIL run flown with --view
     files: tuple[Path, ...] = (rrd,)
-    if not rrd.is_file() and agents and args.save is None and not args.from_telemetry:
-        files = tuple(agents)
+    if agents and args.save is None and not args.from_telemetry:
+        files = tuple(agents)  # richer than the swarm's recording.rrd (made from telemetry)
     elif args.save is not None or args.from_telemetry or not rrd.is_file():
         target = Path(args.save) if args.save is not None else run_dir / "replay.rrd"
         try:

@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import csv
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from mavformation.scenario.load import load_scenario
-from mavformation.view.recorder import SwarmRecorder
 from mavformation.view.samples import VehicleSample
-from mavformation.view.viewer import open_stream
 
 
 class ReplayError(Exception):
@@ -63,6 +62,9 @@ def replay_to_rrd(run_dir: Path, rrd_path: Path) -> int:
     for name in ("telemetry.csv", "scenario.toml"):
         if not (run_dir / name).is_file():
             raise ReplayError(f"{run_dir / name}: missing (a run directory has both)")
+    from mavformation.view.recorder import SwarmRecorder
+    from mavformation.view.viewer import open_stream
+
     scenario = load_scenario(run_dir / "scenario.toml")
     steps = read_samples(run_dir / "telemetry.csv")
     rec = open_stream(f"{scenario.name}-replay", rrd_path)
@@ -73,3 +75,21 @@ def replay_to_rrd(run_dir: Path, rrd_path: Path) -> int:
     recorder.close()
     del rec
     return recorder.samples
+
+
+def record_run(run_dir: Path) -> Path | None:
+    """A run's ``recording.rrd`` from its telemetry.csv + scenario.toml, after the flight (the
+    SIL swarm's collect step); said in one line. A recording that cannot be made is said and
+    changes nothing else: the run is over, and its telemetry is the record."""
+    target = run_dir / "recording.rrd"
+    try:
+        n = replay_to_rrd(run_dir, target)
+    except ImportError as exc:
+        print(f"recording: rerun-sdk is not importable ({exc}); no {target}", file=sys.stderr)
+        return None
+    except (ReplayError, OSError, RuntimeError, ValueError) as exc:
+        print(f"recording: {target} not written: {exc}", file=sys.stderr)
+        return None
+    print(f"  recording: {target} ({n} samples from telemetry.csv; replay: mavformation view "
+          f"{run_dir})")  # fmt: skip
+    return target
