@@ -10,8 +10,11 @@ and as the control thread's own CPU time (``thread_time``), and the observer cal
   loop only copying into the ring.
 
 The modes are interleaved in rounds, in a rotated order, so that the machine's drift (it is
-shared) falls on every mode alike. Ratios are p99(mode) / p99(none) over all rounds' steps
-pooled, with the spread of the per-round ratios (min..max).
+shared) falls on every mode alike. Ratios are p99(mode) / p99(none): over all rounds' steps
+pooled, with the spread of the per-round ratios (min..max), and over each step's least time in
+the rounds (the flight is deterministic, so step k is the same work in every run: its least
+time filters the interference of the other programs out). ``none_b`` over ``none`` is the
+noise of each ratio. ``observer_cpu``: the control thread's CPU time in the view's call.
 
     .venv/bin/python tools/bench_view.py [--quick] [--rounds N]   (also: tools/bench.py --only view)
 """
@@ -48,6 +51,7 @@ def step_times(mode: str, duration_s: float) -> dict[str, np.ndarray | int]:
     marks: list[float] = []
     cpu: list[float] = []
     obs: list[float] = []
+    obs_cpu: list[float] = []
 
     def progress(done: int, total: int) -> None:
         marks.append(time.perf_counter())
@@ -79,8 +83,9 @@ def step_times(mode: str, duration_s: float) -> dict[str, np.ndarray | int]:
             inner = observe
 
             def timed(reports, q_ned):  # type: ignore[no-untyped-def]
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.thread_time()
                 inner(reports, q_ned)
+                obs_cpu.append(time.thread_time() - c0)
                 obs.append(time.perf_counter() - t0)
 
         run_scenario(sc, out, plots=False, record_timing=False, progress=progress,
@@ -91,7 +96,7 @@ def step_times(mode: str, duration_s: float) -> dict[str, np.ndarray | int]:
             f.close()
             assert f.failed is None, f.failed
     return {"wall": np.diff(marks), "cpu": np.diff(cpu), "observer": np.asarray(obs),
-            "dropped": dropped, "waits": waits}  # fmt: skip
+            "observer_cpu": np.asarray(obs_cpu), "dropped": dropped, "waits": waits}  # fmt: skip
 
 
 def _ratio(a: np.ndarray, b: np.ndarray) -> float:
@@ -111,12 +116,18 @@ def bench_view(quick: bool, rounds: int | None = None) -> dict[str, object]:
         "rounds": rounds, "steps_per_run": int(round(duration / 0.02)),
         "load_avg_1min": [round(min(load), 1), round(max(load), 1)],
     }  # fmt: skip
-    pooled = {m: {k: np.concatenate([x[k] for x in runs[m]]) for k in ("wall", "cpu", "observer")}
-              for m in MODES}  # fmt: skip
+    keys = ("wall", "cpu", "observer", "observer_cpu")
+    pooled = {m: {k: np.concatenate([x[k] for x in runs[m]]) for k in keys} for m in MODES}
+    # The flight is deterministic (DAQP), so step k is the same work in every run: its least
+    # time over the rounds is its cost with the machine's interference filtered out.
+    least = {m: {k: np.min([x[k] for x in runs[m]], axis=0) for k in ("wall", "cpu")}
+             for m in MODES}  # fmt: skip
     for m in MODES:
-        row: dict[str, object] = {"wall": _pct(pooled[m]["wall"]), "cpu": _pct(pooled[m]["cpu"])}
+        row: dict[str, object] = {"wall": _pct(pooled[m]["wall"]), "cpu": _pct(pooled[m]["cpu"]),
+                                  "cpu_least_of_rounds": _pct(least[m]["cpu"])}  # fmt: skip
         if pooled[m]["observer"].size:
             row["observer"] = _pct(pooled[m]["observer"])  # the control loop's own share
+            row["observer_cpu"] = _pct(pooled[m]["observer_cpu"])
             row["dropped"] = sum(int(x["dropped"]) for x in runs[m])
             row["waited"] = sum(int(x["waits"]) for x in runs[m])
         res[m] = row
@@ -125,12 +136,13 @@ def bench_view(quick: bool, rounds: int | None = None) -> dict[str, object]:
             per = [_ratio(a[k], b[k]) for a, b in zip(runs[m], runs["none"], strict=True)]  # type: ignore[arg-type]
             res[f"{m}_{k}_p99_over_none"] = {
                 "pooled": _ratio(pooled[m][k], pooled["none"][k]),
+                "least_of_rounds": _ratio(least[m][k], least["none"][k]),
                 "rounds_min": min(per), "rounds_max": max(per),
             }  # fmt: skip
-        if m != "none_b":  # the observer's p99 as a share of the step's (no ratio noise)
-            res[f"{m}_observer_p99_over_step_p99"] = round(
-                float(np.percentile(pooled[m]["observer"], 99)
-                      / np.percentile(pooled["none"]["wall"], 99)), 4)  # fmt: skip
+        if m != "none_b":  # the observer's own CPU p99 as a share of the step's (no A/B noise)
+            res[f"{m}_observer_cpu_p99_over_step_cpu_p99"] = round(
+                float(np.percentile(pooled[m]["observer_cpu"], 99)
+                      / np.percentile(pooled["none"]["cpu"], 99)), 4)  # fmt: skip
     return res
 
 

@@ -83,14 +83,23 @@ class Page:
             os.dup2(to_chrome_r, 3)
             os.dup2(from_chrome_w, 4)
 
-        self._proc = subprocess.Popen(
-            [self.exe, *self.flags, "--remote-debugging-pipe",
-             f"--user-data-dir={self._profile.name}",
-             f"--window-size={self.width},{self.height}", "about:blank"],
-            preexec_fn=child_fds,
-            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=self.stderr,
-            close_fds=False,
-        )  # fmt: skip
+        try:
+            self._proc = subprocess.Popen(
+                [self.exe, *self.flags, "--remote-debugging-pipe",
+                 f"--user-data-dir={self._profile.name}",
+                 f"--window-size={self.width},{self.height}", "about:blank"],
+                preexec_fn=child_fds,
+                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=self.stderr,
+                close_fds=False,
+            )  # fmt: skip
+        except OSError as exc:
+            for fd in (to_chrome_r, to_chrome_w, from_chrome_r, from_chrome_w):
+                os.close(fd)
+            self._profile.cleanup()
+            raise BrowserError(
+                f"cannot start the browser {self.exe} ({exc.strerror or exc}): install "
+                "Debian's chromium (apt-get install chromium) or pass another one"
+            ) from None
         os.close(to_chrome_r)
         os.close(from_chrome_w)
         self._w = os.fdopen(to_chrome_w, "wb", buffering=0)

@@ -37,10 +37,12 @@ MAX_SLOTS = 2048
 POLL_S = 0.05  # the writer takes what the ring holds this often
 RING_BYTES = 8 << 20  # the ring's size budget (a large offline swarm gets fewer slots)
 
-# One vehicle's block (float64 offsets). Absent values: Q_KIND 0, HAS_BOUNDS 0, HAS_PLAN 0.
-VID, T, POS, REF, U, THRUST, TILT, Q_KIND, Q, HAS_BOUNDS, LO, HI, HAS_PLAN, N_CON = (
-    0, 1, 2, 5, 8, 11, 12, 13, 14, 18, 19, 22, 25, 26)  # fmt: skip
-FIXED = 27  # then the constrained_by ids (max_ids), then the plan Y_N (3 N)
+# One vehicle's block (float64 offsets): the scalars, then pos, ref, u, q, lo, hi in a row (so
+# that packing is a few assignments), then the constrained_by ids (max_ids) and the plan Y_N
+# (3 N). Absent values: Q_KIND 0, HAS_BOUNDS 0, HAS_PLAN 0.
+VID, T, THRUST, TILT, Q_KIND, HAS_BOUNDS, HAS_PLAN, N_CON = range(8)
+POS, REF, U, Q, LO, HI = 8, 11, 14, 17, 21, 24
+FIXED = 27
 Q_NONE, Q_ENU_FLU, Q_NED_FRD = 0.0, 1.0, 2.0
 N_BLOCKS, N_OTHERS = 0, 1  # a slot's header; then the blocks, then (id, x, y, z) per neighbour
 
@@ -89,39 +91,29 @@ class BlockView:
     """Views into one block of a slot: assignments there are the whole packing."""
 
     def __init__(self, b: F64, layout: Layout) -> None:
-        self.b = b
-        self.pos, self.ref, self.u = b[POS : POS + 3], b[REF : REF + 3], b[U : U + 3]
-        self.q, self.lo, self.hi = b[Q : Q + 4], b[LO : LO + 3], b[HI : HI + 3]
+        self.head, self.q = b[:POS], b[Q : Q + 4]
+        self.pos, self.ref, self.u = b[POS:REF], b[REF:U], b[U:Q]
+        self.lo, self.hi = b[LO:HI], b[HI:FIXED]
         self.con = b[FIXED : FIXED + layout.max_ids]
         start = FIXED + layout.max_ids
         self.plan = b[start : start + 3 * layout.horizon_n].reshape(layout.horizon_n, 3)
 
     def pack(self, vid: int, r: StepReport, q: F64 | None, q_kind: float) -> None:
-        b = self.b
-        b[VID], b[T], b[THRUST], b[TILT] = vid, r.t_s, r.thrust_n, r.tilt_deg
+        lo, hi, y, con = r.safe_lo_enu_m, r.safe_hi_enu_m, r.predicted_y_enu_m, r.constrained_by
+        has_b = lo is not None and hi is not None
+        self.head[:] = (vid, r.t_s, r.thrust_n, r.tilt_deg, Q_NONE if q is None else q_kind,
+                        has_b, y is not None, len(con))  # fmt: skip
         self.pos[:] = r.pos_enu_m
         self.ref[:] = r.ref_enu_m
         self.u[:] = r.u_enu_m_s2
-        if q is None:
-            b[Q_KIND] = Q_NONE
-        else:
-            b[Q_KIND] = q_kind
+        if q is not None:
             self.q[:] = q
-        lo, hi = r.safe_lo_enu_m, r.safe_hi_enu_m
-        if lo is None or hi is None:
-            b[HAS_BOUNDS] = 0.0
-        else:
-            b[HAS_BOUNDS] = 1.0
+        if has_b:
+            assert lo is not None and hi is not None
             self.lo[:] = lo if lo.ndim == 1 else lo[0]  # (N, 3) bounds: the k+1 row
             self.hi[:] = hi if hi.ndim == 1 else hi[0]
-        y = r.predicted_y_enu_m
-        if y is None:
-            b[HAS_PLAN] = 0.0
-        else:
-            b[HAS_PLAN] = 1.0
+        if y is not None:
             self.plan[:] = y
-        con = r.constrained_by
-        b[N_CON] = len(con)
         if con:
             self.con[: len(con)] = con
 

@@ -178,3 +178,35 @@ def test_served_viewer_listens_on_loopback_and_stops_whole(tmp_path):
     finally:
         viewer.stop()
     assert V.port_free(grpc) and V.port_free(web)  # the binary itself exited, not a wrapper
+
+
+def test_a_browser_that_cannot_start_is_a_clear_message(tmp_path):
+    from mavformation.view.browser import BrowserError, Page
+
+    with pytest.raises(BrowserError, match=r"cannot start the browser .*apt-get install chromium"):
+        with Page(str(tmp_path / "chromium")):
+            pass
+
+
+def test_no_browser_for_the_screenshot_is_a_clear_message(monkeypatch, capsys):
+    monkeypatch.syspath_prepend(str(ROOT / "tools"))
+    import view_screenshot
+
+    monkeypatch.setattr(view_screenshot, "chromium", lambda: None)
+    monkeypatch.setattr(sys, "argv", ["view_screenshot.py"])
+    assert view_screenshot.main() == 2
+    assert "no chromium on PATH (apt-get install chromium)" in capsys.readouterr().err
+
+
+def test_swarm_view_on_a_taken_port_says_so_and_the_swarm_flies_without_it(capsys):
+    import argparse
+
+    from mavformation.view.cli import swarm_view
+
+    with _listening_port() as s:
+        port = s.getsockname()[1]
+        args = argparse.Namespace(view="web", view_port=port, view_web_port=0)
+        agent_args, close = swarm_view(args, load_scenario(FIG8))
+    close()
+    assert agent_args == ()  # the agents get no --view-connect: nothing to wait for
+    assert f"view: port {port} on 127.0.0.1 is in use" in capsys.readouterr().err
