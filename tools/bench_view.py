@@ -22,6 +22,7 @@ noise of each ratio. ``observer_cpu``: the control thread's CPU time in the view
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import tempfile
 import time
@@ -146,14 +147,67 @@ def bench_view(quick: bool, rounds: int | None = None) -> dict[str, object]:
     return res
 
 
+BEGIN, END = "<!-- bench-view begin -->", "<!-- bench-view end -->"
+
+
+def table(res: dict[str, object]) -> str:
+    """The figures as docs/view.md shows them (between its bench-view markers)."""
+
+    def r(key: str) -> str:
+        x = res[key]  # type: ignore[index]
+        return (f"{x['least_of_rounds']:.3f} | {x['pooled']:.3f} "  # type: ignore[index]
+                f"({x['rounds_min']:.2f}..{x['rounds_max']:.2f})")  # type: ignore[index]  # fmt: skip
+
+    lines = [
+        "| mode | step CPU p99 / none's, least of rounds | pooled (per round) "
+        "| step wall p99 / none's, least of rounds | pooled (per round) "
+        "| the view's call in the loop, CPU p50 / p99 (us) | steps dropped, waited |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for m, what in (("recording", "offline recording"), ("live", "3 agents' live views"),
+                    ("none_b", "no view again (the noise)")):  # fmt: skip
+        row = res[m]
+        assert isinstance(row, dict)
+        obs = row.get("observer_cpu")
+        call = "-" if obs is None else f"{obs['p50']:.0f} / {obs['p99']:.0f}"
+        drops = "-" if obs is None else f"{row['dropped']}, {row['waited']}"
+        lines.append(f"| {what} | {r(f'{m}_cpu_p99_over_none')} | {r(f'{m}_wall_p99_over_none')} "
+                     f"| {call} | {drops} |")  # fmt: skip
+    none = res["none"]
+    assert isinstance(none, dict)
+    lines += [
+        "",
+        f"No view: step CPU p50 {none['cpu']['p50']:.0f} us, p99 {none['cpu']['p99']:.0f} us "
+        f"(least of rounds p99 {none['cpu_least_of_rounds']['p99']:.0f} us). {res['rounds']} "
+        f"rounds of {res['steps_per_run']} steps per mode; load average (1 min) "
+        f"{res['load_avg_1min'][0]}..{res['load_avg_1min'][1]} on {os.cpu_count()} cores "  # type: ignore[index]
+        f"(`tools/bench_view.py --doc docs/view.md`).",
+    ]
+    return "\n".join(lines)
+
+
+def write_doc(path: Path, res: dict[str, object]) -> None:
+    text = path.read_text()
+    a, b = text.index(BEGIN) + len(BEGIN), text.index(END)
+    path.write_text(text[:a] + "\n" + table(res) + "\n" + text[b:])
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--rounds", type=int, default=None)
+    ap.add_argument("--out", type=Path, help="also write the figures as JSON")
+    ap.add_argument("--doc", type=Path, help="rewrite the table between the markers of this page")
     args = ap.parse_args()
     print("Fig 11 offline, one control step of 3 vehicles (us):")
-    for k, v in bench_view(args.quick, args.rounds).items():
+    res = bench_view(args.quick, args.rounds)
+    for k, v in res.items():
         print(f"  {k}: {v}")
+    print(table(res))
+    if args.out is not None:
+        args.out.write_text(json.dumps(res, indent=2) + "\n")
+    if args.doc is not None:
+        write_doc(args.doc, res)
     return 0
 
 

@@ -41,6 +41,9 @@ def main() -> int:
             run_scenario(sc, out, plots=False, record_timing=False, observe=view)
         finally:
             view.close()
+        if view.failed is not None:
+            print(f"error: the recording failed: {view.failed}", file=sys.stderr)
+            return 1
         res = check_web_viewer(out / RRD_NAME, exe, screenshot=Path(args.out),
                                settle_s=args.settle_s, min_entities=48, timeout_s=args.timeout_s,
                                shoot_on_timeout=True)  # fmt: skip

@@ -80,11 +80,8 @@ def offline_session(args: argparse.Namespace, scenario: Scenario, out: Path) -> 
     )
 
     def close() -> None:
-        try:
-            view.close()
-        except RuntimeError as exc:  # the writer failed: said, the flight is not affected
-            say(f"view: {exc}")
-        if want_file and view.feed.failed is None:
+        view.close()  # a writer that failed has said why; the flight was not affected
+        if want_file and view.failed is None:
             say(f"recording: {out / RRD_NAME} (replay: mavformation view {out})")
         if viewer is not None:
             if sys.stdin.isatty():

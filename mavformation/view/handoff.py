@@ -159,18 +159,27 @@ class ViewFeed:
         self.waits = 0  # steps that waited for the writer (wait_when_full)
         self.failed: str | None = None  # why the view stopped (the flight goes on)
         self._written = self._done = 0
+        self.proc: subprocess.Popen[bytes] | None = None
+        self._slot_views: list[_Slot | None] = []
+        job = WriterJob(scenario, lay, self.slots, rrd_path, connect_url, recording_id,
+                        period_s, flush_every)  # fmt: skip
+        try:
+            self._start(job, self.slots * row_bytes)
+        except OSError as exc:  # no process, no memfd: the flight goes on without the view
+            self._fail(f"the view's writer could not start ({exc})")
+
+    def _start(self, job: WriterJob, size: int) -> None:
         mem_fd = os.memfd_create("mavformation-view", 0)
         wake_r, self._wake_w = os.pipe()
         self._done_r, done_w = os.pipe()
         try:
-            os.ftruncate(mem_fd, self.slots * row_bytes)
-            self._mm = mmap.mmap(mem_fd, self.slots * row_bytes)
+            os.ftruncate(mem_fd, size)
+            self._mm = mmap.mmap(mem_fd, size)
             self._ring = np.frombuffer(self._mm, dtype=np.float64).reshape(self.slots, -1)
+            self._ring.fill(0.0)  # touch every page now, not in the control loop
             os.set_blocking(self._wake_w, False)
             os.set_blocking(self._done_r, False)
-            job = WriterJob(scenario, lay, self.slots, rrd_path, connect_url, recording_id,
-                            period_s, flush_every)  # fmt: skip
-            self.proc: subprocess.Popen[bytes] | None = subprocess.Popen(
+            self.proc = subprocess.Popen(
                 [sys.executable, "-m", "mavformation.view.writer",
                  str(mem_fd), str(wake_r), str(done_w)],
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, pass_fds=(mem_fd, wake_r, done_w),
@@ -179,11 +188,14 @@ class ViewFeed:
             assert self.proc.stdin is not None
             self.proc.stdin.write(pickle.dumps(job))
             self.proc.stdin.close()
+        except BaseException:
+            os.close(self._wake_w)
+            os.close(self._done_r)
+            raise
         finally:
             for fd in (mem_fd, wake_r, done_w):
                 os.close(fd)
-        self._ring.fill(0.0)  # touch every page now, not in the control loop
-        self._slot_views: list[_Slot | None] = [None] * self.slots
+        self._slot_views = [None] * self.slots
 
     # --- the control loop's calls: copies and one write, never a wait unless asked -----
 
@@ -218,7 +230,7 @@ class ViewFeed:
 
     def _next(self) -> _Slot | None:
         """The slot to fill, or None: the view has failed, or the ring is full (dropped)."""
-        if self.failed is not None:
+        if self.failed is not None or self.proc is None:
             return None
         if self._written - self._done >= self.slots and not self._room():
             self.dropped += 1
@@ -285,8 +297,12 @@ class ViewFeed:
         os.close(self._done_r)
         if proc.stdout is not None:
             proc.stdout.close()
-        del self._ring, self._slot_views
-        self._mm.close()
+        del self._ring
+        self._slot_views = []
+        try:
+            self._mm.close()
+        except BufferError:  # a view into it still held somewhere: the collector frees it
+            pass
         if rc not in (0, None) and self.failed is None:
             self.failed = f"the view's writer exited with status {rc}"
         return rc

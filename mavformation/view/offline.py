@@ -43,8 +43,11 @@ class OfflineView:
     ) -> None:
         self.feed.put_step(reports, q_ned_frd)
 
+    @property
+    def failed(self) -> str | None:
+        """Why the recording is not complete (said on stderr when it happened), or None."""
+        return self.feed.failed
+
     def close(self, timeout_s: float = 120.0) -> None:
-        """Wait (bounded) for the writer to finish the recording; RuntimeError if it failed."""
+        """Wait (bounded) for the writer to finish the recording."""
         self.feed.close(timeout_s)
-        if self.feed.failed is not None:
-            raise RuntimeError(self.feed.failed)

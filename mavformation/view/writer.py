@@ -34,6 +34,7 @@ from mavformation.view import handoff as H
 from mavformation.view.samples import VehicleSample, attitude_from_ned
 
 F64 = NDArray[np.float64]
+NICE = 10  # the writer's niceness increment
 VIEWER_FLUSH_S = 3.0  # at the end, how long a viewer may take to take the rest
 
 
@@ -197,6 +198,7 @@ class Behind:
 
 def main(argv: list[str]) -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the control loop's end decides (see above)
+    os.nice(NICE)  # on a busy machine the control loop comes first; the ring absorbs the lag
     mem_fd, wake_fd, done_fd = (int(a) for a in argv)
     job = pickle.loads(sys.stdin.buffer.read())
     if not isinstance(job, H.WriterJob):

@@ -96,6 +96,16 @@ def test_a_writer_gone_is_reported_and_the_loop_goes_on(tmp_path, capsys):
     assert capsys.readouterr().err.count("the flight goes on without it") == 1
 
 
+def test_a_writer_that_cannot_start_is_said_and_the_loop_goes_on(monkeypatch, tmp_path, capsys):
+    monkeypatch.setattr(sys, "executable", str(tmp_path / "no-python"))
+    view = LiveView(load_scenario(FIG8), 1, rrd_path=tmp_path / "a.rrd")
+    assert view.failed is not None and "could not start" in view.failed
+    view(_report(0))  # a no-op
+    view.close()
+    assert "the flight goes on without it" in capsys.readouterr().err
+    assert not (tmp_path / "a.rrd").exists()
+
+
 def test_a_writer_that_cannot_write_says_why(tmp_path, capfd):
     sc = load_scenario(FIG8)
     view = LiveView(sc, 1, rrd_path=tmp_path / "no" / "such" / "dir" / "a.rrd")

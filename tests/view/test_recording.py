@@ -33,6 +33,7 @@ def fig11_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
         run_scenario(sc, out, plots=False, record_timing=False, observe=view)
     finally:
         view.close()
+    assert view.failed is None and view.feed.dropped == 0
     return out, sc
 
 
