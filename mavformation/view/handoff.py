@@ -2,16 +2,18 @@
 (mavformation/view/writer.py) turns it into rerun columns.
 
 Building a step's samples and rerun's arrow columns is Python work that holds the GIL, so a
-thread would not take it off the control loop. Here the control loop copies each step in place
-into a slot of a ring (a memfd both processes map) and writes one byte to a pipe; the writer
-wakes on its own clock (``POLL_S``), not on each byte, so the loop never causes a context switch.
+thread would not take it off the control loop. Here the control loop packs each step into a
+staging row (numpy views made once), copies the row into the next slot of a ring (a memfd both
+processes map), and every ``announce_every`` steps writes one byte to a pipe. The writer wakes
+on its own clock (``POLL_S``), not on the bytes, so the loop never causes a context switch.
 When the ring is full (the writer is behind) the step is dropped and counted (``dropped``); an
 offline run, which is not real time, may wait instead (``wait_when_full``).
 
-Synchronisation: one byte on the ``wake`` pipe per slot written, one byte on the ``done`` pipe
-per slot the writer has copied out. The pipes' system calls order the shared-memory accesses
-between the two processes, and neither pipe can fill: at most ``slots`` bytes are ever unread,
-and ``slots`` <= MAX_SLOTS is below a pipe's smallest capacity (one page).
+Synchronisation: each byte on the ``wake`` pipe is the number of slots written since the last
+one; the writer sends the same bytes back on the ``done`` pipe once it has copied those slots
+out. The pipes' system calls order the shared-memory accesses between the two processes, and
+neither pipe can fill: at most ``slots`` bytes are ever unread, and ``slots`` <= MAX_SLOTS is
+below a pipe's smallest capacity (one page).
 """
 
 from __future__ import annotations
@@ -98,8 +100,12 @@ class BlockView:
         start = FIXED + layout.max_ids
         self.plan = b[start : start + 3 * layout.horizon_n].reshape(layout.horizon_n, 3)
 
-    def pack(self, vid: int, r: StepReport, q: F64 | None, q_kind: float) -> None:
-        lo, hi, y, con = r.safe_lo_enu_m, r.safe_hi_enu_m, r.predicted_y_enu_m, r.constrained_by
+    def pack(
+        self, vid: int, r: StepReport, q: F64 | None, q_kind: float, plan: bool = True
+    ) -> None:
+        """``plan``: this step's Y_N too (the feed decimates it, ``plan_every``)."""
+        lo, hi, con = r.safe_lo_enu_m, r.safe_hi_enu_m, r.constrained_by
+        y = r.predicted_y_enu_m if plan else None
         has_b = lo is not None and hi is not None
         self.head[:] = (vid, r.t_s, r.thrust_n, r.tilt_deg, Q_NONE if q is None else q_kind,
                         has_b, y is not None, len(con))  # fmt: skip
@@ -142,8 +148,16 @@ class ViewFeed:
         slots: int | None = None,
         period_s: float = 0.2,
         flush_every: int = 1500,
+        plan_every: int = 1,
+        announce_every: int = 10,
     ) -> None:
         n_ids = len(scenario.vehicles)
+        if plan_every < 1:
+            raise ValueError(f"plan_every: must be >= 1 (steps), got {plan_every}")
+        self.plan_every = plan_every
+        if not 1 <= announce_every <= 255:
+            raise ValueError(f"announce_every: must be in 1..255 (steps), got {announce_every}")
+        self.announce_every = announce_every
         self.layout = lay = Layout(
             scenario.controller.horizon_n,
             n_ids,
@@ -160,7 +174,8 @@ class ViewFeed:
         self.failed: str | None = None  # why the view stopped (the flight goes on)
         self._written = self._done = 0
         self.proc: subprocess.Popen[bytes] | None = None
-        self._slot_views: list[_Slot | None] = []
+        self._unannounced = 0  # slots written but not yet told to the writer
+        self._stage = _Slot(np.zeros(lay.slot_len), lay)  # packed here, copied in one go
         job = WriterJob(scenario, lay, self.slots, rrd_path, connect_url, recording_id,
                         period_s, flush_every)  # fmt: skip
         try:
@@ -195,17 +210,17 @@ class ViewFeed:
         finally:
             for fd in (mem_fd, wake_r, done_w):
                 os.close(fd)
-        self._slot_views = [None] * self.slots
 
-    # --- the control loop's calls: copies and one write, never a wait unless asked -----
+    # --- the control loop's calls: copies, a write now and then, never a wait unless asked --
 
     def put_step(self, reports: Mapping[int, StepReport], q_ned_frd: Mapping[int, F64]) -> None:
         """Every vehicle's step (offline), with its airframe's attitude."""
         slot = self._next()
         if slot is None:
             return
+        plan = self._written % self.plan_every == 0
         for f, (vid, r) in zip(slot.fields, reports.items(), strict=False):
-            f.pack(vid, r, q_ned_frd.get(vid), Q_NED_FRD)
+            f.pack(vid, r, q_ned_frd.get(vid), Q_NED_FRD, plan)
         slot.row[N_BLOCKS] = min(len(reports), self.layout.blocks)
         self._send()
 
@@ -215,7 +230,7 @@ class ViewFeed:
         slot = self._next()
         if slot is None:
             return
-        slot.fields[0].pack(vid, r, q_enu_flu, Q_ENU_FLU)
+        slot.fields[0].pack(vid, r, q_enu_flu, Q_ENU_FLU, self._written % self.plan_every == 0)
         slot.row[N_BLOCKS] = 1.0
         rows = slot.others
         m = 0
@@ -229,35 +244,37 @@ class ViewFeed:
         self._send()
 
     def _next(self) -> _Slot | None:
-        """The slot to fill, or None: the view has failed, or the ring is full (dropped)."""
+        """The staging slot to fill, or None: the view has failed, or the ring is full."""
         if self.failed is not None or self.proc is None:
             return None
         if self._written - self._done >= self.slots and not self._room():
             self.dropped += 1
             return None
-        k = self._written % self.slots
-        slot = self._slot_views[k]
-        if slot is None:
-            slot = self._slot_views[k] = _Slot(self._ring[k], self.layout)
-        return slot
+        return self._stage
 
     def _send(self) -> None:
-        """The filled slot is the writer's: one byte on the wake pipe."""
+        """The staged step into the ring; the writer is told every ``announce_every``."""
+        self._ring[self._written % self.slots] = self._stage.row
+        self._written += 1
+        self._unannounced += 1
+        if self._unannounced >= self.announce_every:
+            self._announce()
+
+    def _announce(self) -> None:
+        """One byte on the wake pipe: how many slots were written since the last one."""
+        n, self._unannounced = self._unannounced, 0
         try:
-            os.write(self._wake_w, b"\x01")
-        except BlockingIOError:  # cannot happen (see the module's note); count, never wait
-            self.dropped += 1
-            return
+            os.write(self._wake_w, bytes((n,)))
         except OSError as exc:  # the writer is gone: the flight goes on without the view
             self._fail(f"the view's writer process stopped ({exc})")
-            return
-        self._written += 1
 
     def _room(self) -> bool:
         """Catch up with the writer's progress; wait for it only when asked to."""
-        while True:
+        if self._unannounced:
+            self._announce()  # the writer cannot free what it has not been told of
+        while self.failed is None:
             try:
-                self._done += len(os.read(self._done_r, MAX_SLOTS))
+                self._done += sum(os.read(self._done_r, MAX_SLOTS))
             except BlockingIOError:
                 pass
             if self._written - self._done < self.slots:
@@ -266,6 +283,7 @@ class ViewFeed:
                 return False
             self.waits += 1
             select.select([self._done_r], [], [], 1.0)
+        return False
 
     def wait_ready(self, timeout_s: float = 30.0) -> bool:
         """Wait until the writer has its stream open (it says so on its stdout); a flight
@@ -283,6 +301,8 @@ class ViewFeed:
 
     def close(self, timeout_s: float = 60.0) -> int | None:
         """Let the writer finish (bounded); its exit status (None: it was stopped)."""
+        if self.proc is not None and self._unannounced and self.failed is None:
+            self._announce()
         proc, self.proc = self.proc, None
         if proc is None:
             return None
@@ -298,7 +318,6 @@ class ViewFeed:
         if proc.stdout is not None:
             proc.stdout.close()
         del self._ring
-        self._slot_views = []
         try:
             self._mm.close()
         except BufferError:  # a view into it still held somewhere: the collector frees it

@@ -114,9 +114,10 @@ def run(mem_fd: int, wake_fd: int, done_fd: int, job: H.WriterJob) -> None:
         if got == b"":
             break  # end of input
         if got:
-            rows = [ring[(read + k) % job.slots].copy() for k in range(len(got))]
-            read += len(got)
-            os.write(done_fd, got)  # the slots are free again
+            n = sum(got)  # each byte: how many slots were written since the last one
+            rows = [ring[(read + k) % job.slots].copy() for k in range(n)]
+            read += n
+            os.write(done_fd, got)  # the same counts back: the slots are free again
             for row in rows:
                 pending += add_row(recorder, row, lay, mpc)
         if pending and time.monotonic() - sent_at >= job.period_s:

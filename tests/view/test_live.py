@@ -89,9 +89,10 @@ def test_a_writer_gone_is_reported_and_the_loop_goes_on(tmp_path, capsys):
     os.kill(pid, signal.SIGKILL)
     assert view.feed.proc is not None
     view.feed.proc.wait()
-    view(_report(0))  # the pipe's reader is gone: said once, not raised
+    for k in range(view.feed.announce_every):  # the next announcement finds its pipe broken
+        view(_report(k))  # said once, not raised
     assert view.failed is not None and "writer process stopped" in view.failed
-    view(_report(1))  # after a failure the loop's call is a no-op
+    view(_report(99))  # after a failure the loop's call is a no-op
     view.close()
     assert capsys.readouterr().err.count("the flight goes on without it") == 1
 
