@@ -87,6 +87,7 @@ class WriterJob:
     recording_id: str
     period_s: float  # send to a viewer at least this often (wall time)
     flush_every: int  # ... and every this many samples
+    idle: bool  # run only on a CPU nothing else wants (SCHED_IDLE; else nice +10)
 
 
 class BlockView:
@@ -176,8 +177,11 @@ class ViewFeed:
         self.proc: subprocess.Popen[bytes] | None = None
         self._unannounced = 0  # slots written but not yet told to the writer
         self._stage = _Slot(np.zeros(lay.slot_len), lay)  # packed here, copied in one go
+        # A live loop drops what the writer cannot take, so the writer may yield to everything
+        # else (SCHED_IDLE: it never preempts the loop); an offline run waits for it, so it
+        # only yields (nice +10).
         job = WriterJob(scenario, lay, self.slots, rrd_path, connect_url, recording_id,
-                        period_s, flush_every)  # fmt: skip
+                        period_s, flush_every, idle=not wait_when_full)  # fmt: skip
         try:
             self._start(job, self.slots * row_bytes)
         except OSError as exc:  # no process, no memfd: the flight goes on without the view

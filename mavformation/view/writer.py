@@ -199,12 +199,16 @@ class Behind:
 
 def main(argv: list[str]) -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the control loop's end decides (see above)
-    os.nice(NICE)  # on a busy machine the control loop comes first; the ring absorbs the lag
     mem_fd, wake_fd, done_fd = (int(a) for a in argv)
     job = pickle.loads(sys.stdin.buffer.read())
     if not isinstance(job, H.WriterJob):
         print("view: writer: stdin is not a WriterJob", file=sys.stderr)
         return 2
+    # On a busy machine the control loop comes first; the ring absorbs the writer's lag.
+    if job.idle:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    else:
+        os.nice(NICE)
     try:
         run(mem_fd, wake_fd, done_fd, job)
     except Exception as exc:
