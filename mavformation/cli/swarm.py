@@ -54,6 +54,7 @@ def _cmd_swarm(args: argparse.Namespace) -> int:
         vehicles=args.vehicles,
         autopilot_bin=_autopilot_bin(args),
         ignore_disturbances=args.ignore_disturbances,
+        recording=not args.no_recording,
     )
     view_args, close_view = swarm_view(args, scenario)  # --view (docs/view.md)
     try:
@@ -139,5 +140,5 @@ def add_swarm_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
         help="real autopilots: fly without the scenario's disturbances (default: as their "
         "simulated wind, or refused if the wind cannot apply one)",
     )  # fmt: skip
-    view_cli.add_view_arguments(sw, recording=False)
+    view_cli.add_view_arguments(sw, recording=True)
     sw.set_defaults(func=_cmd_swarm)
