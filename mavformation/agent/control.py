@@ -43,6 +43,7 @@ from mavformation.agent.ports import (
 from mavformation.core.constraints import dominant_axes, merged_bounds, merged_motion_bounds
 from mavformation.core.formation import VirtualStructure
 from mavformation.core.inner_loop import InnerLoopObserver
+from mavformation.core.leg_reference import LegReference
 from mavformation.core.model import incremental_state
 from mavformation.core.mpc import FormationMpc, MpcStep, SolveStatus
 from mavformation.core.params import CollisionRule, MpcConfig
@@ -125,9 +126,11 @@ def _separation_planner(cfg: AgentConfig) -> SeparationPlanner | None:
 
 
 class FormationAgent:
-    def __init__(self, cfg: AgentConfig, structure: VirtualStructure) -> None:
+    def __init__(self, cfg: AgentConfig, structure: VirtualStructure | LegReference) -> None:
         self.cfg = cfg
         self.structure = structure
+        # A scenario with [[legs]]: this agent's own view of the current leg (core/legs.py).
+        self.legs = structure if isinstance(structure, LegReference) else None
         self.separation = _separation_planner(cfg)  # None with the paper's rule
         budget = 0 if self.separation is None else len(self.separation.neighbour_ids)
         self.mpc = FormationMpc(cfg.mpc, budget)
@@ -170,6 +173,13 @@ class FormationAgent:
             return self.structure.reference_enu_m(vid, t_s + self._times)
         r = self.structure.reference_enu_m(vid, np.array([t_s]))
         return np.repeat(r, self.cfg.mpc.horizon_n + 1, axis=0)
+
+    def leg_status(self) -> tuple[int, bool]:
+        """(current leg index, settled in it) as published with the own state."""
+        if self.legs is None:
+            return (0, False)
+        st = self.legs.status()
+        return (st.index, st.settled)
 
     def _collision_rows(
         self, own: OwnState, neighbours: Mapping[int, NeighbourState]
@@ -267,6 +277,8 @@ class FormationAgent:
             # y(k): the reported position (the observed one lags a constant unmodelled
             # acceleration c by lambda^2 c gap^2 / b, core.state_filter; its increments do not)
             xi[-3:] = own.pos_enu_m
+        if self.legs is not None:  # the leg may change this step (only the references move)
+            self.legs.observe(own.t_s, own.pos_enu_m, neighbours)
         refs = self._references(own.t_s)
         ref = refs[1:]
         self._slot_enu_m = refs[0]
@@ -349,7 +361,9 @@ class AgentLoop:
         own = self.link.latest_state()
         if own is not None:
             self._own = own
-            self.bus.publish(NeighbourState.of(self.agent.cfg.vehicle_id, own))
+            self.bus.publish(
+                NeighbourState.of(self.agent.cfg.vehicle_id, own, self.agent.leg_status())
+            )
         return own
 
     def act(self) -> StepReport | None:

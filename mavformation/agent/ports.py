@@ -43,11 +43,18 @@ class NeighbourState:
     pos_enu_m: Vec3
     vel_enu_m_s: Vec3
     seq: int
+    # The sender's formation leg (core/leg_reference.py): index and latched settled flag
+    # (payload v2; a v1 payload reads as leg 0, not settled).
+    leg_index: int = 0
+    leg_settled: bool = False
 
     @classmethod
-    def of(cls, vehicle_id: int, own: OwnState) -> NeighbourState:
-        """What vehicle ``vehicle_id`` publishes of its own state (the one place it is built)."""
-        return cls(vehicle_id, own.t_s, own.pos_enu_m, own.vel_enu_m_s, own.seq)
+    def of(
+        cls, vehicle_id: int, own: OwnState, leg: tuple[int, bool] = (0, False)
+    ) -> NeighbourState:
+        """What vehicle ``vehicle_id`` publishes of its own state (the one place it is built);
+        ``leg``: its (leg index, settled) from FormationAgent.leg_status()."""
+        return cls(vehicle_id, own.t_s, own.pos_enu_m, own.vel_enu_m_s, own.seq, leg[0], leg[1])
 
 
 @dataclass(frozen=True)

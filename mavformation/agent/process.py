@@ -19,7 +19,7 @@ from mavformation.agent.control import AgentConfig, FormationAgent
 from mavformation.agent.mission import Mission
 from mavformation.agent.mission_protocol import MissionClock
 from mavformation.agent.options import AgentOptions, link_config, mission_config
-from mavformation.core.formation import VirtualStructure
+from mavformation.core.leg_reference import agent_reference
 
 
 def build_mission(
@@ -28,9 +28,8 @@ def build_mission(
     """The agent's mission on its MAVLink link (binds the API port: LinkError if it cannot)."""
     sc, v = o.scenario, o.vehicle_id
     vspec = next(x for x in sc.vehicles if x.vehicle_id == v)
-    agent = FormationAgent(
-        AgentConfig(v, sc.controller, vspec.collision), VirtualStructure(sc.formation)
-    )
+    reference = agent_reference(sc.formation, sc.legs, v)
+    agent = FormationAgent(AgentConfig(v, sc.controller, vspec.collision), reference)
     link = MavlinkVehicleLink(link_config(o), on_state=on_state)
     return Mission(mission_config(o, retry_connect), agent, link)
 

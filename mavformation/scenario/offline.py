@@ -29,8 +29,10 @@ from mavformation.core.frames import (
     normalized_thrust,
     q_ned_frd_from_q_enu_flu,
 )
+from mavformation.core.leg_reference import agent_reference
 from mavformation.launch.faults import FaultSpec
 from mavformation.scenario.faulty_medium import FaultyMediumBus
+from mavformation.scenario.legs_report import write_leg_history
 from mavformation.scenario.load import write_scenario_copy
 from mavformation.scenario.plot_worker import PlotJob
 from mavformation.scenario.report import build_report
@@ -202,7 +204,8 @@ def run_scenario(
         air = profile_airframe(v.profile, v.params, enu_to_ned(v.start_enu_m), yaw_rad=yaw_ned)
         c = scenario.controller
         link = InMemoryVehicleLink(air, c.mass_kg, c.g_m_s2, c.ts_s)
-        agent = FormationAgent(agent_config(scenario, v), structure)
+        reference = agent_reference(scenario.formation, scenario.legs, v.vehicle_id, structure)
+        agent = FormationAgent(agent_config(scenario, v), reference)
         dist = [
             to_plant_disturbance(d) for d in scenario.disturbances if d.vehicle_id == v.vehicle_id
         ]
@@ -240,6 +243,8 @@ def run_scenario(
         raise
     finally:
         writer.close()
+    if scenario.legs:  # when each agent began each leg (mavformation/scenario/legs_report.py)
+        write_leg_history(out_dir, scenario, {vid: loop.agent for vid, loop, _, _ in loops})
     try:
         summary = build_report(out_dir, scenario, plots=False)
     except BaseException:

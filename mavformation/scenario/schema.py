@@ -10,9 +10,10 @@ Format and rules: ``docs/scenarios.md``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
+from mavformation.core.legs import Leg, check_legs
 from mavformation.core.params import CollisionRule, Formation, MpcConfig
 from sim_vehicles.physics.params import VehicleParams
 from sim_vehicles.physics.profiles import ProfileName
@@ -139,6 +140,8 @@ class Scenario:
     protection_radius_m: float = 0.3  # l of Fig 4 [m]; starts closer than 2 l are refused
     description: str = ""
     overrides: tuple[str, ...] = ()  # --set KEY=VALUE items applied over the file
+    # [[legs]]: slot sets flown in sequence (core/legs.py); formation.slots is then leg 0's.
+    legs: tuple[Leg, ...] = ()
 
     def __post_init__(self) -> None:
         if not self.name.strip():
@@ -158,6 +161,8 @@ class Scenario:
         if not self.vehicles:
             raise ValueError("vehicles: at least one [[vehicles]] entry is required")
         index = self._check_vehicles()
+        if self.legs:
+            self._take_leg_slots(index)
         self._check_slots(index)
         for k, d in enumerate(self.disturbances):
             key = f"disturbances[{k}]"
@@ -252,6 +257,17 @@ class Scenario:
                     f"d_m[{a}] = {rule.d_m[a]:g} m, so the rule would be broken from t = 0; "
                     "set active_from_s > 0 (after the formation has formed) or move the starts"
                 )
+
+    def _take_leg_slots(self, index: dict[int, int]) -> None:
+        """With [[legs]] the slots are the legs': formation.slots becomes leg 0's."""
+        if self.formation.slots and self.formation.slots != self.legs[0].slots:
+            raise ValueError(
+                "formation.slots: give the slots in [[legs]] when the scenario has legs "
+                "(formation.slots is then the first leg's)"
+            )
+        check_legs(self.legs, index, self.duration_s)
+        formation = replace(self.formation, slots=self.legs[0].slots)
+        object.__setattr__(self, "formation", formation)
 
     def _check_slots(self, index: dict[int, int]) -> None:
         slotted = set()
