@@ -12,9 +12,11 @@ from pathlib import Path
 from typing import Any
 
 from mavformation.launch.faults import FaultSpec
+from mavformation.scenario.legs_report import leg_metrics, read_leg_history
 from mavformation.scenario.load import loads_scenario
 from mavformation.scenario.offline import run_scenario
 from mavformation.scenario.report import read_tracks
+from mavformation.sweep.crossings import CrossingFormations, crossing_scenario_text
 from mavformation.sweep.generate import random_scenario_text
 from mavformation.sweep.metrics import flight_metrics
 from mavformation.sweep.spec import RandomFormations, SweepSpec
@@ -29,6 +31,7 @@ class Case:
     seed: int | None = None
     scenario: str | None = None  # file of a grid case
     sets: tuple[str, ...] = ()  # the sweep's and the grid point's --set items
+    generator: str = "random"  # of a seeded case: "random" (generate.py) or "crossings"
 
 
 def _toml_value(v: Any) -> str:
@@ -48,6 +51,12 @@ def sweep_cases(spec: SweepSpec) -> list[Case]:
         lo, hi = spec.random.seeds
         group = "random" if spec.faults is None else f"random, faults {spec.faults.describe()}"
         cases += [Case(f"random-{s:06d}", group, seed=s, sets=spec.set) for s in range(lo, hi + 1)]
+    if spec.crossings is not None:
+        lo, hi = spec.crossings.seeds
+        cases += [
+            Case(f"crossings-{s:06d}", "crossings", seed=s, sets=spec.set, generator="crossings")
+            for s in range(lo, hi + 1)
+        ]
     for g in spec.grids:
         keys = [k for k, _ in g.set]
         for point in itertools.product(*(vals for _, vals in g.set)):
@@ -65,6 +74,7 @@ class FlyOptions:
     recovery_tol_m: float
     keep_dir: str | None = None  # keep each case's run directory under here
     faults: FaultSpec | None = None
+    crossings: CrossingFormations | None = None
 
 
 def fly_case(case: Case, opts: FlyOptions) -> dict[str, Any]:
@@ -74,7 +84,11 @@ def fly_case(case: Case, opts: FlyOptions) -> dict[str, Any]:
     t0 = time.perf_counter()
     tmp = None
     try:
-        if case.seed is not None:
+        if case.seed is not None and case.generator == "crossings":
+            assert opts.crossings is not None
+            text = crossing_scenario_text(case.seed, opts.crossings)
+            scenario = loads_scenario(text, f"<crossings seed {case.seed}>", case.sets)
+        elif case.seed is not None:
             assert opts.random is not None
             text = random_scenario_text(case.seed, opts.random, opts.recovery_window_s)
             scenario = loads_scenario(text, f"<random seed {case.seed}>", case.sets)
@@ -92,6 +106,9 @@ def fly_case(case: Case, opts: FlyOptions) -> dict[str, Any]:
         run_scenario(scenario, out, plots=False, medium_faults=opts.faults, fault_seed=seed)
         tracks = read_tracks(out / "telemetry.csv")
         record.update(flight_metrics(scenario, tracks, opts.recovery_window_s, opts.recovery_tol_m))
+        if scenario.legs:  # every leg reached within recovery_tol_m (scenario/legs_report.py)
+            history = read_leg_history(out)
+            record.update(leg_metrics(scenario, tracks, history, opts.recovery_tol_m))
         record["error"] = None
     except Exception as exc:  # a case that fails is recorded with its error; the sweep goes on
         record["error"] = f"{type(exc).__name__}: {exc}"

@@ -101,7 +101,7 @@ def run_sweep(
     todo = [c for c in cases if c.case_id not in done]
     opts = FlyOptions(
         spec.random, spec.recovery_window_s, spec.recovery_tol_m,
-        str(out / "runs") if keep_runs else None, spec.faults,
+        str(out / "runs") if keep_runs else None, spec.faults, spec.crossings,
     )  # fmt: skip
     show = _progress(spec.name, len(cases))
     n_done, n_err = len(cases) - len(todo), 0
@@ -137,7 +137,9 @@ def run_sweep(
         f"every vehicle within {spec.recovery_tol_m:g} m of its slot from "
         f"{spec.recovery_window_s:g} s after the last push on"
     )
-    table, timing = render_tables(spec.name, records, spec.rule_tol_m, recovery, TWO_L_M)
+    table, timing = render_tables(
+        spec.name, records, spec.rule_tol_m, recovery, TWO_L_M, spec.recovery_tol_m
+    )
     (out / "table.md").write_text(table)
     (out / "timing.md").write_text(timing)
     if plots and records:

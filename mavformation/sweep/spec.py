@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from mavformation.launch.faults import FaultSpec
+from mavformation.sweep.crossings import CrossingFormations
 
 MAX_SEED = 2**32 - 1
 MAX_CASES = 100_000
@@ -117,10 +118,12 @@ class SweepSpec:
     recovery_tol_m: float = 0.3
     rule_tol_m: float = 0.05
     faults: FaultSpec | None = None  # the neighbour states' network (offline medium faults)
+    crossings: CrossingFormations | None = None  # formation changes where vehicles cross
 
 
 _TOP = {
     "name", "set", "recovery_window_s", "recovery_tol_m", "rule_tol_m", "random", "grid", "faults",
+    "crossings",
 }  # fmt: skip
 
 
@@ -157,11 +160,18 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
     random = None
     if "random" in doc:
         random = _random(doc["random"], fail)
+    crossings = None
+    if "crossings" in doc:
+        crossings = _random(doc["crossings"], fail, CrossingFormations, "crossings")
     grids = tuple(_grid(g, k, p.parent, fail) for k, g in enumerate(_tables(doc, "grid", fail)))
-    if random is None and not grids:
-        raise fail("random", "a sweep needs a [random] table or at least one [[grid]]")
+    if random is None and crossings is None and not grids:
+        raise fail(
+            "random", "a sweep needs a [random] or [crossings] table or at least one [[grid]]"
+        )
     faults = _faults(doc["faults"], fail) if "faults" in doc else None
-    return SweepSpec(name, src, random, grids, tuple(sets), **numbers, faults=faults)
+    return SweepSpec(
+        name, src, random, grids, tuple(sets), **numbers, faults=faults, crossings=crossings
+    )
 
 
 def _faults(table: object, fail: Any) -> FaultSpec:
@@ -185,29 +195,31 @@ def _tables(doc: dict[str, Any], key: str, fail: Any) -> list[dict[str, Any]]:
     return v
 
 
-def _random(table: object, fail: Any) -> RandomFormations:
+def _random(table: object, fail: Any, cls: Any = RandomFormations, top: str = "random") -> Any:
+    """A generator's table (``[random]``: RandomFormations, ``[crossings]``: CrossingFormations)."""
     if not isinstance(table, dict):
-        raise fail("random", "must be a table")
-    known = {f.name: f for f in fields(RandomFormations)}
+        raise fail(top, "must be a table")
+    known = {f.name: f for f in fields(cls)}
     kwargs: dict[str, Any] = {}
     for key, value in table.items():
         if key not in known:
-            raise fail(f"random.{key}", f"unknown key (known: {', '.join(known)})")
-        default = getattr(RandomFormations(), key)
+            raise fail(f"{top}.{key}", f"unknown key (known: {', '.join(known)})")
+        default = getattr(cls(), key)
         if isinstance(default, tuple):
-            if not isinstance(value, list) or (key != "push_kinds" and len(value) != 2):
-                raise fail(f"random.{key}", f"must be a list like {list(default)}")
+            free = key in ("push_kinds", "speeds_m_s")  # lists of any length
+            if not isinstance(value, list) or (not free and len(value) != 2):
+                raise fail(f"{top}.{key}", f"must be a list like {list(default)}")
             kind = str if key == "push_kinds" else type(default[0])
             if not all(_is(v, kind) for v in value):
-                raise fail(f"random.{key}", f"every element must be {kind.__name__}, got {value!r}")
+                raise fail(f"{top}.{key}", f"every element must be {kind.__name__}, got {value!r}")
             value = tuple(float(v) if kind is float else v for v in value)
         elif not _is(value, type(default)):
-            raise fail(f"random.{key}", f"must be {type(default).__name__}, got {value!r}")
+            raise fail(f"{top}.{key}", f"must be {type(default).__name__}, got {value!r}")
         kwargs[key] = float(value) if isinstance(default, float) else value
     try:
-        return RandomFormations(**kwargs)
+        return cls(**kwargs)
     except ValueError as exc:
-        raise fail("random." + str(exc).split(":")[0], str(exc).split(": ", 1)[1]) from None
+        raise fail(f"{top}." + str(exc).split(":")[0], str(exc).split(": ", 1)[1]) from None
 
 
 def _is(value: object, kind: type) -> bool:

@@ -46,15 +46,35 @@ def group_rows(
                 "clear_2l": (sum(d >= two_l_m for d in dists), len(dists)),
                 "min_distance_m": min(dists, default=None),
                 "qp_failures": sum(r["qp_failures"] for r in ok),
+                "legs": _legs_cells(ok),
             }
         )
     return rows
 
 
+def _legs_cells(ok: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """Formation changes (records with legs): every leg reached, agents agreed, worst error."""
+    legged = [r for r in ok if r.get("legs_total")]
+    if not legged:
+        return None
+    worst = [e for r in legged for e in r["leg_error_m"] if e is not None]
+    return {
+        "all_reached": (sum(r["legs_reached"] == r["legs_total"] for r in legged), len(legged)),
+        "agreed": (sum(bool(r["legs_agreed"]) for r in legged), len(legged)),
+        "legs": (sum(r["legs_reached"] for r in legged), sum(r["legs_total"] for r in legged)),
+        "worst_leg_error_m": max(worst, default=None),
+    }
+
+
 def render_tables(
-    name: str, records: list[dict[str, Any]], rule_tol_m: float, recovery: str, two_l_m: float
+    name: str,
+    records: list[dict[str, Any]],
+    rule_tol_m: float,
+    recovery: str,
+    two_l_m: float,
+    leg_tol_m: float = 0.3,
 ) -> tuple[str, str]:
-    """(table.md, timing.md) texts."""
+    """(table.md, timing.md) texts; ``leg_tol_m``: a leg's "reached" (the spec's recovery_tol_m)."""
     rows = group_rows(records, rule_tol_m, two_l_m)
     lines = [
         f"# Sweep {name}: {len(records)} cases",
@@ -72,6 +92,24 @@ def render_tables(
             f"| {_fmt(r['worst_margin_m'])} | {_pct(*r['recovered'])} | {_fmt(r['max_climb_m'])} "
             f"| {_pct(*r['clear_2l'])} | {_fmt(r['min_distance_m'])} | {r['qp_failures']} |"
         )
+    legged = [r for r in rows if r["legs"] is not None]
+    if legged:
+        lines += [
+            "",
+            "Formation changes: a leg is reached when, after its slot ramp and before the next "
+            f"leg, every vehicle is within {leg_tol_m:g} m of its slot at once; a "
+            "deadlock would leave a leg unreached (the next waits for it).",
+            "",
+            "| group | cases with every leg reached | legs reached | agents agreed on every "
+            "change | worst leg's closest approach (m) |",
+            "| --- | --- | --- | --- | --- |",
+        ]
+        for r in legged:
+            c = r["legs"]
+            lines.append(
+                f"| {r['group']} | {_pct(*c['all_reached'])} | {_pct(*c['legs'])} "
+                f"| {_pct(*c['agreed'])} | {_fmt(c['worst_leg_error_m'])} |"
+            )
     errors = [r for r in records if r["error"] is not None]
     if errors:
         lines += ["", "Errors:", ""] + [f"- {r['case']}: {r['error']}" for r in errors[:50]]

@@ -81,9 +81,13 @@ def check_decode(buf: bytes) -> None:
     except wire.PayloadError as exc:
         assert isinstance(exc.reason, wire.PayloadReason)
         return
-    assert len(buf) == wire.PAYLOAD_V1_SIZE and 1 <= st_.vehicle_id <= wire.MAX_VEHICLE_ID
+    assert len(buf) in (wire.PAYLOAD_V1_SIZE, wire.PAYLOAD_V2_SIZE)
+    assert 1 <= st_.vehicle_id <= wire.MAX_VEHICLE_ID
     assert all(math.isfinite(v) for v in (st_.t_s, *st_.pos_enu_m, *st_.vel_enu_m_s))
-    assert wire.encode_state(st_) == buf[:3] + b"\x00" + buf[4:]  # flags are ignored
+    if len(buf) == wire.PAYLOAD_V1_SIZE:
+        assert wire.encode_state(st_) == buf[:3] + b"\x00" + buf[4:]  # flags are ignored
+    else:  # v2: unused flag bits are ignored, leg 0 not settled goes back as v1
+        assert wire.decode_state(wire.encode_state(st_)) == st_
 
 
 def test_decoder_only_raises_payload_error() -> None:

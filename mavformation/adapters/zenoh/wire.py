@@ -1,4 +1,4 @@
-"""What goes on the wire between agents: the Zenoh key space and the state payload v1.
+"""What goes on the wire between agents: the Zenoh key space and the state payloads v1 and v2.
 
 Pure: standard library ``struct``/``math``/``re`` and numpy only (no zenoh). See docs/zenoh.md.
 
@@ -16,6 +16,17 @@ offset size type   field
 18     24   3xf64  pos_enu_m: x East, y North, z Up [m]
 42     24   3xf64  vel_enu_m_s [m/s]
 ====== ==== ====== ====================================================
+
+Payload v2 (``PAYLOAD_V2_SIZE`` = 69 bytes): v1's fields with version = 2, then the sender's
+formation leg (core/leg_reference.py):
+
+====== ==== ====== ====================================================
+66     2    u16    leg index (0-based)
+68     1    u8     leg flags: bit 0 = settled in that leg; other bits sent as 0, ignored
+====== ==== ====== ====================================================
+
+A state in leg 0 and not settled is sent as v1 (which reads as exactly that), so a swarm without
+legs sends v1 only and agents of either build fly together; both versions are read.
 """
 
 from __future__ import annotations
@@ -30,9 +41,15 @@ import numpy as np
 from mavformation.agent.ports import NeighbourState
 
 MAGIC = b"MF"
-VERSION = 1
+VERSION_V1 = 1
+VERSION = 2  # the newest this build reads and writes
 _V1 = struct.Struct("<2sBBHId3d3d")
+_V2 = struct.Struct("<2sBBHId3d3dHB")
 PAYLOAD_V1_SIZE = _V1.size  # 66
+PAYLOAD_V2_SIZE = _V2.size  # 69
+_SIZES = {VERSION_V1: PAYLOAD_V1_SIZE, VERSION: PAYLOAD_V2_SIZE}
+MAX_LEG_INDEX = 0xFFFF
+_SETTLED = 0x01
 _HEADER_SIZE = 4  # magic + version + flags: enough to tell what the rest should be
 MAX_VEHICLE_ID = 0xFFFF
 MAX_SEQ = 0xFFFF_FFFF
@@ -53,7 +70,7 @@ class PayloadReason(StrEnum):
 
 
 class PayloadError(ValueError):
-    """A payload that is not a valid v1 state; ``reason`` says which check failed."""
+    """A payload that is not a valid v1/v2 state; ``reason`` says which check failed."""
 
     def __init__(self, reason: PayloadReason, detail: str) -> None:
         super().__init__(f"bad state payload ({reason.value}): {detail}")
@@ -70,7 +87,8 @@ def _check_vec3(name: str, v: np.ndarray) -> tuple[float, float, float]:
 
 
 def encode_state(state: NeighbourState) -> bytes:
-    """Encode a state as payload v1; ValueError if it cannot be represented faithfully."""
+    """Encode a state as payload v1 (leg 0, not settled) or v2; ValueError if it cannot be
+    represented faithfully."""
     if not 1 <= state.vehicle_id <= MAX_VEHICLE_ID:
         raise ValueError(f"vehicle_id must be in 1..{MAX_VEHICLE_ID}, got {state.vehicle_id}")
     if not 0 <= state.seq <= MAX_SEQ:
@@ -79,7 +97,13 @@ def encode_state(state: NeighbourState) -> bytes:
         raise ValueError(f"t_s must be finite, got {state.t_s}")
     pos = _check_vec3("pos_enu_m", state.pos_enu_m)
     vel = _check_vec3("vel_enu_m_s", state.vel_enu_m_s)
-    return _V1.pack(MAGIC, VERSION, 0, state.vehicle_id, state.seq, float(state.t_s), *pos, *vel)
+    head = (state.vehicle_id, state.seq, float(state.t_s), *pos, *vel)
+    if state.leg_index == 0 and not state.leg_settled:
+        return _V1.pack(MAGIC, VERSION_V1, 0, *head)
+    if not 0 <= state.leg_index <= MAX_LEG_INDEX:
+        raise ValueError(f"leg_index must be in 0..{MAX_LEG_INDEX}, got {state.leg_index}")
+    flags = _SETTLED if state.leg_settled else 0
+    return _V2.pack(MAGIC, VERSION, 0, *head, state.leg_index, flags)
 
 
 def _frozen_vec3(values: tuple[float, ...]) -> np.ndarray:
@@ -89,7 +113,7 @@ def _frozen_vec3(values: tuple[float, ...]) -> np.ndarray:
 
 
 def decode_state(buf: bytes) -> NeighbourState:
-    """Decode payload v1; PayloadError(reason) for anything that is not a valid v1 state.
+    """Decode payload v1 or v2; PayloadError(reason) for anything that is not a valid state.
 
     The returned arrays are read-only.
     """
@@ -98,13 +122,23 @@ def decode_state(buf: bytes) -> NeighbourState:
         raise PayloadError(PayloadReason.SHORT, f"{n} bytes, header needs {_HEADER_SIZE}")
     if buf[0:2] != MAGIC:
         raise PayloadError(PayloadReason.MAGIC, f"starts with {bytes(buf[0:2])!r}, not {MAGIC!r}")
-    if buf[2] != VERSION:
-        raise PayloadError(PayloadReason.VERSION, f"version {buf[2]}, this build reads {VERSION}")
-    if n < PAYLOAD_V1_SIZE:
-        raise PayloadError(PayloadReason.SHORT, f"{n} bytes, v1 is {PAYLOAD_V1_SIZE}")
-    if n > PAYLOAD_V1_SIZE:
-        raise PayloadError(PayloadReason.LONG, f"{n} bytes, v1 is {PAYLOAD_V1_SIZE}")
-    _, _, _flags, sender, seq, t_s, px, py, pz, vx, vy, vz = _V1.unpack(buf)
+    version = buf[2]
+    size = _SIZES.get(version)
+    if size is None:
+        raise PayloadError(
+            PayloadReason.VERSION, f"version {version}, this build reads {VERSION_V1}..{VERSION}"
+        )
+    if n < size:
+        raise PayloadError(PayloadReason.SHORT, f"{n} bytes, v{version} is {size}")
+    if n > size:
+        raise PayloadError(PayloadReason.LONG, f"{n} bytes, v{version} is {size}")
+    leg_index, leg_flags = 0, 0
+    if version == VERSION_V1:
+        _, _, _flags, sender, seq, t_s, px, py, pz, vx, vy, vz = _V1.unpack(buf)
+    else:
+        _, _, _flags, sender, seq, t_s, px, py, pz, vx, vy, vz, leg_index, leg_flags = _V2.unpack(
+            buf
+        )
     if sender == 0:
         raise PayloadError(PayloadReason.BAD_ID, "sender id 0 is reserved")
     floats = (t_s, px, py, pz, vx, vy, vz)
@@ -116,6 +150,8 @@ def decode_state(buf: bytes) -> NeighbourState:
         pos_enu_m=_frozen_vec3((px, py, pz)),
         vel_enu_m_s=_frozen_vec3((vx, vy, vz)),
         seq=seq,
+        leg_index=leg_index,
+        leg_settled=bool(leg_flags & _SETTLED),
     )
 
 
