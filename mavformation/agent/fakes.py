@@ -78,6 +78,7 @@ class FakeVehicle:
     on_state: Callable[[], None] | None = None
     calls: list[str] = field(default_factory=list)  # blocking calls made, in order
     setpoints: list[AttitudeThrustSetpoint] = field(default_factory=list)
+    notices: list[tuple[float, str]] = field(default_factory=list)  # (clock time, notify text)
     mode: str = "manual"
     takeoff_alt_m: float | None = None  # the last takeoff's height above home
     heading_enu_rad: float = 0.0  # its yaw (attitude_q_enu_flu); the point mass ignores it
@@ -175,6 +176,9 @@ class FakeVehicle:
 
     def mode_name(self) -> str:
         return f"mode {self.mode}"
+
+    def notify(self, text: str) -> None:
+        self.notices.append((self.clock.t_s, text))
 
     def attitude_q_enu_flu(self) -> Vec3 | None:
         h = self.heading_enu_rad / 2.0

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Literal
 
 from mavformation.agent.control import StepReport
+from mavformation.agent.legs_notice import announce_leg
 from mavformation.agent.mission import Mission
 from mavformation.agent.mission_protocol import (
     ALIVE_CHECK_S,
@@ -72,6 +73,7 @@ class Slot:
     writer: TelemetryWriter | None = None
     view: Callable[[StepReport], None] | None = None  # mavformation/view/live.py (never blocks)
     close_view: Callable[[], None] | None = None
+    leg_shown: int = 0  # the formation leg last announced (agent/legs_notice.py)
 
     @property
     def link(self) -> MissionLink:
@@ -168,6 +170,8 @@ class MissionDriver:
         if isinstance(a, Say):
             s.write_line(a.stream, a.line)
         elif isinstance(a, Record):
+            say = lambda line: s.write_line("out", line)  # noqa: E731
+            s.leg_shown = announce_leg(s.mission.agent, s.leg_shown, a.report.t_s, s.link, say)
             if s.writer is not None:
                 s.writer.write(vid, a.report)
             if s.view is not None:

@@ -153,6 +153,10 @@ class MissionLink(VehicleLink, Protocol):
         """State arrival -> answering setpoint sent [ms]: n, p50_ms, p99_ms, max_ms."""
         ...
 
+    def notify(self, text: str) -> None:
+        """A short text for the vehicle's GCS (STATUSTEXT: agent/legs_notice.py)."""
+        ...
+
     def close(self) -> None: ...
 
 

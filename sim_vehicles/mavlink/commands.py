@@ -254,6 +254,18 @@ def _on_mission_clear_all(v: VehicleContext, link: MavLink, m: Any) -> None:
     )
 
 
+def _on_statustext(v: VehicleContext, link: MavLink, m: Any) -> None:
+    """The onboard computer's STATUSTEXT (the agent's formation leg) relayed to the GCS as this
+    vehicle's own, as PX4 forwards a companion's messages (MAV_x_FORWARD); a GCS's is ignored."""
+    api, gcs = v.links
+    if link is not api:
+        v.counters.count("ignored_STATUSTEXT")
+        return
+    text = m.text.decode("ascii", "replace") if isinstance(m.text, bytes) else str(m.text)
+    v.counters.count("relayed_STATUSTEXT")
+    v.statustext(int(m.severity), text.rstrip("\x00"), gcs)
+
+
 HANDLERS: dict[str, Callable[[VehicleContext, MavLink, Any], None]] = {
     "COMMAND_LONG": _on_command_long,
     "COMMAND_INT": _on_command_int,
@@ -262,4 +274,5 @@ HANDLERS: dict[str, Callable[[VehicleContext, MavLink, Any], None]] = {
     "MISSION_REQUEST_LIST": _on_mission_request_list,
     "MISSION_COUNT": _on_mission_count,
     "MISSION_CLEAR_ALL": _on_mission_clear_all,
+    "STATUSTEXT": _on_statustext,
 }

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from mavformation.core.leg_reference import LegReference
+from mavformation.core.leg_reference import LegReference, LegStatus
 from mavformation.core.legs import Leg, LegTrajectory, check_legs, smoothstep
 from mavformation.core.params import FormationSlot, StructureTrajectory
 
@@ -57,7 +57,8 @@ def test_smoothstep_ends_and_slope() -> None:
 def test_timed_legs_switch_at_their_times_and_end_on_the_new_slots() -> None:
     ref = LegReference(TRAJ, timed_legs(), 2)
     straight = np.array([0.5, 0.0, 0.0])
-    for t, offset in ((4.99, (0.0, 1.5)), (9.0, (-1.5, 0.0)), (16.0, (0.0, -1.5)), (30.0, (0.0, -1.5))):
+    cases = ((4.99, (0.0, 1.5)), (9.0, (-1.5, 0.0)), (16.0, (0.0, -1.5)), (30.0, (0.0, -1.5)))
+    for t, offset in cases:
         r = ref.reference_enu_m(2, np.array([t]))[0]
         expect = np.array([0.0, 0.0, 2.0]) + straight * t + [offset[0], offset[1], 0.0]
         np.testing.assert_allclose(r, expect, atol=1e-12)
@@ -151,7 +152,7 @@ def test_leaving_the_tolerance_restarts_the_hold() -> None:
 def test_a_settled_leg_waits_for_every_vehicle() -> None:
     ref = LegReference(TRAJ, settled_legs(hold_s=0.0), 1)
     fly_to_slot(ref, 1, 1.0, {2: Peer(0, False)})
-    assert ref.status() == (ref.status().__class__(0, True))
+    assert ref.status() == LegStatus(0, True)
     for peers in ({}, {2: Peer(0, False)}):  # never heard from, or not settled
         for k in range(50):
             fly_to_slot(ref, 1, 1.0 + k * TS, peers)
@@ -212,8 +213,10 @@ def test_check_legs_rules() -> None:
         ({"ramp_s": 0.0}, "ramp_s: must be finite and > 0"),
         ({"settle_hold_s": 1.0}, 'settle_hold_s: only allowed with start = "when_settled"'),
         ({"start": "when_settled", "settle_hold_s": 1.0}, "settle_tolerance_m: required"),
-        ({"start": "when_settled", "settle_tolerance_m": 0.0, "settle_hold_s": 1.0},
-         "settle_tolerance_m: must be finite and > 0"),  # fmt: skip
+        (
+            {"start": "when_settled", "settle_tolerance_m": 0.0, "settle_hold_s": 1.0},
+            "settle_tolerance_m: must be finite and > 0",
+        ),  # fmt: skip
         ({"start": "when_settled", "start_s": 3.0}, "start_s: not allowed"),
         ({"slots": ABREAST + ABREAST[:1]}, r"slots\[2\]\.vehicle_id: duplicate slot"),
     ],

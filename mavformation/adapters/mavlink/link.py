@@ -38,6 +38,7 @@ from mavformation.adapters.mavlink.view import (
     ardupilot_mode_is,
     px4_mode_is,
     result_name,
+    statustext_message,
 )
 from mavformation.agent.mission_clock import ClockSync, offset_from_probes
 from mavformation.agent.ports import AttitudeThrustSetpoint, MissionLink, OwnState
@@ -315,10 +316,12 @@ class MavlinkVehicleLink(LinkReceiver):
     def request_message_rate(self, msg_id: int, rate_hz: float) -> str:
         """MAV_CMD_SET_MESSAGE_INTERVAL for ``msg_id`` at ``rate_hz``; the MAV_RESULT's name."""
         self._require_info()
-        result = self._session.command(
-            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, [msg_id, 1e6 / rate_hz]
-        )
-        return result_name(result)
+        cmd = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+        return result_name(self._session.command(cmd, [msg_id, 1e6 / rate_hz]))
+
+    def notify(self, text: str) -> None:
+        """STATUSTEXT (NOTICE) to the vehicle, which shows it to its GCS (docs/mavlink.md)."""
+        self._send(statustext_message(text))
 
     def vehicle_alive(self) -> bool:
         """A vehicle HEARTBEAT arrived within ``heartbeat_timeout_s``."""

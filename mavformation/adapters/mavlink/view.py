@@ -71,6 +71,11 @@ def decode_param(wire_value: float, param_type: int, bytewise: bool) -> float:
     return float(struct.unpack(fmt, raw)[0])
 
 
+def statustext_message(text: str, severity: int = mavlink.MAV_SEVERITY_NOTICE) -> Any:
+    """One STATUSTEXT of at most 50 ASCII characters (longer text is cut, not chunked)."""
+    return mavlink.MAVLink_statustext_message(severity, text.encode("ascii", "replace")[:50])
+
+
 def result_name(result: int) -> str:
     entry = mavlink.enums["MAV_RESULT"].get(result)
     return entry.name if entry is not None else f"MAV_RESULT {result}"
