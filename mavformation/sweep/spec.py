@@ -166,7 +166,7 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
     grids = tuple(_grid(g, k, p.parent, fail) for k, g in enumerate(_tables(doc, "grid", fail)))
     if random is None and crossings is None and not grids:
         raise fail(
-            "random", "a sweep needs a [random] or [crossings] table or at least one [[grid]]"
+            "random", "a sweep needs a [random] table or at least one [[grid]] (or [crossings])"
         )
     faults = _faults(doc["faults"], fail) if "faults" in doc else None
     return SweepSpec(
