@@ -87,7 +87,11 @@ def check_decode(buf: bytes) -> None:
     if len(buf) == wire.PAYLOAD_V1_SIZE:
         assert wire.encode_state(st_) == buf[:3] + b"\x00" + buf[4:]  # flags are ignored
     else:  # v2: unused flag bits are ignored, leg 0 not settled goes back as v1
-        assert wire.decode_state(wire.encode_state(st_)) == st_
+        back = wire.decode_state(wire.encode_state(st_))
+        fields = ("vehicle_id", "seq", "t_s", "leg_index", "leg_settled")
+        assert all(getattr(back, f) == getattr(st_, f) for f in fields)
+        assert back.pos_enu_m.tobytes() == st_.pos_enu_m.tobytes()
+        assert back.vel_enu_m_s.tobytes() == st_.vel_enu_m_s.tobytes()
 
 
 def test_decoder_only_raises_payload_error() -> None:
