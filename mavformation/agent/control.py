@@ -40,6 +40,7 @@ from mavformation.agent.ports import (
     OwnState,
     VehicleLink,
 )
+from mavformation.agent.step_types import PendingStep, StepReport
 from mavformation.core.constraints import dominant_axes, merged_bounds, merged_motion_bounds
 from mavformation.core.formation import VirtualStructure
 from mavformation.core.inner_loop import InnerLoopObserver
@@ -49,6 +50,11 @@ from mavformation.core.params import CollisionRule, MpcConfig
 from mavformation.core.separation import SeparationPlanner, SeparationRows
 from mavformation.core.state_filter import PositionObserver
 from mavformation.core.thrust import attitude_from_input, saturate_input
+
+__all__ = [
+    "HARD_TOL_N", "AgentConfig", "AgentLoop", "FormationAgent", "PendingStep", "StepReport",
+    "dominant_axis",
+]  # fmt: skip
 
 F64 = NDArray[np.float64]
 HARD_TOL_N = 1e-2  # tolerated thrust-row violation of a solution, N
@@ -70,32 +76,6 @@ class AgentConfig:
     # A stale neighbour's D grows by how far it may have gone since: |v| t + a t^2 / 2 per axis
     # (t past the stale threshold, a = the lateral authority g tan(phi_max)), at most this much.
     stale_margin_max_m: float = 1.0
-
-
-@dataclass(frozen=True)
-class StepReport:
-    t_s: float
-    pos_enu_m: F64
-    vel_enu_m_s: F64
-    ref_enu_m: F64
-    u_enu_m_s2: F64
-    thrust_n: float
-    tilt_deg: float
-    status: SolveStatus
-    iterations: int
-    solve_time_us: float
-    max_violation_m: float
-    rescued: bool  # OSQP stopped early; the rescue solver's exact solution was flown
-    fallback: bool  # the command is the failure policy's, not this step's solution
-    saturated: bool  # the last-line saturation changed the command
-    constrained_by: tuple[int, ...]  # neighbours whose rows were in this step's QP
-    stale: tuple[int, ...]
-    missing: tuple[int, ...]
-    # For the view (mavformation/view): Y_N of (27) as planned this step, (N, 3) ENU m, and the
-    # merged collision bounds the QP kept, (3,) or (N, 3) ENU m (+-inf: no row on that axis).
-    predicted_y_enu_m: F64 | None = None
-    safe_lo_enu_m: F64 | None = None
-    safe_hi_enu_m: F64 | None = None
 
 
 def dominant_axis(rel_enu_m: F64, d_m: F64) -> F64:
@@ -132,13 +112,21 @@ class FormationAgent:
         budget = 0 if self.separation is None else len(self.separation.neighbour_ids)
         self.mpc = FormationMpc(cfg.mpc, budget)
         self._sep_rows: SeparationRows | None = None
+        # The enabled rules (neighbour, D, active from) and their D stacked (K, 3), read-only.
+        self._rules = tuple(
+            (r.neighbour_id, r.d_m, r.active_from_s) for r in cfg.collision if r.enabled
+        )
+        self._d_rules = np.array([r[1] for r in self._rules], dtype=np.float64).reshape(-1, 3)
+        self._d_rules.flags.writeable = False
         self._slot_enu_m = np.zeros(3)  # r_d(k), for the deadlock rule
         n = cfg.mpc.horizon_n
         self._times = cfg.mpc.ts_s * np.arange(0, n + 1, dtype=np.float64)  # k, k+1..k+N
         self._preview = self._times[1:]  # k+1..k+N
         self._u_prev = np.zeros(3)  # u*(k-1): hover (f = m g e3) before the first step
         self._prev: OwnState | None = None
-        self._plan: list[F64] = []  # remaining planned increments Delta u(k+1..k+M-1)
+        # The last plan Delta U (3M,) and its next unflown increment (the failure policy's).
+        self._plan: F64 = np.zeros(3 * cfg.mpc.control_horizon_m)
+        self._plan_next = cfg.mpc.control_horizon_m  # none left before the first plan
         # The inner loop's states of the augmented x (lagged accelerations, delayed commands),
         # from this agent's own commands (none for the paper's model).
         self.inner_loop = InnerLoopObserver(
@@ -181,25 +169,27 @@ class FormationAgent:
         pos_rows: list[F64] = []
         d_rows: list[tuple[float, ...] | F64] = []
         hold = self.cfg.mpc.neighbour_prediction == "hold"
-        for rule in self.cfg.collision:
-            if not rule.enabled or own.t_s < rule.active_from_s:
+        stale_after_s = self.cfg.neighbour_stale_after_s
+        t_s = own.t_s
+        for nid, d_m, active_from_s in self._rules:
+            if t_s < active_from_s:
                 continue
-            nb = neighbours.get(rule.neighbour_id)
+            nb = neighbours.get(nid)
             if nb is None:
-                missing.append(rule.neighbour_id)
+                missing.append(nid)
                 continue
-            age_s = own.t_s - nb.t_s
-            d_row: tuple[float, ...] | F64 = rule.d_m
+            age_s = t_s - nb.t_s
+            d_row: tuple[float, ...] | F64 = d_m
             pos_j = nb.pos_enu_m
             if hold and age_s > 0.0:
                 # A late state (network delay, loss): hold r_j(k) of (4)-(12), dead-reckoned
                 # from the last state for its age (up to the stale threshold; D grows beyond).
-                pos_j = nb.pos_enu_m + nb.vel_enu_m_s * min(age_s, self.cfg.neighbour_stale_after_s)
-            if age_s > self.cfg.neighbour_stale_after_s:
-                stale.append(rule.neighbour_id)
-                d_m = np.asarray(rule.d_m, dtype=float)
-                d_row = d_m + (d_m > 0) * self._stale_margin_m(nb.vel_enu_m_s, age_s)
-            ids.append(rule.neighbour_id)
+                pos_j = nb.pos_enu_m + nb.vel_enu_m_s * min(age_s, stale_after_s)
+            if age_s > stale_after_s:
+                stale.append(nid)
+                d_arr = np.asarray(d_m, dtype=float)
+                d_row = d_arr + (d_arr > 0) * self._stale_margin_m(nb.vel_enu_m_s, age_s)
+            ids.append(nid)
             heard.append(nb)
             pos_rows.append(pos_j)
             d_rows.append(d_row)
@@ -210,7 +200,10 @@ class FormationAgent:
             return np.full(shape, -np.inf), np.full(shape, np.inf), (), tuple(stale), tuple(missing)
         # The active neighbours stacked (K, 3): the batched bounds of core.constraints.
         pos = np.array(pos_rows, dtype=np.float64).reshape(k, 3)
-        d = np.array(d_rows, dtype=np.float64).reshape(k, 3)
+        if k == len(self._rules) and not stale:  # every rule's D as configured
+            d = self._d_rules
+        else:
+            d = np.array(d_rows, dtype=np.float64).reshape(k, 3)
         if self.separation is not None:  # the rotation-invariant rule: its own rows
             vel = np.array([nb.vel_enu_m_s for nb in heard], dtype=np.float64).reshape(k, 3)
             if hold:
@@ -238,6 +231,13 @@ class FormationAgent:
     def step(
         self, own: OwnState, neighbours: Mapping[int, NeighbourState]
     ) -> tuple[AttitudeThrustSetpoint, StepReport]:
+        """One control step: ``begin``, the MPC's solve, ``finish``."""
+        pending = self.begin(own, neighbours)
+        return self.finish(pending, self.mpc.solve(*pending.qp_args()))
+
+    def begin(self, own: OwnState, neighbours: Mapping[int, NeighbourState]) -> PendingStep:
+        """The step up to its QP: the incremental state (23), references and collision bounds.
+        The offline runner solves the QPs of all its agents together (core.mpc_batch)."""
         cfg = self.cfg.mpc
         prev = self._prev
         gap_s = 0.0 if prev is None else own.t_s - prev.t_s
@@ -274,18 +274,21 @@ class FormationAgent:
         lo, hi, ids, stale, missing = self._collision_rows(own, neighbours)
         if self.separation is not None:  # the deadlock rule's right-hand turn (else unchanged)
             ref = self.separation.steer(ref)
-        res: MpcStep = self.mpc.solve(xi, self._u_prev, ref, lo, hi, self._sep_rows)
+        return PendingStep(
+            own, xi, self._u_prev, ref, refs[0], lo, hi, self._sep_rows, ids, stale, missing
+        )
+
+    def finish(self, p: PendingStep, res: MpcStep) -> tuple[AttitudeThrustSetpoint, StepReport]:
+        """The step from its QP's solution: the failure policy, saturation and (36)-(38)."""
+        cfg = self.cfg.mpc
+        own = p.own
         # A MAX_ITER / TIME_LIMIT iterate is used when it keeps the hard thrust rows: ADMM's
         # iterate is then close to optimal (soft rows are reported, and bounded by the slack).
         acceptable = res.status.usable or res.status in (
             SolveStatus.MAX_ITER,
             SolveStatus.TIME_LIMIT,
         )
-        ok = (
-            acceptable
-            and res.hard_violation_n <= HARD_TOL_N
-            and bool(np.all(np.isfinite(res.delta_u)))
-        )
+        ok = acceptable and res.hard_violation_n <= HARD_TOL_N and res.delta_u_finite
         du_clipped = False
         if ok:
             du = res.delta_u
@@ -293,12 +296,17 @@ class FormationAgent:
                 du = np.clip(du, -cfg.delta_u_max_m_s2, cfg.delta_u_max_m_s2)
                 du_clipped = True
             u = self._u_prev + du[:3]
-            self._plan = [du[3 * j : 3 * j + 3] for j in range(1, cfg.control_horizon_m)]
+            self._plan, self._plan_next = du, 1  # Delta u(k+1..k+M-1) remain
             if self.separation is not None:
                 self.separation.remember_plan(res.predicted_y_enu_m)
         else:
             self.failures += 1
-            u = self._u_prev + (self._plan.pop(0) if self._plan else np.zeros(3))
+            j = self._plan_next
+            if j < cfg.control_horizon_m:
+                u = self._u_prev + self._plan[3 * j : 3 * j + 3]
+                self._plan_next = j + 1
+            else:
+                u = self._u_prev + np.zeros(3)
         u, saturated = saturate_input(
             u, cfg.mass_kg, cfg.g_m_s2, math.radians(cfg.phi_max_deg), cfg.f_min_n, cfg.f_max_n
         )
@@ -311,7 +319,7 @@ class FormationAgent:
             t_s=own.t_s,
             pos_enu_m=own.pos_enu_m,
             vel_enu_m_s=own.vel_enu_m_s,
-            ref_enu_m=refs[0],
+            ref_enu_m=p.ref_now_enu_m,
             u_enu_m_s2=u,
             thrust_n=att.thrust_n,
             tilt_deg=math.degrees(att.tilt_rad),
@@ -322,12 +330,12 @@ class FormationAgent:
             rescued=res.rescued,
             fallback=not ok,
             saturated=saturated or du_clipped,
-            constrained_by=ids,
-            stale=stale,
-            missing=missing,
+            constrained_by=p.ids,
+            stale=p.stale,
+            missing=p.missing,
             predicted_y_enu_m=res.predicted_y_enu_m if ok else None,
-            safe_lo_enu_m=lo,
-            safe_hi_enu_m=hi,
+            safe_lo_enu_m=p.safe_lo_enu_m,
+            safe_hi_enu_m=p.safe_hi_enu_m,
         )
         return sp, report
 
@@ -353,9 +361,20 @@ class AgentLoop:
         return own
 
     def act(self) -> StepReport | None:
+        pending = self.begin_act()
+        if pending is None:
+            return None
+        return self.end_act(pending, self.agent.mpc.solve(*pending.qp_args()))
+
+    def begin_act(self) -> PendingStep | None:
+        """``act`` up to the QP (None without a new own state); ``end_act`` completes it."""
         own, self._own = self._own, None
         if own is None:
             return None
-        sp, report = self.agent.step(own, self.bus.neighbours())
+        return self.agent.begin(own, self.bus.neighbours())
+
+    def end_act(self, pending: PendingStep, res: MpcStep) -> StepReport:
+        """``act`` from the QP's solution ``res``: the setpoint sent, the step's report."""
+        sp, report = self.agent.finish(pending, res)
         self.link.send_setpoint(sp)
         return report

@@ -187,8 +187,8 @@ class MpcBatch:
         floating-point paths, then parted by 4.7 mm instead of 0.15 mm through rescue hand-overs.
         """
         az = _mv(self._qp.A_dense, self._z)
-        bad: NDArray[np.bool_] = (az < self._l).any(axis=1) | (az > self._u).any(axis=1)
-        return ~bad
+        bad = np.logical_or((az < self._l).any(axis=1), (az > self._u).any(axis=1))
+        return np.asarray(~bad, dtype=np.bool_)
 
     def _solve_one(self, mp: FormationMpc, q: F64, l: F64, u: F64) -> tuple[QpResult, bool]:
         """The vehicle's solver, and its rescue solver when OSQP stopped early."""

@@ -3,7 +3,8 @@
 No sockets and a simulated clock: a scenario file always gives the same trajectories (and, with
 ``record_timing=False``, the same bytes). Each control step k (t = k Ts):
   1. every vehicle's state at t is published (ENU, seq = k) — what LOCAL_POSITION_NED carries;
-  2. every agent solves with the neighbours' states of step k and sends its setpoint;
+  2. every agent solves with the neighbours' states of step k and sends its setpoint (the
+     agents' QPs solved together: mavformation/scenario/batch_step.py);
   3. each setpoint is converted to MAVLink's form (q_ned_frd, normalized thrust) and the airframe
      advances one step with its disturbance force.
 The lockstep SIL performs exactly these steps across processes (docs/lockstep.md).
@@ -30,6 +31,7 @@ from mavformation.core.frames import (
     q_ned_frd_from_q_enu_flu,
 )
 from mavformation.launch.faults import FaultSpec
+from mavformation.scenario.batch_step import SwarmStep
 from mavformation.scenario.faulty_medium import FaultyMediumBus
 from mavformation.scenario.load import write_scenario_copy
 from mavformation.scenario.plot_worker import PlotJob
@@ -210,6 +212,7 @@ def run_scenario(
     steps = int(round(scenario.duration_s / ts))
     links = [link for _, _, link, _ in loops]
     dists = [dist for _, _, _, dist in loops]
+    swarm = SwarmStep([loop for _, loop, _, _ in loops])  # step 2 for all agents together
     writer = TelemetryWriter(out_dir / "telemetry.csv", record_timing=record_timing)
     # The plots' process imports matplotlib while the swarm flies; it draws once the telemetry
     # is closed (mavformation/scenario/plot_worker.py).
@@ -220,9 +223,7 @@ def run_scenario(
             for _, loop, _, _ in loops:
                 loop.sense()
             reports: dict[int, StepReport] = {}
-            for vid, loop, _, _ in loops:
-                report = loop.act()
-                assert report is not None
+            for (vid, _, _, _), report in zip(loops, swarm.act(), strict=True):
                 writer.write(vid, report)
                 if on_step is not None:
                     on_step(vid, report)
