@@ -31,6 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_targets import bench_big, bench_e2e, targets_table  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
+SECTIONS = ("step", "qp", "offline", "batch", "e2e", "big", "zenoh", "lockstep", "sil", "view")
 
 
 def _pct(samples_us: list[float]) -> dict[str, float]:
@@ -44,7 +45,9 @@ def _pct(samples_us: list[float]) -> dict[str, float]:
 
 def mpc_step(n_neighbours: int, solver: str, steps: int) -> dict[str, float]:
     """Agent step (bounds update + solve + thrust/attitude) at the paper's settings, flying a
-    straight line past neighbours that sit 2 m to the side with D = [0, 1, 0] (rows active)."""
+    straight line past neighbours that sit 2 m to the side with D = [0, 1, 0]: their rows are
+    in the QP; ``solver_steps_pct`` says on how many steps one bound and the solver ran (on the
+    others the unconstrained optimum kept every row)."""
     cfg = MpcConfig(solver=solver)  # type: ignore[arg-type]
     slots = (FormationSlot(1, (0.0, 0.0, 0.0)),)
     structure = VirtualStructure(Formation(slots=slots))
@@ -53,6 +56,7 @@ def mpc_step(n_neighbours: int, solver: str, steps: int) -> dict[str, float]:
     pos = np.array([0.0, 2.0, 2.0])
     vel = np.array([0.5, 0.0, 0.0])
     times = []
+    solver_steps = 0  # steps whose QP needed the solver (else the unconstrained optimum kept it)
     for k in range(steps):
         t = k * cfg.ts_s
         side = 1.0 if k % 2 else -1.0
@@ -64,9 +68,10 @@ def mpc_step(n_neighbours: int, solver: str, steps: int) -> dict[str, float]:
         }
         own = OwnState(t, pos + np.array([0.5 * t, 0.002 * np.sin(k / 7), 0.0]), vel, k)
         t0 = time.perf_counter()
-        agent.step(own, nbs)
+        _, report = agent.step(own, nbs)
         times.append((time.perf_counter() - t0) * 1e6)
-    return _pct(times[20:])
+        solver_steps += report.iterations > 0
+    return {**_pct(times[20:]), "solver_steps_pct": round(100.0 * solver_steps / steps, 1)}
 
 
 def qp_instances(limit: int) -> list[tuple[np.ndarray, ...]]:
@@ -141,7 +146,8 @@ def zenoh_latency(n: int) -> dict[str, float]:
             "rtt_p99_ms": round(float(np.percentile(r, 99)), 3)}  # fmt: skip
 
 
-def offline_rtf(name: str, solver: str, duration_s: float | None = None) -> float:
+def offline_wall_s(name: str, solver: str, duration_s: float | None = None) -> float:
+    """Wall time of ``name`` flown offline (``duration_s`` of it), no plots; and its flown s."""
     sc = load_scenario(ROOT / "tools" / "scenarios" / f"{name}.toml")
     sc = dataclasses.replace(sc, controller=dataclasses.replace(sc.controller, solver=solver))
     if duration_s is not None:
@@ -151,8 +157,56 @@ def offline_rtf(name: str, solver: str, duration_s: float | None = None) -> floa
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
         run_scenario(sc, Path(d), plots=False)
-        wall = time.perf_counter() - t0
-    return round(sc.duration_s / wall, 2)
+        return time.perf_counter() - t0
+
+
+def offline_rtf(name: str, solver: str, duration_s: float | None = None) -> float:
+    flown = (
+        duration_s
+        if duration_s is not None
+        else load_scenario(ROOT / "tools" / "scenarios" / f"{name}.toml").duration_s
+    )
+    return round(flown / offline_wall_s(name, solver, duration_s), 2)
+
+
+def batch_ab(name: str, solver: str, duration_s: float, rounds: int) -> dict[str, float]:
+    """The offline runner with the agents' QPs solved together (scenario/batch_step.py) against
+    every agent stepping alone, interleaved in this process: the ratio of wall times (alone /
+    batched, the median of ``rounds`` pairs) and each side's best real-time factor."""
+    from mavformation.scenario import batch_step
+
+    batched_act = batch_step.SwarmStep.act
+
+    def alone(self: batch_step.SwarmStep) -> list[object]:
+        return [loop.act() for loop in self.loops]
+
+    walls: dict[str, list[float]] = {"batched": [], "alone": []}
+    try:
+        for _ in range(rounds):
+            for side, act in (("batched", batched_act), ("alone", alone)):
+                batch_step.SwarmStep.act = act  # type: ignore[method-assign,assignment]
+                walls[side].append(offline_wall_s(name, solver, duration_s))
+    finally:
+        batch_step.SwarmStep.act = batched_act  # type: ignore[method-assign]
+    ratios = sorted(a / b for a, b in zip(walls["alone"], walls["batched"], strict=True))
+    return {
+        "alone_over_batched": round(ratios[len(ratios) // 2], 2),
+        "batched_rtf": round(duration_s / min(walls["batched"]), 3),
+        "alone_rtf": round(duration_s / min(walls["alone"]), 3),
+        "rounds": rounds,
+    }
+
+
+def bench_batch_ab(out: dict[str, object], quick: bool) -> None:
+    print("\nOffline: agents' QPs solved together vs one by one (interleaved, same process)")
+    runs = [("paper_fig9b", "osqp", 25.0), ("grid_100", "daqp", 2.0)]
+    if quick:
+        runs = [("paper_fig9b", "osqp", 10.0), ("grid_30", "daqp", 1.0)]
+    res = {}
+    for name, solver, dur in runs:
+        res[f"{name}/{solver}"] = r = batch_ab(name, solver, dur, 1 if quick else 3)
+        print(f"{name:>14} {solver:>6} {r}")
+    out["offline_batch_ab"] = res
 
 
 def main() -> int:
@@ -162,8 +216,8 @@ def main() -> int:
     ap.add_argument(
         "--only",
         nargs="+",
-        choices=("step", "qp", "offline", "e2e", "big", "zenoh", "lockstep", "sil", "view"),
-        default=("step", "qp", "offline", "e2e", "big", "zenoh", "lockstep", "sil", "view"),
+        choices=SECTIONS,
+        default=SECTIONS,
         help="run only these sections (default: all)",
     )
     args = ap.parse_args()
@@ -181,6 +235,8 @@ def main() -> int:
         bench_qp(out, args.quick)
     if "offline" in args.only:
         bench_offline(out, args.quick)
+    if "batch" in args.only:
+        bench_batch_ab(out, args.quick)
     if "e2e" in args.only:
         bench_e2e(out, args.quick)
     if "big" in args.only:
@@ -241,12 +297,15 @@ def bench_sil_capacity(out: dict[str, object], quick: bool) -> None:
 
 def bench_steps(out: dict[str, object], steps: int) -> None:
     print("MPC step (us), paper settings, collision rows active")
-    print(f"{'neighbours':>10} {'solver':>6} {'p50':>8} {'p99':>8} {'max':>8}")
+    print(f"{'neighbours':>10} {'solver':>6} {'p50':>8} {'p99':>8} {'max':>8} {'QP solver %':>12}")
     for solver in ("osqp", "daqp"):
         for n in (0, 2, 6, 12):
             r = mpc_step(n, solver, steps)
             out["mpc_step_us"][f"{solver}/{n}"] = r  # type: ignore[index]
-            print(f"{n:>10} {solver:>6} {r['p50']:>8} {r['p99']:>8} {r['max']:>8}")
+            print(
+                f"{n:>10} {solver:>6} {r['p50']:>8} {r['p99']:>8} {r['max']:>8} "
+                f"{r['solver_steps_pct']:>12}"
+            )
 
 
 def bench_qp(out: dict[str, object], quick: bool) -> None:

@@ -149,11 +149,13 @@ def incremental_state(
 ) -> F64:
     """xi(k) = [x(k) - x(k-1); y(k)] of (23), from two measured states (ENU) and, for the
     augmented x, the increment of its inner-loop states (``InnerLoopObserver.increment``)."""
-    x = interleave(pos_m, vel_m_s)
-    x_prev = interleave(prev_pos_m, prev_vel_m_s)
+    # On floats: one array built instead of five (the same IEEE subtractions as on arrays).
+    r, v = np.asarray(pos_m, dtype=np.float64).tolist(), np.asarray(vel_m_s).tolist()
+    rp, vp = np.asarray(prev_pos_m).tolist(), np.asarray(prev_vel_m_s).tolist()
+    dx = [r[0] - rp[0], v[0] - vp[0], r[1] - rp[1], v[1] - vp[1], r[2] - rp[2], v[2] - vp[2]]
     if inner_delta is None or inner_delta.size == 0:
-        return np.concatenate([x - x_prev, pos_m])
-    return np.concatenate([x - x_prev, inner_delta, pos_m])
+        return np.array(dx + r, dtype=np.float64)
+    return np.concatenate([dx, inner_delta, r])
 
 
 def interleave(pos_m: F64, vel_m_s: F64) -> F64:

@@ -137,7 +137,7 @@ class MpcBatch:
         t0 = time.perf_counter()
         z = self._z  # [w; s = 0] per vehicle, w = -q_w: the unconstrained point
         np.negative(Q[:, :nu], out=z[:, :nu])
-        free = self._unconstrained() if self._free_ok else None
+        free = self._unconstrained().tolist() if self._free_ok else None
         free_us = (time.perf_counter() - t0) * 1e6 / b
         # Per vehicle: the solution's w (B, nu), status, iterations, solver time, rescued.
         xw = z[:, :nu].copy()
@@ -226,8 +226,8 @@ class MpcBatch:
         """Delta U = W w, the predicted outputs Y_N (27) and the rows' violations by them."""
         b, n = self._b, self._n
         qp, cfg = self._qp, self._cfg
-        failed = no_x + [i for i in np.flatnonzero(~np.isfinite(xw).all(axis=1)).tolist()
-                         if i not in no_x]  # fmt: skip
+        finite: list[bool] = np.isfinite(xw).all(axis=1).tolist()
+        failed = no_x if all(finite) else [i for i in range(b) if i in no_x or not finite[i]]
         for i in failed:
             status[i] = SolveStatus.FAILED if status[i].usable else status[i]
         du = _mv(qp.W, xw)
