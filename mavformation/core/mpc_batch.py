@@ -226,7 +226,7 @@ class MpcBatch:
         """Delta U = W w, the predicted outputs Y_N (27) and the rows' violations by them."""
         b, n = self._b, self._n
         qp, cfg = self._qp, self._cfg
-        finite = [bool(f) for f in np.isfinite(xw).all(axis=1)]
+        finite: list[bool] = np.asarray(np.isfinite(xw).all(axis=1), dtype=np.bool_).tolist()
         failed = no_x if all(finite) else [i for i in range(b) if i in no_x or not finite[i]]
         for i in failed:
             status[i] = SolveStatus.FAILED if status[i].usable else status[i]
