@@ -220,6 +220,11 @@ def main() -> int:
         default=SECTIONS,
         help="run only these sections (default: all)",
     )
+    ap.add_argument(
+        "--keep-from",
+        type=Path,
+        help="copy the sections not run (--only) from this earlier bench.json, marked as kept",
+    )
     args = ap.parse_args()
     steps = 300 if args.quick else 2000
     out: dict[str, object] = {
@@ -263,10 +268,34 @@ def main() -> int:
         out["view_step_us"] = vw = bench_view(args.quick)
         print(f"  {vw}")
     out["load_avg_1min_end"] = round(os.getloadavg()[0], 1)
+    if args.keep_from is not None:
+        keep_sections(out, json.loads(args.keep_from.read_text()))
     print("\nAgainst issue 12's targets\n" + targets_table(out))
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
     print(f"\nwritten: {args.out}")
     return 0
+
+
+SECTION_KEYS = {
+    "step": ("mpc_step_us",), "qp": ("qp_solve_us",), "offline": ("offline_real_time_factor",),
+    "batch": ("offline_batch_ab",), "e2e": ("end_to_end",), "big": ("big_swarm",),
+    "zenoh": ("zenoh_round_trip",), "lockstep": ("lockstep",), "sil": ("sil_capacity",),
+    "view": ("view_step_us",),
+}  # fmt: skip
+
+
+def keep_sections(out: dict[str, object], earlier: dict[str, object]) -> None:
+    """The sections of ``earlier`` that this run did not measure, copied under their keys and
+    listed in ``kept`` with that run's load (the table says which figures are not this run's)."""
+    kept = []
+    for keys in SECTION_KEYS.values():
+        for key in keys:
+            if key in earlier and (key not in out or out[key] == {}):
+                out[key] = earlier[key]
+                kept.append(key)
+    if kept:
+        start, end = earlier.get("load_avg_1min_start"), earlier.get("load_avg_1min_end")
+        out["kept"] = {"sections": kept, "load_avg_1min_start": start, "load_avg_1min_end": end}
 
 
 def bench_sil_capacity(out: dict[str, object], quick: bool) -> None:

@@ -146,6 +146,22 @@ def targets_table(b: dict[str, Any]) -> str:
     lines += [f"| {a} | {t} | {o} | {p} | {m} |" for a, t, o, p, m in rows]
     start, end = b.get("load_avg_1min_start"), b.get("load_avg_1min_end")
     load = f"load average {start} at the start, {end} at the end"
+    kept = b.get("kept")
+    if isinstance(kept, dict):
+        load += (
+            f"; {', '.join(kept['sections'])} kept from an earlier run (load "
+            f"{kept['load_avg_1min_start']} to {kept['load_avg_1min_end']})"
+        )
+    ab = b.get("offline_batch_ab")
+    if isinstance(ab, dict) and ab:
+        pairs = ", ".join(
+            f"{k} {v['alone_over_batched']}x ({v['alone_rtf']}x -> {v['batched_rtf']}x real time)"
+            for k, v in ab.items()
+        )
+        load += (
+            f".\n\nOffline, the agents' QPs solved together against one by one (interleaved in "
+            f"this run, median of the wall-time ratios): {pairs}"
+        )
     return "\n".join(lines) + f"\n\nMachine: {b.get('machine', '?')}; {load}.\n"
 
 
