@@ -76,24 +76,28 @@ def mpc_step(n_neighbours: int, solver: str, steps: int) -> dict[str, float]:
 
 def qp_instances(limit: int) -> list[tuple[np.ndarray, ...]]:
     """The QPs vehicle 2 really solves in paper_fig9b (its collision rule on from 5 s), recorded
-    from an offline run: (xi, u_prev, ref, lo, hi)."""
-    from mavformation.core import mpc as mpc_mod
+    from an offline run (the runner solves its agents' QPs in one MpcBatch): (xi, u_prev, ref,
+    lo, hi)."""
+    from mavformation.core import mpc_batch
 
     seen: list[tuple[np.ndarray, ...]] = []
-    orig = mpc_mod.FormationMpc.solve
+    orig = mpc_batch.MpcBatch.solve
 
     def record(self, xi, u_prev, ref, lo, hi, separation=None):  # type: ignore[no-untyped-def]
-        if np.isfinite(np.asarray(lo)).any() and len(seen) < limit:
-            seen.append(tuple(np.array(a, dtype=float) for a in (xi, u_prev, ref, lo, hi)))
+        for b in range(xi.shape[0]):
+            if np.isfinite(np.asarray(lo[b])).any() and len(seen) < limit:
+                seen.append(tuple(np.array(a[b], dtype=float) for a in (xi, u_prev, ref, lo, hi)))
         return orig(self, xi, u_prev, ref, lo, hi, separation)
 
-    mpc_mod.FormationMpc.solve = record  # type: ignore[method-assign]
+    mpc_batch.MpcBatch.solve = record  # type: ignore[method-assign]
     try:
         sc = load_scenario(ROOT / "tools" / "scenarios" / "paper_fig9b.toml")
         with tempfile.TemporaryDirectory() as d:
             run_scenario(sc, Path(d), plots=False)
     finally:
-        mpc_mod.FormationMpc.solve = orig  # type: ignore[method-assign]
+        mpc_batch.MpcBatch.solve = orig  # type: ignore[method-assign]
+    if not seen:
+        raise RuntimeError("qp_instances: no QP with a collision row was recorded")
     return seen
 
 
