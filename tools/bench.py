@@ -175,8 +175,9 @@ def offline_rtf(name: str, solver: str, duration_s: float | None = None) -> floa
 
 def batch_ab(name: str, solver: str, duration_s: float, rounds: int) -> dict[str, float]:
     """The offline runner with the agents' QPs solved together (scenario/batch_step.py) against
-    every agent stepping alone, interleaved in this process: the ratio of wall times (alone /
-    batched, the median of ``rounds`` pairs) and each side's best real-time factor."""
+    every agent stepping alone, interleaved in this process: the ratio of this process's CPU
+    times (alone / batched, the median of ``rounds`` pairs; CPU time, because on a shared
+    machine the wall time is mostly the scheduler's) and each side's best real-time factor."""
     from mavformation.scenario import batch_step
 
     batched_act = batch_step.SwarmStep.act
@@ -184,17 +185,20 @@ def batch_ab(name: str, solver: str, duration_s: float, rounds: int) -> dict[str
     def alone(self: batch_step.SwarmStep) -> list[object]:
         return [loop.act() for loop in self.loops]
 
+    cpu: dict[str, list[float]] = {"batched": [], "alone": []}
     walls: dict[str, list[float]] = {"batched": [], "alone": []}
     try:
         for _ in range(rounds):
             for side, act in (("batched", batched_act), ("alone", alone)):
                 batch_step.SwarmStep.act = act  # type: ignore[method-assign,assignment]
+                c0 = time.process_time()
                 walls[side].append(offline_wall_s(name, solver, duration_s))
+                cpu[side].append(time.process_time() - c0)
     finally:
         batch_step.SwarmStep.act = batched_act  # type: ignore[method-assign]
-    ratios = sorted(a / b for a, b in zip(walls["alone"], walls["batched"], strict=True))
+    ratios = sorted(a / b for a, b in zip(cpu["alone"], cpu["batched"], strict=True))
     return {
-        "alone_over_batched": round(ratios[len(ratios) // 2], 2),
+        "alone_over_batched_cpu": round(ratios[len(ratios) // 2], 2),
         "batched_rtf": round(duration_s / min(walls["batched"]), 3),
         "alone_rtf": round(duration_s / min(walls["alone"]), 3),
         "rounds": rounds,

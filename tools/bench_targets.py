@@ -155,12 +155,13 @@ def targets_table(b: dict[str, Any]) -> str:
     ab = b.get("offline_batch_ab")
     if isinstance(ab, dict) and ab:
         pairs = ", ".join(
-            f"{k} {v['alone_over_batched']}x ({v['alone_rtf']}x -> {v['batched_rtf']}x real time)"
+            f"{k} {v.get('alone_over_batched_cpu', '?')}x CPU time "
+            f"({v['alone_rtf']}x -> {v['batched_rtf']}x real time)"
             for k, v in ab.items()
         )
         load += (
             f".\n\nOffline, the agents' QPs solved together against one by one (interleaved in "
-            f"this run, median of the wall-time ratios): {pairs}"
+            f"this run, median of the CPU-time ratios alone / together): {pairs}"
         )
     return "\n".join(lines) + f"\n\nMachine: {b.get('machine', '?')}; {load}.\n"
 

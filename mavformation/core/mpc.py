@@ -115,11 +115,14 @@ class FormationMpc:
         """
         if self._one is None:
             self._one = MpcBatch([self])
-        return self._one.solve(
-            np.asarray(xi, dtype=np.float64)[None],
-            np.asarray(u_prev_enu_m_s2, dtype=np.float64)[None],
-            np.asarray(ref_enu_m, dtype=np.float64)[None],
-            np.asarray(safe_lo_enu_m, dtype=np.float64)[None],
-            np.asarray(safe_hi_enu_m, dtype=np.float64)[None],
-            None if separation is None else (separation,),
-        )[0]
+        x, u, r, lo, hi = (
+            _one_row(a) for a in (xi, u_prev_enu_m_s2, ref_enu_m, safe_lo_enu_m, safe_hi_enu_m)
+        )
+        return self._one.solve(x, u, r, lo, hi, None if separation is None else (separation,))[0]
+
+
+def _one_row(a: F64) -> F64:
+    """``a`` as a stack of one (a view when it is already float64)."""
+    if isinstance(a, np.ndarray) and a.dtype == np.float64:
+        return a[None]
+    return np.asarray(a, dtype=np.float64)[None]

@@ -48,6 +48,9 @@ class MpcStep:
 
 def _mv(M: F64, X: F64) -> F64:
     """(B, rows): M @ X[b] for every b, by the same gemv per vehicle as ``M @ x``."""
+    if X.shape[0] == 1:  # one vehicle: M @ x itself (fewer views than the stacked product)
+        one: F64 = np.dot(M, X[0]).reshape(1, -1)
+        return one
     out: F64 = np.matmul(M, X[:, :, None])[:, :, 0]
     return out
 
@@ -80,6 +83,7 @@ class MpcBatch:
         self._z = np.zeros((b, first.n_variables))  # [w; s = 0]: the unconstrained point
         self._free_ok = all(mp.separation_block is None for mp in mpcs)
         self._fp = np.empty((b, 3))
+        self._lo3, self._hi3 = np.empty((b, n, 3)), np.empty((b, n, 3))  # merged soft bounds
         # Views of the thrust rows' bounds: (B, M, faces) and (B, M) of l and u.
         lo_t = self._l[:, 6 * n : 6 * n + self._nt].reshape(b, m_, -1)
         hi_t = self._u[:, 6 * n : 6 * n + self._nt].reshape(b, m_, -1)
@@ -112,8 +116,8 @@ class MpcBatch:
         r = ref_enu_m.reshape(b, 3 * n)
         np.subtract(_mv(qp.GtPhi2eta, xi), _mv(qp.Gt2eta, r), out=Q[:, :nu])
         # Soft bounds per predicted output: box and collision rows merged.
-        lo3 = np.maximum(self._box_lo3, safe_lo_enu_m.reshape(b, -1, 3))
-        hi3 = np.minimum(self._box_hi3, safe_hi_enu_m.reshape(b, -1, 3))
+        lo3 = np.maximum(self._box_lo3, safe_lo_enu_m.reshape(b, -1, 3), out=self._lo3)
+        hi3 = np.minimum(self._box_hi3, safe_hi_enu_m.reshape(b, -1, 3), out=self._hi3)
         band = cfg.altitude_band_m
         if band > 0.0:  # altitude first: r_z - band <= y_z <= r_z + band, soft
             ref3 = ref_enu_m.reshape(b, n, 3)
