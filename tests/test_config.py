@@ -19,6 +19,7 @@ from mavformation.core.params import (
     MpcConfig,
     StructureTrajectory,
 )
+from mavformation.scenario.airframes import vehicle_params
 from mavformation.scenario.load import (
     ConfigError,
     DisturbanceSpec,
@@ -28,6 +29,7 @@ from mavformation.scenario.load import (
     load_scenario,
     loads_scenario,
 )
+from mavformation.scenario.vehicle_keys import VehicleParamValues
 from sim_vehicles.physics.params import VehicleParams
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -170,7 +172,7 @@ def test_paper_file_loads(stem: str) -> None:
         origin_enu_m=(0.0, 2.0, 2.0), speed_m_s=0.5
     )
     assert [v.vehicle_id for v in s.vehicles] == [1, 2, 3]
-    assert all(v.params == VehicleParams() for v in s.vehicles)  # Table I
+    assert all(vehicle_params(v) == VehicleParams() for v in s.vehicles)  # Table I
     assert s.world == WorldReference() and s.start == "air"
     assert s.description
 
@@ -270,7 +272,7 @@ def test_round_trip_of_every_table() -> None:
         FormationSlot(7, (-2.6, -1.5, 0.0)),
     )
     assert s.world == WorldReference(10.5, -20.25, 5.0)
-    defaults = VehicleParams(mass_kg=1.1, motor_time_constant_s=0.03)
+    defaults = VehicleParamValues(mass_kg=1.1, motor_time_constant_s=0.03)
     assert s.vehicles == (
         VehicleSpec(1, (0.0, 2.0, 0.0), defaults, ()),
         VehicleSpec(
@@ -286,6 +288,9 @@ def test_round_trip_of_every_table() -> None:
         ),
         VehicleSpec(7, (-4.0, 1.0, 0.0), defaults, ()),
     )
+    # the simulated plant: Table I with those values over it
+    assert vehicle_params(s.vehicle(7)) == VehicleParams(**defaults.given())
+    assert vehicle_params(s.vehicle(2)).frame == "quad_plus"
     assert s.disturbances == (
         DisturbanceSpec(2, "step", (0.0, -1.2, 0.0), 5.0, 9.5),
         DisturbanceSpec(7, "ramp", (0.5, 0.0, 0.0), 2.0, math.inf, ramp_s=1.5),
@@ -311,7 +316,7 @@ start_enu_m = [0, 0, 1]
     s = loads_scenario(text, SRC)
     assert s.controller == MpcConfig() and s.world == WorldReference()
     assert (s.start, s.protection_radius_m, s.description, s.disturbances) == ("air", 0.3, "", ())
-    assert s.vehicles[0].params == VehicleParams() and s.vehicles[0].collision == ()
+    assert vehicle_params(s.vehicles[0]) == VehicleParams() and s.vehicles[0].collision == ()
 
 
 def test_load_scenario_reads_a_file(tmp_path: Path) -> None:

@@ -5,6 +5,10 @@ package) imports nothing of the simulator; no private name is imported across mo
 from __future__ import annotations
 
 import ast
+import dataclasses
+import subprocess
+import sys
+import typing
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -50,6 +54,51 @@ def test_code_that_flies_imports_nothing_of_the_simulator() -> None:
         if mod.split(".")[0] == "sim_vehicles"
     ]
     assert bad == []
+
+
+# Every module of the rooms that fly and the agent's command, imported in a fresh interpreter,
+# then a scenario loaded as ``mavformation agent`` loads it: no sim_vehicles module may be loaded.
+_FLYING_IMPORTS = """
+import importlib, pkgutil, sys
+for room in ("mavformation.core", "mavformation.agent", "mavformation.adapters", "mavlink_common"):
+    pkg = importlib.import_module(room)
+    for info in pkgutil.walk_packages(pkg.__path__, room + "."):
+        importlib.import_module(info.name)
+import mavformation.cli.agent
+from mavformation.scenario.load import load_scenario
+sc = load_scenario("tools/scenarios/paper_fig9b.toml", ["vehicle_defaults.profile=px4"],
+                   airframes=False)
+assert [v.profile for v in sc.vehicles] == ["px4"] * 3
+print(" ".join(sorted(m for m in sys.modules if m.split(".")[0] == "sim_vehicles")))
+"""
+
+
+def test_code_that_flies_loads_nothing_of_the_simulator_transitively() -> None:
+    out = subprocess.run(
+        [sys.executable, "-c", _FLYING_IMPORTS],
+        cwd=REPO, capture_output=True, text=True, timeout=120, check=False,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == []
+
+
+def test_scenario_vehicle_keys_are_the_simulators() -> None:
+    """The scenario's description of the vehicle keys (no simulator import) names every field
+    of sim_vehicles' VehicleParams with its type (or None: the profile's value), and the profiles
+    the simulator has."""
+    from mavformation.scenario import vehicle_keys
+    from sim_vehicles.physics.params import VehicleParams
+    from sim_vehicles.physics.profiles import DEFAULT_PROFILE, PROFILE_NAMES
+
+    sim = typing.get_type_hints(VehicleParams)
+    described = typing.get_type_hints(vehicle_keys.VehicleParamValues)
+    assert [f.name for f in dataclasses.fields(vehicle_keys.VehicleParamValues)] == [
+        f.name for f in dataclasses.fields(VehicleParams)
+    ]
+    assert described == {name: tp | None for name, tp in sim.items()}
+    assert vehicle_keys.PROFILE_NAMES == PROFILE_NAMES
+    assert typing.get_args(vehicle_keys.ProfileName) == PROFILE_NAMES
+    assert vehicle_keys.DEFAULT_PROFILE == DEFAULT_PROFILE
 
 
 def test_no_private_name_imported_across_modules() -> None:

@@ -31,7 +31,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     from mavformation.agent.process import instance_port, run_agent
 
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(message)s")
-    scenario = load_scenario(args.scenario, scenario_overrides(args))
+    scenario = load_scenario(args.scenario, scenario_overrides(args), airframes=False)
     ids = [v.vehicle_id for v in scenario.vehicles]
     try:
         vids = (

@@ -5,11 +5,12 @@ from __future__ import annotations
 import argparse
 
 from mavformation.scenario.load import profile_overrides
+from mavformation.scenario.vehicle_keys import PROFILE_NAMES
 
 EXIT_CONFIG = 2
 
 
-PROFILES = ("ideal", "px4", "arducopter")
+PROFILES = PROFILE_NAMES
 
 
 def scenario_overrides(args: argparse.Namespace) -> list[str]:

@@ -20,6 +20,7 @@ from typing import Any, Literal
 from mavformation.core.frames import enu_to_ned
 from mavformation.launch.faults import FaultSpec
 from mavformation.launch.options import SwarmOptions
+from mavformation.scenario.airframes import vehicle_params
 from mavformation.scenario.schema import Scenario
 
 Role = Literal["relay", "vehicles", "router", "agent"]
@@ -108,7 +109,7 @@ def vehicle_spec(scenario: Scenario, mission_start_s: float) -> dict[str, Any]:
             dist.append(item)
         params = {
             k: (list(val) if isinstance(val, tuple) else val)
-            for k, val in dataclasses.asdict(v.params).items()
+            for k, val in dataclasses.asdict(vehicle_params(v)).items()
         }
         vehicles.append(
             {

@@ -24,7 +24,6 @@ from mavformation.scenario.convert import (
     Refusal,
     build,
     check_keys,
-    construct,
     convert,
     convert_fields,
     float_value,
@@ -38,8 +37,7 @@ from mavformation.scenario.schema import (
     VehicleSpec,
     WorldReference,
 )
-from sim_vehicles.physics.params import VehicleParams
-from sim_vehicles.physics.profiles import DEFAULT_PROFILE, ProfileName, check_params, get_profile
+from mavformation.scenario.vehicle_keys import DEFAULT_PROFILE, ProfileName, VehicleParamValues
 
 __all__ = [
     "ConfigError",
@@ -87,23 +85,32 @@ def profile_overrides(name: str) -> tuple[str, ...]:
     )
 
 
-def load_scenario(path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
-    """Read and validate the scenario file at ``path``, with ``--set KEY=VALUE`` overrides."""
+def load_scenario(
+    path: str | Path, overrides: Sequence[str] = (), *, airframes: bool = True
+) -> Scenario:
+    """Read and validate the scenario file at ``path``, with ``--set KEY=VALUE`` overrides.
+
+    ``airframes``: also check every vehicle's plant parameters against the simulator's profile
+    (sim_vehicles). The agent, which flies whatever vehicle it is connected to, loads with
+    ``airframes=False`` and so never imports the simulator."""
     source = str(path)
     try:
         text = Path(path).read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as err:
         raise ConfigError(source, "<file>", f"cannot read: {err}") from None
-    return loads_scenario(text, source, overrides)
+    return loads_scenario(text, source, overrides, airframes=airframes)
 
 
-def loads_scenario(text: str, source: str, overrides: Sequence[str] = ()) -> Scenario:
-    """Validate scenario TOML ``text``; ``source`` names it in messages (usually the path)."""
+def loads_scenario(
+    text: str, source: str, overrides: Sequence[str] = (), *, airframes: bool = True
+) -> Scenario:
+    """Validate scenario TOML ``text``; ``source`` names it in messages (usually the path);
+    ``airframes`` as for ``load_scenario``."""
     doc = _parse(text, source)
     apply_overrides(doc, overrides)
     where = source if not overrides else f"{source} (with --set {' '.join(overrides)})"
     try:
-        sc = _scenario(doc, where)
+        sc = _scenario(doc, where, airframes)
     except Refusal as err:
         raise ConfigError(where, err.key, err.rule) from None
     return dataclasses.replace(sc, source=source, overrides=tuple(overrides))
@@ -178,7 +185,7 @@ def write_scenario_copy(scenario: Scenario, dest: Path) -> bool:
     return True
 
 
-def _scenario(doc: dict[str, Any], source: str) -> Scenario:
+def _scenario(doc: dict[str, Any], source: str, airframes: bool) -> Scenario:
     table = dict(doc)
     extra = frozenset({_VEHICLE_DEFAULTS})
     check_keys(Scenario, table, "", extra=extra, skip=_NOT_IN_FILE)
@@ -190,7 +197,9 @@ def _scenario(doc: dict[str, Any], source: str) -> Scenario:
         raise Refusal(
             "vehicles", f"must be an array of tables ([[vehicles]]), got {kind_name(vehicles)}"
         )
-    built = tuple(_vehicle(v, f"vehicles[{i}]", defaults) for i, v in enumerate(vehicles))
+    built = tuple(
+        _vehicle(v, f"vehicles[{i}]", defaults, airframes) for i, v in enumerate(vehicles)
+    )
     return build(Scenario, table, "", prebuilt={"source": source, "vehicles": built})
 
 
@@ -229,12 +238,14 @@ def _vehicle_defaults(value: object) -> dict[str, Any]:
         raise Refusal(_VEHICLE_DEFAULTS, f"must be a table, got {kind_name(value)}")
     table = dict(value)
     profile = table.pop(_PROFILE, DEFAULT_PROFILE)
-    out = convert_fields(VehicleParams, table, _VEHICLE_DEFAULTS)
+    out = convert_fields(VehicleParamValues, table, _VEHICLE_DEFAULTS)
     out[_PROFILE] = convert(profile, ProfileName, f"{_VEHICLE_DEFAULTS}.{_PROFILE}")
     return out
 
 
-def _vehicle(table: dict[str, Any], path: str, all_defaults: dict[str, Any]) -> VehicleSpec:
+def _vehicle(
+    table: dict[str, Any], path: str, all_defaults: dict[str, Any], airframes: bool
+) -> VehicleSpec:
     """One [[vehicles]] entry: its profile (own, else [vehicle_defaults]'s) gives the airframe,
     [vehicle_defaults] is merged over it and the vehicle's ``params`` over both."""
     check_keys(VehicleSpec, table, path)
@@ -245,21 +256,19 @@ def _vehicle(table: dict[str, Any], path: str, all_defaults: dict[str, Any]) -> 
     own = table.pop("params", {})
     if not isinstance(own, dict):
         raise Refusal(f"{path}.params", f"must be a table, got {kind_name(own)}")
-    own_values = convert_fields(VehicleParams, own, f"{path}.params")
-    base = dataclasses.asdict(get_profile(profile).airframe)
-    merged = {**base, **defaults, **own_values}
+    own_values = convert_fields(VehicleParamValues, own, f"{path}.params")
+    merged = {**defaults, **own_values}
 
     def where(name: str) -> str:
         if name in own_values or name not in defaults:
             return f"{path}.params.{name}"
         return f"{_VEHICLE_DEFAULTS}.{name} (merged into {path}.params)"
 
-    params = construct(VehicleParams, merged, f"{path}.params", where)
-    try:
-        check_params(profile, params)
-    except ValueError as err:
-        field, _, rule = str(err).partition(": ")
-        raise Refusal(where(field), rule) from None
+    if airframes:  # imported here: a load without airframes must not import the simulator
+        from mavformation.scenario.airframes import profile_params
+
+        profile_params(profile, merged, f"{path}.params", where)
+    params = VehicleParamValues(**merged)
     return build(VehicleSpec, table, path, prebuilt={"params": params, _PROFILE: profile})
 
 

@@ -30,6 +30,7 @@ from mavformation.core.frames import (
     q_ned_frd_from_q_enu_flu,
 )
 from mavformation.launch.faults import FaultSpec
+from mavformation.scenario.airframes import vehicle_params
 from mavformation.scenario.faulty_medium import FaultyMediumBus
 from mavformation.scenario.load import write_scenario_copy
 from mavformation.scenario.plot_worker import PlotJob
@@ -199,7 +200,9 @@ def run_scenario(
     for v in scenario.vehicles:
         # Start facing the controller's chosen heading (ENU yaw psi is NED yaw pi/2 - psi).
         yaw_ned = math.pi / 2 - scenario.controller.heading_enu_rad
-        air = profile_airframe(v.profile, v.params, enu_to_ned(v.start_enu_m), yaw_rad=yaw_ned)
+        air = profile_airframe(
+            v.profile, vehicle_params(v), enu_to_ned(v.start_enu_m), yaw_rad=yaw_ned
+        )
         c = scenario.controller
         link = InMemoryVehicleLink(air, c.mass_kg, c.g_m_s2, c.ts_s)
         agent = FormationAgent(agent_config(scenario, v), structure)

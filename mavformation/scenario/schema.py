@@ -14,8 +14,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from mavformation.core.params import CollisionRule, Formation, MpcConfig
-from sim_vehicles.physics.params import VehicleParams
-from sim_vehicles.physics.profiles import ProfileName
+from mavformation.scenario.vehicle_keys import DEFAULT_PROFILE, ProfileName, VehicleParamValues
 
 Triple = tuple[float, float, float]
 DisturbanceKind = Literal["step", "ramp", "gust"]
@@ -78,13 +77,17 @@ class DisturbanceSpec:
 
 @dataclass(frozen=True)
 class VehicleSpec:
-    """One vehicle: its id (also its MAVLink system id), start, plant parameters, constraints."""
+    """One vehicle: its id (also its MAVLink system id), start, plant parameters, constraints.
+
+    ``params`` holds the plant parameters the file sets ([vehicle_defaults] merged with the
+    vehicle's own); the simulated plant is the profile's airframe with them over it
+    (``mavformation.scenario.airframes.vehicle_params``)."""
 
     vehicle_id: int
     start_enu_m: Triple  # initial position in the world ENU frame [m]
-    params: VehicleParams = field(default_factory=VehicleParams)
+    params: VehicleParamValues = field(default_factory=VehicleParamValues)
     collision: tuple[CollisionRule, ...] = ()  # this vehicle's rules against its neighbours
-    profile: ProfileName = "ideal"  # inner loop + airframe (sim_vehicles/physics/profiles.py)
+    profile: ProfileName = DEFAULT_PROFILE  # inner loop + airframe (sim_vehicles profiles)
 
     def __post_init__(self) -> None:
         _vehicle_id("vehicle_id", self.vehicle_id)

@@ -14,6 +14,7 @@ from typing import Any
 import pytest
 
 from mavformation.launch.swarm import vehicle_spec
+from mavformation.scenario.airframes import vehicle_params
 from mavformation.scenario.load import ConfigError, loads_scenario
 from mavformation.scenario.offline import InMemoryVehicleLink
 from sim_vehicles import cli
@@ -68,18 +69,18 @@ def refused(defaults: str = "", v1: str = "") -> ConfigError:
 def test_default_profile_is_ideal_with_todays_params() -> None:
     sc = scenario()
     assert [v.profile for v in sc.vehicles] == ["ideal", "ideal"]
-    assert all(v.params == VehicleParams() for v in sc.vehicles)
+    assert all(vehicle_params(v) == VehicleParams() for v in sc.vehicles)
 
 
 def test_vehicle_profile_over_defaults_and_params_over_profile() -> None:
     sc = scenario('profile = "arducopter"', 'profile = "px4"\n[vehicles.params]\nmass_kg = 1.2')
     v1, v2 = sc.vehicles
     assert (v1.profile, v2.profile) == ("px4", "arducopter")
-    assert v1.params == dataclasses.replace(get_profile("px4").airframe, mass_kg=1.2)
-    assert v2.params == get_profile("arducopter").airframe
+    assert vehicle_params(v1) == dataclasses.replace(get_profile("px4").airframe, mass_kg=1.2)
+    assert vehicle_params(v2) == get_profile("arducopter").airframe
     # [vehicle_defaults] params sit over the profile's airframe too
     sc = scenario('profile = "px4"\nlinear_drag_n_s_m = 0.5')
-    assert sc.vehicles[0].params == dataclasses.replace(
+    assert vehicle_params(sc.vehicles[0]) == dataclasses.replace(
         get_profile("px4").airframe, linear_drag_n_s_m=0.5
     )
 
@@ -134,7 +135,7 @@ def test_swarm_spec_carries_the_profile_and_sim_vehicles_flies_it() -> None:
     assert [v["profile"] for v in doc["vehicles"]] == ["arducopter", "px4"]
     spec = parse_spec(json.loads(json.dumps(doc)), "vehicles.json")
     assert [v.profile for v in spec.vehicles] == ["arducopter", "px4"]
-    assert [v.params for v in spec.vehicles] == [v.params for v in sc.vehicles]
+    assert [v.params for v in spec.vehicles] == [vehicle_params(v) for v in sc.vehicles]
 
 
 SPEC: dict[str, Any] = {
