@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import socket
 import time
+from typing import Any
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
@@ -12,6 +13,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from mavformation.launch.faults import FaultInjector, FaultSpec
 from mavformation.launch.readiness import parse_ready
 from mavformation.launch.udp_relay import UdpRelay, parse_address
+from tests.support.procs import wait_until
 
 N = 10_000
 
@@ -243,6 +245,14 @@ def _free_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
+def _through(bus: Any, base: dict[str, int], published: int) -> bool:
+    """Every one of ``published`` samples (counted from ``base``) has met the fault filter and
+    every copy it delayed has been delivered and decoded."""
+    c = {k: v - base.get(k, 0) for k, v in bus.counters().items()}
+    met = c["fault_dropped"] + c["fault_delayed"] - c["fault_duplicated"] == published
+    return met and c["accepted"] + c["out_of_order"] == c["fault_delayed"]
+
+
 def test_zenoh_bus_receive_faults_drop_delay_and_count() -> None:
     import numpy as np
 
@@ -267,7 +277,7 @@ def test_zenoh_bus_receive_faults_drop_delay_and_count() -> None:
             a.publish(st(seq))
             seq += 1
             time.sleep(0.02)
-        time.sleep(0.2)
+        wait_until(lambda: _through(b, {}, seq), 5.0, "the priming states through the faults")
         base = b.counters()
         n = 500
         t_sent: dict[int, float] = {}
@@ -279,7 +289,7 @@ def test_zenoh_bus_receive_faults_drop_delay_and_count() -> None:
             s = b.neighbours().get(1)
             if s is not None and s.seq not in first_seen:
                 first_seen[s.seq] = time.monotonic()
-        time.sleep(0.3)
+        wait_until(lambda: _through(b, base, n), 5.0, f"{n} states through the faults")
         c = {k: v - base.get(k, 0) for k, v in b.counters().items()}
     finally:
         a.close()

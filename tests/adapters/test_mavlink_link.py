@@ -283,11 +283,14 @@ def test_malformed_datagrams_are_counted_and_harmless(flight: dict[str, Any]) ->
             s.sendto(d, ("127.0.0.1", port))
     finally:
         s.close()
-    time.sleep(0.3)
-    c = link.counters()
-    for kind in ("bad_prefix", "other_sysid", "bad_crc", "truncated_frame", "unknown_msgid",
-                 "nonfinite_state"):  # fmt: skip
-        assert c.get(kind, 0) > before.get(kind, 0), (kind, c)
+    kinds = ("bad_prefix", "other_sysid", "bad_crc", "truncated_frame", "unknown_msgid",
+             "nonfinite_state")  # fmt: skip
+
+    def all_counted() -> bool:
+        c = link.counters()
+        return all(c.get(kind, 0) > before.get(kind, 0) for kind in kinds)
+
+    assert _until(all_counted), link.counters()
     assert link.vehicle_alive()
     own = link.wait_state(1.0)
     assert own is not None and np.all(np.isfinite(own.pos_enu_m))
@@ -353,9 +356,13 @@ def test_hold_and_land_hand_back(flight: dict[str, Any]) -> None:
     st = link.status()
     assert (st.custom_mode >> 16) & 0xFF == 4 and (st.custom_mode >> 24) & 0xFF == 6
     own = link.wait_state(1.0)
-    time.sleep(1.0)
-    later = link.wait_state(1.0)
-    assert own is not None and later is not None and later.pos_enu_m[2] < own.pos_enu_m[2]
+    assert own is not None
+
+    def descending() -> bool:
+        later = link.wait_state(1.0)
+        return later is not None and later.pos_enu_m[2] < own.pos_enu_m[2] - 0.05
+
+    assert _until(descending, 3.0), "LAND did not bring the vehicle down"
 
 
 def test_round_trip_seen_by_the_vehicle(flight: dict[str, Any]) -> None:

@@ -245,8 +245,7 @@ def test_valid_certificate_cannot_put_on_another_vehicles_keys(
         # Same session, same priority, reliable: the allowed put arrives after anything before it.
         assert a.wait_for_step(1, [3], 5.0), "the intruder's own put never arrived"
         assert a.wait_present([3], 5.0), "the intruder's own token never arrived"
-        time.sleep(0.2)
-        after = a.counters()
+        after = a.counters()  # counted with the state under one lock: nothing else came
         diff = {k: after[k] - before[k] for k in after if after[k] != before[k]}
         assert diff == {"accepted": 1}, diff  # only vehicle 3's own state; no drop counted either
         assert a.neighbours()[2].seq == 1 and a.neighbours()[2].pos_enu_m[0] == 2.0

@@ -25,6 +25,7 @@ from mavlink_common.geo import GeoPoint
 from sim_vehicles.runner import Runner
 from sim_vehicles.vehicle import SimVehicle
 from sim_vehicles.vehicle_config import VehicleConfig
+from tests.support.procs import wait_until
 
 from . import (
     F32,
@@ -180,6 +181,11 @@ def _position(v: SimVehicle) -> tuple[float, float, float]:
     return v.kin.pos_ned_m
 
 
+def _hovering(v: SimVehicle) -> bool:
+    """Settled at the start height: within 5 cm of it and slower than 5 cm/s."""
+    return abs(_position(v)[2] - HOVER_Z) < 0.05 and math.hypot(*v.kin.vel_ned_m_s) < 0.05
+
+
 @pytest.fixture(scope="module")
 def hovering() -> Iterator[tuple[SimVehicle, Any, threading.Thread]]:
     """One in-air vehicle holding 2 m, on a Runner thread; ports from a free block."""
@@ -199,7 +205,7 @@ def hovering() -> Iterator[tuple[SimVehicle, Any, threading.Thread]]:
     thread = threading.Thread(target=runner.run, name="fuzz-sim-vehicles", daemon=True)
     thread.start()
     try:
-        time.sleep(1.0)  # settle the hover
+        wait_until(lambda: _hovering(v), 10.0, "the vehicle hovering at its start")
         yield v, cfg, thread
     finally:
         runner.stop()
@@ -244,9 +250,8 @@ def test_vehicle_survives_fuzzed_datagrams(hovering: Any) -> None:
         for target in (cfg.api_local, cfg.gcs_local):
             run_rounds(_round(s, target, thread, tally))
     elapsed = time.monotonic() - t0
-    time.sleep(0.5)
     assert thread.is_alive()
-    _answers(v, cfg)
+    _answers(v, cfg)  # its PARAM_VALUE answers requests sent after the fuzz: the fuzz is read
     p1 = _position(v)
     drift = math.dist(p0, p1)
     after = dict(v.counters.counts)

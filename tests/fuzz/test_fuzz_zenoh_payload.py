@@ -160,7 +160,7 @@ def test_bus_accept_path_survives_fuzzed_puts(injector: Any) -> None:
         if 9 in bus.neighbours():
             break
     assert 9 in bus.neighbours(), "zenoh route never came up"
-    time.sleep(0.3)  # the priming puts still in flight are counted too
+    # priming puts still in flight are counted before the final sentinel (same session, in order)
     tally = Tally()
 
     @fuzz_settings(60)
@@ -201,8 +201,7 @@ def test_bus_accept_path_survives_fuzzed_puts(injector: Any) -> None:
     assert _settle(bus, raw, sentinel), "the bus no longer accepts a valid state"
     received += 1
     elapsed = time.monotonic() - t0
-    time.sleep(0.2)
-    c = bus.counters()
+    c = bus.counters()  # every put before the sentinel is counted: it was accepted after them
     total = sum(c[k] for k in COUNTER_NAMES)
     print(f"\nbus fuzz: {tally.n} puts in {elapsed:.1f} s; counters {c}")
     if budget_s() == 0:
