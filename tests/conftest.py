@@ -54,7 +54,7 @@ OFFLINE = (
     "adapters/test_wire.py", "shared/test_url.py", "fuzz/test_fuzz_scenario.py",
     "simulator/test_physics_", "simulator/test_spec.py",
     "real_autopilots/test_cases_logic.py",
-    "test_config.py", "test_rooms.py", "test_large_formations.py", "test_faulty_medium.py",
+    "test_config", "test_rooms.py", "test_large_formations.py", "test_faulty_medium.py",
     "test_sweep.py", "test_plot_worker.py", "test_cli_bench.py",
 )  # fmt: skip
 PAPER_RUNS = ("test_paper_figures.py", "test_docs_tables.py", "test_telemetry_digests.py")
