@@ -33,7 +33,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from mavformation.adapters.zenoh import wire  # noqa: E402
 from mavformation.launch.swarm import vehicle_spec  # noqa: E402
-from mavformation.scenario.load import load_scenario  # noqa: E402
+from mavformation.scenario.load import load_scenario, profile_overrides  # noqa: E402
 from mavformation.scenario.schema import Scenario  # noqa: E402
 from tests.support import ports as support_ports  # noqa: E402
 from tests.support import procs as support_procs  # noqa: E402
@@ -45,6 +45,15 @@ FIG9B = SCENARIOS / "paper_fig9b.toml"
 PX4_OFFBOARD = 6  # PX4 main mode in HEARTBEAT.custom_mode >> 16
 PX4_AUTO, PX4_LOITER = 4, 3  # AUTO.LOITER: the offboard-loss hold (COM_OBL_ACT = 0)
 EXIT_VEHICLE = 3  # mavformation agent: vehicle lost or refused (agent_process.py)
+
+# The SIL swarm tests fly a realistic vehicle profile by default, as `make swarm` does (issue 10:
+# CI sees a real autopilot's inner loop): ``swarm_cli_cmd`` passes ``--profile PROFILE`` (the
+# vehicles fly PX4's inner loop on the SIH airframe, the MPC models it), and the offline twins
+# load the same items (``PROFILE_SETS``). A test that checks a paper figure's own numbers flies
+# the paper's plant, ``profile=None``: on ``px4`` the controller does not hold Fig 9(b)'s bound
+# offline either (vehicle 2 at y = 2.99 m against 3.45 m; docs/mpc.md, issue 10 item 1).
+PROFILE = "px4"
+PROFILE_SETS = profile_overrides(PROFILE)
 
 
 # --- ports and processes: tests/support -------------------------------------------------------
@@ -108,8 +117,10 @@ def swarm_cli_cmd(
     *,
     lockstep: bool,
     sets: tuple[str, ...] = (),
+    profile: str | None = PROFILE,
 ) -> tuple[list[str], str]:
-    """``mavformation swarm`` on every port of this test's block, and a note on how it was run."""
+    """``mavformation swarm`` on every port of this test's block, and a note on how it was run;
+    ``profile``: ``--profile`` (None: the scenario file's vehicles)."""
     cmd = [
         PY, "-m", "mavformation.cli", "swarm", str(scenario), "--out", str(out), "--quiet",
         "--swarm", swarm, "--api-port-base", str(ports.api_port_base),
@@ -119,9 +130,11 @@ def swarm_cli_cmd(
     ]  # fmt: skip
     if lockstep:
         cmd.append("--lockstep")
+    if profile is not None:
+        cmd += ["--profile", profile]
     for item in sets:
         cmd += ["--set", item]
-    return cmd, "mavformation swarm CLI, every port of the test's block"
+    return cmd, f"mavformation swarm CLI, every port of the test's block, profile {profile}"
 
 
 def run_bounded(cmd: list[str], log: Path, timeout_s: float) -> tuple[int, float]:
@@ -252,8 +265,9 @@ def offline_fig9b(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="session")
 def offline_fig9b_exact(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The same with the exact solver (``EXACT``)."""
-    return _offline_fig9b(tmp_path_factory, EXACT)
+    """The same on the ``PROFILE`` vehicles with the exact solver (``EXACT``): the twin of
+    ``swarm_cli_cmd(..., sets=EXACT)``."""
+    return _offline_fig9b(tmp_path_factory, (*PROFILE_SETS, *EXACT))
 
 
 def scenario_variant(src: Path, dst: Path, **top_level: float) -> Path:
@@ -440,6 +454,7 @@ def sil() -> types.SimpleNamespace:
     """The helpers of this conftest as a namespace (test modules do not import conftest)."""
     names = (
         "FIG9B", "SCENARIOS", "PY", "EXACT", "EXACT_EQUAL_M", "OSQP_EQUAL_M", "PX4_OFFBOARD",
+        "PROFILE", "PROFILE_SETS",
         "PX4_AUTO", "PX4_LOITER", "EXIT_VEHICLE",
         "write_spec", "vehicles_cmd", "agent_cmd", "swarm_cli_cmd", "run_bounded",
         "read_rows", "read_tracks", "compare_runs", "read_agent_log", "scenario_variant",

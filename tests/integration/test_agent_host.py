@@ -39,7 +39,6 @@ from mavformation.scenario.load import load_scenario
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 
-LOCKSTEP_EQUAL_M = 0.72e-3  # test_swarm_lockstep.py: 0.715 mm measured, whatever the hosting
 SEP_TOL_M = 0.03  # test_swarm_realtime.py
 COM_OF_LOSS_T_S, STEP_S, WALL_SLACK_S = 1.0, 0.02, 0.3
 
@@ -69,11 +68,12 @@ def _host_logs(out: Path) -> dict[int, SimpleNamespace]:
     ("k", "secure"), [(3, False), (2, True)], ids=["K3-one-process", "K2-signed-secure"]
 )
 def test_lockstep_hosts_equal_offline(
-    k: int, secure: bool, tmp_path: Path, offline_fig9b: Path, sil: SimpleNamespace
+    k: int, secure: bool, tmp_path: Path, offline_fig9b_exact: Path, sil: SimpleNamespace
 ) -> None:
     ports = sil.port_block(10 + k)
     out = tmp_path / "sil"
-    cmd, _ = sil.swarm_cli_cmd(sil.FIG9B, out, ports, f"it-host{k}", lockstep=True)
+    # the exact solver: hosting changes nothing, so the run is the offline one to the last digit
+    cmd, _ = sil.swarm_cli_cmd(sil.FIG9B, out, ports, f"it-host{k}", lockstep=True, sets=sil.EXACT)
     cmd += ["--vehicles-per-process", str(k)]
     if secure:
         cmd += ["--secure", "--signing-key", "generate"]
@@ -82,14 +82,17 @@ def test_lockstep_hosts_equal_offline(
     hosts = sorted(p.name for p in out.glob("agent*.log"))
     expected = ["agents_1-3.log"] if k == 3 else ["agents_1-2.log", "agents_3-3.log"]
     assert hosts == expected  # ceil(3 / K) host processes, no one-agent processes
-    diff_m, only = sil.compare_runs(offline_fig9b, out / "telemetry.csv")
+    diff_m, only = sil.compare_runs(offline_fig9b_exact, out / "telemetry.csv")
     rows = len(sil.read_tracks(out / "telemetry.csv")[1])
     print(
         f"K = {k}{' signed + mTLS' if secure else ''}: exit {rc} after {wall_s:.1f} s wall;"
         f" lockstep vs offline over {3 * rows} rows: max {diff_m * 1e3:.3f} mm"
     )
     assert not only, f"rows in one run only: {sorted(only)[:10]}"
-    assert diff_m <= LOCKSTEP_EQUAL_M
+    assert diff_m <= sil.EXACT_EQUAL_M
+    if secure:  # the CA the launcher made, and the generated key readable by its owner only
+        assert (out / "zenoh" / "ca.pem").is_file()
+        assert (out / "signing.key").stat().st_mode & 0o077 == 0
     logs = _host_logs(out)
     for vid in (1, 2, 3):
         done, bus = logs[vid].done, logs[vid].bus

@@ -1,6 +1,7 @@
-"""The launcher's run directory survives kill -9, and a signed + secured swarm still flies.
+"""The launcher's run directory survives kill -9.
 
-Real processes on loopback: `mavformation swarm` (sim-vehicles, agents, a Zenoh router).
+Real processes on loopback: `mavformation swarm` (sim-vehicles, agents, a Zenoh router). That a
+signed + secured (mTLS) swarm flies the offline run: test_agent_host.py (K2-signed-secure).
 """
 
 from __future__ import annotations
@@ -15,14 +16,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mavformation.scenario.load import load_scenario
-from mavformation.scenario.offline import run_scenario
 from tests.support.ports import PortBlock, port_block
 from tests.support.procs import wait_until
 
 ROOT = Path(__file__).resolve().parents[2]
 FIG9B = ROOT / "tools" / "scenarios" / "paper_fig9b.toml"
-EXACT = "controller.solver=daqp"
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 
 
@@ -101,23 +99,3 @@ def test_kill_9_of_the_launcher_leaves_a_readable_run_and_no_process(tmp_path: P
     last = max(t for t, _ in rows)
     print(f"kill -9 after ~{last:.1f} s of mission: {len(rows)} rows recovered")
     assert last >= 4.0  # up to the last second flown before the kill (rows flushed each second)
-
-
-def test_signed_and_secured_lockstep_swarm_equals_offline(tmp_path: Path) -> None:
-    out = tmp_path / "sec"
-    r = subprocess.run(
-        _swarm(out, port_block(19), "--lockstep", "--secure", "--signing-key", "generate", "--set",
-               EXACT),  # fmt: skip
-        capture_output=True, text=True, timeout=200,
-    )  # fmt: skip
-    assert r.returncode == 0, r.stdout + r.stderr
-    offline = tmp_path / "offline"
-    run_scenario(load_scenario(FIG9B, [EXACT]), offline, record_timing=False, plots=False)
-    a, b = _rows(offline / "telemetry.csv"), _rows(out / "telemetry.csv")
-    assert set(a) == set(b)
-    diff = max(float(np.abs(a[k] - b[k]).max()) for k in a)
-    print(f"signed + mTLS lockstep vs offline (DAQP): max {diff * 1000:.4f} mm")
-    assert diff <= 1e-6  # the exact solver: the same run (integration/conftest.py, EXACT)
-    assert (out / "zenoh" / "ca.pem").is_file() and (
-        out / "signing.key"
-    ).stat().st_mode & 0o077 == 0

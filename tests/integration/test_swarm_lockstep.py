@@ -1,5 +1,11 @@
 """paper_fig9b.toml through ``mavformation swarm --lockstep`` equals the offline run.
 
+With the exact solver on the realistic ``px4`` profile (conftest.py: PROFILE), the SIL default:
+the launcher writes the profile into the sim-vehicles spec, the vehicles fly PX4's inner loop on
+the SIH airframe and advertise MPC_THR_HOVER = 0.5, from which the agents learn their thrust
+scale, as the offline link does. With OSQP on the paper's plant, which also checks Fig 9(b)'s
+bound (the paper's figure: on ``px4`` the controller does not hold it, conftest.py).
+
 Real processes: one sim-vehicles (3 vehicles, lockstep), three ``mavformation agent`` processes
 joined by Zenoh peers on 127.0.0.1, the launcher merging their telemetry. Lockstep performs the
 offline runner's steps across processes (docs/lockstep.md), so the trajectories must agree within
@@ -35,8 +41,9 @@ def test_lockstep_swarm_with_the_exact_solver_is_the_offline_run(
     assert rc == 0, (tmp_path / "swarm.log").read_text()
     diff_m, only = sil.compare_runs(offline_fig9b_exact, out / "telemetry.csv")
     assert not only, f"rows in one run only: {sorted(only)[:10]}"
-    print(f"lockstep vs offline, DAQP: max |position difference| = {diff_m * 1e3:.4f} mm")
+    print(f"ran: {how}; lockstep vs offline, DAQP: max |difference| = {diff_m * 1e3:.4f} mm")
     assert diff_m <= sil.EXACT_EQUAL_M
+    assert '"profile": "px4"' in (out / "vehicles.json").read_text()
 
 
 def test_lockstep_swarm_equals_offline_and_keeps_the_constraint(
@@ -44,7 +51,7 @@ def test_lockstep_swarm_equals_offline_and_keeps_the_constraint(
 ) -> None:
     ports = sil.port_block(0)
     out = tmp_path / "sil"
-    cmd, how = sil.swarm_cli_cmd(sil.FIG9B, out, ports, "it-lockstep", lockstep=True)
+    cmd, how = sil.swarm_cli_cmd(sil.FIG9B, out, ports, "it-lockstep", lockstep=True, profile=None)
     rc, wall_s = sil.run_bounded(cmd, tmp_path / "swarm.log", timeout_s=120)
     log = (tmp_path / "swarm.log").read_text()
     print(f"ran: {how}; exit {rc} after {wall_s:.1f} s")
