@@ -245,12 +245,31 @@ def _free_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
+def _met(bus: Any, base: dict[str, int] | None = None) -> int:
+    """Samples the bus's fault filter has met (dropped, or passed as copies), from ``base``."""
+    c = {k: v - (base or {}).get(k, 0) for k, v in bus.counters().items()}
+    return c["fault_dropped"] + c["fault_delayed"] - c["fault_duplicated"]
+
+
+def _delivered(bus: Any, base: dict[str, int]) -> bool:
+    """Every copy the fault filter delayed (from ``base``) has been delivered and decoded."""
+    c = {k: v - base.get(k, 0) for k, v in bus.counters().items()}
+    return c["accepted"] + c["out_of_order"] == c["fault_delayed"]
+
+
 def _through(bus: Any, base: dict[str, int], published: int) -> bool:
     """Every one of ``published`` samples (counted from ``base``) has met the fault filter and
     every copy it delayed has been delivered and decoded."""
-    c = {k: v - base.get(k, 0) for k, v in bus.counters().items()}
-    met = c["fault_dropped"] + c["fault_delayed"] - c["fault_duplicated"] == published
-    return met and c["accepted"] + c["out_of_order"] == c["fault_delayed"]
+    return _met(bus, base) == published and _delivered(bus, base)
+
+
+def _within(pred: Any, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not pred():
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.002)
+    return True
 
 
 def test_zenoh_bus_receive_faults_drop_delay_and_count() -> None:
@@ -272,12 +291,15 @@ def test_zenoh_bus_receive_faults_drop_delay_and_count() -> None:
 
         deadline = time.monotonic() + 10.0
         seq = 0
-        while 1 not in b.neighbours():  # routes ready (and the first states pass the faults)
-            assert time.monotonic() < deadline, "states never arrived"
+        while True:  # one state at a time until the fault filter meets one: the route is up, and
+            # (in order) no earlier state is still on its way
+            assert time.monotonic() < deadline, "states never reached the fault filter"
+            before = _met(b)
             a.publish(st(seq))
             seq += 1
-            time.sleep(0.02)
-        wait_until(lambda: _through(b, {}, seq), 5.0, "the priming states through the faults")
+            if _within(lambda: _met(b) > before, 0.1):  # noqa: B023 (called at once)
+                break
+        wait_until(lambda: _delivered(b, {}), 5.0, "the delayed priming copies delivered")
         base = b.counters()
         n = 500
         t_sent: dict[int, float] = {}
