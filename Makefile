@@ -19,10 +19,11 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check mavformation sim_vehicles mavlink_common tools tests
 	$(BIN)/mypy mavformation sim_vehicles mavlink_common
 
-# Two workers: the real-time tests one at a time on one, the offline ones beside them at a lower
-# priority (tests/conftest.py); SERIAL=1 runs everything in this process, as before.
+# PARALLEL=1: two pytest-xdist workers, the real-time tests one at a time on one, the offline
+# ones beside them at a lower priority (tests/conftest.py). Opt-in: not yet shown stable on a
+# loaded 2-core machine (its real-time tests failed in both trial runs, at load 10-19).
 test: lint
-	$(BIN)/python -m pytest -q --durations=25 $(if $(SERIAL),,-n 2 --dist loadgroup) tests
+	$(BIN)/python -m pytest -q --durations=25 $(if $(PARALLEL),-n 2 --dist loadgroup) tests
 
 # The main job: the paper's Fig 9(b) through the real SIL stack (MAVLink + Zenoh), in real time.
 # A GCS (QGroundControl, MAVProxy) listening on UDP 14550 sees the three vehicles.

@@ -1,5 +1,5 @@
-"""Session fixtures shared by the top-level tests, and how ``make test`` splits the suite over
-two pytest-xdist workers (``-n 2 --dist loadgroup``).
+"""Session fixtures shared by the top-level tests, and how ``make test PARALLEL=1`` splits the
+suite over two pytest-xdist workers (``-n 2 --dist loadgroup``; opt-in, see the Makefile).
 
 Every test that opens a socket, starts a process or runs on the wall clock is in one group,
 ``realtime``, so those tests run one at a time on one worker, first, as they do without xdist:
