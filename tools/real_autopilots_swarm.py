@@ -112,7 +112,7 @@ def push_m_s2(name: str) -> float | None:
     prof = extra[extra.index("--profile") + 1] if "--profile" in extra else None
     sc = load_scenario(FIG10, list(profile_overrides(prof)) if prof else [])
     d = next(d for d in sc.disturbances if d.vehicle_id == 2)
-    m = next(v.params.mass_kg for v in sc.vehicles if v.vehicle_id == 2)
+    m = next(vehicle_params(v).mass_kg for v in sc.vehicles if v.vehicle_id == 2)
     return math.hypot(*d.force_enu_n) / m
 
 

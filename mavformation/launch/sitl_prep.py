@@ -33,6 +33,7 @@ from mavformation.launch.sitl_wind import (
     describe,
     wind_schedule,
 )
+from mavformation.scenario.airframes import vehicle_params
 from mavformation.scenario.load import load_scenario
 from mavformation.scenario.schema import Scenario
 
@@ -66,7 +67,9 @@ def winds(scenario: Scenario, kind: str, model: WindModel) -> dict[int, Schedule
         ds = [d for d in scenario.disturbances if d.vehicle_id == v.vehicle_id]
         if ds:
             try:
-                out[v.vehicle_id] = wind_schedule(ds, model, v.params.mass_kg, scenario.duration_s)
+                out[v.vehicle_id] = wind_schedule(
+                    ds, model, vehicle_params(v).mass_kg, scenario.duration_s
+                )
             except WindRefused as exc:
                 raise WindRefused(f"--vehicles {kind}: {exc}") from None
     return out

@@ -20,6 +20,7 @@ from mavformation.launch.sitl_gcs import GcsLink, WindPlayer
 from mavformation.launch.sitl_prep import AutopilotPrep, Schedule, wind_model
 from mavformation.launch.sitl_wind import SihWind, wind_schedule
 from mavformation.launch.supervisor import Supervisor
+from mavformation.scenario.airframes import vehicle_params
 
 VEHICLE_WAIT_S = 60.0  # the GCS link's first heartbeat of a pushed vehicle
 
@@ -61,7 +62,9 @@ class SitlWinds:
                     self._error(f"winds: vehicle {vid}: SIH_KDV/SIH_MASS unread: not pushed")
                     continue
                 model = SihWind(kdv_n_s_m=kdv, mass_kg=mass)
-                mass_kg = next(v.params.mass_kg for v in sc.vehicles if v.vehicle_id == vid)
+                mass_kg = next(
+                    vehicle_params(v).mass_kg for v in sc.vehicles if v.vehicle_id == vid
+                )
                 ds = [d for d in sc.disturbances if d.vehicle_id == vid]
                 sched = wind_schedule(ds, model, mass_kg, sc.duration_s)
             self.models[vid] = {"model": type(model).__name__, **dataclasses.asdict(model)}

@@ -32,6 +32,7 @@ from mavformation.core.frames import (
 )
 from mavformation.core.leg_reference import agent_reference
 from mavformation.launch.faults import FaultSpec
+from mavformation.scenario.airframes import vehicle_params
 from mavformation.scenario.batch_step import SwarmStep
 from mavformation.scenario.faulty_medium import FaultyMediumBus
 from mavformation.scenario.legs_report import write_leg_history
@@ -203,7 +204,9 @@ def run_scenario(
     for v in scenario.vehicles:
         # Start facing the controller's chosen heading (ENU yaw psi is NED yaw pi/2 - psi).
         yaw_ned = math.pi / 2 - scenario.controller.heading_enu_rad
-        air = profile_airframe(v.profile, v.params, enu_to_ned(v.start_enu_m), yaw_rad=yaw_ned)
+        air = profile_airframe(
+            v.profile, vehicle_params(v), enu_to_ned(v.start_enu_m), yaw_rad=yaw_ned
+        )
         c = scenario.controller
         link = InMemoryVehicleLink(air, c.mass_kg, c.g_m_s2, c.ts_s)
         reference = agent_reference(scenario.formation, scenario.legs, v.vehicle_id, structure)
