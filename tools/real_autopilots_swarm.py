@@ -104,6 +104,7 @@ def push_m_s2(name: str) -> float | None:
     changes the vehicles' airframe, and with it the mass the same force pushes)."""
     import math
 
+    from mavformation.scenario.airframes import vehicle_params
     from mavformation.scenario.load import load_scenario, profile_overrides
 
     extra = next((c[2] for c in CASES if c[0] == name), None)
