@@ -107,3 +107,25 @@ def test_ramp_and_gust_are_sampled_and_summed() -> None:
 def test_vertical_force_refused_naming_it() -> None:
     with pytest.raises(WindRefused, match=r"step \[0.0, -1.0, 0.5\] N on vehicle 2 at t = 2-4 s"):
         wind_schedule([d(force_enu_n=(0.0, -1.0, 0.5))], ArduCopterQuadWind(), 1.0, 10.0)
+
+
+@pytest.mark.parametrize("kind", ["px4-sih", "ardupilot-sitl"])
+def test_fig10_scenario_schedules_vehicle_2s_push(kind: str) -> None:
+    """The launcher's path from a loaded scenario (the vehicle's mass from its profile, as the
+    scenario keeps only the keys its file sets) to the wind schedule of the pushed vehicle."""
+    from pathlib import Path
+
+    from mavformation.launch.sitl_prep import wind_model, winds
+    from mavformation.scenario.load import load_scenario
+
+    sc = load_scenario(Path(__file__).resolve().parents[2] / "tools/scenarios/paper_fig10.toml")
+    sched = winds(sc, kind, wind_model(kind, sc))
+    assert sorted(sched) == [2]
+    (t_on, on), (t_off, off) = sched[2]  # the step on at 8 s and calm at its end, 14 s
+    assert (t_on, t_off) == (pytest.approx(8.0), pytest.approx(14.0))
+    if kind == "px4-sih":  # -F / KDV with the model's KDV = 1 N s/m on the scenario's 1 kg
+        assert on == {"SIH_WIND_N": pytest.approx(1.58), "SIH_WIND_E": 0.0}
+        assert off == {"SIH_WIND_N": 0.0, "SIH_WIND_E": 0.0}
+    else:  # a north wind of about 4 m/s (test_fig10_push_is_a_north_wind_of_about_4_m_s)
+        assert on["SIM_WIND_DIR"] == 0.0 and 4.0 < on["SIM_WIND_SPD"] < 4.3
+        assert off["SIM_WIND_SPD"] == 0.0
