@@ -127,6 +127,7 @@ def swarm_cli_cmd(
         "--api-local-base", str(ports.api_local_base), "--gcs-port", str(ports.gcs_port),
         "--gcs-local-base", str(ports.gcs_local_base),
         "--zenoh-port-base", str(ports.zenoh_port_base),
+        "--no-recording",  # the recording at collect: tests/view/test_swarm_recording.py
     ]  # fmt: skip
     if lockstep:
         cmd.append("--lockstep")
