@@ -7,7 +7,8 @@ Real processes: one sim-vehicles (3 vehicles, lockstep), three agents joined by 
 settled flag, docs/zenoh.md); in lockstep every agent decides on the same step's statuses as the
 offline runner's shared medium, so the exact solver's runs agree to the telemetry's 1e-6 m
 (tests/integration/test_swarm_lockstep.py) only if every agent changed leg at the offline step.
-The flight is cut at 22 s: the fourth leg begins at 19.06 s offline.
+The SIL run flies the ``px4`` profile (integration/conftest.py PROFILE), so its offline twin does
+too; the flight is cut at 22 s: the fourth leg begins at 20.42 s offline on those vehicles.
 """
 
 from __future__ import annotations
@@ -33,7 +34,9 @@ def test_lockstep_legs_equal_offline_and_the_gcs_sees_each_leg(
         duration_s=22.0,
     )
     offline = tmp_path / "offline"
-    run_scenario(load_scenario(src), offline, record_timing=False, plots=False)
+    run_scenario(
+        load_scenario(src, list(sil.PROFILE_SETS)), offline, record_timing=False, plots=False
+    )
     began = json.loads((offline / "legs.json").read_text())["began_s"]
     names = json.loads((offline / "legs.json").read_text())["legs"]
     assert [k for k, _ in began["1"]] == [0, 1, 2, 3]  # every change happens within 22 s
