@@ -271,6 +271,13 @@ def offline_fig9b_exact(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return _offline_fig9b(tmp_path_factory, (*PROFILE_SETS, *EXACT))
 
 
+@pytest.fixture(scope="session")
+def offline_fig9b_exact_paper(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The scenario file's own vehicles with the exact solver: the twin of
+    ``swarm_cli_cmd(..., sets=EXACT, profile=None)``."""
+    return _offline_fig9b(tmp_path_factory, EXACT)
+
+
 def scenario_variant(src: Path, dst: Path, **top_level: float) -> Path:
     """A copy of a scenario with some top-level numbers (duration_s, ...) replaced."""
     lines = src.read_text().splitlines()
