@@ -11,7 +11,6 @@ first, so they hand their vehicles back, then vehicles and routers), a 5 s wait,
 from __future__ import annotations
 
 import contextlib
-import csv
 import json
 import math
 import os
@@ -21,42 +20,34 @@ import subprocess
 import threading
 import time
 import types
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")
 
-import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from mavformation.adapters.zenoh import wire  # noqa: E402
 from mavformation.launch.swarm import vehicle_spec  # noqa: E402
-from mavformation.scenario.load import load_scenario, profile_overrides  # noqa: E402
 from mavformation.scenario.schema import Scenario  # noqa: E402
+from tests.support import offline_twin, run_dir  # noqa: E402
 from tests.support import ports as support_ports  # noqa: E402
 from tests.support import procs as support_procs  # noqa: E402
+from tests.support.offline_twin import (  # noqa: E402, F401 (fixtures: pytest finds them here)
+    PROFILE,
+    offline_fig9b,
+    offline_fig9b_exact,
+)
 from tests.support.ports import PortBlock  # noqa: E402
 from tests.support.procs import PY, REPO, STOP_WAIT_S  # noqa: E402
 
-SCENARIOS = REPO / "tools" / "scenarios"
-FIG9B = SCENARIOS / "paper_fig9b.toml"
 PX4_OFFBOARD = 6  # PX4 main mode in HEARTBEAT.custom_mode >> 16
 PX4_AUTO, PX4_LOITER = 4, 3  # AUTO.LOITER: the offboard-loss hold (COM_OBL_ACT = 0)
 EXIT_VEHICLE = 3  # mavformation agent: vehicle lost or refused (agent_process.py)
-
-# The SIL swarm tests fly a realistic vehicle profile by default, as `make swarm` does (issue 10:
-# CI sees a real autopilot's inner loop): ``swarm_cli_cmd`` passes ``--profile PROFILE`` (the
-# vehicles fly PX4's inner loop on the SIH airframe, the MPC models it), and the offline twins
-# load the same items (``PROFILE_SETS``). A test that checks a paper figure's own numbers flies
-# the paper's plant, ``profile=None``: on ``px4`` the controller does not hold Fig 9(b)'s bound
-# offline either (vehicle 2 at y = 2.99 m against 3.45 m; docs/mpc.md, issue 10 item 1).
-PROFILE = "px4"
-PROFILE_SETS = profile_overrides(PROFILE)
-
-
-# --- ports and processes: tests/support -------------------------------------------------------
+# Profile, offline twins and the lockstep bounds: tests/support/offline_twin.py; reading run
+# directories: tests/support/run_dir.py.
 
 # --- commands ---------------------------------------------------------------------------------
 
@@ -169,124 +160,6 @@ def run_bounded(cmd: list[str], log: Path, timeout_s: float) -> tuple[int, float
     if rc is None:
         raise AssertionError(f"{cmd[:5]} did not finish within {timeout_s} s:\n{log.read_text()}")
     return rc, time.monotonic() - t0
-
-
-# --- run directories --------------------------------------------------------------------------
-
-POS = ("x_m", "y_m", "z_m")
-TRACK_COLS = ("t_s", "x_m", "y_m", "z_m", "ref_x_m", "ref_y_m", "ref_z_m")
-
-
-def read_rows(path: Path) -> dict[tuple[str, int], np.ndarray]:
-    """telemetry.csv rows keyed by (t_s as written, vehicle) -> ENU position (3,)."""
-    rows: dict[tuple[str, int], np.ndarray] = {}
-    with path.open(newline="") as fh:
-        for r in csv.DictReader(fh):
-            rows[(r["t_s"], int(r["vehicle"]))] = np.array([float(r[k]) for k in POS])
-    return rows
-
-
-def read_tracks(path: Path) -> dict[int, np.ndarray]:
-    """Per vehicle (T, 7): t, position, reference (ENU), in file order."""
-    out: dict[int, list[list[float]]] = {}
-    with path.open(newline="") as fh:
-        for r in csv.DictReader(fh):
-            out.setdefault(int(r["vehicle"]), []).append([float(r[k]) for k in TRACK_COLS])
-    return {k: np.array(v) for k, v in sorted(out.items())}
-
-
-def compare_runs(a: Path, b: Path) -> tuple[float, set[tuple[str, int]]]:
-    """(max |position difference| over the common rows [m], rows present in only one)."""
-    ra, rb = read_rows(a), read_rows(b)
-    only = set(ra) ^ set(rb)
-    common = set(ra) & set(rb)
-    diff = max(float(np.max(np.abs(ra[k] - rb[k]))) for k in common) if common else math.inf
-    return diff, only
-
-
-@dataclass
-class AgentLog:
-    ready: list[dict[str, Any]] = field(default_factory=list)  # mavformation/launch/readiness.py
-    status: list[dict[str, Any]] = field(default_factory=list)
-    done: dict[str, Any] | None = None
-    bus: dict[str, int] | None = None
-    text: list[str] = field(default_factory=list)
-
-
-def read_agent_log(path: Path) -> AgentLog:
-    log = AgentLog()
-    for line in path.read_text(errors="replace").splitlines():
-        s = line.strip()
-        if s.startswith("{"):
-            try:
-                msg = json.loads(s)
-            except json.JSONDecodeError:
-                log.text.append(s)
-                continue
-            if "ready" in msg:
-                log.ready.append(msg)
-            elif msg.get("done"):
-                log.done = msg
-            elif "bus" in msg:
-                log.bus = msg["bus"]
-            elif "t_s" in msg:
-                log.status.append(msg)
-        else:
-            log.text.append(s)
-    return log
-
-
-# Lockstep SIL against offline, and why two bounds (docs/lockstep.md). With the exact solver the
-# SIL path computes what the offline runner computes: equal to the telemetry's 1e-6 m. With OSQP
-# (the default) the agents' processes round differently in the last bits (array alignment picks
-# other SIMD paths), and OSQP's iteration count is not continuous in its input: a step that
-# converges within the rescue cap in one process is handed to DAQP in the other, and the runs
-# then differ by about OSQP's tolerance, amplified over the flight. Measured on Fig 9(b): 0.0,
-# 0.72, 1.07, 1.18 mm for caps of 300, 1000, 200, 500 iterations.
-EXACT = ("controller.solver=daqp",)
-EXACT_EQUAL_M = 1e-6  # the telemetry's resolution
-OSQP_EQUAL_M = 2e-3
-
-
-def _offline_fig9b(tmp_path_factory: pytest.TempPathFactory, sets: tuple[str, ...]) -> Path:
-    from mavformation.scenario.offline import run_scenario
-
-    out = tmp_path_factory.mktemp("offline_fig9b")
-    t0 = time.monotonic()
-    run_scenario(load_scenario(FIG9B, sets), out, record_timing=False, plots=False)
-    print(f"offline paper_fig9b {' '.join(sets)}: {time.monotonic() - t0:.1f} s wall")
-    return out / "telemetry.csv"
-
-
-@pytest.fixture(scope="session")
-def offline_fig9b(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """telemetry.csv of the offline run of paper_fig9b.toml (once per session)."""
-    return _offline_fig9b(tmp_path_factory, ())
-
-
-@pytest.fixture(scope="session")
-def offline_fig9b_exact(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The same on the ``PROFILE`` vehicles with the exact solver (``EXACT``): the twin of
-    ``swarm_cli_cmd(..., sets=EXACT)``."""
-    return _offline_fig9b(tmp_path_factory, (*PROFILE_SETS, *EXACT))
-
-
-@pytest.fixture(scope="session")
-def offline_fig9b_exact_paper(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The scenario file's own vehicles with the exact solver: the twin of
-    ``swarm_cli_cmd(..., sets=EXACT, profile=None)``."""
-    return _offline_fig9b(tmp_path_factory, EXACT)
-
-
-def scenario_variant(src: Path, dst: Path, **top_level: float) -> Path:
-    """A copy of a scenario with some top-level numbers (duration_s, ...) replaced."""
-    lines = src.read_text().splitlines()
-    for key, value in top_level.items():
-        hits = [i for i, ln in enumerate(lines) if ln.split("=")[0].strip() == key]
-        assert len(hits) == 1, f"{src}: {key} not found once"
-        lines[hits[0]] = f"{key} = {value!r}"
-    dst.write_text("\n".join(lines) + "\n")
-    return dst
 
 
 def hover_toml(
@@ -461,17 +334,20 @@ class ZenohTap:
 def sil() -> types.SimpleNamespace:
     """The helpers of this conftest as a namespace (test modules do not import conftest)."""
     names = (
-        "FIG9B", "SCENARIOS", "PY", "EXACT", "EXACT_EQUAL_M", "OSQP_EQUAL_M", "PX4_OFFBOARD",
-        "PROFILE", "PROFILE_SETS",
-        "PX4_AUTO", "PX4_LOITER", "EXIT_VEHICLE",
+        "PY", "PX4_OFFBOARD", "PX4_AUTO", "PX4_LOITER", "EXIT_VEHICLE",
         "write_spec", "vehicles_cmd", "agent_cmd", "swarm_cli_cmd", "run_bounded",
-        "read_rows", "read_tracks", "compare_runs", "read_agent_log", "scenario_variant",
         "hover_toml", "GcsListener", "px4_main_mode", "ZenohTap",
     )  # fmt: skip
+    twin = (
+        "FIG9B", "SCENARIOS", "EXACT", "EXACT_EQUAL_M", "OSQP_EQUAL_M", "PROFILE", "PROFILE_SETS",
+        "scenario_variant",
+    )  # fmt: skip
+    runs = ("read_rows", "read_tracks", "compare_runs", "read_agent_log")
     shared = {
         "PortBlock": support_ports.PortBlock, "port_block": support_ports.port_block,
         "bindable": support_ports.bindable, "Procs": support_procs.Procs,
         "wait_until": support_procs.wait_until, "wait_ready": support_procs.wait_ready,
+        **{n: getattr(offline_twin, n) for n in twin}, **{n: getattr(run_dir, n) for n in runs},
     }  # fmt: skip
     g = globals()
     return types.SimpleNamespace(**shared, **{n: g[n] for n in names})

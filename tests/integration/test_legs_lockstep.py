@@ -7,8 +7,9 @@ Real processes: one sim-vehicles (3 vehicles, lockstep), three agents joined by 
 settled flag, docs/zenoh.md); in lockstep every agent decides on the same step's statuses as the
 offline runner's shared medium, so the exact solver's runs agree to the telemetry's 1e-6 m
 (tests/integration/test_swarm_lockstep.py) only if every agent changed leg at the offline step.
-The SIL run flies the ``px4`` profile (integration/conftest.py PROFILE), so its offline twin does
-too; the flight is cut at 22 s: the fourth leg begins at 20.42 s offline on those vehicles.
+The SIL run flies the ``px4`` profile (tests/support/offline_twin.py: PROFILE), so its offline
+twin does too; the flight is cut at 22 s: the fourth leg begins at 20.42 s offline on those
+vehicles.
 """
 
 from __future__ import annotations

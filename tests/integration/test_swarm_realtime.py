@@ -3,8 +3,9 @@
 A 14 s variant of paper_fig9b.toml (the disturbance kept: -1.4 N on vehicle 2 from 8 s) through
 ``run_swarm`` in this process, with every port of the test's own block: one sim-vehicles process
 stepping on the wall clock, three agents solving on every LOCAL_POSITION_NED, Zenoh peers.
-On the paper's plant, not the SIL default ``px4`` profile (conftest.py: PROFILE): the checks are
-Fig 9(b)'s own numbers, which the controller does not hold on ``px4`` offline either.
+On the paper's plant, not the SIL default ``px4`` profile (tests/support/offline_twin.py:
+PROFILE): the checks are Fig 9(b)'s own numbers, which the controller does not hold on ``px4``
+offline either.
 
 Tolerances:
 - Constraint: vehicle 2 keeps |y2 - y1| >= 1.45 m - 3 cm while its rule is on (from 5 s), i.e.
