@@ -254,7 +254,7 @@ def _met(bus: Any, base: dict[str, int] | None = None) -> int:
 def _delivered(bus: Any, base: dict[str, int]) -> bool:
     """Every copy the fault filter delayed (from ``base``) has been delivered and decoded."""
     c = {k: v - base.get(k, 0) for k, v in bus.counters().items()}
-    return c["accepted"] + c["out_of_order"] == c["fault_delayed"]
+    return c["accepted"] + c["out_of_order"] + c["duplicate"] == c["fault_delayed"]
 
 
 def _through(bus: Any, base: dict[str, int], published: int) -> bool:
@@ -319,8 +319,9 @@ def test_zenoh_bus_receive_faults_drop_delay_and_count() -> None:
     print(f"bus faults over {n} samples: {c}")
     assert c["fault_dropped"] + c["fault_delayed"] - c["fault_duplicated"] == n
     assert _within_3_sigma(c["fault_dropped"], n, 0.2)
-    # every delivered copy went through the decoder: accepted, or older than the latest
-    assert c["accepted"] + c["out_of_order"] == c["fault_delayed"]
+    # every delivered copy went through the decoder: accepted, older than the latest, or the
+    # latest again (a duplicated copy right behind its original)
+    assert c["accepted"] + c["out_of_order"] + c["duplicate"] == c["fault_delayed"]
     assert c["out_of_order"] > 0  # 50 ms of jitter at 4 ms spacing reorders
     lat = sorted(first_seen[k] - t_sent[k] for k in first_seen if k in t_sent)
     assert lat and lat[0] >= 0.020

@@ -266,13 +266,13 @@ class Mission(MissionStart):
 
     def _unpark(self, now_s: float) -> bool:
         """Lockstep: whether the parked step is solved (its neighbours' states in, or too late)."""
-        own, bus = self._parked, self.bus
+        own, bus, vid = self._parked, self.bus, self.cfg.vehicle_id
         assert own is not None and bus is not None
         if not bus.has_step(own.seq, self.cfg.rule_ids):
             if now_s < self._deadline_s:
-                if now_s >= self._republish_s:
+                if now_s >= self._republish_s:  # the state _begin_step published, again
                     self._republish_s = now_s + REPUBLISH_S
-                    bus.publish(NeighbourState.of(self.cfg.vehicle_id, own))
+                    bus.publish(NeighbourState.of(vid, own, self.agent.leg_status()))
                 return False
             log.warning("step %d: neighbours late, solving with their last states", own.seq)
             self.misses += 1

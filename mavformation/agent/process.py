@@ -44,7 +44,7 @@ def open_bus(
     """The agent's bus: its own session (``o.zenoh``), or ``session`` shared."""
     return ZenohNeighbourBus(
         o.vehicle_id, o.swarm, o.zenoh, clock, faults=o.zenoh_faults, fault_seed=o.fault_seed,
-        session=session, on_change=on_change, on_publish=on_publish,
+        session=session, on_change=on_change, on_publish=on_publish, keep_steps=o.lockstep,
     )  # fmt: skip
 
 

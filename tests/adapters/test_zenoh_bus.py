@@ -202,6 +202,22 @@ def test_out_of_order_and_duplicate_seq_are_dropped(injector) -> None:
     got = bus.neighbours()[2]
     assert (got.seq, got.pos_enu_m[0]) == (11, 4.0)
     assert bus.counters()["out_of_order"] == 2
+    assert bus.counters()["duplicate"] == 0  # seq 10 again, but another state: not a repeat
+
+
+def test_the_last_state_again_is_a_duplicate_not_out_of_order(injector) -> None:
+    """A lockstep agent waiting for its neighbours re-publishes its step's state
+    (mission_protocol.REPUBLISH_S): a receiver that has it drops the copy as a duplicate, so
+    out_of_order keeps meaning a state older than (or shadowing) the last one."""
+    bus, raw = injector
+    key = wire.state_key(SWARM, 2)
+    base = bus.counters()
+    for seq in (10, 10, 10, 11, 11, 9):
+        raw.put(key, wire.encode_state(state(2, seq, x=float(seq))))
+    settle(bus, raw)
+    c = {k: v - base[k] for k, v in bus.counters().items()}
+    assert (c["accepted"], c["duplicate"], c["out_of_order"]) == (2 + 1, 3, 1)  # + the sentinel
+    assert bus.neighbours()[2].seq == 11
 
 
 def test_stale_neighbours_are_flagged_and_kept(open_buses) -> None:

@@ -1,10 +1,11 @@
 """paper_fig9b.toml through ``mavformation swarm --lockstep`` equals the offline run.
 
-With the exact solver on the realistic ``px4`` profile (conftest.py: PROFILE), the SIL default:
-the launcher writes the profile into the sim-vehicles spec, the vehicles fly PX4's inner loop on
-the SIH airframe and advertise MPC_THR_HOVER = 0.5, from which the agents learn their thrust
-scale, as the offline link does. With OSQP on the paper's plant, which also checks Fig 9(b)'s
-bound (the paper's figure: on ``px4`` the controller does not hold it, conftest.py).
+With the exact solver on the realistic ``px4`` profile (tests/support/offline_twin.py: PROFILE),
+the SIL default: the launcher writes the profile into the sim-vehicles spec, the vehicles fly
+PX4's inner loop on the SIH airframe and advertise MPC_THR_HOVER = 0.5, from which the agents
+learn their thrust scale, as the offline link does. With OSQP on the paper's plant, which also
+checks Fig 9(b)'s bound (the paper's figure: on ``px4`` the controller does not hold it,
+tests/support/offline_twin.py).
 
 Real processes: one sim-vehicles (3 vehicles, lockstep), three ``mavformation agent`` processes
 joined by Zenoh peers on 127.0.0.1, the launcher merging their telemetry. Lockstep performs the
@@ -12,7 +13,7 @@ offline runner's steps across processes (docs/lockstep.md), so the trajectories 
 1 mm (issue 4): what is left is float32 rounding on the MAVLink fields that the offline link
 models, and the frame mapping through GPS_GLOBAL_ORIGIN (the launcher gives lockstep a common
 origin). With the exact solver (DAQP) the runs agree to the telemetry's 1e-6 m; with OSQP, the
-default, within 2 mm (conftest.py: OSQP_EQUAL_M, why).
+default, within 2 mm (tests/support/offline_twin.py: OSQP_EQUAL_M, why).
 """
 
 from __future__ import annotations
@@ -30,19 +31,20 @@ BOUND_TOL_M = 0.015  # tests/test_paper_figures.py: vehicle 2 stays >= 3.45 - 1.
 
 
 def test_lockstep_swarm_with_the_exact_solver_is_the_offline_run(
-    tmp_path: Path, offline_fig9b_exact_paper: Path, sil: SimpleNamespace
+    tmp_path: Path, offline_fig9b_exact: Path, sil: SimpleNamespace
 ) -> None:
-    # The scenario file's vehicles: on the px4 profile this lockstep run differed from its
-    # offline twin by 2-38 mm in 3 of 8 runs (cause not found yet); test_agent_host.py's px4
-    # lockstep hosts keep that profile under test.
+    # Exact whatever the load: vehicles 1 and 3 have no rule, so their agents wait for no one
+    # and may run many steps ahead of vehicle 2's (256 and more on a loaded machine); vehicle 2
+    # must still solve each step with vehicle 1's state of that step (the lockstep bus keeps
+    # every step a lookup may need: tests/adapters/test_neighbour_table.py).
     ports = sil.port_block(0)
     out = tmp_path / "sil"
     cmd, how = sil.swarm_cli_cmd(
-        sil.FIG9B, out, ports, "it-lockstep-exact", lockstep=True, sets=sil.EXACT, profile=None
+        sil.FIG9B, out, ports, "it-lockstep-exact", lockstep=True, sets=sil.EXACT
     )
     rc, wall_s = sil.run_bounded(cmd, tmp_path / "swarm.log", timeout_s=120)
     assert rc == 0, (tmp_path / "swarm.log").read_text()
-    diff_m, only = sil.compare_runs(offline_fig9b_exact_paper, out / "telemetry.csv")
+    diff_m, only = sil.compare_runs(offline_fig9b_exact, out / "telemetry.csv")
     assert not only, f"rows in one run only: {sorted(only)[:10]}"
     print(f"ran: {how}; lockstep vs offline, DAQP: max |difference| = {diff_m * 1e3:.4f} mm")
     assert diff_m <= sil.EXACT_EQUAL_M

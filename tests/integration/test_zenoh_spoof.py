@@ -31,16 +31,13 @@ RATE_HZ = 50.0
 
 
 def test_spoofed_payloads_change_nothing(
-    tmp_path: Path, offline_fig9b_exact_paper: Path, sil: SimpleNamespace
+    tmp_path: Path, offline_fig9b_exact: Path, sil: SimpleNamespace
 ) -> None:
     ports = sil.port_block(4)
     swarm = "it-spoof"
     out = tmp_path / "sil"
     # the exact solver: with the intruder's payloads dropped the run is the offline one exactly
-    # (the scenario file's vehicles: see test_swarm_lockstep.py's exact-solver test)
-    cmd, how = sil.swarm_cli_cmd(
-        sil.FIG9B, out, ports, swarm, lockstep=True, sets=sil.EXACT, profile=None
-    )
+    cmd, how = sil.swarm_cli_cmd(sil.FIG9B, out, ports, swarm, lockstep=True, sets=sil.EXACT)
     tap = sil.ZenohTap(swarm, [ports.zenoh_endpoint(0)])
     stop = threading.Event()
     sent = {"rounds": 0, "during_mission": 0}
@@ -81,7 +78,7 @@ def test_spoofed_payloads_change_nothing(
     assert rc == 0, (tmp_path / "swarm.log").read_text()
     assert sent["during_mission"] >= 50  # at least a second of intrusion during the flight
 
-    diff_m, only = sil.compare_runs(offline_fig9b_exact_paper, out / "telemetry.csv")
+    diff_m, only = sil.compare_runs(offline_fig9b_exact, out / "telemetry.csv")
     print(
         f"with the intruder, lockstep vs offline: max |position difference| {diff_m * 1e3:.3f} mm"
     )

@@ -23,7 +23,7 @@ from mavformation.adapters.zenoh.config import (
     zenoh_error_text,
 )
 from mavformation.adapters.zenoh.faults import FAULT_COUNTER_NAMES, FaultyReceiver
-from mavformation.adapters.zenoh.neighbour_table import NeighbourTable
+from mavformation.adapters.zenoh.neighbour_table import NeighbourTable, same_state
 from mavformation.agent.mission_clock import ClockVote
 from mavformation.agent.ports import Clock, MissionBus, NeighbourBus, NeighbourState
 from mavformation.launch.faults import FaultSpec
@@ -34,10 +34,11 @@ log = logging.getLogger(__name__)
 BAD_KEY = "bad_key"  # key is not mavformation/<swarm>/vehicles/<id>/state
 KEY_MISMATCH = "key_mismatch"  # payload sender differs from the id in the key (spoofing)
 OWN_ID = "own_id"  # a remote session publishes with our id: duplicate-id misconfiguration
-OUT_OF_ORDER = "out_of_order"  # seq <= last accepted seq from that sender (incl. duplicates)
+OUT_OF_ORDER = "out_of_order"  # seq <= last accepted seq from that sender, not a repeat of it
+DUPLICATE = "duplicate"  # the last accepted state again (a parked lockstep step's republish)
 DELETE = "delete"  # a DELETE sample on a state key
 ACCEPTED = "accepted"
-_BUS_REASONS = (BAD_KEY, KEY_MISMATCH, OWN_ID, OUT_OF_ORDER, DELETE)
+_BUS_REASONS = (BAD_KEY, KEY_MISMATCH, OWN_ID, OUT_OF_ORDER, DUPLICATE, DELETE)
 COUNTER_NAMES: tuple[str, ...] = (ACCEPTED, *(r.value for r in wire.PayloadReason), *_BUS_REASONS)
 
 CLOSE_TIMEOUT_S = 3.0
@@ -61,6 +62,7 @@ class ZenohNeighbourBus:
         session: zenoh.Session | None = None,
         on_change: Callable[[], None] | None = None,
         on_publish: Callable[[str, bytes], None] | None = None,
+        keep_steps: bool = False,
     ) -> None:
         """``faults``: applied to every received state sample before decoding (tests and
         ``mavformation agent --zenoh-loss ...``): drop, delay with jitter, reorder, duplicate,
@@ -74,7 +76,8 @@ class ZenohNeighbourBus:
         Public callbacks (an agent host's loop sleeps on them): ``on_change()`` after every
         received state sample is accepted or dropped and every liveliness change, on Zenoh's
         thread; ``on_publish(key, payload)`` after each own put (the host hands it to the
-        co-hosted buses' ``deliver``). Both must be quick and must not raise."""
+        co-hosted buses' ``deliver``). Both must be quick and must not raise. ``keep_steps``:
+        lockstep's, see neighbour_table.NeighbourTable."""
         if not 1 <= own_id <= wire.MAX_VEHICLE_ID:
             raise ValueError(f"own_id must be in 1..{wire.MAX_VEHICLE_ID}, got {own_id}")
         if not stale_after_s > 0.0:
@@ -87,7 +90,7 @@ class ZenohNeighbourBus:
         self._on_publish = on_publish
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)
-        self._table = NeighbourTable()  # guarded by _lock
+        self._table = NeighbourTable(keep_steps)  # guarded by _lock
         self._counters = dict.fromkeys(COUNTER_NAMES, 0)
         self._logged: set[str] = set()
         self._closed = False
@@ -303,6 +306,9 @@ class ZenohNeighbourBus:
             if last is None:
                 self._counters[ACCEPTED] += 1
                 self._changed.notify_all()
+                return
+            if same_state(state, last):  # expected in lockstep: counted, never logged
+                self._count_locked(DUPLICATE)
                 return
             self._count_locked(OUT_OF_ORDER)
         self._log_once(
