@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from mavformation.agent.control import FormationAgent
+from mavformation.agent.mission_protocol import Record
 from mavformation.agent.ports import MissionLink
 
 
@@ -20,15 +21,17 @@ def leg_text(agent: FormationAgent, index: int) -> str:
 
 
 def announce_leg(
-    agent: FormationAgent, shown: int, t_s: float, link: MissionLink, say: Callable[[str], None]
+    agent: FormationAgent, shown: int, rec: Record, link: MissionLink, say: Callable[[str], None]
 ) -> int:
-    """Tell the vehicle (and the status stream) when the agent's leg is no longer ``shown``;
-    returns the leg now shown. No-op for a scenario without legs."""
+    """Tell the vehicle (and the status stream) when the leg after the recorded step is no
+    longer ``shown``; returns the leg now shown. No-op for a scenario without legs. (The leg is
+    the step's own, carried by its Record: a poll may take two lockstep steps before its
+    actions are done.)"""
     if agent.legs is None:
         return shown
-    index = agent.legs.status().index
+    index = rec.leg_index
     if index != shown:
         text = leg_text(agent, index)
         link.notify(text)
-        say(f"agent {agent.cfg.vehicle_id}: {text} at t = {t_s:.2f} s")
+        say(f"agent {agent.cfg.vehicle_id}: {text} at t = {rec.report.t_s:.2f} s")
     return index

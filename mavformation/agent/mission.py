@@ -324,7 +324,7 @@ class Mission(MissionStart):
         if rep.stale:
             self.stale_steps += 1
         self.last_rep = rep
-        self._out.append(Record(rep))
+        self._out.append(Record(rep, self.agent.leg_status()[0]))
         if own.t_s >= self._next_status:
             self._next_status = own.t_s + c.status_period_s
             extra: dict[str, object] = {

@@ -171,7 +171,7 @@ class MissionDriver:
             s.write_line(a.stream, a.line)
         elif isinstance(a, Record):
             say = lambda line: s.write_line("out", line)  # noqa: E731
-            s.leg_shown = announce_leg(s.mission.agent, s.leg_shown, a.report.t_s, s.link, say)
+            s.leg_shown = announce_leg(s.mission.agent, s.leg_shown, a, s.link, say)
             if s.writer is not None:
                 s.writer.write(vid, a.report)
             if s.view is not None:

@@ -173,6 +173,7 @@ class OpenTelemetry:
 @dataclass(frozen=True)
 class Record:
     report: StepReport
+    leg_index: int = 0  # the agent's formation leg after this step (agent/legs_notice.py)
 
 
 @dataclass(frozen=True)
