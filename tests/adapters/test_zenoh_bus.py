@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import signal
 import socket
-import statistics
 import subprocess
 import sys
 import threading
@@ -313,36 +312,31 @@ def test_config_helpers() -> None:
         ZenohSessionConfig(listen=("127.0.0.1:7447",))
 
 
-def test_round_trip_latency_500_states_at_50hz(open_buses, capsys) -> None:
-    """A publishes step k, B answers with its step k as soon as it has A's: the lockstep pattern."""
+def test_500_lockstep_echoes_each_answered_in_order(open_buses) -> None:
+    """A publishes step k, B answers with its step k as soon as it has A's: the lockstep pattern,
+    500 rounds back to back, every one answered. (The round trip's latency at 50 Hz is a
+    benchmark: tools/bench.py zenoh_latency, `make bench`.)"""
     a, b = open_buses([1, 2])
     base = max(publish_until_seen(a, [b]), publish_until_seen(b, [a])) + 1
-    n, period_s = 500, 0.02
+    n = 500
+    answered: list[int] = []
 
     def echo() -> None:
         for k in range(base, base + n):
             if not b.wait_for_step(k, [1], 2.0):
                 return
+            answered.append(b.neighbours()[1].seq)
             b.publish(state(2, k))
 
     echoer = threading.Thread(target=echo, daemon=True)
     echoer.start()
-    rtts_ms = []
-    next_t = time.monotonic()
     for k in range(base, base + n):
-        t0 = time.perf_counter()
         a.publish(state(1, k))
-        assert a.wait_for_step(k, [2], 2.0)
-        rtts_ms.append(1e3 * (time.perf_counter() - t0))
-        next_t += period_s
-        time.sleep(max(0.0, next_t - time.monotonic()))
+        assert a.wait_for_step(k, [2], 2.0), f"step {k} not answered"
+        assert a.neighbours()[2].seq == k
     echoer.join(5.0)
-    q = statistics.quantiles(rtts_ms, n=100)
-    with capsys.disabled():
-        print(
-            f"\nzenoh bus round trip, {n} states at 50 Hz: p50 {statistics.median(rtts_ms):.3f}"
-            f" ms, p99 {q[98]:.3f} ms, max {max(rtts_ms):.3f} ms"
-        )
+    assert answered == list(range(base, base + n))  # B saw each of A's steps, none skipped
+    assert a.counters()["out_of_order"] == b.counters()["out_of_order"] == 0
 
 
 def test_router_reports_a_busy_port(capsys) -> None:

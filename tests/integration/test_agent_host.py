@@ -9,8 +9,8 @@ session per host shared by its agents.
    frame through GPS_GLOBAL_ORIGIN); lockstep is deterministic, so hosting changes nothing. The
    same with K = 2, MAVLink signing and the secured Zenoh mode (each agent its own session and
    certificate inside the host).
-2. Real time with K = 2 (hosts {1, 2} and {3}): the 14 s fig9b variant of
-   test_swarm_realtime.py flies, keeps its constraint (same 3 cm tolerance) and exits 0.
+2. Real time with K = 2 (hosts {1, 2} and {3}): test_swarm_realtime.py's 14 s fig9b flight is
+   flown so, and checks its constraint, convergence and each agent's steps there.
 3. ``kill -9`` of the host of vehicles 1 and 2 mid-flight: both vehicles fail safe (offboard
    loss, COM_OF_LOSS_T = 1 s, then AUTO.LOITER), the other host's agent flies on and reports
    them stale, and the launcher exits non-zero naming the host.
@@ -30,7 +30,6 @@ import time
 from pathlib import Path
 from types import SimpleNamespace
 
-import numpy as np
 import pytest
 
 from mavformation.launch.procstat import children, cmdline
@@ -39,7 +38,6 @@ from mavformation.scenario.load import load_scenario
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 
-SEP_TOL_M = 0.03  # test_swarm_realtime.py
 COM_OF_LOSS_T_S, STEP_S, WALL_SLACK_S = 1.0, 0.02, 0.3
 
 
@@ -99,37 +97,6 @@ def test_lockstep_hosts_equal_offline(
         assert done is not None and done["misses"] == 0 and done["steps"] == rows, done
         assert bus is not None and bus["own_id"] == 0 and bus["out_of_order"] == 0, bus
         assert (out / "agents" / f"agent_{vid}.csv").is_file()
-
-
-def test_realtime_k2_flies_and_keeps_the_constraint(tmp_path: Path, sil: SimpleNamespace) -> None:
-    src = sil.scenario_variant(sil.FIG9B, tmp_path / "fig9b_14s.toml", duration_s=14.0)
-    ports = sil.port_block(14)
-    out = tmp_path / "sil"
-    opts = ports.swarm_options(out, "it-host-rt", progress=False, vehicles_per_process=2)
-    t0 = time.monotonic()
-    rc = run_swarm(load_scenario(src), opts)
-    print(f"real time, K = 2: exit {rc} after {time.monotonic() - t0:.1f} s wall")
-    assert rc == 0, [p.read_text()[-2000:] for p in sorted(out.glob("*.log"))]
-    assert sorted(p.name for p in out.glob("agent*.log")) == ["agents_1-2.log", "agents_3-3.log"]
-    logs = _host_logs(out)
-    for vid in (1, 2, 3):
-        done = logs[vid].done
-        assert done is not None, vid
-        lat = done["latency_ms"]
-        print(
-            f"agent {vid} ({logs[vid].log.name}): {done['steps']} steps, own states missed"
-            f" {done['own_missed']}, latency p50 {lat['p50_ms']:.2f} ms p99 {lat['p99_ms']:.2f} ms"
-        )
-        assert done["steps"] >= 0.8 * (14.0 * 50 + 1)  # as test_swarm_realtime.py: a late
-        # agent skips states on a loaded machine (rates are benchmarks, not tests)
-    tracks = sil.read_tracks(out / "telemetry.csv")
-    _, i1, i2 = np.intersect1d(tracks[1][:, 0], tracks[2][:, 0], return_indices=True)
-    assert len(i1) >= 0.8 * (14.0 * 50 + 1)  # steps both answered
-    t1, t2 = tracks[1][i1], tracks[2][i2]
-    on = t2[:, 0] >= 5.0  # vehicle 2's rule against vehicle 1 is on from 5 s
-    gap = np.abs(t2[on, 2] - t1[on, 2])
-    print(f"|y2 - y1| while the rule is on: min {gap.min():.4f} m (D = 1.45 m)")
-    assert gap.min() >= 1.45 - SEP_TOL_M
 
 
 def test_killed_host_fails_its_vehicles_safe_and_the_launcher_exits_non_zero(

@@ -17,7 +17,7 @@ hear from each other):
    position (the bus's conservative policy, docs/zenoh.md); vehicle 1's reference stays 10 cm
    inside that band. (Vehicle 2 itself flies its last attitude command until the failsafe, so
    it does not stay at its last known position: printed, see the report.)
-3. at 11 s, ``kill -9`` sim-vehicles. Each agent must say "vehicle lost" and exit with status 3
+3. at 8 s, ``kill -9`` sim-vehicles. Each agent must say "vehicle lost" and exit with status 3
    within the heartbeat timeout (3 s) + 3 s (its 0.5 s state wait, hand-back and bus close,
    bounded at 3 s).
 Then the launcher: ``run_swarm`` with its sim-vehicles killed returns non-zero and says so.
@@ -52,7 +52,11 @@ pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
 SPACING_M, D_M, PULL_M = 1.1, 1.0, 0.2
 LEAD_S = 5.5  # vehicle seconds before mission t = 0 (the launcher's 4 + 0.5 n)
-KILL_AGENT_AT_S, KILL_VEHICLES_AT_S = 4.0, 11.0
+# 8 s: 4 s after agent 2's kill. Its D grows from 0.5 s of silence at up to a = g tan(10 deg) =
+# 1.73 m/s^2 (agent/control.py), so by 0.5 + (2 * 1 m / a)^0.5 = 1.6 s it is at its 1 m cap and
+# vehicle 1 backs off (3 cm past D needs ~0.7 s of silence plus ~0.3 s of flight): the rest is
+# 2.4 s of flying clear at the full margin, the failsafe (1 s) and 4 status lines (1 Hz) within.
+KILL_AGENT_AT_S, KILL_VEHICLES_AT_S = 4.0, 8.0
 COM_OF_LOSS_T_S, STEP_S = 1.0, 0.02
 WALL_SLACK_S = 0.15  # kill -> STATUSTEXT on the wall clock: scheduling + UDP on a busy machine
 SEP_TOL_M = 0.03
@@ -176,8 +180,9 @@ def failure_run(
         mode_after = sil.px4_main_mode(after[0].msg.custom_mode)
         last_v2 = tap.state(2)  # what the others last heard (anything in flight has landed)
 
-        # 2. the others fly on through the push; 3. kill the vehicles.
-        sil.wait_until(lambda: _mission_t(gcs, 1) >= KILL_VEHICLES_AT_S, 30, "mission t = 11 s")
+        # 2. the others fly on clear of vehicle 2; 3. kill the vehicles.
+        at = f"mission t = {KILL_VEHICLES_AT_S} s"
+        sil.wait_until(lambda: _mission_t(gcs, 1) >= KILL_VEHICLES_AT_S, 30, at)
         alive = {vid: agents[vid].alive() for vid in (1, 3)}
         status_t, stale = {}, {}
         for vid in (1, 3):
@@ -343,11 +348,12 @@ def test_launcher_reports_the_vehicles_lost(
     stop = threading.Event()
 
     def kill_sim_vehicles() -> None:
-        """Once agent 1 reports mission t >= 2 s, kill -9 the launcher's sim-vehicles child."""
+        """Once agent 1 reports a mission step (t >= 0), kill -9 the launcher's sim-vehicles
+        child: during the mission, which is all the launcher's report is about."""
         while not stop.wait(0.05):
             log = out / "agent_1.log"
             st = sil.read_agent_log(log).status if log.exists() else []
-            if st and st[-1]["t_s"] >= 2.0:
+            if st and st[-1]["t_s"] >= 0.0:
                 for pid in children(os.getpid()):
                     if "sim_vehicles.cli" in cmdline(pid) and str(ports.gcs_port) in cmdline(pid):
                         os.kill(pid, signal.SIGKILL)

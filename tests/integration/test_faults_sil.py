@@ -37,6 +37,10 @@ NETWORKED = ("controller.neighbour_prediction=constant_velocity",)
 # over 4 seeds, and 0.832-0.981 m with the paper's hold rule.
 TOL_M = 0.03
 T_FROM_S = 6.0  # as offline: the rules come on at 5 s
+# Flown to 16 s of the figure's 20: the push on vehicle 2 ends at 14 s, and the separation it
+# pressed is at its least then (offline: 1.026 m at 14.02 s); once released it recovers (offline
+# >= 1.24 m from 15 s, 1.5 m by 16 s), 0.27 m clear of the bound, which no later second nears.
+DURATION_S = 16.0
 
 
 def _tracks(path: Path) -> dict[int, np.ndarray]:
@@ -50,7 +54,7 @@ def _tracks(path: Path) -> dict[int, np.ndarray]:
 @pytest.mark.integration
 @pytest.mark.timeout(240)
 def test_fig10_real_time_under_zenoh_and_mavlink_faults(tmp_path: Path) -> None:
-    sc = load_scenario(SCENARIOS / "paper_fig10.toml", NETWORKED)
+    sc = load_scenario(SCENARIOS / "paper_fig10.toml", (*NETWORKED, f"duration_s={DURATION_S}"))
     n = len(sc.vehicles)
     opts = SwarmOptions(
         out_dir=tmp_path / "run",

@@ -2,7 +2,9 @@
 
 A 14 s variant of paper_fig9b.toml (the disturbance kept: -1.4 N on vehicle 2 from 8 s) through
 ``run_swarm`` in this process, with every port of the test's own block: one sim-vehicles process
-stepping on the wall clock, three agents solving on every LOCAL_POSITION_NED, Zenoh peers.
+stepping on the wall clock, three agents solving on every LOCAL_POSITION_NED, Zenoh peers. The
+agents fly in two hosts (``--vehicles-per-process 2``: {1, 2} sharing a Zenoh session, {3} alone,
+as a one-agent process is a host of one, docs/agent_host.md), so this one flight checks both.
 On the paper's plant, not the SIL default ``px4`` profile (tests/support/offline_twin.py:
 PROFILE): the checks are Fig 9(b)'s own numbers, which the controller does not hold on ``px4``
 offline either.
@@ -44,10 +46,15 @@ def realtime_run(tmp_path_factory: pytest.TempPathFactory, sil: SimpleNamespace)
     ports = sil.port_block(1)
     out = tmp / "sil"
     t0 = time.monotonic()
-    rc = run_swarm(load_scenario(src), ports.swarm_options(out, "it-realtime", progress=False))
-    print(f"real-time run: exit {rc}, {time.monotonic() - t0:.1f} s wall for {DURATION_S} s")
+    opts = ports.swarm_options(out, "it-realtime", progress=False, vehicles_per_process=2)
+    rc = run_swarm(load_scenario(src), opts)
+    print(f"real-time run, K = 2: exit {rc}, {time.monotonic() - t0:.1f} s wall for {DURATION_S} s")
     assert rc == 0, [p.read_text()[-2000:] for p in sorted(out.glob("*.log"))]
+    assert sorted(p.name for p in out.glob("agent*.log")) == ["agents_1-2.log", "agents_3-3.log"]
     return out
+
+
+HOST_LOG = {1: "agents_1-2.log", 2: "agents_1-2.log", 3: "agents_3-3.log"}
 
 
 def _mission(track: np.ndarray) -> np.ndarray:
@@ -108,7 +115,7 @@ def test_realtime_agents_report_their_steps(realtime_run: Path, sil: SimpleNames
     """Each agent's done line: steps answered and their latency (LOCAL_POSITION_NED arrival ->
     SET_ATTITUDE_TARGET sent), printed; the latency's figures are benchmarks (make bench-sil)."""
     for vid in (1, 2, 3):
-        log = sil.read_agent_log(realtime_run / f"agent_{vid}.log")
+        log = sil.read_agent_log(realtime_run / HOST_LOG[vid], vehicle=vid)
         assert log.ready == [{"ready": "agent", "vehicle": vid}]  # the launcher's protocol
         assert log.done is not None, log.text[-10:]
         lat = log.done["latency_ms"]

@@ -52,7 +52,8 @@ class AgentLog:
     text: list[str] = field(default_factory=list)
 
 
-def read_agent_log(path: Path) -> AgentLog:
+def read_agent_log(path: Path, vehicle: int | None = None) -> AgentLog:
+    """An agent's log; ``vehicle``: that agent's JSON lines only (a host's log holds several)."""
     log = AgentLog()
     for line in path.read_text(errors="replace").splitlines():
         s = line.strip()
@@ -61,6 +62,8 @@ def read_agent_log(path: Path) -> AgentLog:
                 msg = json.loads(s)
             except json.JSONDecodeError:
                 log.text.append(s)
+                continue
+            if vehicle is not None and msg.get("vehicle") != vehicle:
                 continue
             if "ready" in msg:
                 log.ready.append(msg)
