@@ -102,7 +102,12 @@ def test_lockstep_hosts_equal_offline(
 def test_killed_host_fails_its_vehicles_safe_and_the_launcher_exits_non_zero(
     tmp_path: Path, sil: SimpleNamespace, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    src = sil.hover_toml(tmp_path / "hover_line3.toml", spacing_m=1.1, d_m=1.0, duration_s=12.0)
+    # 7 s: the host is killed at 3 s, its vehicles fail safe by 4.3 s (COM_OF_LOSS_T + a step +
+    # scheduling), and the other host's agent flies on 3 s more, reporting vehicle 2 stale.
+    duration_s = 7.0
+    src = sil.hover_toml(
+        tmp_path / "hover_line3.toml", spacing_m=1.1, d_m=1.0, duration_s=duration_s
+    )
     ports = sil.port_block(15)
     out = tmp_path / "run"
     killed: dict[str, float] = {}
@@ -156,7 +161,7 @@ def test_killed_host_fails_its_vehicles_safe_and_the_launcher_exits_non_zero(
     assert v3.done is not None and v3.done["steps"] > 0
     last = v3.status[-1]
     print(f"vehicle 3 (other host) at the end: t = {last['t_s']} s, stale {last['stale']}")
-    assert last["t_s"] >= 10.0 and last["stale"] == [2]
+    assert last["t_s"] >= duration_s - 1.0 and last["stale"] == [2]  # 1 Hz status lines
     assert rc != 0
     assert "agents_1-2 failed (exit -9)" in err.err
 

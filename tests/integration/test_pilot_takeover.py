@@ -22,10 +22,13 @@ from mavformation.scenario.load import load_scenario
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 
 LEAD_S = 5.5
-TAKE_AT_S, END_S = 3.0, 10.0
 PX4_LAND = (4, 6)  # AUTO.LAND: main 4, sub 6
 EXIT_LEFT_OFFBOARD = 5
 NOTICE_BOUND_S = 1.0 + 0.5 + 0.5  # the next heartbeat (1 Hz) + a state wait + scheduling
+# The mission ends 3 s after the notice's bound: agents 1 and 3 fly on past agent 2's exit, and
+# vehicle 2's 1 Hz heartbeats from 0.5 s after it (at least two) show it still landing.
+TAKE_AT_S = 3.0
+END_S = TAKE_AT_S + NOTICE_BOUND_S + 3.0
 
 
 def test_agent_stops_when_its_vehicle_is_taken_away(tmp_path: Path, sil: SimpleNamespace) -> None:
