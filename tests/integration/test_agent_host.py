@@ -96,6 +96,8 @@ def test_lockstep_hosts_equal_offline(
         done, bus = logs[vid].done, logs[vid].bus
         assert done is not None and done["misses"] == 0 and done["steps"] == rows, done
         assert bus is not None and bus["own_id"] == 0 and bus["out_of_order"] == 0, bus
+        # a parked step's re-publication is a duplicate, never out of order (docs/agent_host.md)
+        print(f"agent {vid}: duplicates {bus['duplicate']} (parked steps re-published)")
         assert (out / "agents" / f"agent_{vid}.csv").is_file()
 
 
