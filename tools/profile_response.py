@@ -201,6 +201,7 @@ def _px4_roll_p(roll_p: float) -> Airframe:
         ekf_tilt_bias_n_m_s2=0.0,
         ekf_tilt_bias_e_m_s2=0.0,
         ekf_tilt_wander_m_s2=0.0,
+        ekf_tilt_offset_sd_m_s2=0.0,
     )  # fmt: skip  the control law alone
     return Airframe(
         prof.airframe,

@@ -151,6 +151,16 @@ def cmd_table(args: argparse.Namespace) -> int:
     runs = Path(args.runs)
     runs.mkdir(parents=True, exist_ok=True)
     sets = tuple(args.set)
+
+    def mpc(kind: str) -> tuple[str, ...]:
+        """``--lag-aware``: the MPC preset of the vehicle kind (``--profile``'s controller
+        items), then ``--set`` (which wins)."""
+        if not args.lag_aware or kind == "ideal":
+            return sets
+        from mavformation.scenario.load import profile_overrides
+
+        return (*(i for i in profile_overrides(kind) if i.startswith("controller.")), *sets)
+
     inner = _inner_loops(args.inner_loop)
     if args.from_results:
         merged: dict[str, dict[str, object]] = {"fig8": {}, "fig10": {}, "rms": {}, "truth": {}}
@@ -182,8 +192,15 @@ def cmd_table(args: argparse.Namespace) -> int:
     results: dict[str, dict[str, object]] = {"fig8": {}, "fig10": {}, "rms": {}, "truth": {}}
     traces: dict[str, dict[str, object]] = {}
     settle = load_scenario(FIG8, []).settle_time_s
-    air = cases.cut_scenario(FIG8, runs / "fig8_slot1_air.toml", [1], "air", None, sets)
+    air = cases.cut_scenario(FIG8, runs / "fig8_slot1_air.toml", [1], "air", None,
+                             mpc("arducopter"))  # fmt: skip
     settings = _settings(air)
+    if args.lag_aware:  # one MPC per vehicle kind
+        settings = "; ".join(
+            f"{kind} MPC: " + _settings(cases.cut_scenario(
+                FIG8, runs / f"settings_{kind}.toml", [1], "air", None, mpc(kind)))
+            for kind in ("ideal", "px4", "arducopter")
+        )  # fmt: skip
 
     def record(case: str, name: str, fn: object) -> None:
         load0 = os.getloadavg()[0]
@@ -199,7 +216,7 @@ def cmd_table(args: argparse.Namespace) -> int:
     if "fig8" in args.only:
         for prof in cases.profiles_available():
             sc = cases.cut_scenario(FIG8, runs / f"fig8_{prof}.toml", [1], "air",
-                                    None if prof == "ideal" else prof, sets)  # fmt: skip
+                                    None if prof == "ideal" else prof, mpc(prof))  # fmt: skip
 
             def sim(sc: Path = sc, prof: str = prof) -> object:
                 tel = cases.read_telemetry(cases.fly_offline(sc, runs / f"fig8_{prof}", []))[1]
@@ -208,7 +225,8 @@ def cmd_table(args: argparse.Namespace) -> int:
 
             record("fig8", f"our `{prof}` (offline)", sim)
         if px4 is not None and not args.skip_px4:
-            ground = cases.cut_scenario(FIG8, runs / "fig8_px4sih.toml", [1], "ground", None, sets)
+            ground = cases.cut_scenario(FIG8, runs / "fig8_px4sih.toml", [1], "ground", None,
+                                        mpc("px4"))  # fmt: skip
 
             def sih() -> object:
                 out = cases.fly_px4(px4, ground, runs / "fig8_px4sih", PX4_MISSION_START_S,
@@ -242,7 +260,7 @@ def cmd_table(args: argparse.Namespace) -> int:
         rule_from = min(c.active_from_s for v in f10.vehicles for c in v.collision)
         for prof in cases.profiles_available():
             sc = cases.cut_scenario(FIG10, runs / f"fig10_{prof}.toml", [1, 2, 3], "air",
-                                    None if prof == "ideal" else prof, sets)  # fmt: skip
+                                    None if prof == "ideal" else prof, mpc(prof))  # fmt: skip
 
             def sim10(sc: Path = sc, prof: str = prof) -> object:
                 out = cases.fly_offline(sc, runs / f"fig10_{prof}", [])
@@ -251,7 +269,7 @@ def cmd_table(args: argparse.Namespace) -> int:
             record("fig10", f"our `{prof}` (offline)", sim10)
         if px4 is not None and not args.skip_px4:
             g10 = cases.cut_scenario(
-                FIG10, runs / "fig10_px4sih.toml", [1, 2, 3], "ground", None, sets
+                FIG10, runs / "fig10_px4sih.toml", [1, 2, 3], "ground", None, mpc("px4")
             )
 
             def sih10() -> object:
@@ -511,6 +529,12 @@ def main(argv: list[str] | None = None) -> int:
         help="render previous runs' RUNS/results.json (rows merged) instead of flying",
     )
     t.add_argument("--skip-px4", action="store_true")
+    t.add_argument(
+        "--lag-aware",
+        action="store_true",
+        help="fly each vehicle kind with its MPC preset (as --profile: px4 on our px4 profile "
+        "and PX4 SIH, arducopter on ours and ArduCopter SITL; ideal keeps the paper's MPC)",
+    )
     t.add_argument(
         "--truth",
         action="store_true",

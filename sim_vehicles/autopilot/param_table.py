@@ -228,6 +228,7 @@ PX4_LIVE_PARAMS: dict[str, tuple[str, float, float, float]] = {
     "SIM_EKF_TILT_N": ("ekf_tilt_bias_n_m_s2", 1.0, -2.0, 2.0),
     "SIM_EKF_TILT_E": ("ekf_tilt_bias_e_m_s2", 1.0, -2.0, 2.0),
     "SIM_EKF_TILT_SD": ("ekf_tilt_wander_m_s2", 1.0, 0.0, 2.0),
+    "SIM_EKF_TILT_OFS": ("ekf_tilt_offset_sd_m_s2", 1.0, 0.0, 2.0),
     "SIM_EKF_TILT_T": ("ekf_tilt_wander_time_s", 1.0, 0.01, 60.0),
 }
 

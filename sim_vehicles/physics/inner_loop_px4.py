@@ -212,7 +212,9 @@ class Px4InnerLoop:
     def estimate(self, q_ned_frd: Quat) -> Quat:
         """EKF2's attitude for the true ``q_ned_frd`` (px4_estimator.TiltBias)."""
         g = self.gains
-        return self.tilt_bias.estimate(q_ned_frd, g.ekf_tilt_bias_n_m_s2, g.ekf_tilt_bias_e_m_s2)
+        return self.tilt_bias.estimate(
+            q_ned_frd, g.ekf_tilt_bias_n_m_s2, g.ekf_tilt_bias_e_m_s2, g.ekf_tilt_offset_sd_m_s2
+        )
 
     def setpoint(self, ref: Sequence[float], attitude: bool) -> None:
         """A new setpoint arrived (mc_att_control: vehicle_attitude_setpoint updated): the

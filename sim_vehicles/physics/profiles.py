@@ -98,17 +98,22 @@ class Px4Gains:
     0.10-0.14 s, while roll/pitch show no transport delay), so it is applied to the thrust only,
     outside the attitude loop."""
 
-    ekf_tilt_bias_n_m_s2: float = 0.27
-    """Mean tilt error of PX4's attitude estimate, as the acceleration it leans the thrust
-    further north [m/s^2] (sim_vehicles/physics/px4_estimator.py; PX4 SIH: +0.19 to +0.36 per
-    flight, mean of three 0.27)."""
-    ekf_tilt_bias_e_m_s2: float = -0.06
-    """The same, east [m/s^2] (PX4 SIH: -0.04 to -0.08, mean -0.06)."""
-    ekf_tilt_wander_m_s2: float = 0.11
-    """Standard deviation of the estimate's tilt wander about that mean, per axis [m/s^2]
-    (PX4 SIH: 0.07-0.19, mean 0.11); 0 = no wander."""
-    ekf_tilt_wander_time_s: float = 1.9
-    """Its correlation time [s] (PX4 SIH: 0.5-3.3 s, mean 1.9)."""
+    ekf_tilt_bias_n_m_s2: float = 0.05
+    """Mean tilt error of PX4's attitude estimate over vehicles and flights, as the acceleration
+    it leans the thrust further north [m/s^2] (sim_vehicles/physics/px4_estimator.py; PX4 SIH,
+    29 vehicle-flights: +0.051, docs/real_autopilots_ekf.md)."""
+    ekf_tilt_bias_e_m_s2: float = 0.01
+    """The same, east [m/s^2] (PX4 SIH: +0.007)."""
+    ekf_tilt_offset_sd_m_s2: float = 0.12
+    """Standard deviation of each vehicle's constant offset from that mean, per axis, drawn once
+    per vehicle [m/s^2] (PX4 SIH: the per-flight means spread by 0.135 north and 0.147 east, of
+    which the wander's own sampling over a flight explains 0.06-0.08; the rest is 0.120 north,
+    0.126 east: docs/real_autopilots_ekf.md)."""
+    ekf_tilt_wander_m_s2: float = 0.17
+    """Standard deviation of the estimate's tilt wander about a flight's mean, per axis [m/s^2]
+    (PX4 SIH: 0.15 north, 0.19 east); 0 = no wander."""
+    ekf_tilt_wander_time_s: float = 2.8
+    """Its 1/e correlation time [s] (PX4 SIH: median 2.9 north, 2.6 east)."""
 
     def __post_init__(self) -> None:
         _check_fields(
@@ -121,6 +126,7 @@ class Px4Gains:
             ),
             non_negative=(
                 "ref_ff", "ref_ff_max_rad_s", "thrust_delay_s", "ekf_tilt_wander_m_s2",
+                "ekf_tilt_offset_sd_m_s2",
                 "roll_rate_p", "roll_rate_i",
                 "roll_rate_d", "pitch_rate_p", "pitch_rate_i", "pitch_rate_d", "yaw_rate_p",
                 "yaw_rate_i", "rate_int_lim",
@@ -312,6 +318,7 @@ def advertised_params(gains: InnerLoopGains | None) -> dict[str, float]:
             "SIM_EKF_TILT_N": g.ekf_tilt_bias_n_m_s2,
             "SIM_EKF_TILT_E": g.ekf_tilt_bias_e_m_s2,
             "SIM_EKF_TILT_SD": g.ekf_tilt_wander_m_s2,
+            "SIM_EKF_TILT_OFS": g.ekf_tilt_offset_sd_m_s2,
             "SIM_EKF_TILT_T": g.ekf_tilt_wander_time_s,
         }
     if isinstance(gains, ArduCopterGains):

@@ -2,12 +2,13 @@
 
 PX4 holds its *estimated* attitude to the setpoint, so an estimator tilt error b moves the true
 thrust direction by -b: an acceleration disturbance of g tan(b) that no state the agent sees
-reveals. Measured on PX4 SIH (release/1.18) against SIH's truth in three fig8-slot flights
-(``tools/real_autopilots.py table --truth``, docs/vehicle_profiles.md): per flight a mean of
-+0.19 to +0.36 m/s^2 north and -0.04 to -0.08 m/s^2 east, and about it a wander of standard
-deviation 0.07-0.19 m/s^2 with a 1/e correlation time of 0.5-3.3 s. Modelled per NED axis as
-the mean plus a first-order Gauss-Markov process, discretised exactly, from a seeded generator
-(deterministic runs; each vehicle its own seed). Pure: imports only the standard library.
+reveals. Measured on PX4 SIH (release/1.18) against SIH's truth in PX4's own logs
+(``tools/real_autopilots.py ekf``, docs/real_autopilots_ekf.md): per vehicle-flight a constant
+that differs from flight to flight about a small common mean, and about it a wander of a few
+seconds' correlation time. Modelled per NED axis as the common mean, plus a constant offset drawn
+once per vehicle, plus a first-order Gauss-Markov process, discretised exactly, all from a
+seeded generator (deterministic runs; each vehicle its own seed). Pure: imports only the
+standard library.
 """
 
 from __future__ import annotations
@@ -21,12 +22,14 @@ G_M_S2 = 9.80665
 
 
 class TiltBias:
-    """The wander x(t) [m/s^2 of acceleration equivalent, north and east] about the mean, stepped
-    by ``step``; the parameters are read at every call (PX4 profile: live SIM_EKF_TILT_*)."""
+    """The vehicle's offset and the wander x(t) [m/s^2 of acceleration equivalent, north and
+    east] about the mean, stepped by ``step``; the parameters are read at every call (PX4
+    profile: live SIM_EKF_TILT_*)."""
 
     def __init__(self, seed: int) -> None:
         self._rng = random.Random(seed)
         self._z0 = (self._rng.gauss(0.0, 1.0), self._rng.gauss(0.0, 1.0))  # stationary start
+        self._offset = (self._rng.gauss(0.0, 1.0), self._rng.gauss(0.0, 1.0))  # this vehicle's
         self._x: list[float] | None = None
         self._key = (-1.0, -1.0, -1.0)
         self._a = self._s = 0.0
@@ -42,14 +45,23 @@ class TiltBias:
         for k in range(2):
             self._x[k] = self._a * self._x[k] + self._s * self._rng.gauss(0.0, 1.0)
 
-    def n_e_m_s2(self, mean_n_m_s2: float, mean_e_m_s2: float) -> tuple[float, float]:
+    def n_e_m_s2(
+        self, mean_n_m_s2: float, mean_e_m_s2: float, offset_sd_m_s2: float = 0.0
+    ) -> tuple[float, float]:
+        """b = mean + offset_sd z_vehicle + x(t), north and east [m/s^2]."""
         x = self._x or [0.0, 0.0]
-        return (mean_n_m_s2 + x[0], mean_e_m_s2 + x[1])
+        o = self._offset
+        return (
+            mean_n_m_s2 + offset_sd_m_s2 * o[0] + x[0],
+            mean_e_m_s2 + offset_sd_m_s2 * o[1] + x[1],
+        )
 
-    def estimate(self, q_ned_frd: Quat, mean_n_m_s2: float, mean_e_m_s2: float) -> Quat:
+    def estimate(
+        self, q_ned_frd: Quat, mean_n_m_s2: float, mean_e_m_s2: float, offset_sd_m_s2: float = 0.0
+    ) -> Quat:
         """The estimator's attitude: the true one tilted so that its thrust axis leans b / g
         further north and east (a world-frame rotation about east by -b_n / g and about north
         by +b_e / g)."""
-        b_n, b_e = self.n_e_m_s2(mean_n_m_s2, mean_e_m_s2)
+        b_n, b_e = self.n_e_m_s2(mean_n_m_s2, mean_e_m_s2, offset_sd_m_s2)
         rot = from_rotation_vector((math.atan(b_e / G_M_S2), -math.atan(b_n / G_M_S2), 0.0))
         return qmul(rot, q_ned_frd)

@@ -66,6 +66,7 @@ def _airframe(profile: str, params: VehicleParams | None) -> Airframe:
         a.inner_loop.gains = dataclasses.replace(
             a.inner_loop.gains,
             ekf_tilt_bias_n_m_s2=0.0, ekf_tilt_bias_e_m_s2=0.0, ekf_tilt_wander_m_s2=0.0,
+            ekf_tilt_offset_sd_m_s2=0.0,
         )  # fmt: skip
     return a
 

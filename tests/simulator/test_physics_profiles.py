@@ -299,7 +299,9 @@ def test_px4_commanded_level_leans_by_its_estimators_tilt_error() -> None:
     prof = get_profile("px4")
     a = profile_airframe("px4", prof.airframe, (0, 0, -10), ground_z_ned_m=None)
     assert isinstance(a.inner_loop, Px4InnerLoop)
-    g = dataclasses.replace(a.inner_loop.gains, ekf_tilt_wander_m_s2=0.0)
+    g = dataclasses.replace(
+        a.inner_loop.gains, ekf_tilt_wander_m_s2=0.0, ekf_tilt_offset_sd_m_s2=0.0
+    )
     a.inner_loop.gains = g
     cmd = AttitudeThrustCmd((1.0, 0.0, 0.0, 0.0), prof.airframe.hover_thrust_norm)
     for _ in range(100):
@@ -317,8 +319,9 @@ def test_px4_commanded_level_leans_by_its_estimators_tilt_error() -> None:
 
 def _without_estimator_error(g: Px4Gains) -> Px4Gains:
     return dataclasses.replace(
-        g, ekf_tilt_bias_n_m_s2=0.0, ekf_tilt_bias_e_m_s2=0.0, ekf_tilt_wander_m_s2=0.0
-    )
+        g, ekf_tilt_bias_n_m_s2=0.0, ekf_tilt_bias_e_m_s2=0.0, ekf_tilt_wander_m_s2=0.0,
+        ekf_tilt_offset_sd_m_s2=0.0,
+    )  # fmt: skip
 
 
 def test_figures_of_a_first_order_lag() -> None:
