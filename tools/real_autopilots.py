@@ -90,43 +90,8 @@ def cmd_measure(args: argparse.Namespace) -> int:
     return 0
 
 
-SLOT_ROWS = ("tilt_mean_deg", "sway_pp_m", "max_error_m", "rescued_share", "qp_p50_ms")
-SLOT_HEAD = ("commanded tilt mean [deg]", "sway p-p [m]", "max error [m]", "rescued QPs",
-             "QP p50 [ms]")  # fmt: skip
-TARGET = {"tilt_mean_deg": "< 2", "sway_pp_m": "< 0.05", "max_error_m": "<= 0.08",
-          "rescued_share": "< 5 %", "qp_p50_ms": "< 0.3"}  # fmt: skip
 FIG10 = REPO / "tools" / "scenarios" / "paper_fig10.toml"
-NOTES = (
-    "- PX4 SIH: one `px4 -i i` per vehicle (SYS_AUTOSTART 10040, home = the world reference "
-    "moved to the vehicle's start), ground start: the agent arms and takes off with NAV_TAKEOFF, "
-    "t = 0 at 40 s of each PX4's own boot clock (instances started together; their clocks "
-    "differ by the spread of their starts, about a second).",
-    "- Fig 10's push on PX4 SIH is SIH wind: SIH_WIND_N/E = -F_N/E / SIH_KDV (SIH's wind blows "
-    "*from* north/east; drag 1 N/(m/s) on the 1 kg quad), set over MAVLink on the vehicle's own "
-    "mission clock, from the step's start to its end.",
-    "- ArduCopter SITL (GUIDED_NOGPS, GUID_OPTIONS bit 3: thrust as thrust): the fig8 slot's "
-    "script takes it off in GUIDED with NAV_TAKEOFF (2.5 m above home) and the agent starts "
-    "from that hover (air start).",
-    "- Fig 10 on three PX4 SIH and three ArduCopter SITL as one `mavformation swarm --vehicles "
-    "...` command each (ground start by the agents, SIH_WIND / SIM_WIND pushes), beside our "
-    "profiles flown the same way: [real_autopilots_swarm.md](real_autopilots_swarm.md) "
-    "(`tools/real_autopilots.py swarm`).",
-    "- Timing of SIH's truth: PX4 leaves HIL_STATE_QUATERNION.time_usec at 0, so its samples "
-    "are timed by arrival, mapped to PX4's clock by the median (arrival - time_boot_ms) of the "
-    "ATTITUDE messages of the same link. Where that mapping spreads (the row above the "
-    "`attitude` fits), the delays of `attitude` and `true_velocity` move with it; their lags "
-    "and drags do not. `attitude_estimate` (PX4's ATTITUDE, its own time stamps, no mapping) is "
-    "the reference for roll/pitch delays; the thrust path has no time-stamped truth.",
-    "- `agent_view` is what the MPC sees (EKF2's LOCAL_POSITION_NED velocity); where its fit is "
-    "refused, `mavformation identify` refuses to print values for that vehicle.",
-)
 PX4_MISSION_START_S = 40.0  # PX4 boot clock: ~6 s to ready, the agent's takeoff, margin
-
-
-def _fmt(k: str, v: float) -> str:
-    if v != v:  # NaN
-        return "-"
-    return f"{100 * v:.1f} %" if k == "rescued_share" else f"{v:.3f}"
 
 
 def _settings(scenario: Path) -> str:
@@ -147,6 +112,7 @@ def _settings(scenario: Path) -> str:
 def cmd_table(args: argparse.Namespace) -> int:
     from mavformation.scenario.load import load_scenario
     from tools import real_autopilots_cases as cases
+    from tools.real_autopilots_render import inner_loops, render
 
     runs = Path(args.runs)
     runs.mkdir(parents=True, exist_ok=True)
@@ -161,9 +127,9 @@ def cmd_table(args: argparse.Namespace) -> int:
 
         return (*(i for i in profile_overrides(kind) if i.startswith("controller.")), *sets)
 
-    inner = _inner_loops(args.inner_loop)
+    inner = inner_loops(args.inner_loop)
     if args.from_results:
-        merged: dict[str, dict[str, object]] = {"fig8": {}, "fig10": {}, "rms": {}, "truth": {}}
+        merged: dict[str, dict[str, object]] = {"fig8": {}, "fig10": {}, "truth": {}}
         settings_seen: list[str] = []
         bins_seen: dict[str, str | None] = {"px4": None, "arducopter": None}
         for f in args.from_results:  # later files add or replace rows
@@ -174,13 +140,6 @@ def cmd_table(args: argparse.Namespace) -> int:
             settle_s = load_scenario(FIG8, []).settle_time_s
             if (run / "truth_1.json").exists() and not saved["results"].get("truth"):
                 merged["truth"]["PX4 SIH"] = _truth(run, settle_s)  # from the raw recording
-            prof = Path(f).parent / "fig8_px4" / "telemetry.csv"
-            rms = merged["rms"].get("px4 profile vs PX4 SIH")
-            if isinstance(rms, dict) and "rms_sih_m" not in rms and prof.exists():
-                a = cases.read_telemetry(prof)[1]  # from the runs' own telemetry
-                b = cases.read_telemetry(run / "telemetry.csv")[1]
-                rms["rms_profile_m"] = cases.rms_error(a, settle_s)
-                rms["rms_sih_m"] = cases.rms_error(b, settle_s)
             if saved["settings"] not in settings_seen:
                 settings_seen.append(saved["settings"])
             bins_seen.update({k: v for k, v in saved["bins"].items() if v})
@@ -189,8 +148,7 @@ def cmd_table(args: argparse.Namespace) -> int:
         print(text)
         return 0
     px4, ac = binary(PX4_ENV), binary(ARDUCOPTER_ENV)
-    results: dict[str, dict[str, object]] = {"fig8": {}, "fig10": {}, "rms": {}, "truth": {}}
-    traces: dict[str, dict[str, object]] = {}
+    results: dict[str, dict[str, object]] = {"fig8": {}, "fig10": {}, "truth": {}}
     settle = load_scenario(FIG8, []).settle_time_s
     air = cases.cut_scenario(FIG8, runs / "fig8_slot1_air.toml", [1], "air", None,
                              mpc("arducopter"))  # fmt: skip
@@ -220,7 +178,6 @@ def cmd_table(args: argparse.Namespace) -> int:
 
             def sim(sc: Path = sc, prof: str = prof) -> object:
                 tel = cases.read_telemetry(cases.fly_offline(sc, runs / f"fig8_{prof}", []))[1]
-                traces[f"sim-vehicles {prof}"] = tel
                 return cases.slot_metrics(tel, settle)
 
             record("fig8", f"our `{prof}` (offline)", sim)
@@ -234,7 +191,6 @@ def cmd_table(args: argparse.Namespace) -> int:
                 if args.truth:
                     results["truth"]["PX4 SIH"] = _truth(runs / "fig8_px4sih", settle)
                 tel = cases.read_telemetry(out)[1]
-                traces["PX4 SIH"] = tel
                 return cases.slot_metrics(tel, settle)
 
             record("fig8", "PX4 SIH", sih)
@@ -247,14 +203,6 @@ def cmd_table(args: argparse.Namespace) -> int:
                 return cases.slot_metrics(tel, settle)
 
             record("fig8", "ArduCopter SITL", apc)
-        if "PX4 SIH" in traces and "sim-vehicles px4" in traces:
-            a, b = traces["sim-vehicles px4"], traces["PX4 SIH"]
-            rms = cases.rms_difference(a, b, settle)  # type: ignore[arg-type]
-            results["rms"]["px4 profile vs PX4 SIH"] = {
-                "rms_m": rms,
-                "rms_profile_m": cases.rms_error(a, settle),  # type: ignore[arg-type]
-                "rms_sih_m": cases.rms_error(b, settle),  # type: ignore[arg-type]
-            }
     if "fig10" in args.only:
         f10 = load_scenario(FIG10, [])
         rule_from = min(c.active_from_s for v in f10.vehicles for c in v.collision)
@@ -286,23 +234,6 @@ def cmd_table(args: argparse.Namespace) -> int:
     return 0
 
 
-def _drag_floor() -> str:
-    """The commanded tilt that fig8's slot costs on SIH's drag alone (no sway at all)."""
-    import math
-
-    from mavformation.scenario.load import load_scenario
-    from tools.real_autopilots_cases import SIH_KDV_N_S_M
-
-    sc = load_scenario(FIG8, [])
-    v = sc.formation.trajectory.speed_m_s
-    a = SIH_KDV_N_S_M / 1.0 * v  # the 1 kg SIH quad
-    tilt = math.degrees(math.atan(a / sc.controller.g_m_s2))
-    return (f"- Tilt floor on PX4 SIH: fig8's slot flies at {v:g} m/s, and SIH's linear drag "
-            f"(SIH_KDV {SIH_KDV_N_S_M:g} N/(m/s), 1 kg) costs {a:g} m/s^2 to hold it: a commanded "
-            f"tilt of atan({a:g} / g) = {tilt:.2f} deg with no sway at all, above the < 2 deg "
-            "target (which assumes a drag-free vehicle).")  # fmt: skip
-
-
 def _truth(run: Path, settle_s: float) -> dict[str, object]:
     """EKF2 against SIH's truth after the settle time (real_autopilots_truth.analyse)."""
     from tools.real_autopilots_truth import analyse
@@ -313,184 +244,20 @@ def _truth(run: Path, settle_s: float) -> dict[str, object]:
     return {k: v for k, v in out.items() if k != "thrust_sp"}
 
 
-TRUTH_ROWS = (
-    ("vel", "reported velocity - true velocity [m/s]"),
-    ("posrate", "reported position's rate over its interval - true velocity [m/s]"),
-    ("pos", "reported position - true position [m]"),
-    ("tilt_acc", "EKF2 tilt - true tilt, as g tan [m/s^2]"),
-)
+def cmd_ekf(args: argparse.Namespace) -> int:
+    from tools.real_autopilots_ekf import main as ekf_main
+    from tools.real_autopilots_render import shown_args
+
+    return ekf_main(args.dirs, args.out, args.json, " ".join(shown_args()))
 
 
-def _truth_rows(truth: dict[str, object]) -> list[str]:
-    lines = ["", "## What the agent sees (PX4 SIH: EKF2 against SIH's truth)", "",
-             "The fig8-slot flight with `--truth`: LOCAL_POSITION_NED / ATTITUDE (EKF2, what the",
-             "agent and PX4's own attitude loop see) against HIL_STATE_QUATERNION (SIH's truth),",
-             "after the settle time, per NED axis: mean, standard deviation about it, and the",
-             "reported sample interval. The truth is timed by arrival on PX4's clock (fitted rate",
-             "and least-queued offset: SIH steps PX4 in lockstep, so PX4's clock runs slower than",
-             "the wall's under load).", "",
-             "| flight | quantity | N mean | N std | E mean | E std | D mean | D std |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]  # fmt: skip
-    for name, t in truth.items():
-        assert isinstance(t, dict)
-        if "error" in t:
-            lines.append(f"| {name} | failed: {t['error']} | | | | | | |")
-            continue
-        for key, label in TRUTH_ROWS:
-            cells = []
-            for ax in "NED":
-                e = t.get(f"{key}_{ax}")
-                ok = isinstance(e, dict)
-                cells += [f"{e['err_mean']:+.3f}", f"{e['err_rms']:.3f}"] if ok else ["-", "-"]
-            lines.append(f"| {name} | {label} | " + " | ".join(cells) + " |")
-        iv = t["lpos_interval_ms"]
-        lines.append(f"| {name} | LOCAL_POSITION_NED interval [ms], 5/50/95 % | {iv[0]:.0f} / "
-                     f"{iv[1]:.0f} / {iv[2]:.0f} | | | | | |")  # fmt: skip
-        lines.append(f"| {name} | PX4 clock per wall second | {t['px4_clock_per_wall']:.4f} | | "
-                     "| | | |")  # fmt: skip
-    return lines
+def cmd_compare(args: argparse.Namespace) -> int:
+    from tools.real_autopilots_compare import main as compare_main
+    from tools.real_autopilots_render import shown_args
 
-
-def _shown_args() -> list[str]:
-    """This run's arguments, with paths outside the checkout shown by name only."""
-    out = []
-    for a in sys.argv[1:]:
-        name, eq, path = a.rpartition("=") if "=" in a else ("", "", a)
-        if path.startswith("/") and not path.startswith(str(REPO)):
-            path = ".../" + Path(path).name
-        out.append(f"{name}{eq}{path}")
-    return out
-
-
-def _inner_loops(items: list[str]) -> dict[str, dict[str, object]]:
-    """``NAME=FILE.json`` (from ``measure``) -> every fit of that flight (analyse)."""
-    import numpy as np
-
-    from tools.real_autopilots_measure import analyse
-
-    out = {}
-    for item in items:
-        name, _, path = item.partition("=")
-        raw = json.loads(Path(path).read_text())
-        offsets = raw.get("truth", {}).get("clock_offset_s") or []
-        spread = None
-        if len(offsets) > 20:
-            p5, p95 = np.percentile(offsets, [5, 95])
-            spread = float(p95 - p5)
-        out[name] = {
-            "clock_spread_s": spread,
-            "fits": analyse(raw),
-            "cfg": raw.get("identify_config", {}),
-            "identify": raw.get("identify", {}),
-        }
-    return out
-
-
-def _inner_rows(inner: dict[str, dict[str, object]]) -> list[str]:
-    lines = ["", "## Inner loops measured (`tools/real_autopilots.py measure`)", "",
-             "Commands of `mavformation identify`'s doublets against three measurements: the",
-             "attitude (g tan(tilt); PX4: SIH's ground truth HIL_STATE_QUATERNION, timed by",
-             "arrival; ArduCopter: ATTITUDE), PX4's own attitude estimate (ATTITUDE, its own",
-             "time stamps), the true velocity (SIH) and the agent's view (LOCAL_POSITION_NED).",
-             "Fit: a = K lag_tau(u(t - d)) + b - c v per axis (docs/identify.md); 95 % intervals.",
-             "", "| autopilot | axis | source | tau [s] | d [s] | tau + d [s] (95 %) | K | "
-             "drag c [1/s] |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]  # fmt: skip
-    for name, entry in inner.items():
-        fits = entry["fits"]
-        assert isinstance(fits, dict)
-        for axis, by_src in fits.items():
-            for src in ("attitude", "attitude_estimate", "true_velocity", "agent_view"):
-                f = by_src.get(src)
-                if f is None:
-                    continue
-                if "error" in f:
-                    lines.append(f"| {name} | {axis} | {src} | fit refused: {f['error']} | | | | |")
-                    continue
-                lo, hi = f["lag_sum_ci_s"]
-                lines.append(f"| {name} | {axis} | {src} | {f['tau_s']:.3f} | {f['delay_s']:.3f} | "
-                             f"{f['lag_sum_s']:.3f} ({lo:.3f}-{hi:.3f}) | {f['gain']:.2f} | "
-                             f"{f['drag_1_s']:.2f} |")  # fmt: skip
-        cfg = entry["cfg"]
-        assert isinstance(cfg, dict)
-        lines.append(f"| {name} | | steps: {cfg.get('tilt_step_deg')} deg, "
-                     f"{cfg.get('thrust_step_m_s2')} m/s^2, {cfg.get('repeats')} doublets per "
-                     f"axis; identify: {entry['identify']} | | | | | |")  # fmt: skip
-        if entry.get("clock_spread_s") is not None:
-            lines.append(f"| {name} | | truth clock mapping: 5-95 % spread of (arrival - "
-                         f"time_boot_ms) {entry['clock_spread_s']:.3f} s | | | | | |")  # fmt: skip
-    return lines
-
-
-def render(results: dict[str, dict[str, object]], settings: str, bins: dict[str, str | None],
-           inner: dict[str, dict[str, object]]) -> str:  # fmt: skip
-    px4, ac = bins.get("px4"), bins.get("arducopter")
-    lines = [
-        "# Figures on real autopilots",
-        "",
-        "Generated by `tools/real_autopilots.py table` (do not edit by hand): our vehicle",
-        "profiles through the offline runner (same agent and physics, simulated clock), PX4",
-        "SITL (SIH) and ArduCopter SITL flown in real time inside a private network namespace,",
-        "one `mavformation agent` process per vehicle. Rerun:",
-        "",
-        "    MAVFORMATION_PX4_BIN=.../build/px4_sitl_default/bin/px4 \\",
-        "    MAVFORMATION_ARDUCOPTER_BIN=.../build/sitl/bin/arducopter \\",
-        "        .venv/bin/python tools/real_autopilots.py table --out docs/real_autopilots.md",
-        "",
-        f"Controller settings flown: {settings}.",
-        "This file: `tools/real_autopilots.py " + " ".join(_shown_args()) + "`.",
-        f"PX4 binary: {'given' if px4 else 'not given (rows missing)'}; ArduCopter binary: "
-        f"{'given' if ac else 'not given (rows missing)'}.",
-        "",
-        "## 1 vehicle on paper_fig8's slot (vehicle 1)",
-        "",
-        "Metrics after the scenario's settle time (8 s), from the agent's telemetry (its",
-        "vehicle's LOCAL_POSITION_NED against its reference). Issue 10's targets in the header.",
-        "Real time on a shared 2-core machine: the load column is the 1-minute load average",
-        "during the flight (QP times and missed steps grow with it).",
-        "",
-        "| vehicle | "
-        + " | ".join(f"{h} ({TARGET[k]})" for k, h in zip(SLOT_ROWS, SLOT_HEAD, strict=True))
-        + " | load (1 min) |",
-        "| --- |" + " --- |" * len(SLOT_ROWS) + " --- |",
-    ]
-    for name, m in results["fig8"].items():
-        if isinstance(m, dict) and "error" in m:
-            lines.append(f"| {name} | failed: {m['error']} |" + " |" * len(SLOT_ROWS))
-        else:
-            assert isinstance(m, dict)
-            cells = " | ".join(_fmt(k, m[k]) for k in SLOT_ROWS)
-            lines.append(f"| {name} | {cells} | {m.get('load_1min', '-')} |")
-    lines += ["", "## 3 vehicles, paper_fig10 with its push on vehicle 2", "",
-              "| vehicle | min 1-2 distance along y while the rule is on (D = 1 m; target >= "
-              "0.95) | vehicle 2's max height error (target <= 0.3 m) | load (1 min) |",
-              "| --- | --- | --- | --- |"]  # fmt: skip
-    for name, m in results["fig10"].items():
-        if isinstance(m, dict) and "error" in m:
-            lines.append(f"| {name} | failed: {m['error']} | |")
-        else:
-            assert isinstance(m, dict)
-            lines.append(f"| {name} | {m['min_dy_12_m']:.3f} | {m['max_height_error_2_m']:.3f} | "
-                         f"{m.get('load_1min', '-')} |")  # fmt: skip
-    lines += ["", "## Is the px4 profile honest?", ""]
-    rms = results["rms"].get("px4 profile vs PX4 SIH")
-    if isinstance(rms, dict):
-        lines.append(f"Error traces |p - ref| after 8 s, px4 profile vs PX4 SIH: RMS difference "
-                     f"{rms['rms_m']:.3f} m (target < 0.03 m).")  # fmt: skip
-        if "rms_sih_m" in rms:
-            lines += ["", f"RMS of |p - ref| itself: px4 profile {rms['rms_profile_m']:.3f} m, "
-                      f"PX4 SIH {rms['rms_sih_m']:.3f} m. Where the error is driven by random "
-                      "estimator errors, two honest flights are two independent draws: their "
-                      "traces do not coincide, and the expected square of their difference is "
-                      "the sum of the two variances of |p - ref| plus the square of the "
-                      "difference of their means, however alike their statistics. One pair of "
-                      "flights is one sample of it."]  # fmt: skip
-    else:
-        lines.append("Not measured in this run (needs the `px4` profile and the PX4 binary).")
-    if results.get("truth"):
-        lines += _truth_rows(results["truth"])
-    lines += _inner_rows(inner)
-    lines += ["", "## How the real autopilots are flown", "", *NOTES, _drag_floor(), ""]
-    return "\n".join(lines)
+    runs = Path(args.runs)
+    runs.mkdir(parents=True, exist_ok=True)
+    return compare_main(args.flights, runs, args.out, " ".join(shown_args()))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -551,6 +318,16 @@ def main(argv: list[str] | None = None) -> int:
     w.add_argument("--only", nargs="+", choices=[c[1] for c in swarm_fig.CASES])
     w.add_argument("--from-json", metavar="JSON", help="render saved results, fly nothing")
     w.set_defaults(func=swarm_fig.main)
+    e = sub.add_parser("ekf", help="EKF2's tilt error in PX4 SIH flights' logs (px4 profile)")
+    e.add_argument("dirs", nargs="+", metavar="RUN_DIR", help="searched for *.ulg")
+    e.add_argument("--out", help="markdown (docs/real_autopilots_ekf.md)")
+    e.add_argument("--json", help="per-flight results")
+    e.set_defaults(func=cmd_ekf)
+    c = sub.add_parser("compare", help="PX4 SIH flights beside their px4-profile offline twins")
+    c.add_argument("flights", nargs="+", metavar="NAME=SIH_RUN_DIR=SCENARIO.toml")
+    c.add_argument("--runs", default=str(REPO / "runs" / "real_autopilots_compare"))
+    c.add_argument("--out", help="markdown (docs/real_autopilots_compare.md)")
+    c.set_defaults(func=cmd_compare)
     args = p.parse_args(argv)
     ensure_netns([sys.executable, str(Path(__file__).resolve()), *(argv or sys.argv[1:])])
     rc: int = args.func(args)

@@ -181,11 +181,14 @@ def run_scenario(
     medium_faults: FaultSpec | None = None,
     fault_seed: int = 0,
     observe: Callable[[dict[int, StepReport], dict[int, np.ndarray]], None] | None = None,
+    estimator_tilt_ne_m_s2: Mapping[int, tuple[float, float]] | None = None,
 ) -> RunResult:
     """Fly ``scenario`` offline into ``out_dir``. ``medium_faults``: the neighbour states go
     through that network fault model (mavformation/scenario/faulty_medium.py), seeded per receiver
     from ``fault_seed``. ``observe``: called once per control step with every vehicle's report and
-    its airframe's attitude q_ned_frd (the view's recorder, mavformation/view)."""
+    its airframe's attitude q_ned_frd (the view's recorder, mavformation/view).
+    ``estimator_tilt_ne_m_s2``: per vehicle id, a px4-profile vehicle's constant estimator tilt
+    error (sim_vehicles.physics.fleet.profile_airframe; tools/real_autopilots_compare.py)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     write_scenario_copy(scenario, out_dir / "scenario.toml")
     ts = scenario.controller.ts_s
@@ -205,8 +208,9 @@ def run_scenario(
         # Start facing the controller's chosen heading (ENU yaw psi is NED yaw pi/2 - psi).
         yaw_ned = math.pi / 2 - scenario.controller.heading_enu_rad
         air = profile_airframe(
-            v.profile, vehicle_params(v), enu_to_ned(v.start_enu_m), yaw_rad=yaw_ned
-        )
+            v.profile, vehicle_params(v), enu_to_ned(v.start_enu_m), yaw_rad=yaw_ned,
+            estimator_tilt_ne_m_s2=(estimator_tilt_ne_m_s2 or {}).get(v.vehicle_id),
+        )  # fmt: skip
         c = scenario.controller
         link = InMemoryVehicleLink(air, c.mass_kg, c.g_m_s2, c.ts_s)
         reference = agent_reference(scenario.formation, scenario.legs, v.vehicle_id, structure)

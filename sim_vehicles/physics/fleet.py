@@ -10,9 +10,16 @@ from numpy.typing import ArrayLike
 
 from sim_vehicles.physics.airframe import Airframe, finite_vec3
 from sim_vehicles.physics.attitude_control import AttitudeThrustCmd, Command
-from sim_vehicles.physics.inner_loops import make_inner_loop
+from sim_vehicles.physics.inner_loops import Px4InnerLoop, make_inner_loop
 from sim_vehicles.physics.params import VehicleParams
 from sim_vehicles.physics.profiles import advertised_hover_thrust, check_params, get_profile
+
+
+def estimator_seed(start_world_ned_m: ArrayLike) -> int:
+    """The seed of a vehicle's estimator error (px4_estimator.TiltBias): its start position in
+    the world, north and east in mm."""
+    p0 = [int(round(1000.0 * float(c))) for c in np.asarray(start_world_ned_m, dtype=float)[:2]]
+    return (p0[0] * 1_000_003 + p0[1]) & 0xFFFFFFFF
 
 
 def profile_airframe(
@@ -23,9 +30,12 @@ def profile_airframe(
     *,
     ground_z_ned_m: float | None = 0.0,
     seed_pos_ned_m: ArrayLike | None = None,
+    estimator_tilt_ne_m_s2: tuple[float, float] | None = None,
 ) -> Airframe:
     """An Airframe of ``params`` flying the inner loop of the profile named ``profile``
-    (sim_vehicles.physics.profiles; ``ideal``: exactly ``Airframe(params, ...)``)."""
+    (sim_vehicles.physics.profiles; ``ideal``: exactly ``Airframe(params, ...)``).
+    ``estimator_tilt_ne_m_s2``: px4 only, the estimator's constant tilt error in place of the
+    profile's draw (px4_estimator.TiltBias.constant_ne_m_s2)."""
     prof = get_profile(profile)
     check_params(profile, params)
     if prof.gains is None:
@@ -33,10 +43,12 @@ def profile_airframe(
     # Each vehicle's estimator error from its own seed: its start position in the world in mm
     # (``seed_pos_ned_m``, else ``pos_ned_m``), so a SIL vehicle in its own local frame draws
     # the error its offline twin draws.
-    seed_pos = pos_ned_m if seed_pos_ned_m is None else seed_pos_ned_m
-    p0 = [int(round(1000.0 * float(c))) for c in np.asarray(seed_pos, dtype=float)[:2]]
-    seed = (p0[0] * 1_000_003 + p0[1]) & 0xFFFFFFFF
+    seed = estimator_seed(pos_ned_m if seed_pos_ned_m is None else seed_pos_ned_m)
     loop = make_inner_loop(prof.gains, advertised_hover_thrust(prof.gains, params), seed)
+    if estimator_tilt_ne_m_s2 is not None:
+        if not isinstance(loop, Px4InnerLoop):
+            raise ValueError(f"estimator_tilt_ne_m_s2: only the px4 profile has it, not {profile}")
+        loop.tilt_bias.constant_ne_m_s2 = estimator_tilt_ne_m_s2
     return Airframe(
         params,
         pos_ned_m,

@@ -30,6 +30,9 @@ class TiltBias:
         self._rng = random.Random(seed)
         self._z0 = (self._rng.gauss(0.0, 1.0), self._rng.gauss(0.0, 1.0))  # stationary start
         self._offset = (self._rng.gauss(0.0, 1.0), self._rng.gauss(0.0, 1.0))  # this vehicle's
+        self.constant_ne_m_s2: tuple[float, float] | None = None
+        """Set: the vehicle's constant error, north and east [m/s^2], in place of the mean and
+        the drawn offset (a twin of a flight whose estimator error was measured)."""
         self._x: list[float] | None = None
         self._key = (-1.0, -1.0, -1.0)
         self._a = self._s = 0.0
@@ -48,8 +51,11 @@ class TiltBias:
     def n_e_m_s2(
         self, mean_n_m_s2: float, mean_e_m_s2: float, offset_sd_m_s2: float = 0.0
     ) -> tuple[float, float]:
-        """b = mean + offset_sd z_vehicle + x(t), north and east [m/s^2]."""
+        """b = mean + offset_sd z_vehicle + x(t), north and east [m/s^2] (constant_ne_m_s2 + x(t)
+        where that is set)."""
         x = self._x or [0.0, 0.0]
+        if self.constant_ne_m_s2 is not None:
+            return (self.constant_ne_m_s2[0] + x[0], self.constant_ne_m_s2[1] + x[1])
         o = self._offset
         return (
             mean_n_m_s2 + offset_sd_m_s2 * o[0] + x[0],
