@@ -223,6 +223,22 @@ SIH_ANGULAR_DAMPING_N_M_S = 0.025
 ARDU_SITL_MASS_KG = 3.0
 ARDU_SITL_DIAGONAL_M = 0.35
 ARDU_SITL_HOVER_THROTTLE = 0.39
+ARDU_SITL_DISC_AREA_M2 = 0.385
+"""SIM_Frame ``disc_area``: the rotors' total disc area [m^2]."""
+ARDU_SITL_MDRAG_COEF = 0.2
+"""SIM_Frame ``mdrag_coef``: momentum drag coefficient [-]."""
+AIR_DENSITY_KG_M3 = 1.225
+"""ISA sea level (SITL takes it at the vehicle's altitude: 3 % less drag at 600 m)."""
+
+
+def ardu_sitl_momentum_drag_n_s_m() -> float:
+    """SITL's momentum drag near hover, linear in velocity (SIM_Motor::calculate_forces): per
+    rotor mdrag_coef sqrt(rho A_i) v sqrt(T_i), with A_i = disc_area / 4 and T_i = m g / 4, so
+    mdrag_coef sqrt(rho disc_area m g) over the four [N/(m/s)] (~0.75: 0.25 /s on 3 kg). Its
+    quadratic body drag (areaCd from SIM_Frame's refSpd/refAngle) adds 0.025 N at 0.5 m/s and
+    is left out."""
+    m_g = ARDU_SITL_MASS_KG * 9.81
+    return ARDU_SITL_MDRAG_COEF * math.sqrt(AIR_DENSITY_KG_M3 * ARDU_SITL_DISC_AREA_M2 * m_g)
 
 
 def _ardu_sitl_airframe() -> VehicleParams:
@@ -230,7 +246,8 @@ def _ardu_sitl_airframe() -> VehicleParams:
     throttle 0.39 (so 4 T_max = m g / 0.39, thrust linear in throttle as MOT_THST_EXPO
     linearises the SITL motors' expo), inertia as SIM_Frame estimates it (Ixx = Iyy =
     m (d/2)^2 / 4, Izz = m (d/2)^2 / 2), rotor yaw torque 0.05 d T_i throttle_i (taken at hover
-    throttle), no motor lag (SITL slews 150 /s), drag not modelled (small below 1 m/s)."""
+    throttle), no motor lag (SITL slews 150 /s), momentum drag linear in velocity
+    (ardu_sitl_momentum_drag_n_s_m)."""
     r = ARDU_SITL_DIAGONAL_M / 2.0
     m = ARDU_SITL_MASS_KG
     w2 = _ROTOR_SPEED_MAX_RAD_S**2
@@ -245,6 +262,7 @@ def _ardu_sitl_airframe() -> VehicleParams:
         rotor_speed_min_rad_s=0.0,
         rotor_speed_max_rad_s=_ROTOR_SPEED_MAX_RAD_S,
         motor_time_constant_s=0.0,
+        linear_drag_n_s_m=ardu_sitl_momentum_drag_n_s_m(),
     )  # fmt: skip
 
 

@@ -116,7 +116,7 @@ def test_fig8_slot_flight(kind: str, env: str, tmp_path: Path) -> None:
     row of docs/real_autopilots.md, with every metric finite."""
     b = _need(env)
     skip = "--skip-arducopter" if kind == "px4" else "--skip-px4"
-    rc = _in_namespace([sys.executable, str(SCRIPT), "table", "--only", "fig8", skip,
+    rc = _in_namespace([sys.executable, str(SCRIPT), "table", "--only", "fig8", "--lag-aware", skip,
                         "--runs", str(tmp_path / "runs"), "--out", str(tmp_path / "t.md")],
                        {env: str(b)}, tmp_path / "log.txt", 800)  # fmt: skip
     print((tmp_path / "log.txt").read_text()[-3000:])
