@@ -15,6 +15,9 @@ SLOT_HEAD = ("commanded tilt mean [deg]", "sway p-p [m]", "max error [m]", "resc
              "QP p50 [ms]")  # fmt: skip
 TARGET = {"tilt_mean_deg": "< 2", "sway_pp_m": "< 0.05", "max_error_m": "<= 0.08",
           "rescued_share": "< 5 %", "qp_p50_ms": "< 0.3"}  # fmt: skip
+MET = {"tilt_mean_deg": lambda v: v < 2.0, "sway_pp_m": lambda v: v < 0.05,
+       "max_error_m": lambda v: v <= 0.08, "rescued_share": lambda v: v < 0.05,
+       "qp_p50_ms": lambda v: v < 0.3}  # fmt: skip
 NOTES = (
     "- PX4 SIH: one `px4 -i i` per vehicle (SYS_AUTOSTART 10040, home = the world reference "
     "moved to the vehicle's start), ground start: the agent arms and takes off with NAV_TAKEOFF, "
@@ -36,6 +39,13 @@ NOTES = (
     "`attitude` fits), the delays of `attitude` and `true_velocity` move with it; their lags "
     "and drags do not. `attitude_estimate` (PX4's ATTITUDE, its own time stamps, no mapping) is "
     "the reference for roll/pitch delays; the thrust path has no time-stamped truth.",
+    "- What bounds fig8's slot on PX4 SIH: EKF2. The agent flies EKF2's position (the truth "
+    "rows above: off the true position by a wandering error), and PX4 holds EKF2's attitude, "
+    "whose tilt error is an acceleration the agent does not see ([real_autopilots_ekf.md]"
+    "(real_autopilots_ekf.md)). Our `px4` profile carries that tilt error (not the position "
+    "error) and sways too; the same profile without it is the profile's step responses "
+    "(docs/vehicle_profiles.md), on which the lag-aware MPC holds the slot well inside the "
+    "targets (docs/mpc.md).",
     "- `agent_view` is what the MPC sees (EKF2's LOCAL_POSITION_NED velocity); where its fit is "
     "refused, `mavformation identify` refuses to print values for that vehicle.",
 )
@@ -201,16 +211,18 @@ def render(results: dict[str, dict[str, object]], settings: str, bins: dict[str,
         "",
         "| vehicle | "
         + " | ".join(f"{h} ({TARGET[k]})" for k, h in zip(SLOT_ROWS, SLOT_HEAD, strict=True))
-        + " | load (1 min) |",
-        "| --- |" + " --- |" * len(SLOT_ROWS) + " --- |",
+        + " | load (1 min) | targets not met |",
+        "| --- |" + " --- |" * len(SLOT_ROWS) + " --- | --- |",
     ]
     for name, m in results["fig8"].items():
         if isinstance(m, dict) and "error" in m:
-            lines.append(f"| {name} | failed: {m['error']} |" + " |" * len(SLOT_ROWS))
+            lines.append(f"| {name} | failed: {m['error']} |" + " |" * (len(SLOT_ROWS) + 1))
         else:
             assert isinstance(m, dict)
             cells = " | ".join(_fmt(k, m[k]) for k in SLOT_ROWS)
-            lines.append(f"| {name} | {cells} | {m.get('load_1min', '-')} |")
+            missed = [h for k, h in zip(SLOT_ROWS, SLOT_HEAD, strict=True) if not MET[k](m[k])]
+            lines.append(f"| {name} | {cells} | {m.get('load_1min', '-')} | "
+                         f"{', '.join(missed) if missed else 'none: all met'} |")  # fmt: skip
     lines += ["", "## 3 vehicles, paper_fig10 with its push on vehicle 2", "",
               "| vehicle | min 1-2 distance along y while the rule is on (D = 1 m; target >= "
               "0.95) | vehicle 2's max height error (target <= 0.3 m) | load (1 min) |",
