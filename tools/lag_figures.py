@@ -30,8 +30,14 @@ SCENARIOS = Path(__file__).resolve().parent.parent / "tools" / "scenarios"
 Rows = dict[int, np.ndarray]  # per vehicle: t, x, y, z, ref x, y, z, tilt, rescued, qp_us
 
 
+ESTIMATOR_TILT: tuple[float, float] | None = None
+"""``--estimator-tilt N,E``: every px4-profile vehicle's constant estimator tilt error [m/s^2]
+in place of its drawn one (run_scenario's estimator_tilt_ne_m_s2)."""
+
+
 def _fly(sc: Scenario, out: Path) -> Rows:
-    run_scenario(sc, out, record_timing=True, plots=False)
+    tilt = None if ESTIMATOR_TILT is None else {v.vehicle_id: ESTIMATOR_TILT for v in sc.vehicles}
+    run_scenario(sc, out, record_timing=True, plots=False, estimator_tilt_ne_m_s2=tilt)
     rows: dict[int, list[list[float]]] = {}
     keys = ("t_s", "x_m", "y_m", "z_m", "ref_x_m", "ref_y_m", "ref_z_m", "tilt_deg", "qp_rescued")
     with (out / "telemetry.csv").open() as fh:
@@ -97,16 +103,57 @@ def main() -> int:
     ap.add_argument("--plant", nargs="*", default=[], help="--set items of the vehicles")
     ap.add_argument("--controller", nargs="*", default=[], help="--set items of the controller")
     ap.add_argument("--only", choices=("single", "figures"), default=None)
+    ap.add_argument("--estimator-tilt", metavar="N,E", help="px4 profile: every vehicle's "
+                    "constant estimator tilt error [m/s^2] instead of its draw")  # fmt: skip
+    ap.add_argument(
+        "--write",
+        nargs=2,
+        metavar=("DOC", "BLOCK"),
+        help="also put the output "
+        "between <!-- lag_figures:BLOCK --> and <!-- /lag_figures:BLOCK --> in DOC",
+    )
     args = ap.parse_args()
+    out: list[str] = []
+    if args.estimator_tilt:
+        global ESTIMATOR_TILT
+        n, e = (float(x) for x in args.estimator_tilt.split(","))
+        ESTIMATOR_TILT = (n, e)
+        out.append(f"estimator tilt error of every vehicle: N {n:+.3f}, E {e:+.3f} m/s^2")
     sets = list(args.plant) + list(args.controller)
-    print(f"plant: {args.plant or 'default vehicle'}; controller: {args.controller or 'paper'}")
+    plant, ctrl = args.plant or "default vehicle", args.controller or "paper"
+    out.append(f"plant: {plant}; controller: {ctrl}")
+    print("\n".join(out), flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         if args.only != "figures":
-            print("single vehicle, fig 8's slot:", single(sets, Path(tmp) / "single"), flush=True)
+            out.append("single vehicle, fig 8's slot: " + single(sets, Path(tmp) / "single"))
+            print(out[-1], flush=True)
         if args.only != "single":
             for line in figures(sets, Path(tmp)):
+                out.append(line)
                 print(line, flush=True)
+    if args.write:
+        _write(Path(args.write[0]), args.write[1], out)
     return 0
+
+
+def _write(doc: Path, block: str, lines: list[str]) -> None:
+    """Replace the block's text in ``doc`` by ``lines`` and the command that made them."""
+    import fcntl
+    import shlex
+    import sys
+
+    start, end = f"<!-- lag_figures:{block} -->", f"<!-- /lag_figures:{block} -->"
+    cmd = " ".join(shlex.quote(a) for a in ["tools/lag_figures.py", *sys.argv[1:]])
+    body = "\n".join(["", f"`.venv/bin/python {cmd}`:", "", "```", *lines, "```", ""])
+    with open(doc, "r+", encoding="utf-8") as fh:  # several runs may write their blocks at once
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        text = fh.read()
+        if start not in text or end not in text:
+            raise SystemExit(f"error: {doc}: no {start} ... {end} block")
+        head, rest = text.split(start, 1)
+        fh.seek(0)
+        fh.write(head + start + body + end + rest.split(end, 1)[1])
+        fh.truncate()
 
 
 if __name__ == "__main__":

@@ -81,7 +81,8 @@ def compare(name: str, sih_run: Path, scenario: Path, runs: Path) -> dict[str, A
 
     sc = load_scenario(scenario, [])
     settle = sc.settle_time_s
-    twin = cases.fly_offline(scenario, runs / f"twin_{sih_run.name}", [PROFILE_SET])
+    slug = "".join(c if c.isalnum() else "_" for c in name)
+    twin = cases.fly_offline(scenario, runs / f"twin_{slug}", [PROFILE_SET])
     b = cases.read_telemetry(sih_run / "telemetry.csv")
     drawn = drawn_tilt_error(sc)
     real = sih_tilt_error(sih_run, [v.vehicle_id for v in sc.vehicles])
@@ -89,7 +90,7 @@ def compare(name: str, sih_run: Path, scenario: Path, runs: Path) -> dict[str, A
     twins = {"drawn": cases.read_telemetry(twin)}
     if set(real) >= {v.vehicle_id for v in sc.vehicles}:
         twins["sih_estimator"] = cases.read_telemetry(
-            conditioned_twin(scenario, real, runs / f"twin_{sih_run.name}_estimator")
+            conditioned_twin(scenario, real, runs / f"twin_{slug}_estimator")
         )
     for kind, a in twins.items():
         out[kind] = _rows(sc, a, b, drawn if kind == "drawn" else real, real)
