@@ -324,7 +324,11 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--json", help="per-flight results")
     e.set_defaults(func=cmd_ekf)
     c = sub.add_parser("compare", help="PX4 SIH flights beside their px4-profile offline twins")
-    c.add_argument("flights", nargs="+", metavar="NAME=SIH_RUN_DIR=SCENARIO.toml")
+    c.add_argument(
+        "flights", nargs="+", metavar="NAME=RUN_DIR=SCENARIO.toml[=PROFILE]",
+        help="a flight's run directory and the scenario it flew; PROFILE of its twin: px4 "
+        "(default) or arducopter (for an ArduCopter SITL flight)",
+    )  # fmt: skip
     c.add_argument("--runs", default=str(REPO / "runs" / "real_autopilots_compare"))
     c.add_argument("--out", help="markdown (docs/real_autopilots_compare.md)")
     c.set_defaults(func=cmd_compare)

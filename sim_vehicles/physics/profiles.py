@@ -100,20 +100,20 @@ class Px4Gains:
 
     ekf_tilt_bias_n_m_s2: float = 0.05
     """Mean tilt error of PX4's attitude estimate over vehicles and flights, as the acceleration
-    it leans the thrust further north [m/s^2] (sim_vehicles/physics/px4_estimator.py; PX4 SIH,
-    30 vehicle-flights: +0.054, docs/real_autopilots_ekf.md)."""
+    it leans the thrust further north [m/s^2] (sim_vehicles/physics/px4_estimator.py). These five
+    values are the pooled PX4 SIH measurements of docs/real_autopilots_ekf.md (PX4's own logs,
+    `tools/real_autopilots.py ekf`), rounded; that page prints them beside these."""
     ekf_tilt_bias_e_m_s2: float = 0.01
-    """The same, east [m/s^2] (PX4 SIH: +0.014)."""
+    """The same, east [m/s^2]."""
     ekf_tilt_offset_sd_m_s2: float = 0.12
     """Standard deviation of each vehicle's constant offset from that mean, per axis, drawn once
-    per vehicle [m/s^2] (PX4 SIH: the per-flight means spread by 0.134 north and 0.149 east, of
-    which the wander's own sampling over a flight explains 0.06-0.08; the rest is 0.118 north,
-    0.129 east: docs/real_autopilots_ekf.md)."""
+    per vehicle [m/s^2]: the spread of the per-flight means less the part that the wander's own
+    sampling over a flight explains."""
     ekf_tilt_wander_m_s2: float = 0.17
     """Standard deviation of the estimate's tilt wander about a flight's mean, per axis [m/s^2]
-    (PX4 SIH: 0.15 north, 0.19 east); 0 = no wander."""
+    (north and east pooled); 0 = no wander."""
     ekf_tilt_wander_time_s: float = 2.8
-    """Its 1/e correlation time [s] (PX4 SIH: median 3.0 north, 2.7 east)."""
+    """Its 1/e correlation time [s]."""
 
     def __post_init__(self) -> None:
         _check_fields(
