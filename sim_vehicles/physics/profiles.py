@@ -98,17 +98,22 @@ class Px4Gains:
     0.10-0.14 s, while roll/pitch show no transport delay), so it is applied to the thrust only,
     outside the attitude loop."""
 
-    ekf_tilt_bias_n_m_s2: float = 0.27
-    """Mean tilt error of PX4's attitude estimate, as the acceleration it leans the thrust
-    further north [m/s^2] (sim_vehicles/physics/px4_estimator.py; PX4 SIH: +0.19 to +0.36 per
-    flight, mean of three 0.27)."""
-    ekf_tilt_bias_e_m_s2: float = -0.06
-    """The same, east [m/s^2] (PX4 SIH: -0.04 to -0.08, mean -0.06)."""
-    ekf_tilt_wander_m_s2: float = 0.11
-    """Standard deviation of the estimate's tilt wander about that mean, per axis [m/s^2]
-    (PX4 SIH: 0.07-0.19, mean 0.11); 0 = no wander."""
-    ekf_tilt_wander_time_s: float = 1.9
-    """Its correlation time [s] (PX4 SIH: 0.5-3.3 s, mean 1.9)."""
+    ekf_tilt_bias_n_m_s2: float = 0.05
+    """Mean tilt error of PX4's attitude estimate over vehicles and flights, as the acceleration
+    it leans the thrust further north [m/s^2] (sim_vehicles/physics/px4_estimator.py). These five
+    values are the pooled PX4 SIH measurements of docs/real_autopilots_ekf.md (PX4's own logs,
+    `tools/real_autopilots.py ekf`), rounded; that page prints them beside these."""
+    ekf_tilt_bias_e_m_s2: float = 0.01
+    """The same, east [m/s^2]."""
+    ekf_tilt_offset_sd_m_s2: float = 0.12
+    """Standard deviation of each vehicle's constant offset from that mean, per axis, drawn once
+    per vehicle [m/s^2]: the spread of the per-flight means less the part that the wander's own
+    sampling over a flight explains."""
+    ekf_tilt_wander_m_s2: float = 0.17
+    """Standard deviation of the estimate's tilt wander about a flight's mean, per axis [m/s^2]
+    (north and east pooled); 0 = no wander."""
+    ekf_tilt_wander_time_s: float = 2.8
+    """Its 1/e correlation time [s]."""
 
     def __post_init__(self) -> None:
         _check_fields(
@@ -121,6 +126,7 @@ class Px4Gains:
             ),
             non_negative=(
                 "ref_ff", "ref_ff_max_rad_s", "thrust_delay_s", "ekf_tilt_wander_m_s2",
+                "ekf_tilt_offset_sd_m_s2",
                 "roll_rate_p", "roll_rate_i",
                 "roll_rate_d", "pitch_rate_p", "pitch_rate_i", "pitch_rate_d", "yaw_rate_p",
                 "yaw_rate_i", "rate_int_lim",
@@ -217,6 +223,22 @@ SIH_ANGULAR_DAMPING_N_M_S = 0.025
 ARDU_SITL_MASS_KG = 3.0
 ARDU_SITL_DIAGONAL_M = 0.35
 ARDU_SITL_HOVER_THROTTLE = 0.39
+ARDU_SITL_DISC_AREA_M2 = 0.385
+"""SIM_Frame ``disc_area``: the rotors' total disc area [m^2]."""
+ARDU_SITL_MDRAG_COEF = 0.2
+"""SIM_Frame ``mdrag_coef``: momentum drag coefficient [-]."""
+AIR_DENSITY_KG_M3 = 1.225
+"""ISA sea level (SITL takes it at the vehicle's altitude: 3 % less drag at 600 m)."""
+
+
+def ardu_sitl_momentum_drag_n_s_m() -> float:
+    """SITL's momentum drag near hover, linear in velocity (SIM_Motor::calculate_forces): per
+    rotor mdrag_coef sqrt(rho A_i) v sqrt(T_i), with A_i = disc_area / 4 and T_i = m g / 4, so
+    mdrag_coef sqrt(rho disc_area m g) over the four [N/(m/s)] (~0.75: 0.25 /s on 3 kg). Its
+    quadratic body drag (areaCd from SIM_Frame's refSpd/refAngle) adds 0.025 N at 0.5 m/s and
+    is left out."""
+    m_g = ARDU_SITL_MASS_KG * 9.81
+    return ARDU_SITL_MDRAG_COEF * math.sqrt(AIR_DENSITY_KG_M3 * ARDU_SITL_DISC_AREA_M2 * m_g)
 
 
 def _ardu_sitl_airframe() -> VehicleParams:
@@ -224,7 +246,8 @@ def _ardu_sitl_airframe() -> VehicleParams:
     throttle 0.39 (so 4 T_max = m g / 0.39, thrust linear in throttle as MOT_THST_EXPO
     linearises the SITL motors' expo), inertia as SIM_Frame estimates it (Ixx = Iyy =
     m (d/2)^2 / 4, Izz = m (d/2)^2 / 2), rotor yaw torque 0.05 d T_i throttle_i (taken at hover
-    throttle), no motor lag (SITL slews 150 /s), drag not modelled (small below 1 m/s)."""
+    throttle), no motor lag (SITL slews 150 /s), momentum drag linear in velocity
+    (ardu_sitl_momentum_drag_n_s_m)."""
     r = ARDU_SITL_DIAGONAL_M / 2.0
     m = ARDU_SITL_MASS_KG
     w2 = _ROTOR_SPEED_MAX_RAD_S**2
@@ -239,6 +262,7 @@ def _ardu_sitl_airframe() -> VehicleParams:
         rotor_speed_min_rad_s=0.0,
         rotor_speed_max_rad_s=_ROTOR_SPEED_MAX_RAD_S,
         motor_time_constant_s=0.0,
+        linear_drag_n_s_m=ardu_sitl_momentum_drag_n_s_m(),
     )  # fmt: skip
 
 
@@ -312,6 +336,7 @@ def advertised_params(gains: InnerLoopGains | None) -> dict[str, float]:
             "SIM_EKF_TILT_N": g.ekf_tilt_bias_n_m_s2,
             "SIM_EKF_TILT_E": g.ekf_tilt_bias_e_m_s2,
             "SIM_EKF_TILT_SD": g.ekf_tilt_wander_m_s2,
+            "SIM_EKF_TILT_OFS": g.ekf_tilt_offset_sd_m_s2,
             "SIM_EKF_TILT_T": g.ekf_tilt_wander_time_s,
         }
     if isinstance(gains, ArduCopterGains):
