@@ -166,7 +166,8 @@ def test_round_trip_of_every_table() -> None:
     )
     assert s.vehicle(7).start_enu_m == (-4.0, 1.0, 0.0)
     # ints given for floats are stored as floats
-    assert all(type(x) is float for x in (*s.world.__dict__.values(), *s.controller.r_min_enu_m))
+    w = s.world
+    assert all(type(x) is float for x in (w.lat_deg, w.lon_deg, w.alt_m, *s.controller.r_min_enu_m))
 
 
 def test_minimal_file_takes_documented_defaults() -> None:

@@ -19,6 +19,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from mavformation.agent.mission_clock import ClockSync, ClockVote
+from mavformation.agent.mission_world import WorldVote
 from mavformation.agent.ports import (
     AttitudeThrustSetpoint,
     NeighbourBusError,
@@ -27,6 +28,7 @@ from mavformation.agent.ports import (
     Vec3,
     VehicleLinkError,
 )
+from mavlink_common.geo import LatLonAlt, enu_from_geodetic
 
 
 class FakeClock:
@@ -83,6 +85,12 @@ class FakeVehicle:
     takeoff_alt_m: float | None = None  # the last takeoff's height above home
     heading_enu_rad: float = 0.0  # its yaw (attitude_q_enu_flu); the point mass ignores it
     simulator: bool = True  # connect() says: our simulator (False: a real autopilot)
+    # Its origin (GeoPoint, connect() says) and, when it is given, the world the scenario's
+    # start positions are in (``true_world``): its states are then in the frame set_world
+    # gives it, None before (world = "from_vehicle"). Without: states in the world frame.
+    origin: LatLonAlt | None = None
+    true_world: LatLonAlt | None = None
+    max_origin_distance_m: float = 1000.0
     armed: bool = False
     closed: bool = False
 
@@ -95,6 +103,7 @@ class FakeVehicle:
         self._returned = -1  # index of the newest state returned
         self._answered = -1
         self.fresh = False  # a lockstep answer brought a new state (the link would wake the loop)
+        self._shift: Vec3 | None = None if self.true_world is not None else np.zeros(3)
 
     # --- blocking calls -------------------------------------------------------------------------
     def connect(self, timeout_s: float) -> object:
@@ -104,7 +113,16 @@ class FakeVehicle:
             self.clock.advance_to(self.clock.t_s + min(self.connect_takes_s, timeout_s))
             raise VehicleLinkError("no HEARTBEAT (fake)")
         self._connected = True
-        return SimpleNamespace(kind="fake", simulator=self.simulator)
+        return SimpleNamespace(kind="fake", simulator=self.simulator, origin=self.origin)
+
+    def set_world(self, world: LatLonAlt) -> None:
+        self.calls.append("set_world")
+        assert self.origin is not None and self.true_world is not None
+        mapped = enu_from_geodetic(world, self.origin)
+        if math.hypot(*mapped) > self.max_origin_distance_m:
+            raise VehicleLinkError(f"origin {math.hypot(*mapped):.0f} m from the world (fake)")
+        # true world -> mapped world: a state's true position minus the origin's, plus mapped
+        self._shift = mapped - enu_from_geodetic(self.true_world, self.origin)
 
     def takeoff(self, alt_m: float) -> None:
         self.calls.append("takeoff")
@@ -143,14 +161,14 @@ class FakeVehicle:
 
     # --- never blocking -------------------------------------------------------------------------
     def latest_state(self) -> OwnState | None:
-        if not self._connected or not self.vehicle_alive():
+        if not self._connected or not self.vehicle_alive() or self._shift is None:
             return None
         self._catch_up()
         if self._returned >= self._k:
             return None
         self._returned = self._k
         t_s = self._k * self.ts_s  # vehicle time
-        return OwnState(t_s, self.pos_enu_m.copy(), self.vel_enu_m_s.copy(), self._k)
+        return OwnState(t_s, self.pos_enu_m + self._shift, self.vel_enu_m_s.copy(), self._k)
 
     def send_setpoint(self, sp: AttitudeThrustSetpoint) -> None:
         self.setpoints.append(sp)
@@ -223,6 +241,7 @@ class FakeNetwork:
         self.present: set[int] = set()
         self.listeners: list[Callable[[], None]] = []
         self.votes: dict[int, ClockVote] = {}
+        self.world_votes: dict[int, WorldVote] = {}
         self.vote_puts = 0
 
     def join(self, vehicle_id: int) -> None:
@@ -299,6 +318,15 @@ class FakeBus:
 
     def clock_votes(self) -> Mapping[int, ClockVote]:
         return {k: v for k, v in self._net.votes.items() if k != self.own_id}
+
+    def put_world_vote(self, vote: WorldVote) -> None:
+        if vote.vehicle_id != self.own_id:
+            raise ValueError(f"bus of vehicle {self.own_id} cannot vote for {vote.vehicle_id}")
+        self._net.world_votes[self.own_id] = vote
+        self._net._changed()
+
+    def world_votes(self) -> Mapping[int, WorldVote]:
+        return {k: v for k, v in self._net.world_votes.items() if k != self.own_id}
 
     def close(self) -> None:
         if not self.closed:

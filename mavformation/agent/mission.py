@@ -71,7 +71,6 @@ from mavformation.agent.ports import (
     OwnState,
     Vec3,
 )
-from mavformation.launch.readiness import ready_line
 
 log = logging.getLogger("mavformation.agent")
 
@@ -119,7 +118,7 @@ class Mission(MissionStart):
     def waits_on_bus(self) -> bool:
         """Whether a neighbour's state or token can move the mission on now (the bus's callback
         wakes the loop only then: in real-time flight the own states pace it)."""
-        waiting = (Phase.OPENING_BUS, Phase.WAITING_NEIGHBOURS, Phase.AGREEING)
+        waiting = (Phase.OPENING_BUS, Phase.WAITING_WORLD, Phase.WAITING_NEIGHBOURS, Phase.AGREEING)
         return self.phase in waiting or bool(self._parked)
 
     # --- the one entry point ------------------------------------------------------------------
@@ -165,7 +164,7 @@ class Mission(MissionStart):
             self._stopped()
         elif ev.op is Op.CONNECT:
             if err is None:
-                self._connected = True
+                self._connected, self._origin = True, getattr(ev.result, "origin", None)
                 if self._disturbances_refused(ev.result):
                     return
                 self._run(Op.OPEN_BUS)
@@ -178,10 +177,8 @@ class Mission(MissionStart):
         elif ev.op is Op.OPEN_BUS:
             if err is not None or self.bus is None:
                 self._fail(f"agent {vid}: {err}", EXIT_HOST)
-            else:  # vehicle reached and bus open: ready, in the launcher's one protocol
-                self._say(ready_line("agent", vehicle=vid))
-                self.phase = Phase.WAITING_NEIGHBOURS
-                self._deadline_s = now_s + self.cfg.neighbour_wait_s
+            else:
+                self._bus_ready(now_s)
         elif ev.op is Op.TAKEOFF:
             if err is not None:
                 self._fail(f"agent {vid}: takeoff refused: {err}", EXIT_VEHICLE)
@@ -201,7 +198,11 @@ class Mission(MissionStart):
     # --- the states ---------------------------------------------------------------------------
 
     def _advance(self, now_s: float) -> None:
-        if self.phase is Phase.WAITING_NEIGHBOURS:
+        if not self._world_duty(now_s):
+            return
+        if self.phase is Phase.WAITING_WORLD:
+            self._wait_world(now_s)
+        elif self.phase is Phase.WAITING_NEIGHBOURS:
             self._wait_neighbours(now_s)
         elif self.phase is Phase.TAKING_OFF and self._climbing:
             self._climb(now_s)
@@ -327,12 +328,9 @@ class Mission(MissionStart):
         self._out.append(Record(rep))
         if own.t_s >= self._next_status:
             self._next_status = own.t_s + c.status_period_s
-            extra: dict[str, object] = {
-                "stale": list(rep.stale),
-                "misses": self.misses,
-                "stale_steps": self.stale_steps,
-                "own_missed": self.own_missed,
-            }
+            extra: dict[str, object] = {"stale": list(rep.stale), "misses": self.misses,
+                                         "stale_steps": self.stale_steps,
+                                         "own_missed": self.own_missed}  # fmt: skip
             self._say(status_line(c.vehicle_id, rep, "offboard", extra))
         if own.t_s >= c.duration_s - 1e-9:
             self._end(EXIT_OK)
@@ -390,6 +388,8 @@ class Mission(MissionStart):
             return now_s + ALIVE_CHECK_S  # woken by the op's completion
         if self._parked is not None:
             return min(self._republish_s, self._deadline_s)
+        if self.phase is Phase.WAITING_WORLD and self._world is not None:
+            return self._world.wake_at_s(now_s)
         if self.phase is Phase.WAITING_NEIGHBOURS:
             return min(self._deadline_s, now_s + ALIVE_CHECK_S)
         if self.phase is Phase.AGREEING and self._agreement is not None:

@@ -26,6 +26,19 @@ from dataclasses import dataclass
 
 VOTE_PERIOD_S = 0.2  # votes are re-published this often (a put before routing is lost)
 MAX_VOTE_BYTES = 512
+SAME_DEG, SAME_ALT_M = 1e-9, 1e-3  # two worlds are one within 1e-9 deg (0.1 mm) and 1 mm
+
+Lla = tuple[float, float, float]  # (lat [deg], lon [deg], alt AMSL [m])
+
+
+def same_lla(a: Lla, b: Lla) -> bool:
+    """Two world references are the same point (longitude differences wrap at 180 deg)."""
+    dlon = (a[1] - b[1] + 180.0) % 360.0 - 180.0
+    return abs(a[0] - b[0]) <= SAME_DEG and abs(dlon) <= SAME_DEG and abs(a[2] - b[2]) <= SAME_ALT_M
+
+
+def describe_lla(w: Lla) -> str:
+    return f"({w[0]:.7f}, {w[1]:.7f}, {w[2]:.2f} m)"
 
 
 class ClockVoteError(ValueError):
@@ -40,11 +53,14 @@ class ClockVote:
     proposal_unix_s: float | None = None  # the proposer's t0 (others: None)
     confirm_unix_s: float | None = None  # the t0 this agent accepts
     refused: str | None = None  # this agent will not start: why
+    # The world this agent flies ([world] or derived: mission_world.py) as (lat, lon, alt):
+    # agents that fly different worlds refuse before anyone arms. None: not said.
+    world: tuple[float, float, float] | None = None
 
     def encode(self) -> bytes:
         return json.dumps(
             {"v": self.vehicle_id, "p": self.proposal_unix_s, "c": self.confirm_unix_s,
-             "r": self.refused}
+             "r": self.refused, "w": None if self.world is None else list(self.world)}
         ).encode()  # fmt: skip
 
     @classmethod
@@ -63,7 +79,14 @@ class ClockVote:
                 raise ClockVoteError(f"{name} {t!r} is not a finite time")
         if r is not None and not isinstance(r, str):
             raise ClockVoteError(f"refusal {r!r} is not text")
-        return cls(vid, None if p is None else float(p), None if c is None else float(c), r)
+        w = d.get("w")
+        if w is not None and not (
+            isinstance(w, list) and len(w) == 3
+            and all(isinstance(x, int | float) and math.isfinite(x) for x in w)
+        ):  # fmt: skip
+            raise ClockVoteError(f"world {w!r} is not [lat, lon, alt]")
+        world = None if w is None else (float(w[0]), float(w[1]), float(w[2]))
+        return cls(vid, None if p is None else float(p), None if c is None else float(c), r, world)
 
 
 @dataclass(frozen=True)
@@ -94,6 +117,7 @@ class AgreementConfig:
     lead_s: float = 3.0  # the proposal's t0 is this far ahead of the proposer's now
     margin_s: float = 1.5  # agreed at least this long before t0 (offboard needs ~1 s)
     wait_s: float = 30.0  # longest wait for an agreement
+    world: tuple[float, float, float] | None = None  # the world this agent flies (its votes say)
 
     def __post_init__(self) -> None:
         if self.own_id not in self.group_ids:
@@ -118,7 +142,7 @@ class ClockAgreement:
         self.proposals = 0
 
     def vote(self, refused: str | None = None) -> ClockVote:
-        return ClockVote(self.cfg.own_id, self._proposal, self._confirm, refused)
+        return ClockVote(self.cfg.own_id, self._proposal, self._confirm, refused, self.cfg.world)
 
     def step(
         self, now_unix_s: float, votes: Mapping[int, ClockVote]
@@ -129,6 +153,12 @@ class ClockAgreement:
         for vid in sorted(others):
             if others[vid].refused is not None:
                 return self.vote(), Refused(f"vehicle {vid} refused: {others[vid].refused}")
+            w, own = others[vid].world, c.world
+            if w is not None and own is not None and not same_lla(w, own):
+                return self.vote(), Refused(
+                    f"vehicle {vid} flies the world {describe_lla(w)}, this agent "
+                    f"{describe_lla(own)}: one world for the swarm is needed"
+                )
         missing = [i for i in c.group_ids if i != c.own_id and i not in others]
         if c.own_id == self.proposer:
             live = self._proposal is not None and now_unix_s <= self._proposal - c.margin_s
@@ -200,7 +230,10 @@ __all__ = [
     "ClockSync",
     "ClockVote",
     "ClockVoteError",
+    "Lla",
     "Refused",
+    "describe_lla",
     "mission_start_vehicle_s",
     "offset_from_probes",
+    "same_lla",
 ]

@@ -50,6 +50,12 @@ class MissionConfig:
     # every agent of ``group_ids`` (mavformation/agent/mission_clock.py). Lockstep: always 0.
     mission_start_s: float | None = None
     group_ids: tuple[int, ...] = ()  # every vehicle of the scenario (the clock's group)
+    # world = "from_vehicle" (mission_world.py): the vehicle the world is derived from (None:
+    # the scenario's [world], ``world_lla``, which the clock votes carry), and the longest
+    # wait for its world.
+    world_from_vehicle: int | None = None
+    world_wait_s: float = 30.0
+    world_lla: tuple[float, float, float] | None = None
     clock_lead_s: float = 3.0  # the proposed t = 0 lies this far ahead
     clock_wait_s: float = 30.0  # longest wait for an agreed t = 0
     # Refused (not warned) farther than this from start_enu_m when the mission starts: well
@@ -92,6 +98,12 @@ class MissionConfig:
             raise ValueError(f"max_start_offset_m: must be > 0 m, got {self.max_start_offset_m!r}")
         if self.mission_start_s is not None and not math.isfinite(self.mission_start_s):
             raise ValueError(f"mission_start_s: must be finite, got {self.mission_start_s!r}")
+        if not (math.isfinite(self.world_wait_s) and self.world_wait_s > 0.0):
+            raise ValueError(f"world_wait_s: must be finite and > 0 s, got {self.world_wait_s!r}")
+        if self.world_from_vehicle is not None and self.world_from_vehicle not in self.group_ids:
+            raise ValueError(
+                f"world_from_vehicle: vehicle {self.world_from_vehicle} is not in {self.group_ids}"
+            )
         if self.end_action not in ("hold", "land"):
             raise ValueError(f"end_action: 'hold' or 'land', got {self.end_action!r}")
 
@@ -198,6 +210,7 @@ class Poll:
 class Phase(enum.Enum):
     CONNECTING = "connecting"
     OPENING_BUS = "opening_bus"
+    WAITING_WORLD = "waiting_world"  # world = "from_vehicle": the reference's world (mission_world)
     WAITING_NEIGHBOURS = "waiting_neighbours"
     TAKING_OFF = "taking_off"
     AGREEING = "agreeing"  # t = 0 over the bus (mission_clock.py)

@@ -1,7 +1,7 @@
-"""The mission from "neighbours present" to offboard (mavformation/agent/mission.py's base class):
-the ground start's takeoff and climb, the start-position and disturbance refusals, the vehicle's
-clock and the agreed t = 0 (mission_clock.py), the wait for it, and the engage with the
-vehicle's heading kept. Pure, as the mission: actions out, no I/O."""
+"""The mission from "bus open" to offboard (mavformation/agent/mission.py's base class): the
+derived world (mission_world.py), the ground start's takeoff and climb, the start-position and
+disturbance refusals, the vehicle's clock and the agreed t = 0 (mission_clock.py), the wait for
+it, and the engage with the vehicle's heading kept. Pure, as the mission: actions out, no I/O."""
 
 from __future__ import annotations
 
@@ -41,6 +41,15 @@ from mavformation.agent.mission_protocol import (
     hover_setpoint,
     yaw_enu_rad,
 )
+from mavformation.agent.mission_world import (
+    VOTE_PERIOD_S as WORLD_VOTE_PERIOD_S,
+)
+from mavformation.agent.mission_world import (
+    WorldAgreement,
+    WorldConfig,
+    describe,
+    lla,
+)
 from mavformation.agent.ports import (
     AttitudeThrustSetpoint,
     MissionBus,
@@ -48,9 +57,15 @@ from mavformation.agent.ports import (
     NeighbourBusError,
     OwnState,
     Vec3,
+    VehicleLinkError,
 )
+from mavformation.launch.readiness import ready_line
+from mavlink_common.geo import GeoPoint, LatLonAlt
 
 log = logging.getLogger("mavformation.agent")
+# Phases in which the world votes are still taken and re-published (until offboard).
+_BEFORE_OFFBOARD = (Phase.WAITING_WORLD, Phase.WAITING_NEIGHBOURS, Phase.TAKING_OFF,
+                    Phase.SYNCING, Phase.AGREEING, Phase.WAITING_START)  # fmt: skip
 
 
 class MissionStart:
@@ -79,6 +94,9 @@ class MissionStart:
         self._heading_enu_rad: float | None = None  # kept from the vehicle (keep_heading)
         self._climbing = False  # ground start: takeoff accepted, climbing to the start
         self._climbed = False
+        self._origin: LatLonAlt | None = None  # the vehicle's origin, as connect learnt it
+        self._world: WorldAgreement | None = None  # world = "from_vehicle"
+        self._next_world_vote_s = 0.0
 
     # --- provided by Mission ------------------------------------------------------------------
 
@@ -95,6 +113,108 @@ class MissionStart:
     def _say(self, line: str, stream: Literal["out", "err"] = "out") -> None:
         self._out.append(Say(line, stream))
 
+    # --- the world (world = "from_vehicle": mission_world.py) ------------------------------------
+
+    def _bus_ready(self, now_s: float) -> None:
+        """Vehicle reached and bus open: ready, in the launcher's one protocol; then the world
+        (derived: the reference derives it, the others wait for it) and the neighbours."""
+        c = self.cfg
+        self._say(ready_line("agent", vehicle=c.vehicle_id))
+        if c.world_from_vehicle is None:
+            self._world_known(now_s)
+            return
+        wcfg = WorldConfig(c.vehicle_id, c.world_from_vehicle, c.group_ids, c.world_wait_s)
+        self._world = w = WorldAgreement(wcfg, now_s)
+        self.phase = Phase.WAITING_WORLD
+        self._deadline_s = now_s + c.world_wait_s
+        if w.is_reference:
+            if self._origin is None:
+                self._refuse_world("its vehicle sent no origin to derive the world from",
+                                   EXIT_VEHICLE)  # fmt: skip
+                return
+            if not self._adopt_world(w.derive(self._origin, c.start_enu_m)):
+                return
+        self._next_world_vote_s = now_s
+        self._wait_world(now_s)
+
+    def _adopt_world(self, world: GeoPoint) -> bool:
+        """Map the link into ``world`` (refused: the vehicle's origin too far from it)."""
+        c = self.cfg
+        try:
+            self.link.set_world(world)
+        except VehicleLinkError as exc:
+            self._refuse_world(str(exc), EXIT_VEHICLE)
+            return False
+        said = {"from_vehicle": c.world_from_vehicle, "lat_deg": world.lat_deg,
+                "lon_deg": world.lon_deg, "alt_m": world.alt_m}  # fmt: skip
+        self._say(json.dumps({"vehicle": c.vehicle_id, "world": said}))
+        log.info("vehicle %d: world %s from vehicle %s", c.vehicle_id, describe(world),
+                 c.world_from_vehicle)  # fmt: skip
+        return True
+
+    def _refuse_world(self, why: str, code: int) -> None:
+        """Refused, and said on the bus so that every agent refuses before anyone arms."""
+        w, bus = self._world, self.bus
+        if w is not None and bus is not None:
+            try:
+                bus.put_world_vote(w.vote(why))
+            except NeighbourBusError as exc:
+                log.warning("vehicle %d: refusal not published: %s", self.cfg.vehicle_id, exc)
+        self._fail(f"agent {self.cfg.vehicle_id}: refusing the world: {why}", code)
+
+    def _world_duty(self, now_s: float) -> bool:
+        """From the bus's opening to offboard: take the others' world votes (adopt the
+        reference's, refuse on any disagreement) and re-publish ours. False: refused."""
+        w, bus = self._world, self.bus
+        if w is None or bus is None or self.phase not in _BEFORE_OFFBOARD:
+            return True
+        before = w.world
+        outcome = w.step(now_s, bus.world_votes())
+        if isinstance(outcome, Refused):
+            self._refuse_world(outcome.reason, EXIT_NEIGHBOURS)
+            return False
+        if before is None and isinstance(outcome, GeoPoint) and not self._adopt_world(outcome):
+            return False
+        if now_s >= self._next_world_vote_s:
+            self._next_world_vote_s = now_s + WORLD_VOTE_PERIOD_S
+            try:
+                bus.put_world_vote(w.vote())
+            except NeighbourBusError as exc:
+                self._fail(f"agent {self.cfg.vehicle_id}: {exc}", EXIT_HOST)
+                return False
+        return True
+
+    def _wait_world(self, now_s: float) -> None:
+        """WAITING_WORLD: until the world is known; the reference's own vehicle must then stand
+        at its start (east, north) in it, or its origin is not below its start."""
+        w, c = self._world, self.cfg
+        assert w is not None
+        if w.world is None:
+            return
+        if w.is_reference:
+            own = self.link.latest_state()
+            if own is None:
+                if now_s >= self._deadline_s:
+                    self._refuse_world("no state from its vehicle", EXIT_VEHICLE)
+                return
+            self._last_own, self._last_state_s = own, now_s
+            d = own.pos_enu_m[:2] - self._start_enu_m[:2]
+            off_m = float(np.hypot(d[0], d[1]))
+            if off_m > c.max_start_offset_m:
+                self._refuse_world(
+                    f"vehicle {c.vehicle_id} stands {off_m:.2f} m (east, north) from its start "
+                    f"{list(c.start_enu_m)} in the world derived from its origin "
+                    f"(max_start_offset_m = {c.max_start_offset_m:g} m): the derivation needs "
+                    "its origin on the ground below its start (where it booted)",
+                    EXIT_VEHICLE,
+                )
+                return
+        self._world_known(now_s)
+
+    def _world_known(self, now_s: float) -> None:
+        self.phase = Phase.WAITING_NEIGHBOURS
+        self._deadline_s = now_s + self.cfg.neighbour_wait_s
+
     # --- the states ---------------------------------------------------------------------------
 
     def _after_takeoff(self, now_s: float) -> None:
@@ -109,8 +229,10 @@ class MissionStart:
             self._climb(now_s)
         elif self.start_s is None:  # t = 0 agreed over the bus
             group = c.group_ids or tuple(sorted({c.vehicle_id, *c.rule_ids}))
+            world = c.world_lla if self._world is None or self._world.world is None else (
+                lla(self._world.world))  # fmt: skip
             acfg = AgreementConfig(c.vehicle_id, group, c.clock_lead_s, START_LEAD_S + 0.5,
-                                   c.clock_wait_s)  # fmt: skip
+                                   c.clock_wait_s, world)  # fmt: skip
             self._agreement = ClockAgreement(acfg, self._wall())
             off = self._start_offset_m()
             if off is not None and off > c.max_start_offset_m:  # the others refuse too

@@ -25,6 +25,7 @@ class AgentOptions:
     mission_start_s: float | None = None  # vehicle time of t = 0; None: agreed over Zenoh
     max_start_offset_m: float = 1.0  # refused farther than this from its start at t = 0
     clock_wait_s: float = 30.0  # longest wait for an agreed t = 0
+    world_wait_s: float = 30.0  # world = "from_vehicle": longest wait for the derived world
     keep_heading: bool = True  # real time: the vehicle's heading unless the scenario sets one
     ignore_disturbances: bool = False  # fly a real autopilot without the scenario's disturbances
     out_dir: Path | None = None
@@ -77,6 +78,11 @@ def mission_config(o: AgentOptions, retry_connect: bool = False) -> MissionConfi
         ground_start=sc.start == "ground",
         mission_start_s=o.mission_start_s,
         group_ids=tuple(sorted(x.vehicle_id for x in sc.vehicles)),
+        world_from_vehicle=sc.world.from_vehicle,
+        world_wait_s=o.world_wait_s,
+        world_lla=None
+        if sc.world.from_vehicle is not None
+        else (sc.world.lat_deg, sc.world.lon_deg, sc.world.alt_m),
         clock_wait_s=o.clock_wait_s,
         max_start_offset_m=o.max_start_offset_m,
         neighbour_hint=neighbour_hint(o.zenoh, o.swarm),
@@ -103,7 +109,8 @@ def link_config(o: AgentOptions) -> MavlinkLinkConfig:
     return MavlinkLinkConfig(
         mass_kg=sc.controller.mass_kg,
         g_m_s2=sc.controller.g_m_s2,
-        world_ref=sc.world,
+        world_ref=None if sc.world.from_vehicle is not None else sc.world,
+        world_from_vehicle=sc.world.from_vehicle is not None,
         listen_port=o.api_port,
         url=o.connect_url,
         vehicle_sysid=o.vehicle_id,

@@ -20,6 +20,8 @@ from numpy.typing import NDArray
 
 if TYPE_CHECKING:
     from mavformation.agent.mission_clock import ClockSync, ClockVote
+    from mavformation.agent.mission_world import WorldVote
+    from mavlink_common.geo import LatLonAlt
 
 Vec3 = NDArray[np.float64]
 
@@ -121,6 +123,12 @@ class MissionLink(VehicleLink, Protocol):
         """The vehicle's boot clock against the wall clock (Unix time), measured now."""
         ...
 
+    def set_world(self, world: LatLonAlt) -> None:
+        """``world = "from_vehicle"``: map the vehicle's states into this world from now on
+        (before it, a link connected without a world returns no state). Raises
+        VehicleLinkError when the vehicle's origin is too far from it (never blocks)."""
+        ...
+
     def start_offboard(self, hover: AttitudeThrustSetpoint) -> None:
         """Stream ``hover`` and switch to the mode the agent flies in (PX4 OFFBOARD)."""
         ...
@@ -185,6 +193,14 @@ class MissionBus(NeighbourBus, Protocol):
 
     def clock_votes(self) -> Mapping[int, ClockVote]:
         """The other agents' latest votes on the mission start."""
+        ...
+
+    def put_world_vote(self, vote: WorldVote) -> None:
+        """Publish this agent's vote on the derived world (mission_world.py)."""
+        ...
+
+    def world_votes(self) -> Mapping[int, WorldVote]:
+        """The other agents' latest votes on the derived world."""
         ...
 
 

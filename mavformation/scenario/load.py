@@ -53,6 +53,7 @@ _VEHICLE_DEFAULTS = "vehicle_defaults"  # the one top-level key that is not a Sc
 _PROFILE = "profile"  # in [vehicle_defaults] (every vehicle's) and in [[vehicles]] (its own)
 _NOT_IN_FILE = frozenset({"source", "overrides"})  # Scenario fields the loader fills in itself
 _INNER_LOOP = "inner_loop"  # the one [controller] key that is not an MpcConfig field
+_FROM_VEHICLE = "from_vehicle"  # world = "from_vehicle" (docs/frames.md)
 
 T = TypeVar("T")
 
@@ -191,6 +192,8 @@ def _scenario(doc: dict[str, Any], source: str, airframes: bool) -> Scenario:
     check_keys(Scenario, table, "", extra=extra, skip=_NOT_IN_FILE)
     if "controller" in table:
         table["controller"] = _controller(table["controller"])
+    if "world" in table:
+        table["world"] = _world(table["world"], table.get("vehicles"))
     defaults = _vehicle_defaults(table.pop(_VEHICLE_DEFAULTS, {}))
     vehicles = table.pop("vehicles")
     if not isinstance(vehicles, list) or not all(isinstance(v, dict) for v in vehicles):
@@ -201,6 +204,26 @@ def _scenario(doc: dict[str, Any], source: str, airframes: bool) -> Scenario:
         _vehicle(v, f"vehicles[{i}]", defaults, airframes) for i, v in enumerate(vehicles)
     )
     return build(Scenario, table, "", prebuilt={"source": source, "vehicles": built})
+
+
+def _world(value: object, vehicles: object) -> object:
+    """``world = "from_vehicle"`` is ``[world] from_vehicle = <lowest id>``; a [world] that
+    derives the world gives no lat_deg/lon_deg/alt_m (they would not be used)."""
+    if value == _FROM_VEHICLE:
+        listed = vehicles if isinstance(vehicles, list) else []
+        ids = [v.get("vehicle_id") for v in listed if isinstance(v, dict)]
+        ints = [i for i in ids if isinstance(i, int) and not isinstance(i, bool)]
+        return {_FROM_VEHICLE: min(ints)} if ints else value  # no ids: the vehicles' error
+    if isinstance(value, str):
+        raise Refusal("world", f'must be a table ([world]) or "{_FROM_VEHICLE}", got {value!r}')
+    if isinstance(value, dict) and _FROM_VEHICLE in value:
+        given = sorted(set(value) - {_FROM_VEHICLE})
+        if given:
+            raise Refusal(
+                f"world.{given[0]}",
+                "not with world.from_vehicle: the world is derived from that vehicle's origin",
+            )
+    return value
 
 
 def _controller(value: object) -> object:

@@ -111,13 +111,19 @@ class VehicleSpec:
 
 @dataclass(frozen=True)
 class WorldReference:
-    """Geodetic origin of the shared ENU world frame (default: ITA, Sao Jose dos Campos)."""
+    """Geodetic origin of the shared ENU world frame (default: ITA, Sao Jose dos Campos).
+
+    ``from_vehicle``: derive it instead from that vehicle's origin and start (``world =
+    "from_vehicle"`` names the lowest id; docs/frames.md); lat/lon/alt are then not given."""
 
     lat_deg: float = -23.2108  # WGS-84 latitude [deg], in [-90, 90]
     lon_deg: float = -45.8761  # WGS-84 longitude [deg], in [-180, 180]
     alt_m: float = 600.0  # altitude above mean sea level [m]
+    from_vehicle: int | None = None  # the vehicle whose origin and start give the world
 
     def __post_init__(self) -> None:
+        if self.from_vehicle is not None:
+            _vehicle_id("from_vehicle", self.from_vehicle)
         for name, lim in (("lat_deg", 90.0), ("lon_deg", 180.0)):
             v = getattr(self, name)
             if not (math.isfinite(v) and -lim <= v <= lim):
@@ -167,6 +173,8 @@ class Scenario:
         if self.legs:
             self._take_leg_slots(index)
         self._check_slots(index)
+        if self.world.from_vehicle is not None and self.world.from_vehicle not in index:
+            raise ValueError(f"world.from_vehicle: {_unknown(self.world.from_vehicle, index)}")
         for k, d in enumerate(self.disturbances):
             key = f"disturbances[{k}]"
             if d.vehicle_id not in index:

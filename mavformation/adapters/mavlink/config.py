@@ -21,7 +21,8 @@ class MavlinkLinkConfig:
     mass_kg, g_m_s2: the controller's vehicle model (thrust scale = m g / hover thrust) [kg, m/s^2].
     world_ref: the swarm's world ENU origin (lat/lon [deg], alt AMSL [m]); the vehicle's origin
         comes from its GPS_GLOBAL_ORIGIN. origin_offset_enu_m: or the vehicle origin's world ENU
-        position given directly [m].
+        position given directly [m]. world_from_vehicle: or neither: the world comes later
+        (``set_world``: world = "from_vehicle", mavformation/agent/mission_world.py).
     listen_host/listen_port: our UDP socket. remote: where to send before the vehicle has spoken
         (None: wait for it, as with PX4, which sends to 14540+i).
     url: or the link as a connection URL (udpin://, udpout://, tcp://, serial://;
@@ -42,6 +43,7 @@ class MavlinkLinkConfig:
     mass_kg: float
     world_ref: LatLonAlt | None = None
     origin_offset_enu_m: tuple[float, float, float] | None = None
+    world_from_vehicle: bool = False
     listen_host: str = "127.0.0.1"
     listen_port: int = PX4_API_PORT_BASE
     remote: tuple[str, int] | None = None
@@ -79,8 +81,11 @@ class MavlinkLinkConfig:
 
         need(math.isfinite(self.mass_kg) and self.mass_kg > 0, "mass_kg", "> 0 kg")
         need(math.isfinite(self.g_m_s2) and self.g_m_s2 > 0, "g_m_s2", "> 0 m/s^2")
-        if (self.world_ref is None) == (self.origin_offset_enu_m is None):
-            raise ValueError("give exactly one of world_ref and origin_offset_enu_m")
+        given = (self.world_ref is not None) + (self.origin_offset_enu_m is not None)
+        if given + self.world_from_vehicle != 1:
+            raise ValueError(
+                "give exactly one of world_ref, origin_offset_enu_m and world_from_vehicle"
+            )
         if self.world_ref is not None:  # validated, and a plain GeoPoint from any lat/lon/alt
             ref = self.world_ref
             object.__setattr__(self, "world_ref", GeoPoint(ref.lat_deg, ref.lon_deg, ref.alt_m))

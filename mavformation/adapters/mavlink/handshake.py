@@ -124,7 +124,6 @@ def _origin(
 ) -> tuple[GeoPoint | None, str, tuple[float, float, float]]:
     if cfg.origin_offset_enu_m is not None:
         return None, "config", cfg.origin_offset_enu_m
-    assert cfg.world_ref is not None  # the config guarantees one of the two
     v = s.view
     timeout_s = cfg.origin_timeout_s if cfg.origin_timeout_s is not None else ORIGIN_TIMEOUT_S[kind]
     t0 = clock()
@@ -154,27 +153,39 @@ def _origin(
             f"{timeout_s:g} s (its EKF has no origin yet: GPS fix?); wait longer "
             "(origin_timeout_s) or give the origin's world offset (origin_offset_enu_m)"
         )
-    offset = offset_from_origin(cfg.world_ref, origin)
-    check_origin_distance(v.sysid, cfg, origin, offset)
-    return origin, source, offset
+    if cfg.world_ref is None:  # world_from_vehicle: mapped once the world is known (set_world)
+        return origin, source, (0.0, 0.0, 0.0)
+    return origin, source, checked_offset(v.sysid, cfg, origin, cfg.world_ref)
+
+
+def checked_offset(
+    sysid: int | None, cfg: MavlinkLinkConfig, origin: GeoPoint, ref: LatLonAlt
+) -> tuple[float, float, float]:
+    """The origin's offset in the world ``ref``, refused beyond max_origin_distance_m."""
+    offset = offset_from_origin(ref, origin)
+    check_origin_distance(sysid, cfg, origin, offset, ref)
+    return offset
 
 
 def check_origin_distance(
-    sysid: int | None, cfg: MavlinkLinkConfig, origin: GeoPoint, offset: tuple[float, float, float]
+    sysid: int | None,
+    cfg: MavlinkLinkConfig,
+    origin: GeoPoint,
+    offset: tuple[float, float, float],
+    ref: LatLonAlt,
 ) -> None:
     """Refuse a vehicle whose origin is farther than max_origin_distance_m from the world
     reference: a wrong [world] or home would be flown as a huge position error."""
     dist_m = math.hypot(*offset)
     if dist_m > cfg.max_origin_distance_m:
-        ref = cfg.world_ref
-        assert ref is not None
         where = f"{dist_m / 1000:.1f} km" if dist_m >= 10_000 else f"{dist_m:.0f} m"
         raise LinkError(
             f"vehicle {sysid}: its origin ({origin.lat_deg:.6f}, {origin.lon_deg:.6f}, "
             f"{origin.alt_m:.1f} m) is {where} from the world reference "
             f"({ref.lat_deg:.6f}, {ref.lon_deg:.6f}, {ref.alt_m:.1f} m), more than "
             f"max_origin_distance_m = {cfg.max_origin_distance_m:g} m: refusing to fly it. "
-            "Set the scenario's [world] to where the vehicles are (or their home to the world)"
+            'Set the scenario\'s [world] to where the vehicles are, or world = "from_vehicle" '
+            "(or their home to the world)"
         )
 
 

@@ -28,7 +28,8 @@ from numpy.typing import NDArray
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavformation.adapters.mavlink.config import PX4_API_PORT_BASE, MavlinkLinkConfig
-from mavformation.adapters.mavlink.handshake import VehicleInfo, run_handshake
+from mavformation.adapters.mavlink.handshake import VehicleInfo, checked_offset, run_handshake
+from mavformation.adapters.mavlink.hover import relearn_hover
 from mavformation.adapters.mavlink.receive import LinkReceiver, RawState
 from mavformation.adapters.mavlink.session import AutopilotKind, LinkError, Session
 from mavformation.adapters.mavlink.transport import Counters, MavlinkTransport
@@ -43,10 +44,10 @@ from mavformation.adapters.mavlink.view import (
 from mavformation.agent.mission_clock import ClockSync, offset_from_probes
 from mavformation.agent.ports import AttitudeThrustSetpoint, MissionLink, OwnState
 from mavformation.core.frames import (
-    max_thrust_from_hover,
     ned_to_enu,
     q_enu_flu_from_q_ned_frd,
 )
+from mavlink_common.geo import LatLonAlt
 from mavlink_common.links import ByteLink, UdpLink, open_link
 
 __all__ = [
@@ -112,6 +113,7 @@ class MavlinkVehicleLink(LinkReceiver):
         )
         self._info: VehicleInfo | None = None
         self._offset_enu_m = np.zeros(3)
+        self._world_pending = cfg.world_from_vehicle  # no state until set_world
         self._pending: RawState | None = None
         self._n_states = 0
         self._last_lpos_ms: int | None = None
@@ -162,7 +164,7 @@ class MavlinkVehicleLink(LinkReceiver):
         lockstep, else the count of states received."""
         with self._cond:
             raw, info = self._pending, self._info
-            if raw is None or info is None:
+            if raw is None or info is None or self._world_pending:
                 return None
             self._pending = None
             seq = raw.time_boot_ms // info.step_ms if info.step_ms else raw.n
@@ -177,6 +179,18 @@ class MavlinkVehicleLink(LinkReceiver):
             vel_enu_m_s=ned_to_enu(raw.vel_ned_m_s),
             seq=seq,
         )
+
+    def set_world(self, world: LatLonAlt) -> None:
+        """world = "from_vehicle": map the states into ``world`` from now on; LinkError when
+        the vehicle's origin is farther than max_origin_distance_m from it."""
+        info = self._require_info()
+        if info.origin is None:
+            raise LinkError(f"vehicle {info.sysid}: no origin to map into the world")
+        offset = checked_offset(info.sysid, self.cfg, info.origin, world)
+        with self._cond:
+            self._offset_enu_m = np.array(offset)
+            self._info = dataclasses.replace(info, origin_offset_enu_m=offset)
+            self._world_pending = False
 
     def wait_state(self, timeout_s: float) -> OwnState | None:
         """Block until a new state arrives (event-driven agent loops), at most ``timeout_s``."""
@@ -208,7 +222,9 @@ class MavlinkVehicleLink(LinkReceiver):
         own stream must follow at once (PX4 fails safe after COM_OF_LOSS_T without it)."""
         info = self._require_info()
         if info.kind is AutopilotKind.ARDUPILOT and info.hover_source == "MOT_THST_HOVER":
-            info = self._relearn_hover(info)
+            info = relearn_hover(self._session, self.cfg, info)
+            with self._cond:
+                self._info = info
         if self._setpoint_msg(hover, 0) is None:
             raise LinkError("start_offboard: the hover setpoint is invalid (NaN or zero q)")
         with self._streaming(hover):
@@ -242,24 +258,6 @@ class MavlinkVehicleLink(LinkReceiver):
         self._session.require(
             mavlink.MAV_CMD_NAV_TAKEOFF, [nan, 0.0, 0.0, nan, nan, nan, param7], "takeoff"
         )
-
-    def _relearn_hover(self, info: VehicleInfo) -> VehicleInfo:
-        """ArduCopter learns MOT_THST_HOVER while it hovers in its own modes (the climb of a
-        ground start, a hold): read it again just before offboard, not the value at connect."""
-        try:
-            p = self._session.read_params(["MOT_THST_HOVER"], [], self.cfg.param_timeout_s, 0.0)
-            learnt = float(p["MOT_THST_HOVER"])
-            max_thrust_n = max_thrust_from_hover(self.cfg.mass_kg, self.cfg.g_m_s2, learnt)
-        except (LinkError, ValueError, KeyError) as exc:
-            log.warning("vehicle %d: MOT_THST_HOVER not read again (%s): keeping %.3f",
-                        info.sysid, exc, info.hover_thrust_norm)  # fmt: skip
-            return info
-        log.info("vehicle %d: MOT_THST_HOVER %.4f at offboard (%.4f at connect)", info.sysid,
-                 learnt, info.hover_thrust_norm)  # fmt: skip
-        new = dataclasses.replace(info, hover_thrust_norm=learnt, max_thrust_n=max_thrust_n)
-        with self._cond:
-            self._info = new
-        return new
 
     def _home_amsl_m(self) -> float:
         with self._cond:

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import zenoh
 
 from mavformation.adapters.zenoh import wire
-from mavformation.adapters.zenoh.clock import ZenohClockChannel
+from mavformation.adapters.zenoh.clock import clock_channel, world_channel
 from mavformation.adapters.zenoh.config import (
     BusError,
     ZenohSessionConfig,
@@ -25,6 +25,7 @@ from mavformation.adapters.zenoh.config import (
 from mavformation.adapters.zenoh.faults import FAULT_COUNTER_NAMES, FaultyReceiver
 from mavformation.adapters.zenoh.neighbour_table import NeighbourTable
 from mavformation.agent.mission_clock import ClockVote
+from mavformation.agent.mission_world import WorldVote
 from mavformation.agent.ports import Clock, MissionBus, NeighbourBus, NeighbourState
 from mavformation.launch.faults import FaultSpec
 
@@ -114,7 +115,8 @@ class ZenohNeighbourBus:
                 wire.alive_wildcard(swarm), self._on_alive_sample, history=True
             )
             self._token = liveliness.declare_token(wire.alive_key(swarm, own_id))
-            self._clock_channel = ZenohClockChannel(self._session, swarm, own_id, on_change)
+            self._clock_channel = clock_channel(self._session, swarm, own_id, on_change)
+            self._world_channel = world_channel(self._session, swarm, own_id, on_change)
         except Exception:
             if self._owns_session:
                 self._session.close()  # type: ignore[no-untyped-call]  # stub has no annotation
@@ -172,16 +174,16 @@ class ZenohNeighbourBus:
     # --- the mission clock's votes (adapters/zenoh_clock.py) -----------------------------------
 
     def put_clock_vote(self, vote: ClockVote) -> None:
-        if self._closed:
-            raise BusError(f"bus of vehicle {self._own_id} is closed")
-        try:
-            self._clock_channel.put(vote)
-        except zenoh.ZError as exc:
-            msg = f"bus of vehicle {self._own_id} cannot vote: {zenoh_error_text(exc)}"
-            raise BusError(msg) from exc
+        self._clock_channel.put(vote)
 
     def clock_votes(self) -> Mapping[int, ClockVote]:
         return self._clock_channel.votes()
+
+    def put_world_vote(self, vote: WorldVote) -> None:
+        self._world_channel.put(vote)
+
+    def world_votes(self) -> Mapping[int, WorldVote]:
+        return self._world_channel.votes()
 
     # --- extras -------------------------------------------------------------------------------
 
@@ -371,7 +373,8 @@ class ZenohNeighbourBus:
             return True
 
     def _teardown(self) -> None:
-        self._clock_channel.undeclare()
+        for channel in (self._clock_channel, self._world_channel):
+            channel.undeclare()
         for name in ("_token", "_alive_subscriber", "_subscriber", "_publisher"):
             try:
                 getattr(self, name).undeclare()

@@ -193,6 +193,17 @@ def clock_wildcard(swarm: str) -> str:
     return f"{KEY_ROOT}/{validate_swarm(swarm)}/vehicles/*/clock"
 
 
+def world_key(swarm: str, vehicle_id: int) -> str:
+    """``mavformation/<swarm>/vehicles/<id>/world``: vehicle ``id``'s vote on the derived world
+    (mavformation/agent/mission_world.py)."""
+    return _vehicle_key(swarm, vehicle_id, "world")
+
+
+def world_wildcard(swarm: str) -> str:
+    """Key expression matching every vehicle's world vote in the swarm."""
+    return f"{KEY_ROOT}/{validate_swarm(swarm)}/vehicles/*/world"
+
+
 def state_wildcard(swarm: str) -> str:
     """Key expression matching every vehicle's state in the swarm."""
     return f"{KEY_ROOT}/{validate_swarm(swarm)}/vehicles/*/state"
