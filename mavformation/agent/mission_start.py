@@ -155,7 +155,7 @@ class MissionStart:
     def _refuse_world(self, why: str, code: int) -> None:
         """Refused, and said on the bus so that every agent refuses before anyone arms."""
         w, bus = self._world, self.bus
-        if w is not None and bus is not None:
+        if w is not None and bus is not None and not w.echoed:
             try:
                 bus.put_world_vote(w.vote(why))
             except NeighbourBusError as exc:
@@ -185,13 +185,13 @@ class MissionStart:
         return True
 
     def _wait_world(self, now_s: float) -> None:
-        """WAITING_WORLD: until the world is known; the reference's own vehicle must then stand
-        at its start (east, north) in it, or its origin is not below its start."""
+        """WAITING_WORLD: until the world is known; in real time the reference's own vehicle must
+        then stand at its start (east, north) in it, or its origin is not below its start."""
         w, c = self._world, self.cfg
         assert w is not None
         if w.world is None:
             return
-        if w.is_reference:
+        if w.is_reference and not c.lockstep:  # (lockstep: a state taken here would be lost)
             own = self.link.latest_state()
             if own is None:
                 if now_s >= self._deadline_s:

@@ -121,6 +121,7 @@ class WorldAgreement:
     def __init__(self, cfg: WorldConfig, now_s: float) -> None:
         self.cfg = cfg
         self.world: GeoPoint | None = None
+        self.echoed = False  # the last refusal was another agent's
         self._deadline_s = now_s + cfg.wait_s
 
     @property
@@ -143,6 +144,7 @@ class WorldAgreement:
             if vid == c.own_id or vid not in c.group_ids:
                 continue
             if v.refused is not None:
+                self.echoed = True  # a refusal of another's: not re-published
                 return Refused(f"vehicle {vid} refused: {v.refused}")
             if v.reference_id != c.reference_id:
                 return Refused(

@@ -114,7 +114,8 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     connect_timeout_s = args.connect_timeout_s
     if connect_timeout_s is None:
         connect_timeout_s = 150.0 if args.autopilot == "ardupilot" else 20.0
-    for name in ("connect_timeout_s", "clock_wait_s", "max_start_offset_m", "neighbour_wait_s"):
+    for name in ("connect_timeout_s", "clock_wait_s", "max_start_offset_m", "neighbour_wait_s",
+                 "world_wait_s"):  # fmt: skip
         v = getattr(args, name) if name != "connect_timeout_s" else connect_timeout_s
         if not (math.isfinite(v) and v > 0.0):
             print(f"error: --{name.replace('_', '-')}: must be > 0, got {v}", file=sys.stderr)
@@ -139,6 +140,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
                 lockstep=args.lockstep,
                 mission_start_s=args.mission_start_s,
                 clock_wait_s=args.clock_wait_s,
+                world_wait_s=args.world_wait_s,
                 neighbour_wait_s=args.neighbour_wait_s,
                 connect_timeout_s=connect_timeout_s,
                 keep_heading=args.heading == "keep",
@@ -226,6 +228,10 @@ def add_agent_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     ag.add_argument(
         "--clock-wait-s", type=float, default=30.0, help="longest wait for an agreed t = 0 [s]"
     )
+    ag.add_argument(
+        "--world-wait-s", type=float, default=30.0,
+        help='world = "from_vehicle": longest wait for the derived world [s]',
+    )  # fmt: skip
     ag.add_argument(
         "--neighbour-wait-s", type=float, default=30.0,
         help="longest wait for the collision rules' neighbours to appear [s]",

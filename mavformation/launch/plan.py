@@ -23,6 +23,7 @@ from mavformation.launch.faults import FaultSpec
 from mavformation.launch.options import SwarmOptions
 from mavformation.scenario.airframes import vehicle_params
 from mavformation.scenario.schema import Scenario
+from mavlink_common.geo import GeoPoint, LatLonAlt
 
 Role = Literal["relay", "vehicles", "router", "agent"]
 START_ORDER: tuple[Role, ...] = ("relay", "vehicles", "router", "agent")
@@ -128,13 +129,23 @@ def vehicle_spec(scenario: Scenario, mission_start_s: float) -> dict[str, Any]:
                 "disturbances": dist,
             }
         )
-    w = scenario.world
+    w = site_of(scenario)
     return {
         "version": 1,
         "world": {"lat_deg": w.lat_deg, "lon_deg": w.lon_deg, "alt_m": w.alt_m},
         "mission_start_s": mission_start_s,
         "vehicles": vehicles,
     }
+
+
+# Where the launcher boots the vehicles of a scenario whose world is derived from a vehicle
+# (world = "from_vehicle"): PX4 SITL's default home, as an unplaced autopilot would be.
+UNPLACED_SITE = GeoPoint(47.397742, 8.545594, 488.0)
+
+
+def site_of(scenario: Scenario) -> LatLonAlt:
+    """The [world] the launcher places its vehicles in (UNPLACED_SITE when it is derived)."""
+    return UNPLACED_SITE if scenario.world.from_vehicle is not None else scenario.world
 
 
 def check_options(scenario: Scenario, opts: SwarmOptions) -> None:
@@ -150,6 +161,12 @@ def check_options(scenario: Scenario, opts: SwarmOptions) -> None:
         ) if bad), None)  # fmt: skip
         if why is not None:
             raise PlanError(f"{flag}: cannot be flown with {why}")
+    if scenario.world.from_vehicle is not None and opts.lockstep:
+        raise PlanError(
+            f'{scenario.source}: world: "from_vehicle" needs each vehicle\'s own origin, and '
+            "--lockstep flies one common origin (to reproduce the offline run exactly): give "
+            "[world] for --lockstep"
+        )
     if scenario.start == "ground" and opts.lockstep:
         raise PlanError(
             f"{scenario.source}: start: a ground start needs real time (the vehicles' own "
@@ -203,7 +220,7 @@ def plan_swarm(
     if opts.real_autopilots:
         assert files.autopilot_bin is not None, "prepare_files checks the binary"
         aps = autopilot_children(
-            opts.vehicles, files.autopilot_bin, scenario.world,
+            opts.vehicles, files.autopilot_bin, site_of(scenario),
             [(v.vehicle_id, v.start_enu_m) for v in scenario.vehicles],
             files.autopilot_instances, files.out_dir, opts.gcs_port,
         )  # fmt: skip
@@ -280,7 +297,8 @@ def _agent_cmd(
         slow = opts.vehicles == "ardupilot-sitl"  # its EKF origin ~20-45 s after boot
         cmd += ["--autopilot", AGENT_AUTOPILOT[opts.vehicles], "--disturbances", "ignore",
                 "--clock-wait-s", "120" if slow else "60",
-                "--neighbour-wait-s", "120" if slow else "30"]  # fmt: skip
+                "--neighbour-wait-s", "120" if slow else "30",
+                "--world-wait-s", "120" if slow else "30"]  # fmt: skip
     else:
         cmd += ["--mission-start-s", str(lead_s)]
     if opts.secure:  # one session per agent, each with its own certificate

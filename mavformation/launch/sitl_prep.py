@@ -24,7 +24,7 @@ from mavformation.launch.autopilots import (
 )
 from mavformation.launch.loopback import port_free
 from mavformation.launch.options import SwarmOptions
-from mavformation.launch.plan import PlanError
+from mavformation.launch.plan import PlanError, site_of
 from mavformation.launch.sitl_wind import (
     ArduCopterQuadWind,
     SihWind,
@@ -57,7 +57,7 @@ def wind_model(kind: str, scenario: Scenario, kdv_n_s_m: float = 1.0) -> WindMod
     """The simulator's wind model (defaults of its source; SIH_KDV as read from the vehicle)."""
     if kind == "px4-sih":
         return SihWind(kdv_n_s_m=kdv_n_s_m)
-    return ArduCopterQuadWind(alt_amsl_m=scenario.world.alt_m)
+    return ArduCopterQuadWind(alt_amsl_m=site_of(scenario).alt_m)
 
 
 def winds(scenario: Scenario, kind: str, model: WindModel) -> dict[int, Schedule]:

@@ -1,0 +1,1 @@
+"""the agent on the shipped fakes: the derived world (world = "from_vehicle")"""
