@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import signal
 import sys
 from types import FrameType
@@ -118,6 +119,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--home-alt", type=float, default=None, help="world reference altitude AMSL [m] (488)"
     )
     p.add_argument(
+        "--boot-age-s",
+        type=float,
+        default=0.0,
+        help="report the clock (time_boot_ms, TIMESYNC) of a vehicle booted this long before "
+        "the process started [s] (default 0; tests of the mission clock)",
+    )
+    p.add_argument(
         "--common-origin",
         action="store_true",
         help="all vehicles use the world reference as local origin",
@@ -212,12 +220,15 @@ def _vehicle_config(
         mission_start_s=mission_start_s,
         signing_key=getattr(a, "signing_key_bytes", None),
         api_url=getattr(a, "api_url", None),
+        boot_age_s=a.boot_age_s,
     )
 
 
 def _check_common(a: argparse.Namespace) -> None:
     if not 1 <= a.step_ms <= 1000 or a.lockstep_timeout <= 0:
         raise UsageError("--step-ms must be in 1..1000 and --lockstep-timeout > 0")
+    if not (math.isfinite(a.boot_age_s) and 0.0 <= a.boot_age_s <= 86_400.0):
+        raise UsageError(f"--boot-age-s: must be in [0, 86400] s, got {a.boot_age_s!r}")
     if getattr(a, "api_url", None) is not None:
         try:
             url = parse_mavlink_url(a.api_url)

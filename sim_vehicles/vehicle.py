@@ -128,7 +128,8 @@ class SimVehicle:
 
     @property
     def time_boot_ms(self) -> int:
-        return round(self.k * self.cfg.step_s * 1000.0)
+        """The reported clock: vehicle time plus the boot age (VehicleConfig.boot_age_s)."""
+        return round((self.k * self.cfg.step_s + self.cfg.boot_age_s) * 1000.0)
 
     def _alias(self, name: str, value: float) -> None:
         if self.table.get(name) != value:
@@ -264,7 +265,8 @@ class SimVehicle:
             self.table.get("SIM_DIST_FZ"),
         )
         if self.disturbances:  # at the step's start time, held over the step (as scenario.py)
-            fs = force_at(self.disturbances, self.airframe.t_s - self.cfg.mission_start_s)
+            t_s = self.airframe.t_s + self.cfg.boot_age_s  # on the reported clock
+            fs = force_at(self.disturbances, t_s - self.cfg.mission_start_s)
             f = (f[0] + float(fs[0]), f[1] + float(fs[1]), f[2] + float(fs[2]))
         self.airframe.step(cmd, dt, f)
         self.k += 1

@@ -38,7 +38,8 @@ class VehicleConfig:
     disturbances: tuple[Disturbance, ...] = ()
     """Scheduled plant-input forces; their times are mission times (see ``mission_start_s``)."""
     mission_start_s: float = 0.0
-    """Vehicle time [s] of mission time 0: a disturbance acts when active at t - this."""
+    """Reported time [s] (time_boot_ms) of mission time 0: a disturbance acts when active at
+    t - this."""
     params: VehicleParams | None = None
     """Plant parameters (None: the profile's airframe); the ``vparams`` argument of SimVehicle
     wins."""
@@ -48,3 +49,6 @@ class VehicleConfig:
     """MAVLink 2 signing key (32 bytes; None: no signing). See mavlink_common/signing.py."""
     api_url: str | None = None
     """The API link as a connection URL (tcpin://, serial://); None: UDP api_local -> api_remote."""
+    boot_age_s: float = 0.0
+    """The reported clock (time_boot_ms, TIMESYNC) is that of a vehicle booted this long before
+    step 0 [s]: a vehicle booted long ago, without waiting (docs/mission_clock.md)."""

@@ -20,11 +20,25 @@ from mavformation.scenario.load import load_scenario
 
 pytestmark = pytest.mark.integration
 
-BOOT_GAPS_S = (0.0, 2.0, 1.5)  # vehicle 2 boots 2 s after 1, vehicle 3 1.5 s after 2
 START_SPREAD_S = 0.020  # issue 14's target: the vehicles start within 20 ms of each other
 
 
-def test_vehicles_booted_apart_start_within_20_ms(tmp_path: Path, sil: SimpleNamespace) -> None:
+@pytest.mark.parametrize(
+    ("boot_gaps_s", "boot_ages_s"),
+    [
+        ((0.0, 2.0, 1.5), (0.0, 0.0, 0.0)),  # vehicle 2 boots 2 s after 1, vehicle 3 1.5 s after 2
+        # Up to 60 s apart without waiting: sim-vehicles --boot-age-s reports the clock of a
+        # vehicle booted that long before its process started (vehicle 1: 60 s, 2: 30 s).
+        ((0.0, 0.5, 0.5), (60.0, 30.0, 0.0)),
+    ],
+    ids=["booted_3.5s_apart", "booted_60s_apart"],
+)
+def test_vehicles_booted_apart_start_within_20_ms(
+    tmp_path: Path,
+    sil: SimpleNamespace,
+    boot_gaps_s: tuple[float, float, float],
+    boot_ages_s: tuple[float, float, float],
+) -> None:
     src = sil.hover_toml(tmp_path / "hover_line3.toml", spacing_m=1.5, d_m=1.0, duration_s=3.0)
     sc = load_scenario(src)
     ports = sil.port_block(41)
@@ -33,14 +47,15 @@ def test_vehicles_booted_apart_start_within_20_ms(tmp_path: Path, sil: SimpleNam
     procs = sil.Procs()
     agents = {}
     try:
-        for i, (vid, gap) in enumerate(zip((1, 2, 3), BOOT_GAPS_S, strict=True)):
+        for i, (vid, gap) in enumerate(zip((1, 2, 3), boot_gaps_s, strict=True)):
             time.sleep(gap)  # the boot gap itself is what is under test
             spec = vehicle_spec(sc, 0.0)
             spec["vehicles"] = [v for v in spec["vehicles"] if v["sysid"] == vid]
             path = tmp_path / f"vehicle_{vid}.json"
             path.write_text(json.dumps(spec))
-            v = procs.start(f"sim-{vid}", sil.vehicles_cmd(path, ports), tmp_path / f"sim{vid}.log",
-                            tier=1)  # fmt: skip
+            age = ("--boot-age-s", str(boot_ages_s[i]))
+            v = procs.start(f"sim-{vid}", sil.vehicles_cmd(path, ports, extra=age),
+                            tmp_path / f"sim{vid}.log", tier=1)  # fmt: skip
             sil.wait_ready(v)
             assert i == 0 or gcs.messages(vid - 1, "LOCAL_POSITION_NED")
         for i, vid in enumerate((1, 2, 3)):
@@ -78,8 +93,11 @@ def test_vehicles_booted_apart_start_within_20_ms(tmp_path: Path, sil: SimpleNam
           f"{ {v: round((s - t0) * 1e3, 2) for v, s in starts.items()} } ms; spread "
           f"{spread_s * 1e3:.2f} ms; offsets +- "
           f"{ {v: round(c['uncertainty_s'] * 1e3, 2) for v, c in clocks.items()} } ms")  # fmt: skip
-    # the vehicles did boot apart (at least the gaps slept; each start takes its own time)
-    assert boots[2] - boots[1] >= BOOT_GAPS_S[1] and boots[3] - boots[2] >= BOOT_GAPS_S[2]
+    # the vehicles' streams say they booted apart (at least the gaps slept plus the boot ages'
+    # differences; each process takes its own time to start)
+    for a, b in ((1, 2), (2, 3)):
+        gap_s = boot_gaps_s[b - 1] + boot_ages_s[a - 1] - boot_ages_s[b - 1]
+        assert boots[b] - boots[a] >= gap_s
     assert spread_s <= START_SPREAD_S
     assert all(abs(s - t0) <= START_SPREAD_S for s in starts.values())
 
