@@ -50,10 +50,11 @@ from mavformation.scenario.load import load_scenario  # noqa: E402
 
 DOC_JSON = REPO / "docs" / "start_sync.json"
 DOC_MD = REPO / "docs" / "mission_clock.md"
+BOOT_GAP_S = 5.0  # after each autopilot is ready, before the next is started
 WINDOW_S = 3.0  # the boot instant is read from the messages of this long before t0
 SCENARIO = """
 name = "start_sync"
-duration_s = 4.0
+duration_s = {duration_s}
 settle_time_s = 0.0
 start = "ground"
 [formation.trajectory]
@@ -64,13 +65,13 @@ speed_m_s = 0.0
 """
 
 
-def scenario_text() -> str:
+def scenario_text(duration_s: float = 4.0) -> str:
     slots = vehicles = ""
     for vid in (1, 2, 3):
         y = 3.0 * (vid - 1)
         slots += f"[[formation.slots]]\nvehicle_id = {vid}\noffset_m = [0.0, {y}, 0.0]\n"
         vehicles += f"[[vehicles]]\nvehicle_id = {vid}\nstart_enu_m = [0.0, {y}, 2.5]\n"
-    return SCENARIO.format(slots=slots, vehicles=vehicles)
+    return SCENARIO.format(slots=slots, vehicles=vehicles, duration_s=duration_s)
 
 
 class Gcs:
@@ -152,10 +153,13 @@ def stop(procs: list[subprocess.Popen[bytes]]) -> None:
             p.wait()
 
 
-def measure(kind: str, bin_path: Path, out: Path) -> dict[str, Any]:
+def measure(
+    kind: str, bin_path: Path, out: Path, duration_s: float = 4.0, agent_args: tuple[str, ...] = ()
+) -> dict[str, Any]:
+    """Fly the three (``agent_args`` added to each agent); the figures of the module docstring."""
     out.mkdir(parents=True, exist_ok=True)
     src = out / "start_sync.toml"
-    src.write_text(scenario_text())
+    src.write_text(scenario_text(duration_s))
     sc = load_scenario(src, airframes=False)
     ids = [v.vehicle_id for v in sc.vehicles]
     instances = free_px4_instances(3) if kind == "px4-sih" else [0, 1, 2]
@@ -172,6 +176,7 @@ def measure(kind: str, bin_path: Path, out: Path) -> dict[str, Any]:
             log = out / f"{ch.name}.log"
             autopilots.append(start(list(ch.cmd), log, ch.cwd, dict(os.environ, **dict(ch.env))))
             wait_text(log, READY_TEXT[kind], 120.0)
+            time.sleep(BOOT_GAP_S)
         for i, (vid, ch) in enumerate(zip(ids, children, strict=True)):
             cmd = [sys.executable, "-m", "mavformation.cli", "agent", str(src),
                    "--vehicle-id", str(vid), "--api-port", str(ch.api_port),
@@ -181,7 +186,7 @@ def measure(kind: str, bin_path: Path, out: Path) -> dict[str, Any]:
                    "--zenoh-listen", f"tcp/127.0.0.1:{7450 + i}"]  # fmt: skip
             for j in range(i):
                 cmd += ["--zenoh-connect", f"tcp/127.0.0.1:{7450 + j}"]
-            agents[vid] = start(cmd, out / f"agent_{vid}.log")
+            agents[vid] = start(cmd + list(agent_args), out / f"agent_{vid}.log")
         rcs = {vid: a.wait(timeout=400) for vid, a in agents.items()}
     finally:
         stop(list(agents.values()))

@@ -36,6 +36,7 @@ class AgentOptions:
     status_period_s: float = 1.0  # JSON status lines on stdout
     autopilot: Literal["auto", "px4", "ardupilot"] = "auto"
     hover_thrust_norm: float | None = None  # override for autopilots without a hover parameter
+    hover_learning: Literal["measure", "fly"] = "measure"  # ArduPilot (adapters/mavlink/hover.py)
     exit_with_parent: bool = False  # stop (hand back, flush) if the launching process dies
     zenoh_faults: FaultSpec | None = None  # injected on the bus's receive path (tests, drills)
     fault_seed: int | None = None
@@ -116,6 +117,7 @@ def link_config(o: AgentOptions) -> MavlinkLinkConfig:
         vehicle_sysid=o.vehicle_id,
         autopilot=o.autopilot,
         hover_thrust_norm=o.hover_thrust_norm,
+        learn_hover=o.hover_learning,
         signing_key=o.signing_key,
         # Commands are retried: under 10 % loss each way a try fails ~19 % of the time.
         command_retries=5,

@@ -150,6 +150,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
                 end_action=args.end_action,
                 autopilot=args.autopilot,
                 hover_thrust_norm=args.hover_thrust,
+                hover_learning=args.hover_learning,
                 exit_with_parent=args.exit_with_parent,
                 zenoh_faults=zenoh_faults if zenoh_faults.active else None,
                 # hosted agents: the launcher's seed + vehicle index, as one agent per process
@@ -263,6 +264,11 @@ def add_agent_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
         default="auto",
         help="offboard path: from HEARTBEAT.autopilot (auto), PX4 OFFBOARD or ArduPilot GUIDED",
     )
+    ag.add_argument(
+        "--hover-learning", choices=("measure", "fly"), default="measure",
+        help="ArduPilot: the hover thrust learned in flight is checked against MOT_THST_HOVER "
+        "(measure) or also flown (fly) (docs/agent_mavlink.md)",
+    )  # fmt: skip
     ag.add_argument(
         "--hover-thrust",
         type=float,

@@ -53,6 +53,9 @@ class MavlinkLinkConfig:
     vehicle_compid: int = mavlink.MAV_COMP_ID_AUTOPILOT1
     autopilot: Literal["auto", "px4", "ardupilot"] = "auto"
     hover_thrust_norm: float | None = None
+    # ArduPilot without hover_thrust_norm: the hover thrust learned in flight (adapters/mavlink/
+    # hover.py) is checked against MOT_THST_HOVER ("measure") or also flown ("fly").
+    learn_hover: Literal["measure", "fly"] = "measure"
     g_m_s2: float = 9.81
     lpos_rate_hz: float = 50.0
     heartbeat_period_s: float = 1.0
@@ -121,6 +124,7 @@ class MavlinkLinkConfig:
         d = self.max_origin_distance_m
         need(math.isfinite(d) and d > 0, "max_origin_distance_m", "> 0 m")
         need(self.command_retries >= 0, "command_retries", ">= 0")
+        need(self.learn_hover in ("measure", "fly"), "learn_hover", "'measure' or 'fly'")
         if self.url is not None:
             parse_mavlink_url(self.url)  # ValueError naming the URL and its rule
         k = self.signing_key

@@ -29,9 +29,10 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from mavformation.adapters.mavlink.config import PX4_API_PORT_BASE, MavlinkLinkConfig
 from mavformation.adapters.mavlink.handshake import VehicleInfo, checked_offset, run_handshake
-from mavformation.adapters.mavlink.hover import relearn_hover
+from mavformation.adapters.mavlink.hover import HoverLearner, learned_info, relearn_hover
 from mavformation.adapters.mavlink.receive import LinkReceiver, RawState
 from mavformation.adapters.mavlink.session import AutopilotKind, LinkError, Session
+from mavformation.adapters.mavlink.timesync import probe_clock
 from mavformation.adapters.mavlink.transport import Counters, MavlinkTransport
 from mavformation.adapters.mavlink.view import (
     PX4_MAIN_OFFBOARD,
@@ -41,7 +42,7 @@ from mavformation.adapters.mavlink.view import (
     result_name,
     statustext_message,
 )
-from mavformation.agent.mission_clock import ClockSync, offset_from_probes
+from mavformation.agent.mission_clock import ClockSync
 from mavformation.agent.ports import AttitudeThrustSetpoint, MissionLink, OwnState
 from mavformation.core.frames import (
     ned_to_enu,
@@ -112,6 +113,7 @@ class MavlinkVehicleLink(LinkReceiver):
             self._send, self._cond, self._view, clock, cfg.command_timeout_s, cfg.command_retries
         )
         self._info: VehicleInfo | None = None
+        self._hover: HoverLearner | None = None  # ArduPilot: hover thrust learned in flight
         self._offset_enu_m = np.zeros(3)
         self._world_pending = cfg.world_from_vehicle  # no state until set_world
         self._pending: RawState | None = None
@@ -151,7 +153,10 @@ class MavlinkVehicleLink(LinkReceiver):
             self._info = info
             self._cond.notify_all()
         log.info("vehicle %d: %s, max thrust %.2f N", info.sysid, info.kind, info.max_thrust_n)
-        if info.kind is AutopilotKind.ARDUPILOT:  # its heading (kept by the mission): not streamed
+        ardupilot = info.kind is AutopilotKind.ARDUPILOT
+        if ardupilot and info.hover_source == "MOT_THST_HOVER":
+            self._hover = HoverLearner(info.sysid, info.hover_thrust_norm, self.cfg.g_m_s2)
+        if ardupilot:  # its heading (kept by the mission): not streamed
             try:
                 self.request_message_rate(mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 10.0)
             except LinkError as exc:
@@ -173,12 +178,26 @@ class MavlinkVehicleLink(LinkReceiver):
                 del self._taken[next(iter(self._taken))]
             self._took_any = True
             offset = self._offset_enu_m
-        return OwnState(
+        own = OwnState(
             t_s=raw.time_boot_ms / 1000.0,
             pos_enu_m=offset + ned_to_enu(raw.pos_ned_m),
             vel_enu_m_s=ned_to_enu(raw.vel_ned_m_s),
             seq=seq,
         )
+        if self._hover is not None:
+            self._learn_hover(own)
+        return own
+
+    def _learn_hover(self, own: OwnState) -> None:
+        """ArduPilot: fly with the hover thrust learned in flight (hover.py)."""
+        with self._cond:
+            sent, info = self._last_answer, self._info
+        assert self._hover is not None and info is not None
+        thrust = None if sent is None else float(sent[1].thrust)
+        new = learned_info(self._hover, info, self.cfg, own, thrust, self.in_offboard() is True)
+        if new is not None:
+            with self._cond:
+                self._info = new
 
     def set_world(self, world: LatLonAlt) -> None:
         """world = "from_vehicle": map the states into ``world`` from now on; LinkError when
@@ -225,6 +244,8 @@ class MavlinkVehicleLink(LinkReceiver):
             info = relearn_hover(self._session, self.cfg, info)
             with self._cond:
                 self._info = info
+            if self._hover is not None:
+                self._hover.param = info.hover_thrust_norm
         if self._setpoint_msg(hover, 0) is None:
             raise LinkError("start_offboard: the hover setpoint is invalid (NaN or zero q)")
         with self._streaming(hover):
@@ -272,34 +293,10 @@ class MavlinkVehicleLink(LinkReceiver):
         return float(home[0].alt_m)
 
     def sync_clock(self, timeout_s: float = 2.0, probes: int = 40) -> ClockSync:
-        """The vehicle's boot clock against Unix time: ``probes`` TIMESYNC requests 10 ms apart
-        (over many control steps, so that some meet the vehicle's clock just after a tick and
-        some a quiet moment of a loaded machine), answered within ``timeout_s``
-        (mission_clock.offset_from_probes)."""
-        info = self._require_info()
-        with self._cond:
-            self._timesync.clear()
-        sent: list[int] = []
-        for _ in range(probes):
-            ts1 = time.time_ns()
-            sent.append(ts1)
-            self._send(mavlink.MAVLink_timesync_message(0, ts1))
-            self._stop.wait(0.01)
-        self._session.wait(lambda: len(self._timesync) >= len(sent), timeout_s)
-        with self._cond:
-            got = [(t / 1e9, self._timesync[t][0] / 1e9, self._timesync[t][1])
-                   for t in sent if t in self._timesync]  # fmt: skip
-        if not got:
-            raise LinkError(
-                f"vehicle {info.sysid}: no TIMESYNC answer within {timeout_s:g} s: its clock "
-                "cannot be mapped to the agreed t = 0 (give --mission-start-s instead)"
-            )
-        sync = offset_from_probes(got)
-        log.info(
-            "vehicle %d: clock offset %.6f s +- %.6f s (%d probes, best rtt %.3f ms)",
-            info.sysid, sync.offset_s, sync.uncertainty_s, sync.probes, sync.rtt_s * 1e3,
-        )  # fmt: skip
-        return sync
+        """The vehicle's boot clock against Unix time (adapters/mavlink/timesync.py)."""
+        sysid = self._require_info().sysid
+        return probe_clock(self._send, self._session, self._cond, self._timesync, self._stop,
+                           sysid, timeout_s, probes)  # fmt: skip
 
     def hold(self) -> None:
         """Hand back: PX4 AUTO.LOITER (ArduPilot: ``ardupilot_hold_mode``), HEARTBEAT-confirmed."""
