@@ -9,8 +9,8 @@ mavformation/agent/mission_clock.py, or ``mission_start_s`` when given; 0 in loc
 
 States (docs/agent_mavlink.md, docs/lockstep.md):
 
-    CONNECTING -> OPENING_BUS -> WAITING_NEIGHBOURS -> [TAKING_OFF] -> [SYNCING -> AGREEING]
-        -> [WAITING_START] -> ENGAGING
+    CONNECTING -> OPENING_BUS -> [WAITING_WORLD] -> WAITING_NEIGHBOURS -> [TAKING_OFF]
+        -> [SYNCING -> AGREEING] -> [WAITING_START] -> ENGAGING
         -> FLYING (lockstep: PARKED until the rule neighbours' states of the step)
         -> HANDING_BACK -> DONE
 
