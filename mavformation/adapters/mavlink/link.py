@@ -28,9 +28,11 @@ from numpy.typing import NDArray
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavformation.adapters.mavlink.config import PX4_API_PORT_BASE, MavlinkLinkConfig
-from mavformation.adapters.mavlink.handshake import VehicleInfo, run_handshake
+from mavformation.adapters.mavlink.handshake import VehicleInfo, checked_offset, run_handshake
+from mavformation.adapters.mavlink.hover import HoverLearner, learned_info, relearn_hover
 from mavformation.adapters.mavlink.receive import LinkReceiver, RawState
 from mavformation.adapters.mavlink.session import AutopilotKind, LinkError, Session
+from mavformation.adapters.mavlink.timesync import probe_clock
 from mavformation.adapters.mavlink.transport import Counters, MavlinkTransport
 from mavformation.adapters.mavlink.view import (
     PX4_MAIN_OFFBOARD,
@@ -40,13 +42,13 @@ from mavformation.adapters.mavlink.view import (
     result_name,
     statustext_message,
 )
-from mavformation.agent.mission_clock import ClockSync, offset_from_probes
+from mavformation.agent.mission_clock import ClockSync
 from mavformation.agent.ports import AttitudeThrustSetpoint, MissionLink, OwnState
 from mavformation.core.frames import (
-    max_thrust_from_hover,
     ned_to_enu,
     q_enu_flu_from_q_ned_frd,
 )
+from mavlink_common.geo import LatLonAlt
 from mavlink_common.links import ByteLink, UdpLink, open_link
 
 __all__ = [
@@ -111,7 +113,9 @@ class MavlinkVehicleLink(LinkReceiver):
             self._send, self._cond, self._view, clock, cfg.command_timeout_s, cfg.command_retries
         )
         self._info: VehicleInfo | None = None
+        self._hover: HoverLearner | None = None  # ArduPilot: hover thrust learned in flight
         self._offset_enu_m = np.zeros(3)
+        self._world_pending = cfg.world_from_vehicle  # no state until set_world
         self._pending: RawState | None = None
         self._n_states = 0
         self._last_lpos_ms: int | None = None
@@ -149,7 +153,10 @@ class MavlinkVehicleLink(LinkReceiver):
             self._info = info
             self._cond.notify_all()
         log.info("vehicle %d: %s, max thrust %.2f N", info.sysid, info.kind, info.max_thrust_n)
-        if info.kind is AutopilotKind.ARDUPILOT:  # its heading (kept by the mission): not streamed
+        ardupilot = info.kind is AutopilotKind.ARDUPILOT
+        if ardupilot and info.hover_source == "MOT_THST_HOVER":
+            self._hover = HoverLearner(info.sysid, info.hover_thrust_norm, self.cfg.g_m_s2)
+        if ardupilot:  # its heading (kept by the mission): not streamed
             try:
                 self.request_message_rate(mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 10.0)
             except LinkError as exc:
@@ -162,7 +169,7 @@ class MavlinkVehicleLink(LinkReceiver):
         lockstep, else the count of states received."""
         with self._cond:
             raw, info = self._pending, self._info
-            if raw is None or info is None:
+            if raw is None or info is None or self._world_pending:
                 return None
             self._pending = None
             seq = raw.time_boot_ms // info.step_ms if info.step_ms else raw.n
@@ -171,12 +178,38 @@ class MavlinkVehicleLink(LinkReceiver):
                 del self._taken[next(iter(self._taken))]
             self._took_any = True
             offset = self._offset_enu_m
-        return OwnState(
+        own = OwnState(
             t_s=raw.time_boot_ms / 1000.0,
             pos_enu_m=offset + ned_to_enu(raw.pos_ned_m),
             vel_enu_m_s=ned_to_enu(raw.vel_ned_m_s),
             seq=seq,
         )
+        if self._hover is not None:
+            self._learn_hover(own)
+        return own
+
+    def _learn_hover(self, own: OwnState) -> None:
+        """ArduPilot: fly with the hover thrust learned in flight (hover.py)."""
+        with self._cond:
+            sent, info = self._last_answer, self._info
+        assert self._hover is not None and info is not None
+        thrust = None if sent is None else float(sent[1].thrust)
+        new = learned_info(self._hover, info, self.cfg, own, thrust, self.in_offboard() is True)
+        if new is not None:
+            with self._cond:
+                self._info = new
+
+    def set_world(self, world: LatLonAlt) -> None:
+        """world = "from_vehicle": map the states into ``world`` from now on; LinkError when
+        the vehicle's origin is farther than max_origin_distance_m from it."""
+        info = self._require_info()
+        if info.origin is None:
+            raise LinkError(f"vehicle {info.sysid}: no origin to map into the world")
+        offset = checked_offset(info.sysid, self.cfg, info.origin, world)
+        with self._cond:
+            self._offset_enu_m = np.array(offset)
+            self._info = dataclasses.replace(info, origin_offset_enu_m=offset)
+            self._world_pending = False
 
     def wait_state(self, timeout_s: float) -> OwnState | None:
         """Block until a new state arrives (event-driven agent loops), at most ``timeout_s``."""
@@ -208,7 +241,11 @@ class MavlinkVehicleLink(LinkReceiver):
         own stream must follow at once (PX4 fails safe after COM_OF_LOSS_T without it)."""
         info = self._require_info()
         if info.kind is AutopilotKind.ARDUPILOT and info.hover_source == "MOT_THST_HOVER":
-            info = self._relearn_hover(info)
+            info = relearn_hover(self._session, self.cfg, info)
+            with self._cond:
+                self._info = info
+            if self._hover is not None:
+                self._hover.param = info.hover_thrust_norm
         if self._setpoint_msg(hover, 0) is None:
             raise LinkError("start_offboard: the hover setpoint is invalid (NaN or zero q)")
         with self._streaming(hover):
@@ -243,24 +280,6 @@ class MavlinkVehicleLink(LinkReceiver):
             mavlink.MAV_CMD_NAV_TAKEOFF, [nan, 0.0, 0.0, nan, nan, nan, param7], "takeoff"
         )
 
-    def _relearn_hover(self, info: VehicleInfo) -> VehicleInfo:
-        """ArduCopter learns MOT_THST_HOVER while it hovers in its own modes (the climb of a
-        ground start, a hold): read it again just before offboard, not the value at connect."""
-        try:
-            p = self._session.read_params(["MOT_THST_HOVER"], [], self.cfg.param_timeout_s, 0.0)
-            learnt = float(p["MOT_THST_HOVER"])
-            max_thrust_n = max_thrust_from_hover(self.cfg.mass_kg, self.cfg.g_m_s2, learnt)
-        except (LinkError, ValueError, KeyError) as exc:
-            log.warning("vehicle %d: MOT_THST_HOVER not read again (%s): keeping %.3f",
-                        info.sysid, exc, info.hover_thrust_norm)  # fmt: skip
-            return info
-        log.info("vehicle %d: MOT_THST_HOVER %.4f at offboard (%.4f at connect)", info.sysid,
-                 learnt, info.hover_thrust_norm)  # fmt: skip
-        new = dataclasses.replace(info, hover_thrust_norm=learnt, max_thrust_n=max_thrust_n)
-        with self._cond:
-            self._info = new
-        return new
-
     def _home_amsl_m(self) -> float:
         with self._cond:
             home = self._view.home
@@ -274,34 +293,10 @@ class MavlinkVehicleLink(LinkReceiver):
         return float(home[0].alt_m)
 
     def sync_clock(self, timeout_s: float = 2.0, probes: int = 40) -> ClockSync:
-        """The vehicle's boot clock against Unix time: ``probes`` TIMESYNC requests 10 ms apart
-        (over many control steps, so that some meet the vehicle's clock just after a tick and
-        some a quiet moment of a loaded machine), answered within ``timeout_s``
-        (mission_clock.offset_from_probes)."""
-        info = self._require_info()
-        with self._cond:
-            self._timesync.clear()
-        sent: list[int] = []
-        for _ in range(probes):
-            ts1 = time.time_ns()
-            sent.append(ts1)
-            self._send(mavlink.MAVLink_timesync_message(0, ts1))
-            self._stop.wait(0.01)
-        self._session.wait(lambda: len(self._timesync) >= len(sent), timeout_s)
-        with self._cond:
-            got = [(t / 1e9, self._timesync[t][0] / 1e9, self._timesync[t][1])
-                   for t in sent if t in self._timesync]  # fmt: skip
-        if not got:
-            raise LinkError(
-                f"vehicle {info.sysid}: no TIMESYNC answer within {timeout_s:g} s: its clock "
-                "cannot be mapped to the agreed t = 0 (give --mission-start-s instead)"
-            )
-        sync = offset_from_probes(got)
-        log.info(
-            "vehicle %d: clock offset %.6f s +- %.6f s (%d probes, best rtt %.3f ms)",
-            info.sysid, sync.offset_s, sync.uncertainty_s, sync.probes, sync.rtt_s * 1e3,
-        )  # fmt: skip
-        return sync
+        """The vehicle's boot clock against Unix time (adapters/mavlink/timesync.py)."""
+        sysid = self._require_info().sysid
+        return probe_clock(self._send, self._session, self._cond, self._timesync, self._stop,
+                           sysid, timeout_s, probes)  # fmt: skip
 
     def hold(self) -> None:
         """Hand back: PX4 AUTO.LOITER (ArduPilot: ``ardupilot_hold_mode``), HEARTBEAT-confirmed."""
