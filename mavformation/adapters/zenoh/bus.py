@@ -26,7 +26,7 @@ from mavformation.adapters.zenoh.faults import FAULT_COUNTER_NAMES, FaultyReceiv
 from mavformation.adapters.zenoh.neighbour_table import NeighbourTable, same_state
 from mavformation.agent.mission_clock import ClockVote
 from mavformation.agent.mission_world import WorldVote
-from mavformation.agent.ports import Clock, MissionBus, NeighbourBus, NeighbourState
+from mavformation.agent.ports import Clock, MissionBus, NeighbourState
 from mavformation.launch.faults import FaultSpec
 
 log = logging.getLogger(__name__)
@@ -174,7 +174,7 @@ class ZenohNeighbourBus:
                 CLOSE_TIMEOUT_S,
             )
 
-    # --- the mission clock's votes (adapters/zenoh_clock.py) -----------------------------------
+    # --- the mission clock's and the derived world's votes (clock.py) -------------------------
 
     def put_clock_vote(self, vote: ClockVote) -> None:
         self._clock_channel.put(vote)
@@ -394,10 +394,7 @@ class ZenohNeighbourBus:
             log.warning("closing zenoh session of vehicle %d: %s", self._own_id, exc)
 
 
-if TYPE_CHECKING:  # mypy checks that the adapter satisfies the ports
-
-    def _satisfies_port(bus: ZenohNeighbourBus) -> NeighbourBus:
-        return bus
+if TYPE_CHECKING:  # mypy checks that the adapter satisfies the port (a MissionBus)
 
     def _satisfies_mission_port(bus: ZenohNeighbourBus) -> MissionBus:
         return bus
