@@ -48,7 +48,11 @@ from mavformation.core.leg_reference import LegReference
 from mavformation.core.model import incremental_state
 from mavformation.core.mpc import FormationMpc, MpcStep, SolveStatus
 from mavformation.core.params import CollisionRule, MpcConfig
-from mavformation.core.separation import SeparationPlanner, SeparationRows
+from mavformation.core.separation import (
+    SeparationPlanner,
+    SeparationRows,
+    exact_penalty_per_m2,
+)
 from mavformation.core.state_filter import PositionObserver
 from mavformation.core.thrust import attitude_from_input, saturate_input
 
@@ -101,7 +105,7 @@ def _separation_planner(cfg: AgentConfig) -> SeparationPlanner | None:
     return SeparationPlanner(
         ids, mpc.horizon_n, mpc.ts_s, mpc.separation_rows_per_neighbour,
         mpc.deadlock_after_s, math.radians(mpc.deadlock_turn_deg), mpc.deadlock_progress_m,
-        mpc.deadlock_release_m,
+        mpc.deadlock_release_m, exact_penalty_per_m2(mpc.eta, mpc.horizon_n),
     )  # fmt: skip
 
 

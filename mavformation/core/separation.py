@@ -42,6 +42,15 @@ from numpy.typing import NDArray
 
 F64 = NDArray[np.float64]
 _TINY = 1e-9
+# A vehicle held between two neighbours whose rows' normals lie +-theta off its pull carries
+# Lambda e / (2 cos theta) on each slack (docs/mpc.md, "Exact penalty"): 2 covers theta <= 75.5 deg.
+WEDGE_COVER = 2.0
+
+
+def exact_penalty_per_m2(eta: float, horizon_n: int) -> float:
+    """The half-space slack weight per metre of tracking error that keeps the rows exact:
+    WEDGE_COVER 2 eta N (docs/mpc.md, "Exact penalty of the half-space rows")."""
+    return WEDGE_COVER * 2.0 * eta * horizon_n
 
 
 def step_indices(horizon_n: int, rows_per_neighbour: int) -> NDArray[np.int64]:
@@ -98,6 +107,9 @@ class SeparationRows:
     normal_enu: F64  # (K_max, S, 3) unit normals nu_s
     rhs_m: F64  # (K_max, S): nu_s^T p_j(k+s) + delta_s; -inf where the row is idle
     active: NDArray[np.bool_]  # (K_max,) the neighbour's rows are in the QP
+    # The slacks' weight this step, per m (the larger of it and slack_weight_per_m is used):
+    # above the rows' multipliers, so the penalty is exact (docs/mpc.md, "Exact penalty").
+    slack_weight_per_m: float = 0.0
 
 
 @dataclass
@@ -123,10 +135,14 @@ class SeparationPlanner:
     deadlock_turn_rad: float
     deadlock_progress_m: float
     deadlock_release_m: float
+    # The slack weight per metre of the largest tracking error over the horizon
+    # (``exact_penalty_per_m2``); 0: the MPC's slack_weight_per_m alone.
+    weight_per_m2: float = 0.0
     binding_tol_m: float = 0.02
     steps: NDArray[np.int64] = field(init=False)
     _prev_plan: F64 | None = field(init=False, default=None)
     _waypoint_enu_m: F64 | None = field(init=False, default=None)
+    _ref_prev: F64 | None = field(init=False, default=None)  # the last step's reference horizon
     _deadlock: dict[int, DeadlockState] = field(init=False, default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -151,10 +167,21 @@ class SeparationPlanner:
         to the right of the block, as far from it as the slot. Else unchanged."""
         pivot = next((st.pivot_enu_m for st in self._deadlock.values() if st.rotated), None)
         if pivot is None:
+            self._ref_prev = ref_enu_m
             return ref_enu_m
         out: F64 = pivot + rotate_z(ref_enu_m - pivot, np.asarray(-self.deadlock_turn_rad))
         self._waypoint_enu_m = out[0]
+        self._ref_prev = out
         return out
+
+    def tracking_error_m(self, own_pos_enu_m: F64, slot_enu_m: F64) -> float:
+        """The largest distance from the vehicle to its reference over the horizon: the slot now
+        and the reference horizon the QP was given the step before (the same points, one step
+        on, bar the last)."""
+        err = _dist(own_pos_enu_m, slot_enu_m)
+        if self._ref_prev is not None:
+            err = max(err, float(np.linalg.norm(self._ref_prev - own_pos_enu_m, axis=1).max()))
+        return err
 
     def rows(
         self,
@@ -194,7 +221,8 @@ class SeparationPlanner:
             blocks = (margin.min(axis=1) <= self.binding_tol_m) & beyond & round_
             err = _dist(own_pos_enu_m, slot_enu_m)
             self._monitor(t_s, own_pos_enu_m, err, ids, blocks)
-        return SeparationRows(normal, rhs, active)
+        weight = self.weight_per_m2 * self.tracking_error_m(own_pos_enu_m, slot_enu_m)
+        return SeparationRows(normal, rhs, active, weight)
 
     def _own_plan(self, own_pos_enu_m: F64) -> F64:
         """ybar_i at the rows' steps: the previous plan shifted by one step (its last point held),

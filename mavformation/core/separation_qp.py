@@ -68,7 +68,8 @@ class SeparationBlock:
         f_s = F_enu_m.reshape(-1, 3)[self.steps - 1]  # (S, 3)
         nf = np.einsum("ksa,sa->ks", rows.normal_enu, f_s)
         l[r0 : r0 + n] = (rows.rhs_m - nf).ravel()  # -inf stays -inf
-        q[self.slack0 : self.slack0 + self.k_max] = np.where(rows.active, weight, 0.0)
+        w = max(weight, rows.slack_weight_per_m)  # exact: above the rows' multipliers
+        q[self.slack0 : self.slack0 + self.k_max] = np.where(rows.active, w, 0.0)
         return data
 
     def violation_m(self, rows: SeparationRows, y_enu_m: F64) -> float:

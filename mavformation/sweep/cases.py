@@ -81,7 +81,7 @@ def fly_case(case: Case, opts: FlyOptions) -> dict[str, Any]:
     """Fly ``case`` offline and measure it; an error is recorded, never raised."""
     record: dict[str, Any] = {"case": case.case_id, "group": case.group, **asdict(case)}
     del record["case_id"]
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     tmp = None
     try:
         if case.seed is not None and case.generator == "crossings":
@@ -116,4 +116,5 @@ def fly_case(case: Case, opts: FlyOptions) -> dict[str, Any]:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
     record["wall_s"] = round(time.perf_counter() - t0, 3)
+    record["cpu_s"] = round(time.thread_time() - c0, 3)  # this thread's CPU time: the flight
     return record

@@ -94,6 +94,7 @@ def run_sweep(
 ) -> list[dict[str, Any]]:
     """Fly what ``out/results.jsonl`` does not hold yet; returns every record of the sweep."""
     cases = sweep_cases(spec)
+    total = len(cases)
     if limit is not None:
         cases = cases[:limit]
     results = out / "results.jsonl"
@@ -138,7 +139,7 @@ def run_sweep(
         f"{spec.recovery_window_s:g} s after the last push on"
     )
     table, timing = render_tables(
-        spec.name, records, spec.rule_tol_m, recovery, TWO_L_M, spec.recovery_tol_m
+        spec.name, records, spec.rule_tol_m, recovery, TWO_L_M, spec.recovery_tol_m, total
     )
     (out / "table.md").write_text(table)
     (out / "timing.md").write_text(timing)

@@ -73,11 +73,16 @@ def render_tables(
     recovery: str,
     two_l_m: float,
     leg_tol_m: float = 0.3,
+    total: int | None = None,
 ) -> tuple[str, str]:
-    """(table.md, timing.md) texts; ``leg_tol_m``: a leg's "reached" (the spec's recovery_tol_m)."""
+    """(table.md, timing.md) texts; ``leg_tol_m``: a leg's "reached" (the spec's recovery_tol_m);
+    ``total``: the sweep's case count (a partial sweep's title says how many of it were flown)."""
     rows = group_rows(records, rule_tol_m, two_l_m)
+    count = f"{len(records)} cases"
+    if total is not None and total != len(records):
+        count = f"{len(records)} of {total} cases (partial)"
     lines = [
-        f"# Sweep {name}: {len(records)} cases",
+        f"# Sweep {name}: {count}",
         "",
         f"Rule held: realised margin >= -{rule_tol_m:g} m. Recovered: {recovery}. "
         f"Clear: never closer than 2 l = {two_l_m:g} m in 3-D.",
@@ -114,11 +119,12 @@ def render_tables(
     if errors:
         lines += ["", "Errors:", ""] + [f"- {r['case']}: {r['error']}" for r in errors[:50]]
     timing = [
-        f"# Sweep {name}: solve times (machine dependent)",
+        f"# Sweep {name}: solve and flight times (machine dependent), {count}",
         "",
         "| group | QP p50 (us), median over cases | QP p99 (us), worst case "
-        "| flight wall time (s), total |",
-        "| --- | --- | --- | --- |",
+        "| flight wall time (s), total | wall per case (s), median / max "
+        "| CPU per case (s), median / max |",
+        "| --- | --- | --- | --- | --- | --- |",
     ]
     for group in dict.fromkeys(r["group"] for r in records):
         ok = [r for r in records if r["group"] == group and r["error"] is None]
@@ -126,10 +132,19 @@ def render_tables(
         p99 = [r["qp_p99_us"] for r in ok if r["qp_p99_us"] is not None]
         wall = sum(r["wall_s"] for r in records if r["group"] == group)
         med = p50[len(p50) // 2] if p50 else None
+        walls = sorted(r["wall_s"] for r in records if r["group"] == group)
+        cpus = sorted(r["cpu_s"] for r in records if r["group"] == group and "cpu_s" in r)
         timing.append(
-            f"| {group} | {_fmt(med, 1)} | {_fmt(max(p99, default=None), 1)} | {wall:.1f} |"
+            f"| {group} | {_fmt(med, 1)} | {_fmt(max(p99, default=None), 1)} | {wall:.1f} "
+            f"| {_median_max(walls)} | {_median_max(cpus)} |"
         )
     return "\n".join(lines) + "\n", "\n".join(timing) + "\n"
+
+
+def _median_max(sorted_values: list[float]) -> str:
+    if not sorted_values:
+        return "—"
+    return f"{sorted_values[len(sorted_values) // 2]:.1f} / {sorted_values[-1]:.1f}"
 
 
 def plot_records(records: list[dict[str, Any]], out: Path, rule_tol_m: float) -> list[Path]:
