@@ -40,7 +40,9 @@ class MpcConfig:
     r_max_enu_m: Triple = (1000.0, 1000.0, 1000.0)
     # Soft safety rows (position box + collision): exact L-inf penalty, cost per metre of violation
     # per axis. It must exceed the rows' multipliers (about 2 eta N |y - r|, ~160 for a 1 m push at
-    # the paper's settings) to be exact; far larger values slow OSQP down (see docs/mpc.md).
+    # the paper's settings) to be exact; far larger values slow OSQP down (see docs/mpc.md). The
+    # half-space rows take the larger of it and a weight derived each step from the tracking
+    # error (core/separation.py, exact_penalty_per_m2).
     slack_weight_per_m: float = 1.0e3
     # Quadratic slack weight (per m^2); > 0 keeps the QP strictly convex.
     slack_quad_weight: float = 1.0
