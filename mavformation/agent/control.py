@@ -48,11 +48,7 @@ from mavformation.core.leg_reference import LegReference
 from mavformation.core.model import incremental_state
 from mavformation.core.mpc import FormationMpc, MpcStep, SolveStatus
 from mavformation.core.params import CollisionRule, MpcConfig
-from mavformation.core.separation import (
-    SeparationPlanner,
-    SeparationRows,
-    exact_penalty_per_m2,
-)
+from mavformation.core.separation import SeparationPlanner, SeparationRows, exact_penalty_per_m2
 from mavformation.core.state_filter import PositionObserver
 from mavformation.core.thrust import attitude_from_input, saturate_input
 
@@ -106,6 +102,7 @@ def _separation_planner(cfg: AgentConfig) -> SeparationPlanner | None:
         ids, mpc.horizon_n, mpc.ts_s, mpc.separation_rows_per_neighbour,
         mpc.deadlock_after_s, math.radians(mpc.deadlock_turn_deg), mpc.deadlock_progress_m,
         mpc.deadlock_release_m, exact_penalty_per_m2(mpc.eta, mpc.horizon_n),
+        mpc.neighbour_prediction == "shared_plan",
     )  # fmt: skip
 
 
@@ -226,6 +223,7 @@ class FormationAgent:
             self._sep_rows = self.separation.rows(
                 own.t_s, own.pos_enu_m, self._slot_enu_m, tuple(ids), pos, vel,
                 age if not hold else np.zeros(k), d, mpc.neighbour_extrapolation_s,
+                [(nb.plan_dt_s, nb.plan_enu_m) for nb in heard],
             )  # fmt: skip
             return np.full(3, -np.inf), np.full(3, np.inf), tuple(ids), tuple(stale), tuple(missing)
         if mpc.collision_axes == "dominant":
@@ -241,6 +239,11 @@ class FormationAgent:
         else:
             lo, hi = merged_bounds(own.pos_enu_m, pos, d, rule_zero)
         return lo, hi, tuple(ids), tuple(stale), tuple(missing)
+
+    def published(self, own: OwnState) -> NeighbourState:
+        """What this agent shares with its state: its leg and, with "shared_plan", its plan."""
+        plan = None if self.separation is None else self.separation.shared_plan()
+        return NeighbourState.of(self.cfg.vehicle_id, own, self.leg_status(), plan)
 
     def step(
         self, own: OwnState, neighbours: Mapping[int, NeighbourState]
@@ -373,9 +376,7 @@ class AgentLoop:
         own = self.link.latest_state()
         if own is not None:
             self._own = own
-            self.bus.publish(
-                NeighbourState.of(self.agent.cfg.vehicle_id, own, self.agent.leg_status())
-            )
+            self.bus.publish(self.agent.published(own))
         return own
 
     def act(self) -> StepReport | None:

@@ -290,7 +290,7 @@ class Mission(MissionStart):
             self.own_missed += max(0, round((raw.t_s - last) / c.ts_s) - 1)
         self.clock.t_s = own.t_s
         assert self.bus is not None
-        self.bus.publish(NeighbourState.of(c.vehicle_id, own, self.agent.leg_status()))
+        self.bus.publish(self.agent.published(own))
         if raw.t_s < start_s:
             # Offboard taken just before t = 0: hover until the mission starts (the MPC would
             # already chase the moving reference), nothing recorded.

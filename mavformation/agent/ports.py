@@ -47,14 +47,26 @@ class NeighbourState:
     # (payload v2; a v1 payload reads as leg 0, not settled).
     leg_index: int = 0
     leg_settled: bool = False
+    # The sender's shared plan (payload v3, ``neighbour_prediction = "shared_plan"``): its
+    # predicted positions (P, 3) at t_s + j plan_dt_s, j = 1..P; None when not shared.
+    plan_enu_m: NDArray[np.float64] | None = None
+    plan_dt_s: float = 0.0
 
     @classmethod
     def of(
-        cls, vehicle_id: int, own: OwnState, leg: tuple[int, bool] = (0, False)
+        cls,
+        vehicle_id: int,
+        own: OwnState,
+        leg: tuple[int, bool] = (0, False),
+        plan: tuple[float, NDArray[np.float64]] | None = None,
     ) -> NeighbourState:
         """What vehicle ``vehicle_id`` publishes of its own state (the one place it is built);
-        ``leg``: its (leg index, settled) from FormationAgent.leg_status()."""
-        return cls(vehicle_id, own.t_s, own.pos_enu_m, own.vel_enu_m_s, own.seq, leg[0], leg[1])
+        ``leg``: its (leg index, settled) from FormationAgent.leg_status(); ``plan``:
+        (plan_dt_s, plan_enu_m) from FormationAgent.shared_plan()."""
+        dt, pts = (0.0, None) if plan is None else plan
+        return cls(
+            vehicle_id, own.t_s, own.pos_enu_m, own.vel_enu_m_s, own.seq, leg[0], leg[1], pts, dt
+        )
 
 
 @dataclass(frozen=True)

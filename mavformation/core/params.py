@@ -86,7 +86,9 @@ class MpcConfig:
     # How a neighbour moves over the horizon in the collision rows: "hold" (the paper: at its
     # measured position) or "constant_velocity" (extrapolated with its broadcast velocity, at most
     # neighbour_extrapolation_s ahead of its measurement).
-    neighbour_prediction: Literal["hold", "constant_velocity"] = "hold"
+    # "shared_plan" (half-space rule only): along the plan the neighbour shares (payload v3),
+    # at its velocity while it shares none.
+    neighbour_prediction: Literal["hold", "constant_velocity", "shared_plan"] = "hold"
     neighbour_extrapolation_s: float = 1.0
     # [r_d]_N of (35) from the structure's future (False: r_d(k) held over the horizon).
     reference_preview: bool = True
@@ -188,10 +190,15 @@ class MpcConfig:
                 f"zero_axis_rule: must be 'ignore' or 'order', got {self.zero_axis_rule!r}"
             )
         _finite("heading_enu_rad", self.heading_enu_rad)
-        if self.neighbour_prediction not in ("hold", "constant_velocity"):
+        if self.neighbour_prediction not in ("hold", "constant_velocity", "shared_plan"):
             raise ValueError(
-                "neighbour_prediction: must be 'hold' or 'constant_velocity', "
+                "neighbour_prediction: must be 'hold', 'constant_velocity' or 'shared_plan', "
                 f"got {self.neighbour_prediction!r}"
+            )
+        if self.neighbour_prediction == "shared_plan" and self.separation_rule != "halfspace":
+            raise ValueError(
+                "neighbour_prediction: 'shared_plan' needs separation_rule = 'halfspace' "
+                "(the paper's merged rows take no per-step neighbour positions)"
             )
         _finite("neighbour_extrapolation_s", self.neighbour_extrapolation_s)
         if self.neighbour_extrapolation_s < 0:

@@ -35,16 +35,35 @@ coefficients (A values, same sparsity) and bounds.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.optimize import nnls
 
 F64 = NDArray[np.float64]
 _TINY = 1e-9
 # A vehicle held between two neighbours whose rows' normals lie +-theta off its pull carries
 # Lambda e / (2 cos theta) on each slack (docs/mpc.md, "Exact penalty"): 2 covers theta <= 75.5 deg.
 WEDGE_COVER = 2.0
+# The deadlock turn leaves the blocking rows' cone by this much at least: the turned pull then
+# has sin(15 deg) = 26 % of its length along the free side of the row it slides on.
+ESCAPE_MARGIN_RAD = math.radians(15.0)
+HELD_TOL = 1e-6  # the NNLS residual below which a unit pull lies in the rows' cone
+
+
+PLAN_STRIDE_STEPS = 8  # a shared plan carries every 8th predicted position (N = 80: 9 points)
+
+
+def plan_positions(
+    pos_enu_m: F64, plan_dt_s: float, plan_enu_m: F64, t_s: NDArray[np.float64]
+) -> F64:
+    """(T, 3): a neighbour's shared plan at times t_s after its state (piecewise linear through
+    its position at 0 and the plan's points at j plan_dt_s, held after the last)."""
+    knots = np.arange(plan_enu_m.shape[0] + 1) * plan_dt_s
+    pts = np.vstack([pos_enu_m[None, :], plan_enu_m])
+    return np.stack([np.interp(t_s, knots, pts[:, a]) for a in range(3)], axis=1)
 
 
 def exact_penalty_per_m2(eta: float, horizon_n: int) -> float:
@@ -120,6 +139,7 @@ class DeadlockState:
     rotated: bool = False
     best_err_m: float = math.inf  # the slot error when the block began (then its best)
     pivot_enu_m: F64 | None = None  # where the vehicle was stuck: the turn's centre
+    turn_rad: float = 0.0  # how far its goal is turned (right)
 
 
 @dataclass
@@ -138,6 +158,8 @@ class SeparationPlanner:
     # The slack weight per metre of the largest tracking error over the horizon
     # (``exact_penalty_per_m2``); 0: the MPC's slack_weight_per_m alone.
     weight_per_m2: float = 0.0
+    # "shared_plan": neighbours' shared plans predict them, and shared_plan() gives this one's.
+    share_plans: bool = False
     binding_tol_m: float = 0.02
     steps: NDArray[np.int64] = field(init=False)
     _prev_plan: F64 | None = field(init=False, default=None)
@@ -157,6 +179,20 @@ class SeparationPlanner:
         """The plan just solved (N, 3): next step's normals follow it, shifted by one step."""
         self._prev_plan = predicted_y_enu_m
 
+    def shared_plan(self) -> tuple[float, F64] | None:
+        """(plan_dt_s, (P, 3)) of the last plan for payload v3: its every ``PLAN_STRIDE_STEPS``-th
+        position, point j at j PLAN_STRIDE_STEPS Ts after the state it is sent with (the plan was
+        solved one step before that state: its point i lies at i Ts after it). None before the
+        first plan."""
+        if self._prev_plan is None or not self.share_plans:
+            return None
+        n = self._prev_plan.shape[0]
+        idx = np.arange(PLAN_STRIDE_STEPS, n, PLAN_STRIDE_STEPS)
+        if idx.size == 0:
+            return None
+        pts: F64 = self._prev_plan[idx].copy()
+        return PLAN_STRIDE_STEPS * self.ts_s, pts
+
     def rotated(self) -> tuple[int, ...]:
         """Neighbours the deadlock rule is steering round this step."""
         return tuple(j for j, st in self._deadlock.items() if st.rotated)
@@ -165,11 +201,12 @@ class SeparationPlanner:
         """The reference horizon (N, 3), turned right by ``deadlock_turn_rad`` (horizontal
         plane) about where the vehicle got stuck, while a neighbour is in deadlock: a waypoint
         to the right of the block, as far from it as the slot. Else unchanged."""
-        pivot = next((st.pivot_enu_m for st in self._deadlock.values() if st.rotated), None)
-        if pivot is None:
+        turned = next((st for st in self._deadlock.values() if st.rotated), None)
+        pivot = None if turned is None else turned.pivot_enu_m
+        if turned is None or pivot is None:
             self._ref_prev = ref_enu_m
             return ref_enu_m
-        out: F64 = pivot + rotate_z(ref_enu_m - pivot, np.asarray(-self.deadlock_turn_rad))
+        out: F64 = pivot + rotate_z(ref_enu_m - pivot, np.asarray(-turned.turn_rad))
         self._waypoint_enu_m = out[0]
         self._ref_prev = out
         return out
@@ -194,10 +231,13 @@ class SeparationPlanner:
         age_s: F64,
         d_m: F64,
         extrapolation_s: float,
+        plans: Sequence[tuple[float, F64 | None]] | None = None,
     ) -> SeparationRows:
         """Rows against the active neighbours ``ids`` (a subset of the budget, in any order),
         each (K, 3) / (K,) as the paper's rows take them; ``nb_vel`` zero for the hold rule;
-        ``slot_enu_m`` the vehicle's reference now (for the deadlock rule)."""
+        ``slot_enu_m`` the vehicle's reference now (for the deadlock rule); ``plans``: per
+        neighbour (plan_dt_s, (P, 3) or None) of its state; with ``share_plans`` a neighbour
+        with a plan is predicted along it, one without at its velocity."""
         k_max, n_s = len(self.neighbour_ids), int(self.steps.size)
         normal = np.zeros((k_max, n_s, 3))
         normal[:, :, 0] = 1.0  # idle rows keep a fixed, harmless pattern
@@ -207,6 +247,10 @@ class SeparationPlanner:
             slot = np.array([self.neighbour_ids.index(j) for j in ids])
             t = np.clip(age_s[:, None] + self.steps[None, :] * self.ts_s, 0.0, extrapolation_s)
             p_j = nb_pos_enu_m[:, None, :] + nb_vel_enu_m_s[:, None, :] * t[:, :, None]
+            for i, (dt_s, plan) in enumerate(plans if self.share_plans and plans else ()):
+                if plan is not None:  # along the neighbour's own plan, from its state's time
+                    t_plan = age_s[i] + self.steps * self.ts_s
+                    p_j[i] = plan_positions(nb_pos_enu_m[i], dt_s, plan, t_plan)
             own_plan = self._own_plan(own_pos_enu_m)  # (S, 3)
             rel = own_plan[None, :, :] - p_j
             nu, delta = halfspaces(rel, own_pos_enu_m - nb_pos_enu_m, ellipsoid_scale(d_m))
@@ -220,7 +264,8 @@ class SeparationPlanner:
             round_ = (d_m > 0.0).sum(axis=1) >= 2
             blocks = (margin.min(axis=1) <= self.binding_tol_m) & beyond & round_
             err = _dist(own_pos_enu_m, slot_enu_m)
-            self._monitor(t_s, own_pos_enu_m, err, ids, blocks)
+            pull = slot_enu_m - own_pos_enu_m
+            self._monitor(t_s, own_pos_enu_m, err, ids, blocks, nu[:, 0, :], pull)
         weight = self.weight_per_m2 * self.tracking_error_m(own_pos_enu_m, slot_enu_m)
         return SeparationRows(normal, rhs, active, weight)
 
@@ -240,6 +285,8 @@ class SeparationPlanner:
         slot_err_m: float,
         ids: tuple[int, ...],
         blocks: NDArray[np.bool_],
+        normals_enu: F64,
+        pull_enu: F64,
     ) -> None:
         """The deadlock rule's clock: a blocking neighbour and no progress toward the slot."""
         for j, binding in zip(ids, blocks.tolist(), strict=True):
@@ -259,6 +306,23 @@ class SeparationPlanner:
                 st.blocked_since_s, st.best_err_m = t_s, min(slot_err_m, st.best_err_m)
             elif t_s - st.blocked_since_s >= self.deadlock_after_s:
                 st.rotated, st.pivot_enu_m = True, own_pos_enu_m.copy()
+                st.turn_rad = self._turn_rad(pull_enu, normals_enu[blocks])
+
+    def _turn_rad(self, pull_enu: F64, normals_enu: F64) -> float:
+        """The goal's turn: ``deadlock_turn_deg``, or more where the turned pull would still be
+        held by the blocking rows (a wedge of two neighbours). A pull p is held where it lies in
+        the cone of the rows' inward normals, p = -sum_i lambda_i nu_i with lambda >= 0 (KKT of
+        the rows alone); the least clockwise turn out of that cone, plus ``ESCAPE_MARGIN_RAD``,
+        lets the vehicle slide along one row's plane, past the other."""
+        p = pull_enu[:2] / max(float(np.linalg.norm(pull_enu[:2])), _TINY)
+        cone = -normals_enu[:, :2].T  # (2, K)
+        for deg in range(181):
+            t = math.radians(deg)
+            c, s_ = math.cos(t), math.sin(t)
+            turned = np.array([c * p[0] + s_ * p[1], -s_ * p[0] + c * p[1]])  # clockwise
+            if nnls(cone, turned)[1] > HELD_TOL:  # outside the cone: not held
+                return max(self.deadlock_turn_rad, t + ESCAPE_MARGIN_RAD)
+        return self.deadlock_turn_rad  # surrounded: no turn leaves the cone
 
 
 def _dist(a: F64, b: F64) -> float:

@@ -75,7 +75,7 @@ def test_each_reason() -> None:
     assert reason_of(good[:-1]) is PayloadReason.SHORT
     assert reason_of(good + b"\x00") is PayloadReason.LONG
     assert reason_of(b"XY" + good[2:]) is PayloadReason.MAGIC
-    assert reason_of(good[:2] + b"\x03" + good[3:]) is PayloadReason.VERSION
+    assert reason_of(good[:2] + bytes([wire.VERSION + 1]) + good[3:]) is PayloadReason.VERSION
     assert reason_of(good[:2] + b"\x00" + good[3:]) is PayloadReason.VERSION
     assert reason_of(good[:4] + b"\x00\x00" + good[6:]) is PayloadReason.BAD_ID
     for offset in (10, 18, 26, 34, 42, 50, 58):
@@ -89,6 +89,7 @@ def test_each_reason() -> None:
         "version",
         "non_finite",
         "bad_id",
+        "plan",
     }
 
 
@@ -98,8 +99,8 @@ def test_reserved_flags_are_ignored() -> None:
 
 
 def test_a_future_version_is_rejected_before_its_length() -> None:
-    v3 = b"MF\x03\x00" + bytes(100)  # longer v3 payloads report "version", not "long"
-    assert reason_of(v3) is PayloadReason.VERSION
+    future = b"MF" + bytes([wire.VERSION + 1]) + b"\x00" + bytes(300)  # "version", not "long"
+    assert reason_of(future) is PayloadReason.VERSION
 
 
 @pytest.mark.parametrize(
@@ -125,7 +126,8 @@ def test_random_bytes_only_raise_payload_error(buf: bytes) -> None:
         state = decode_state(buf)
     except PayloadError:
         return
-    assert len(buf) in (wire.PAYLOAD_V1_SIZE, wire.PAYLOAD_V2_SIZE) and 1 <= state.vehicle_id
+    n_plan = 0 if state.plan_enu_m is None else state.plan_enu_m.shape[0]
+    assert len(buf) == wire.payload_size(buf[2], n_plan) and 1 <= state.vehicle_id
 
 
 @given(

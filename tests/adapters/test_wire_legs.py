@@ -28,7 +28,7 @@ def test_leg_zero_not_settled_is_sent_as_v1() -> None:
 @pytest.mark.parametrize(("leg", "settled"), [(0, True), (1, False), (3, True), (65535, True)])
 def test_v2_round_trip(leg: int, settled: bool) -> None:
     buf = encode_state(state(leg, settled))
-    assert len(buf) == wire.PAYLOAD_V2_SIZE == 69 and buf[2] == wire.VERSION == 2
+    assert len(buf) == wire.PAYLOAD_V2_SIZE == 69 and buf[2] == wire.VERSION_V2 == 2
     back = decode_state(buf)
     assert (back.leg_index, back.leg_settled, back.seq, back.vehicle_id) == (leg, settled, 41, 3)
     assert back.pos_enu_m.tolist() == [1.0, 2.0, 3.0]

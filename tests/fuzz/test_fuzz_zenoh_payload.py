@@ -81,12 +81,13 @@ def check_decode(buf: bytes) -> None:
     except wire.PayloadError as exc:
         assert isinstance(exc.reason, wire.PayloadReason)
         return
-    assert len(buf) in (wire.PAYLOAD_V1_SIZE, wire.PAYLOAD_V2_SIZE)
+    n_plan = 0 if st_.plan_enu_m is None else st_.plan_enu_m.shape[0]
+    assert len(buf) == wire.payload_size(buf[2], n_plan)
     assert 1 <= st_.vehicle_id <= wire.MAX_VEHICLE_ID
     assert all(math.isfinite(v) for v in (st_.t_s, *st_.pos_enu_m, *st_.vel_enu_m_s))
     if len(buf) == wire.PAYLOAD_V1_SIZE:
         assert wire.encode_state(st_) == buf[:3] + b"\x00" + buf[4:]  # flags are ignored
-    else:  # v2: unused flag bits are ignored, leg 0 not settled goes back as v1
+    else:  # v2/v3: unused flag bits are ignored, leg 0 not settled goes back as v1 (v2)
         back = wire.decode_state(wire.encode_state(st_))
         fields = ("vehicle_id", "seq", "t_s", "leg_index", "leg_settled")
         assert all(getattr(back, f) == getattr(st_, f) for f in fields)

@@ -1,4 +1,4 @@
-"""What goes on the wire between agents: the Zenoh key space and the state payloads v1 and v2.
+"""What goes on the wire between agents: the Zenoh key space and the state payloads v1-v3.
 
 Pure: standard library ``struct``/``math``/``re`` and numpy only (no zenoh). See docs/zenoh.md.
 
@@ -27,6 +27,19 @@ formation leg (core/leg_reference.py):
 
 A state in leg 0 and not settled is sent as v1 (which reads as exactly that), so a swarm without
 legs sends v1 only and agents of either build fly together; both versions are read.
+
+Payload v3 (``PAYLOAD_V3_HEAD_SIZE`` + 12 P bytes, P in 1..``MAX_PLAN_POINTS``): v2's fields
+with version = 3, then the sender's shared plan (``neighbour_prediction = "shared_plan"``,
+core/separation.py): its predicted positions at t_s + j dt, j = 1..P, as offsets from pos_enu_m
+in float32 (6 um at 100 m):
+
+====== ===== ====== ====================================================
+69     1     u8     P, the number of plan points
+70     4     f32    dt: plan_dt_s, the points' spacing [s] (> 0)
+74     12 P  Px3f32 offsets (point - pos_enu_m), ENU [m]
+====== ===== ====== ====================================================
+
+A state without a plan is sent as v1 or v2 as before; every version is read.
 """
 
 from __future__ import annotations
@@ -42,12 +55,17 @@ from mavformation.agent.ports import NeighbourState
 
 MAGIC = b"MF"
 VERSION_V1 = 1
-VERSION = 2  # the newest this build reads and writes
+VERSION_V2 = 2
+VERSION = 3  # the newest this build reads and writes
 _V1 = struct.Struct("<2sBBHId3d3d")
 _V2 = struct.Struct("<2sBBHId3d3dHB")
+_V3_HEAD = struct.Struct("<2sBBHId3d3dHBBf")
 PAYLOAD_V1_SIZE = _V1.size  # 66
 PAYLOAD_V2_SIZE = _V2.size  # 69
-_SIZES = {VERSION_V1: PAYLOAD_V1_SIZE, VERSION: PAYLOAD_V2_SIZE}
+PAYLOAD_V3_HEAD_SIZE = _V3_HEAD.size  # 74
+MAX_PLAN_POINTS = 32
+_MAX_OFFSET_M = 1.0e4  # a plan reaches this far from the state at most (float32: 1 mm there)
+_SIZES = {VERSION_V1: PAYLOAD_V1_SIZE, VERSION_V2: PAYLOAD_V2_SIZE}
 MAX_LEG_INDEX = 0xFFFF
 _SETTLED = 0x01
 _HEADER_SIZE = 4  # magic + version + flags: enough to tell what the rest should be
@@ -67,10 +85,11 @@ class PayloadReason(StrEnum):
     VERSION = "version"
     NON_FINITE = "non_finite"
     BAD_ID = "bad_id"
+    PLAN = "plan"  # v3: a plan point count or spacing out of range
 
 
 class PayloadError(ValueError):
-    """A payload that is not a valid v1/v2 state; ``reason`` says which check failed."""
+    """A payload that is not a valid v1-v3 state; ``reason`` says which check failed."""
 
     def __init__(self, reason: PayloadReason, detail: str) -> None:
         super().__init__(f"bad state payload ({reason.value}): {detail}")
@@ -98,12 +117,30 @@ def encode_state(state: NeighbourState) -> bytes:
     pos = _check_vec3("pos_enu_m", state.pos_enu_m)
     vel = _check_vec3("vel_enu_m_s", state.vel_enu_m_s)
     head = (state.vehicle_id, state.seq, float(state.t_s), *pos, *vel)
-    if state.leg_index == 0 and not state.leg_settled:
+    if state.leg_index == 0 and not state.leg_settled and state.plan_enu_m is None:
         return _V1.pack(MAGIC, VERSION_V1, 0, *head)
     if not 0 <= state.leg_index <= MAX_LEG_INDEX:
         raise ValueError(f"leg_index must be in 0..{MAX_LEG_INDEX}, got {state.leg_index}")
     flags = _SETTLED if state.leg_settled else 0
-    return _V2.pack(MAGIC, VERSION, 0, *head, state.leg_index, flags)
+    if state.plan_enu_m is None:
+        return _V2.pack(MAGIC, VERSION_V2, 0, *head, state.leg_index, flags)
+    plan = np.asarray(state.plan_enu_m, dtype=np.float64)
+    if plan.ndim != 2 or plan.shape[1] != 3 or not 1 <= plan.shape[0] <= MAX_PLAN_POINTS:
+        raise ValueError(
+            f"plan_enu_m must be (P, 3) with P in 1..{MAX_PLAN_POINTS}, got {plan.shape}"
+        )
+    offsets = plan - np.array(pos)
+    if not (np.all(np.isfinite(offsets)) and np.abs(offsets).max() < _MAX_OFFSET_M):
+        raise ValueError(
+            f"plan_enu_m: offsets from pos_enu_m must be finite and < {_MAX_OFFSET_M:g} m"
+        )
+    if not (math.isfinite(state.plan_dt_s) and state.plan_dt_s > 0):
+        raise ValueError(f"plan_dt_s must be finite and > 0, got {state.plan_dt_s}")
+    out = _V3_HEAD.pack(
+        MAGIC, VERSION, 0, *head, state.leg_index, flags, plan.shape[0], state.plan_dt_s
+    )
+    tail: bytes = offsets.astype("<f4").tobytes()
+    return out + tail
 
 
 def _frozen_vec3(values: tuple[float, ...]) -> np.ndarray:
@@ -113,7 +150,7 @@ def _frozen_vec3(values: tuple[float, ...]) -> np.ndarray:
 
 
 def decode_state(buf: bytes) -> NeighbourState:
-    """Decode payload v1 or v2; PayloadError(reason) for anything that is not a valid state.
+    """Decode payload v1, v2 or v3; PayloadError(reason) for anything that is not a valid state.
 
     The returned arrays are read-only.
     """
@@ -123,6 +160,8 @@ def decode_state(buf: bytes) -> NeighbourState:
     if buf[0:2] != MAGIC:
         raise PayloadError(PayloadReason.MAGIC, f"starts with {bytes(buf[0:2])!r}, not {MAGIC!r}")
     version = buf[2]
+    if version == VERSION:
+        return _decode_v3(buf)
     size = _SIZES.get(version)
     if size is None:
         raise PayloadError(
@@ -152,6 +191,54 @@ def decode_state(buf: bytes) -> NeighbourState:
         seq=seq,
         leg_index=leg_index,
         leg_settled=bool(leg_flags & _SETTLED),
+    )
+
+
+def payload_size(version: int, plan_points: int = 0) -> int:
+    """A valid payload's size in bytes (v3: with ``plan_points`` points)."""
+    if version == VERSION:
+        return PAYLOAD_V3_HEAD_SIZE + 12 * plan_points
+    return _SIZES[version]
+
+
+def _decode_v3(buf: bytes) -> NeighbourState:
+    n = len(buf)
+    if n < PAYLOAD_V3_HEAD_SIZE:
+        raise PayloadError(
+            PayloadReason.SHORT, f"{n} bytes, v3 needs {PAYLOAD_V3_HEAD_SIZE} + 12 P"
+        )
+    (_, _, _flags, sender, seq, t_s, px, py, pz, vx, vy, vz, leg_index, leg_flags, count,
+     dt) = _V3_HEAD.unpack_from(buf)  # fmt: skip
+    if not 1 <= count <= MAX_PLAN_POINTS:
+        raise PayloadError(PayloadReason.PLAN, f"{count} plan points, must be 1..{MAX_PLAN_POINTS}")
+    size = PAYLOAD_V3_HEAD_SIZE + 12 * count
+    if n != size:
+        reason = PayloadReason.SHORT if n < size else PayloadReason.LONG
+        raise PayloadError(reason, f"{n} bytes, v3 with {count} plan points is {size}")
+    if sender == 0:
+        raise PayloadError(PayloadReason.BAD_ID, "sender id 0 is reserved")
+    floats = (t_s, px, py, pz, vx, vy, vz, dt)
+    if not all(map(math.isfinite, floats)):
+        raise PayloadError(PayloadReason.NON_FINITE, f"t, pos, vel, dt = {floats}")
+    if not dt > 0:
+        raise PayloadError(PayloadReason.PLAN, f"plan dt {dt} s, must be > 0")
+    offsets = np.frombuffer(buf, dtype="<f4", count=3 * count, offset=PAYLOAD_V3_HEAD_SIZE)
+    if not np.all(np.isfinite(offsets)):
+        raise PayloadError(PayloadReason.NON_FINITE, "plan offsets")
+    if np.abs(offsets).max() >= _MAX_OFFSET_M:
+        raise PayloadError(PayloadReason.PLAN, f"plan offsets of {_MAX_OFFSET_M:g} m or more")
+    plan = np.array([px, py, pz]) + offsets.astype(np.float64).reshape(count, 3)
+    plan.flags.writeable = False
+    return NeighbourState(
+        vehicle_id=sender,
+        t_s=t_s,
+        pos_enu_m=_frozen_vec3((px, py, pz)),
+        vel_enu_m_s=_frozen_vec3((vx, vy, vz)),
+        seq=seq,
+        leg_index=leg_index,
+        leg_settled=bool(leg_flags & _SETTLED),
+        plan_enu_m=plan,
+        plan_dt_s=float(dt),
     )
 
 
