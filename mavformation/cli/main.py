@@ -152,6 +152,14 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("--limit", type=int, help="only the first N cases")
     swp.add_argument("--keep-runs", action="store_true", help="keep each case's run directory")
     swp.add_argument("--no-plots", action="store_true")
+    swp.add_argument(
+        "--table-only", action="store_true",
+        help="fly nothing: the tables from DIR/results.jsonl as they stand (a stopped sweep's)",
+    )  # fmt: skip
+    swp.add_argument(
+        "--doc", help="also write the tables into this markdown file, between its "
+        "'<!-- sweep NAME -->' and '<!-- /sweep NAME -->' lines",
+    )  # fmt: skip
     swp.set_defaults(func=_cmd_sweep)
     return p
 

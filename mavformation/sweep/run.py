@@ -91,19 +91,23 @@ def run_sweep(
     keep_runs: bool = False,
     limit: int | None = None,
     plots: bool = True,
+    fly: bool = True,
 ) -> list[dict[str, Any]]:
-    """Fly what ``out/results.jsonl`` does not hold yet; returns every record of the sweep."""
+    """Fly what ``out/results.jsonl`` does not hold yet (nothing with ``fly`` False: the tables
+    of what it holds); returns every record of the sweep."""
     cases = sweep_cases(spec)
     total = len(cases)
     if limit is not None:
         cases = cases[:limit]
     results = out / "results.jsonl"
     done = {r["case"] for r in read_records(results)}
-    todo = [c for c in cases if c.case_id not in done]
+    todo = [c for c in cases if c.case_id not in done] if fly else []
     opts = FlyOptions(
         spec.random, spec.recovery_window_s, spec.recovery_tol_m,
         str(out / "runs") if keep_runs else None, spec.faults, spec.crossings,
     )  # fmt: skip
+    if not fly:
+        cases = [c for c in cases if c.case_id in done]
     show = _progress(spec.name, len(cases))
     n_done, n_err = len(cases) - len(todo), 0
     n_workers = workers if workers is not None else (os.cpu_count() or 1)
@@ -148,6 +152,31 @@ def run_sweep(
     return records
 
 
+def _markers(name: str) -> tuple[str, str]:
+    return f"<!-- sweep {name} -->", f"<!-- /sweep {name} -->"
+
+
+def check_doc(path: Path, name: str) -> None:
+    """SweepError unless ``path`` holds the sweep's markers, in order."""
+    begin, end = _markers(name)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise SweepError(f"--doc {path}: cannot read it: {exc}") from None
+    i, j = text.find(begin), text.find(end)
+    if i < 0 or j < i:
+        raise SweepError(f"--doc {path}: needs the lines {begin!r} and then {end!r}")
+
+
+def write_doc(path: Path, name: str, table: str, timing: str) -> None:
+    """The sweep's tables between its markers in ``path`` (everything else kept)."""
+    check_doc(path, name)
+    begin, end = _markers(name)
+    text = path.read_text()
+    i, j = text.find(begin) + len(begin), text.find(end)
+    path.write_text(text[:i] + "\n\n" + table + "\n" + timing + "\n" + text[j:])
+
+
 def _on_dask(
     client: Any, todo: list[Case], opts: FlyOptions, record: Callable[[dict[str, Any]], None]
 ) -> None:
@@ -169,15 +198,22 @@ def main(args: Any) -> int:
     if args.scheduler is not None and not args.scheduler.startswith(("tcp://", "tls://")):
         print(f"error: --scheduler {args.scheduler}: must be tcp://HOST:PORT", file=sys.stderr)
         return 2
+    doc = None if args.doc is None else Path(args.doc)
     try:
+        if doc is not None:
+            check_doc(doc, spec.name)
         records = run_sweep(
             spec, Path(args.out), scheduler=args.scheduler, workers=args.workers,
             keep_runs=args.keep_runs, limit=args.limit, plots=not args.no_plots,
+            fly=not args.table_only,
         )  # fmt: skip
     except SweepError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print((Path(args.out) / "table.md").read_text())
+    table = (Path(args.out) / "table.md").read_text()
+    if doc is not None:
+        write_doc(doc, spec.name, table, (Path(args.out) / "timing.md").read_text())
+    print(table)
     errors = sum(r["error"] is not None for r in records)
     print(f"{len(records)} cases, {errors} errors: {args.out}/table.md")
     return 0

@@ -86,9 +86,10 @@ class RandomFormations:
             raise ValueError(
                 f"collision_axes: must be 'all' or 'dominant', got {self.collision_axes!r}"
             )
-        if self.neighbour_prediction not in ("hold", "constant_velocity"):
+        if self.neighbour_prediction not in ("hold", "constant_velocity", "shared_plan"):
             raise ValueError(
-                "neighbour_prediction: must be 'hold' or 'constant_velocity', "
+                "neighbour_prediction: must be 'hold', 'constant_velocity' or 'shared_plan' "
+                "(with controller.separation_rule=halfspace in set), "
                 f"got {self.neighbour_prediction!r}"
             )
 
