@@ -123,7 +123,7 @@ def render_tables(
         "",
         "| group | QP p50 (us), median over cases | QP p99 (us), worst case "
         "| flight wall time (s), total | wall per case (s), median / max "
-        "| CPU per case (s), median / max |",
+        "| CPU per case (s), mean / median / max |",
         "| --- | --- | --- | --- | --- | --- |",
     ]
     for group in dict.fromkeys(r["group"] for r in records):
@@ -136,9 +136,13 @@ def render_tables(
         cpus = sorted(r["cpu_s"] for r in records if r["group"] == group and "cpu_s" in r)
         timing.append(
             f"| {group} | {_fmt(med, 1)} | {_fmt(max(p99, default=None), 1)} | {wall:.1f} "
-            f"| {_median_max(walls)} | {_median_max(cpus)} |"
+            f"| {_median_max(walls)} | {_mean(cpus)} / {_median_max(cpus)} |"
         )
     return "\n".join(lines) + "\n", "\n".join(timing) + "\n"
+
+
+def _mean(values: list[float]) -> str:
+    return f"{sum(values) / len(values):.1f}" if values else "—"
 
 
 def _median_max(sorted_values: list[float]) -> str:
