@@ -108,9 +108,9 @@ def _separation_planner(cfg: AgentConfig) -> SeparationPlanner | None:
 class FormationAgent:
     def __init__(self, cfg: AgentConfig, structure: VirtualStructure | LegReference) -> None:
         self.cfg = cfg
+        # The references (39)-(42); a scenario with [[legs]]: this agent's own view of the
+        # current leg (core/leg_reference.py), whose status/observe a VirtualStructure no-ops.
         self.structure = structure
-        # A scenario with [[legs]]: this agent's own view of the current leg (core/legs.py).
-        self.legs = structure if isinstance(structure, LegReference) else None
         self.separation = _separation_planner(cfg)  # None with the paper's rule
         budget = 0 if self.separation is None else len(self.separation.neighbour_ids)
         self.mpc = FormationMpc(cfg.mpc, budget)
@@ -164,9 +164,7 @@ class FormationAgent:
 
     def leg_status(self) -> tuple[int, bool]:
         """(current leg index, settled in it) as published with the own state."""
-        if self.legs is None:
-            return (0, False)
-        st = self.legs.status()
+        st = self.structure.status()
         return (st.index, st.settled)
 
     def _collision_rows(
@@ -277,8 +275,8 @@ class FormationAgent:
             # y(k): the reported position (the observed one lags a constant unmodelled
             # acceleration c by lambda^2 c gap^2 / b, core.state_filter; its increments do not)
             xi[-3:] = own.pos_enu_m
-        if self.legs is not None:  # the leg may change this step (only the references move)
-            self.legs.observe(own.t_s, own.pos_enu_m, neighbours)
+        # The leg may change this step (only the references move).
+        self.structure.observe(own.t_s, own.pos_enu_m, neighbours)
         refs = self._references(own.t_s)
         ref = refs[1:]
         self._slot_enu_m = refs[0]

@@ -10,12 +10,13 @@ from collections.abc import Callable
 
 from mavformation.agent.control import FormationAgent
 from mavformation.agent.ports import MissionLink
+from mavformation.core.leg_reference import LegReference
 
 
 def leg_text(agent: FormationAgent, index: int) -> str:
     """``"leg k/n: name"`` (1-based, as a GCS counts mission items), at most 50 characters."""
-    assert agent.legs is not None
-    legs = agent.legs.legs
+    assert isinstance(agent.structure, LegReference)
+    legs = agent.structure.legs
     return f"leg {index + 1}/{len(legs)}: {legs[index].name}"[:50]
 
 
@@ -23,10 +24,8 @@ def announce_leg(
     agent: FormationAgent, shown: int, t_s: float, link: MissionLink, say: Callable[[str], None]
 ) -> int:
     """Tell the vehicle (and the status stream) when the agent's leg is no longer ``shown``;
-    returns the leg now shown. No-op for a scenario without legs."""
-    if agent.legs is None:
-        return shown
-    index = agent.legs.status().index
+    returns the leg now shown. No-op for a scenario without legs (its one leg is 0)."""
+    index = agent.structure.status().index
     if index != shown:
         text = leg_text(agent, index)
         link.notify(text)

@@ -8,6 +8,8 @@ r_d^(i)(t) = r_d(t) + rho_d^(i).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -17,7 +19,21 @@ from mavformation.core.params import Formation
 F64 = NDArray[np.float64]
 
 
+@dataclass(frozen=True)
+class LegStatus:
+    """This agent's current leg (0-based) and whether it has settled in it (latched)."""
+
+    index: int = 0
+    settled: bool = False
+
+
+_ONE_LEG = LegStatus()
+
+
 class VirtualStructure:
+    """One formation for the whole flight; ``status``/``observe`` are those of
+    core.leg_reference.LegReference for a flight of one leg that never changes."""
+
     def __init__(self, formation: Formation) -> None:
         self._traj = formation.trajectory
         self._offsets = {
@@ -35,6 +51,13 @@ class VirtualStructure:
     @property
     def vehicle_ids(self) -> tuple[int, ...]:
         return tuple(sorted(self._offsets))
+
+    def status(self) -> LegStatus:
+        """Leg 0, never settled (there is no next leg to settle for)."""
+        return _ONE_LEG
+
+    def observe(self, t_s: float, pos_enu_m: F64, peers: Mapping[int, object]) -> None:
+        """No leg to advance."""
 
     def pose(self, t_s: F64) -> tuple[F64, F64]:
         """Structure position (len(t) x 3, ENU m) and heading (len(t), rad) at times t_s."""

@@ -28,7 +28,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from mavformation.core.formation import VirtualStructure
+from mavformation.core.formation import LegStatus, VirtualStructure
 from mavformation.core.legs import Leg
 from mavformation.core.params import Formation, StructureTrajectory
 
@@ -43,14 +43,6 @@ class LegPeer(Protocol):
 
     @property
     def leg_settled(self) -> bool: ...
-
-
-@dataclass(frozen=True)
-class LegStatus:
-    """This agent's current leg (0-based) and whether it has settled in it (latched)."""
-
-    index: int = 0
-    settled: bool = False
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from mavformation.core.leg_reference import LegReference
 from mavformation.scenario.report import Track
 from mavformation.scenario.schema import Scenario
 
@@ -25,7 +26,7 @@ LEGS_FILE = "legs.json"
 
 class _HasLegs(Protocol):
     @property
-    def legs(self) -> Any: ...
+    def structure(self) -> object: ...
 
 
 def write_leg_history(out_dir: Path, scenario: Scenario, agents: Mapping[int, _HasLegs]) -> Path:
@@ -33,9 +34,9 @@ def write_leg_history(out_dir: Path, scenario: Scenario, agents: Mapping[int, _H
     doc = {
         "legs": [leg.name for leg in scenario.legs],
         "began_s": {
-            str(vid): [[k, round(t, 3)] for k, t in a.legs.history]
+            str(vid): [[k, round(t, 3)] for k, t in a.structure.history]
             for vid, a in agents.items()
-            if a.legs is not None
+            if isinstance(a.structure, LegReference)
         },
     }
     path = out_dir / LEGS_FILE
