@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mavformation.core.mpc_batch import MpcBatch, MpcStep
+from mavformation.core.mpc_lone import LoneMpc
 from mavformation.core.mpc_matrices import early_steps, qp_matrices
 from mavformation.core.params import MpcConfig
 from mavformation.core.qp_backends import DaqpBackend, OsqpBackend, QpBackend, SolveStatus
@@ -86,7 +87,7 @@ class FormationMpc:
                 max_iter=cfg.osqp_max_iter if self.rescue is None else cfg.rescue_after_iter,
             )
         self._backend = self.backend  # (the name white-box tests reach the workspace by)
-        self._one: MpcBatch | None = None  # this vehicle as a batch of one (made on first use)
+        self._one: LoneMpc | None = None  # this vehicle's lone step (made on first use)
 
     @property
     def n_variables(self) -> int:
@@ -113,16 +114,9 @@ class FormationMpc:
         predicted step (N, 3) from ``neighbour_motion_bounds``; separation: this step's
         half-spaces (``separation_rule = "halfspace"``, ``core.separation``).
         """
-        if self._one is None:
-            self._one = MpcBatch([self])
-        x, u, r, lo, hi = (
-            _one_row(a) for a in (xi, u_prev_enu_m_s2, ref_enu_m, safe_lo_enu_m, safe_hi_enu_m)
+        one = self._one
+        if one is None:
+            one = self._one = LoneMpc(self)
+        return one.solve_one(
+            xi, u_prev_enu_m_s2, ref_enu_m, safe_lo_enu_m, safe_hi_enu_m, separation
         )
-        return self._one.solve(x, u, r, lo, hi, None if separation is None else (separation,))[0]
-
-
-def _one_row(a: F64) -> F64:
-    """``a`` as a stack of one (a view when it is already float64)."""
-    if isinstance(a, np.ndarray) and a.dtype == np.float64:
-        return a[None]
-    return np.asarray(a, dtype=np.float64)[None]
