@@ -27,7 +27,7 @@ vehicle flew each of them (and held the last one through lost states). It starts
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,12 +45,12 @@ from mavformation.core.constraints import dominant_axes, merged_bounds, merged_m
 from mavformation.core.formation import VirtualStructure
 from mavformation.core.inner_loop import InnerLoopObserver
 from mavformation.core.leg_reference import LegReference
-from mavformation.core.model import incremental_state
+from mavformation.core.model import incremental_state_floats
 from mavformation.core.mpc import FormationMpc, MpcStep, SolveStatus
 from mavformation.core.params import CollisionRule, MpcConfig
 from mavformation.core.separation import SeparationPlanner, SeparationRows
 from mavformation.core.state_filter import PositionObserver
-from mavformation.core.thrust import attitude_from_input, saturate_input
+from mavformation.core.thrust import saturate_floats, thrust_and_quat
 
 __all__ = [
     "HARD_TOL_N", "AgentConfig", "AgentLoop", "FormationAgent", "PendingStep", "StepReport",
@@ -140,7 +140,10 @@ class FormationAgent:
             cfg.mpc.ts_s, cfg.mpc.inner_loop_tau_s, cfg.mpc.inner_loop_delay_steps,
             cfg.mpc.velocity_from_position_tau_s,
         )  # fmt: skip
-        self._pos_prev, self._vel_prev = np.zeros(3), np.zeros(3)
+        self._pos_prev, self._vel_prev = [0.0] * 3, [0.0] * 3  # r, v of x(k-1), floats
+        self._inner_n = self.inner_loop.size
+        # The hold prediction's rows are formed on floats (``_hold_rows``); the rest on arrays.
+        self._float_rows = cfg.mpc.neighbour_prediction == "hold" and self.separation is None
         self.failures = 0
 
     def _stale_margin_m(self, vel_enu_m_s: F64, age_s: float) -> F64:
@@ -170,6 +173,10 @@ class FormationAgent:
     def _collision_rows(
         self, own: OwnState, neighbours: Mapping[int, NeighbourState]
     ) -> tuple[F64, F64, tuple[int, ...], tuple[int, ...], tuple[int, ...]]:
+        if self._float_rows:
+            rows = self._hold_rows(own, neighbours)
+            if rows is not None:
+                return rows
         ids: list[int] = []
         stale: list[int] = []
         missing: list[int] = []
@@ -236,6 +243,73 @@ class FormationAgent:
             lo, hi = merged_bounds(own.pos_enu_m, pos, d, rule_zero)
         return lo, hi, tuple(ids), tuple(stale), tuple(missing)
 
+    def _hold_rows(
+        self, own: OwnState, neighbours: Mapping[int, NeighbourState]
+    ) -> tuple[F64, F64, tuple[int, ...], tuple[int, ...], tuple[int, ...]] | None:
+        """``_collision_rows`` of the hold prediction on floats (a step has a few neighbours:
+        the same IEEE operations as merged_bounds, dominant_axes and ``_stale_margin_m`` on
+        arrays, without their per-call overhead). None when a coordinate is not finite: the
+        array path then keeps numpy's NaN semantics."""
+        mpc = self.cfg.mpc
+        stale_after_s = self.cfg.neighbour_stale_after_s
+        t_s = own.t_s
+        own_p = np.asarray(own.pos_enu_m, dtype=np.float64).tolist()
+        check = own_p[0] + own_p[1] + own_p[2]  # inf or NaN if any coordinate is
+        dominant = mpc.collision_axes == "dominant"
+        ignore = dominant or mpc.zero_axis_rule == "ignore"  # rows of d_a = 0 skipped
+        inf = math.inf
+        lo, hi = [-inf, -inf, -inf], [inf, inf, inf]
+        ids: list[int] = []
+        stale: list[int] = []
+        missing: list[int] = []
+        for nid, d_m, active_from_s in self._rules:
+            if t_s < active_from_s:
+                continue
+            nb = neighbours.get(nid)
+            if nb is None:
+                missing.append(nid)
+                continue
+            age_s = t_s - nb.t_s
+            p = np.asarray(nb.pos_enu_m, dtype=np.float64).tolist()
+            d: Sequence[float] = d_m
+            if age_s > 0.0:  # a late state: dead-reckoned for its age (see _collision_rows)
+                v = np.asarray(nb.vel_enu_m_s, dtype=np.float64).tolist()
+                h = min(age_s, stale_after_s)
+                p = [p[0] + v[0] * h, p[1] + v[1] * h, p[2] + v[2] * h]
+                if age_s > stale_after_s:  # D grown by _stale_margin_m
+                    stale.append(nid)
+                    t = age_s - stale_after_s
+                    grow = 0.5 * (mpc.g_m_s2 * math.tan(math.radians(mpc.phi_max_deg))) * t * t
+                    mx = self.cfg.stale_margin_max_m
+                    d = [d[a] + float(d[a] > 0) * min(abs(v[a]) * t + grow, mx) for a in range(3)]
+            ids.append(nid)
+            check += p[0] + p[1] + p[2] + d[0] + d[1] + d[2]
+            if dominant:  # D on the axis of the largest |rel_a| / d_a only (dominant_axes)
+                best, best_a = -inf, 0  # the first axis of the largest ratio, as argmax
+                for a in range(3):
+                    if d[a] > 0.0:
+                        r = abs(own_p[a] - p[a]) / d[a]
+                        if r > best:
+                            best, best_a = r, a
+                keep = d[best_a] if d[best_a] > 0.0 else 0.0
+                d = [0.0, 0.0, 0.0]
+                d[best_a] = keep
+            for a in range(3):
+                da = d[a]
+                if ignore and da == 0.0:
+                    continue
+                if own_p[a] - p[a] > 0.0:  # (4)-(12): stay above the neighbour on axis a
+                    c = p[a] + da
+                    if c > lo[a]:
+                        lo[a] = c
+                else:
+                    c = p[a] - da
+                    if c < hi[a]:
+                        hi[a] = c
+        if not math.isfinite(check):
+            return None
+        return np.array(lo), np.array(hi), tuple(ids), tuple(stale), tuple(missing)
+
     def step(
         self, own: OwnState, neighbours: Mapping[int, NeighbourState]
     ) -> tuple[AttitudeThrustSetpoint, StepReport]:
@@ -249,27 +323,33 @@ class FormationAgent:
         cfg = self.cfg.mpc
         prev = self._prev
         gap_s = 0.0 if prev is None else own.t_s - prev.t_s
-        # r, v of (23): the vehicle's, or observed from its position (core.state_filter)
-        pos, vel = self.observer.update(
-            own.pos_enu_m, own.vel_enu_m_s, self.inner_loop.previous(), self._u_prev, gap_s
-        )
+        if self.observer.enabled:  # r, v of (23) observed from its position (core.state_filter)
+            pos_a, vel_a = self.observer.update(
+                own.pos_enu_m, own.vel_enu_m_s, self.inner_loop.previous(), self._u_prev, gap_s
+            )
+            pos, vel = pos_a.tolist(), vel_a.tolist()
+        else:  # the vehicle's r, v
+            pos = np.asarray(own.pos_enu_m, dtype=np.float64).tolist()
+            vel = np.asarray(own.vel_enu_m_s, dtype=np.float64).tolist()
+        ts = cfg.ts_s
         if prev is None:  # first step: x(k-1) from the velocity, as if it had been steady
-            prev_pos = pos - vel * cfg.ts_s
+            prev_pos = [pos[a] - vel[a] * ts for a in range(3)]
             prev_vel = vel
         else:
             prev_pos, prev_vel = self._pos_prev, self._vel_prev
-            if gap_s > 0.0 and abs(gap_s - cfg.ts_s) > GAP_TOL_S:
+            if gap_s > 0.0 and abs(gap_s - ts) > GAP_TOL_S:
                 # Delta x of (23) is one step's increment: take the mean rate over the
                 # vehicle's own sample interval (x(k) - x(k-1)) Ts / gap, be the gap a lost
                 # state or the jitter of the vehicle's stream (PX4 SIH: 16-24 ms samples).
-                f = cfg.ts_s / gap_s
-                prev_pos = pos - f * (pos - prev_pos)
-                prev_vel = vel - f * (vel - prev_vel)
-            if gap_s > 1.5 * cfg.ts_s:
+                f = ts / gap_s
+                prev_pos = [pos[a] - f * (pos[a] - prev_pos[a]) for a in range(3)]
+                prev_vel = [vel[a] - f * (vel[a] - prev_vel[a]) for a in range(3)]
+            if gap_s > 1.5 * ts:
                 # The vehicle flew u(k-1) through the missed steps; so does the observer.
-                missed = min(int(round(gap_s / cfg.ts_s)) - 1, MAX_HELD_STEPS)
+                missed = min(int(round(gap_s / ts)) - 1, MAX_HELD_STEPS)
                 self.inner_loop.hold(missed, self._u_prev)
-        xi = incremental_state(pos, vel, prev_pos, prev_vel, self.inner_loop.increment())  # (23)
+        inner = self.inner_loop.increment() if self._inner_n else None
+        xi = incremental_state_floats(pos, vel, prev_pos, prev_vel, inner)  # (23)
         self._pos_prev, self._vel_prev = pos, vel
         if self.observer.enabled:
             # y(k): the reported position (the observed one lags a constant unmodelled
@@ -300,12 +380,13 @@ class FormationAgent:
         )
         ok = acceptable and res.hard_violation_n <= HARD_TOL_N and res.delta_u_finite
         du_clipped = False
+        up = self._u_prev.tolist()
         if ok:
             du = res.delta_u
             if res.delta_u_violation_m_s2 > DELTA_U_TOL_M_S2:  # a stopped iterate: project it
                 du = np.clip(du, -cfg.delta_u_max_m_s2, cfg.delta_u_max_m_s2)
                 du_clipped = True
-            u = self._u_prev + du[:3]
+            step = du[:3].tolist()
             self._plan, self._plan_next = du, 1  # Delta u(k+1..k+M-1) remain
             if self.separation is not None:
                 self.separation.remember_plan(res.predicted_y_enu_m)
@@ -313,26 +394,32 @@ class FormationAgent:
             self.failures += 1
             j = self._plan_next
             if j < cfg.control_horizon_m:
-                u = self._u_prev + self._plan[3 * j : 3 * j + 3]
+                step = self._plan[3 * j : 3 * j + 3].tolist()
                 self._plan_next = j + 1
             else:
-                u = self._u_prev + np.zeros(3)
-        u, saturated = saturate_input(
-            u, cfg.mass_kg, cfg.g_m_s2, math.radians(cfg.phi_max_deg), cfg.f_min_n, cfg.f_max_n
+                step = [0.0, 0.0, 0.0]
+        # u*(k) = u*(k-1) + Delta u*(k), saturated into the true cone; (36)-(38)
+        ux, uy, uz, saturated = saturate_floats(
+            up[0] + step[0], up[1] + step[1], up[2] + step[2], cfg.mass_kg, cfg.g_m_s2,
+            math.radians(cfg.phi_max_deg), cfg.f_min_n, cfg.f_max_n,
+        )  # fmt: skip
+        thrust_n, tilt_rad, q = thrust_and_quat(
+            ux, uy, uz, cfg.mass_kg, cfg.g_m_s2, cfg.heading_enu_rad
         )
-        att = attitude_from_input(u, cfg.mass_kg, cfg.g_m_s2, cfg.heading_enu_rad)  # (36)-(38)
-        self._u_prev = u  # u*(k) = u*(k-1) + Delta u*(k)
-        self.inner_loop.advance(u)
+        u = np.array([ux, uy, uz])
+        self._u_prev = u
+        if self._inner_n:
+            self.inner_loop.advance(u)
         self._prev = own
-        sp = AttitudeThrustSetpoint(own.t_s, att.thrust_n, att.q_enu_flu, own.seq)
+        sp = AttitudeThrustSetpoint(own.t_s, thrust_n, np.array(q), own.seq)
         report = StepReport(
             t_s=own.t_s,
             pos_enu_m=own.pos_enu_m,
             vel_enu_m_s=own.vel_enu_m_s,
             ref_enu_m=p.ref_now_enu_m,
             u_enu_m_s2=u,
-            thrust_n=att.thrust_n,
-            tilt_deg=math.degrees(att.tilt_rad),
+            thrust_n=thrust_n,
+            tilt_deg=math.degrees(tilt_rad),
             status=res.status,
             iterations=res.iterations,
             solve_time_us=res.solve_time_us,

@@ -40,6 +40,15 @@ class VirtualStructure:
             s.vehicle_id: np.asarray(s.offset_m, dtype=np.float64) for s in formation.slots
         }
         self._offsets_f = {k: tuple(v.tolist()) for k, v in self._offsets.items()}
+        c0, s0 = (
+            math.cos(formation.trajectory.heading0_enu_rad),
+            math.sin(formation.trajectory.heading0_enu_rad),
+        )
+        # R_z(psi0) rho^(i) of the straight leg, per vehicle (reference_enu_m)
+        self._line_offsets = {
+            k: np.array((c0 * r0 - s0 * r1, s0 * r0 + c0 * r1, r2))
+            for k, (r0, r1, r2) in self._offsets_f.items()
+        }
         tr = self._traj
         self._origin = np.asarray(tr.origin_enu_m, dtype=np.float64)
         psi0 = tr.heading0_enu_rad
@@ -87,17 +96,17 @@ class VirtualStructure:
     def reference_enu_m(self, vehicle_id: int, t_s: F64) -> F64:
         """r_d^(i)(t) = r_d(t) + R_z(psi(t)) rho^(i) (39)-(42), shape (len(t), 3)."""
         tr = self._traj
-        t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
-        r0, r1, r2 = self._offsets_f[vehicle_id]
+        t = np.asarray(t_s, dtype=np.float64)
+        if t.ndim == 0:
+            t = t.reshape(1)
         if tr.yaw_rate_rad_s == 0.0 or t.max() <= tr.turn_start_s:
             # The straight leg (psi = psi0 at every t): the same sums as below on one row of
             # velocities and one of offsets, without the per-element trigonometry.
-            psi0 = tr.heading0_enu_rad
-            c, s = math.cos(psi0), math.sin(psi0)
             out: F64 = t[:, None] * self._line_vel_row
             out += self._origin
-            out += (c * r0 - s * r1, s * r0 + c * r1, r2)
+            out += self._line_offsets[vehicle_id]
             return out
+        r0, r1, r2 = self._offsets_f[vehicle_id]
         out, _, c_arr, s_arr = self._pose(t)
         out[:, 0] += c_arr * r0 - s_arr * r1
         out[:, 1] += s_arr * r0 + c_arr * r1

@@ -12,6 +12,7 @@ with tau = 0 and d = 0 it is the paper's x and (20)-(21) unchanged.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -149,12 +150,23 @@ def incremental_state(
 ) -> F64:
     """xi(k) = [x(k) - x(k-1); y(k)] of (23), from two measured states (ENU) and, for the
     augmented x, the increment of its inner-loop states (``InnerLoopObserver.increment``)."""
-    # On floats: one array built instead of five (the same IEEE subtractions as on arrays).
     r, v = np.asarray(pos_m, dtype=np.float64).tolist(), np.asarray(vel_m_s).tolist()
     rp, vp = np.asarray(prev_pos_m).tolist(), np.asarray(prev_vel_m_s).tolist()
+    return incremental_state_floats(r, v, rp, vp, inner_delta)
+
+
+def incremental_state_floats(
+    r: Sequence[float],
+    v: Sequence[float],
+    rp: Sequence[float],
+    vp: Sequence[float],
+    inner_delta: F64 | None = None,
+) -> F64:
+    """:func:`incremental_state` from floats: one array built instead of five (the same IEEE
+    subtractions as on arrays)."""
     dx = [r[0] - rp[0], v[0] - vp[0], r[1] - rp[1], v[1] - vp[1], r[2] - rp[2], v[2] - vp[2]]
     if inner_delta is None or inner_delta.size == 0:
-        return np.array(dx + r, dtype=np.float64)
+        return np.array(dx + list(r), dtype=np.float64)
     return np.concatenate([dx, inner_delta, r])
 
 

@@ -64,6 +64,28 @@ def attitude_from_input(
 ) -> ThrustAttitude:
     """Eqs (36)-(38); heading 0 is the paper's zero-heading choice (body x East when level)."""
     ux, uy, uz = np.asarray(u_enu_m_s2, dtype=np.float64).tolist()
+    thrust, tilt, ex, ey, R = _attitude_rows(ux, uy, uz, mass_kg, g_m_s2, heading_enu_rad)
+    return ThrustAttitude(
+        thrust,
+        tilt,
+        np.array([ex, ey, 0.0]),
+        np.array(R).reshape(3, 3),
+        np.array(dcm_to_quat_floats(R)),
+    )
+
+
+def thrust_and_quat(
+    ux: float, uy: float, uz: float, mass_kg: float, g_m_s2: float, heading_enu_rad: float
+) -> tuple[float, float, tuple[float, float, float, float]]:
+    """(|f|, phi, q_enu_flu) of :func:`attitude_from_input` on floats (the per-step path)."""
+    thrust, tilt, _, _, R = _attitude_rows(ux, uy, uz, mass_kg, g_m_s2, heading_enu_rad)
+    return thrust, tilt, dcm_to_quat_floats(R)
+
+
+def _attitude_rows(
+    ux: float, uy: float, uz: float, mass_kg: float, g_m_s2: float, heading_enu_rad: float
+) -> tuple[float, float, float, float, tuple[float, ...]]:
+    """|f| (37), phi (2), e_x, e_y (38) and R_enu_flu row-major, from u on floats."""
     fx, fy, fz = mass_kg * ux, mass_kg * uy, mass_kg * (uz + g_m_s2)  # f (36)
     thrust = math.sqrt(fx * fx + fy * fy + fz * fz)  # |f| (37)
     if thrust <= 0.0:
@@ -76,13 +98,7 @@ def attitude_from_input(
     R = _axis_angle_rows(ex, ey, 0.0, tilt)
     if heading_enu_rad != 0.0:
         R = _mul33(R, _axis_angle_rows(0.0, 0.0, 1.0, heading_enu_rad))
-    return ThrustAttitude(
-        thrust,
-        tilt,
-        np.array([ex, ey, 0.0]),
-        np.array(R).reshape(3, 3),
-        np.array(dcm_to_quat_floats(R)),
-    )
+    return thrust, tilt, ex, ey, R
 
 
 def input_from_attitude(
@@ -108,11 +124,25 @@ def saturate_input(
     inscribed pyramid, so this acts only on solver tolerance or on a fallback command.
     """
     ux, uy, uz = np.asarray(u_enu_m_s2, dtype=np.float64).tolist()
+    x, y, z, changed = saturate_floats(ux, uy, uz, mass_kg, g_m_s2, phi_max_rad, f_min_n, f_max_n)
+    return np.array([x, y, z]), changed
+
+
+def saturate_floats(
+    ux: float,
+    uy: float,
+    uz: float,
+    mass_kg: float,
+    g_m_s2: float,
+    phi_max_rad: float,
+    f_min_n: float,
+    f_max_n: float,
+) -> tuple[float, float, float, bool]:
+    """:func:`saturate_input` on floats: (ux, uy, uz, changed)."""
     fx, fy, fz0 = mass_kg * ux, mass_kg * uy, mass_kg * (uz + g_m_s2)  # (36)
     fz = min(max(fz0, f_min_n), f_max_n * math.cos(phi_max_rad))
     fxy = math.hypot(fx, fy)
     fxy_max = fz * math.tan(phi_max_rad)
     scale = fxy_max / fxy if fxy > fxy_max else 1.0
-    out = np.array([(fx * scale) / mass_kg, (fy * scale) / mass_kg, fz / mass_kg - g_m_s2])
     changed = bool(scale < 1.0 or fz != fz0)
-    return out, changed
+    return (fx * scale) / mass_kg, (fy * scale) / mass_kg, fz / mass_kg - g_m_s2, changed
