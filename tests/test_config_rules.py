@@ -69,9 +69,9 @@ from tests.support.scenario_text import SRC, assert_refused, edit
         ("protection_radius_m = 0.25", "protection_radius_m = 0", "protection_radius_m", "> 0"),
         (
             "vehicle_id = 7\nstart_enu_m",
-            "vehicle_id = 255\nstart_enu_m",
+            "vehicle_id = 65536\nstart_enu_m",
             "vehicles[2].vehicle_id",
-            "must be in [1, 254] (it is the MAVLink system id)",
+            "must be in [1, 65535]",
         ),
     ],
 )

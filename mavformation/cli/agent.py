@@ -9,7 +9,7 @@ from pathlib import Path
 
 from mavformation.cli.common import EXIT_CONFIG, PROFILES, scenario_overrides
 from mavformation.launch.udp_relay import add_fault_arguments, fault_spec_from_args
-from mavformation.scenario.load import load_scenario
+from mavformation.scenario.load import load_scenario, require_mavlink_ids
 from mavlink_common.url import parse_mavlink_url
 
 
@@ -32,6 +32,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(message)s")
     scenario = load_scenario(args.scenario, scenario_overrides(args), airframes=False)
+    require_mavlink_ids(scenario)  # over MAVLink a vehicle id is its system id
     ids = [v.vehicle_id for v in scenario.vehicles]
     try:
         vids = (

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from mavformation.cli.common import PROFILES, positive_int, scenario_overrides
 from mavformation.launch.udp_relay import add_fault_arguments, fault_spec_from_args
-from mavformation.scenario.load import load_scenario
+from mavformation.scenario.load import load_scenario, require_mavlink_ids
 
 
 def _cmd_swarm(args: argparse.Namespace) -> int:
@@ -26,6 +26,7 @@ def _cmd_swarm(args: argparse.Namespace) -> int:
 
         ensure_netns([sys.executable, "-m", "mavformation.cli", *getattr(args, "argv", [])])
     scenario = load_scenario(args.scenario, scenario_overrides(args))
+    require_mavlink_ids(scenario)  # over MAVLink a vehicle id is its system id
     tail = "_sil" if args.vehicles == "sim" else "_" + args.vehicles.replace("-", "_")
     out = Path(args.out) if args.out else Path("runs") / (scenario.name + tail)
     try:

@@ -32,6 +32,8 @@ from mavformation.scenario.convert import (
     show_value,
 )
 from mavformation.scenario.schema import (
+    MAX_MAVLINK_SYSID,
+    MAX_VEHICLE_ID,
     DisturbanceSpec,
     Scenario,
     VehicleSpec,
@@ -65,6 +67,21 @@ class ConfigError(ValueError):
         self.source = source
         self.key = key
         self.rule = rule
+
+
+def require_mavlink_ids(scenario: Scenario) -> None:
+    """Refuse a scenario whose vehicle ids cannot be MAVLink system ids (1..254): over MAVLink
+    (the SIL swarm, an agent on an autopilot) a vehicle id is its system id. Offline runs take
+    ids up to 65535 (a 1000-vehicle swarm)."""
+    for i, v in enumerate(scenario.vehicles):
+        if v.vehicle_id > MAX_MAVLINK_SYSID:
+            raise ConfigError(
+                scenario.source,
+                f"vehicles[{i}].vehicle_id",
+                f"must be in [1, {MAX_MAVLINK_SYSID}] to fly over MAVLink (it is the vehicle's "
+                f"MAVLink system id; offline runs take ids up to {MAX_VEHICLE_ID}), "
+                f"got {v.vehicle_id}",
+            )
 
 
 def profile_overrides(name: str) -> tuple[str, ...]:

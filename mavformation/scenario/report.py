@@ -89,10 +89,15 @@ def summarize(
     grid, pos = on_grid
     min_sep: dict[str, float] = {}
     min_axis: dict[str, list[float]] = {}
-    for i, j in itertools.combinations(sorted(pos), 2):
-        d = pos[i] - pos[j]
-        min_sep[f"{i}-{j}"] = round(float(np.min(np.linalg.norm(d, axis=1))), 6)
-        min_axis[f"{i}-{j}"] = [round(float(v), 6) for v in np.min(np.abs(d), axis=0)]
+    ids = sorted(pos)
+    stacked = np.stack([pos[i] for i in ids]) if ids else np.zeros((0, 0, 3))  # (V, T, 3)
+    for k, i in enumerate(ids[:-1]):  # vehicle i against every later j at once (same sums)
+        d = stacked[k] - stacked[k + 1 :]  # (J, T, 3): pos[i] - pos[j]
+        sep = np.min(np.linalg.norm(d, axis=2), axis=1).tolist()
+        axis = np.min(np.abs(d), axis=1).tolist()
+        for j, s_m, a_m in zip(ids[k + 1 :], sep, axis, strict=True):
+            min_sep[f"{i}-{j}"] = round(s_m, 6)
+            min_axis[f"{i}-{j}"] = [round(v, 6) for v in a_m]
     track_err: dict[str, float] = {}
     extent: dict[str, dict[str, list[float]]] = {}
     for vid, tr in tracks.items():

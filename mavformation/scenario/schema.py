@@ -22,7 +22,12 @@ DisturbanceKind = Literal["step", "ramp", "gust"]
 DISTURBANCE_KINDS: tuple[DisturbanceKind, ...] = ("step", "ramp", "gust")
 StartMode = Literal["air", "ground"]
 START_MODES: tuple[StartMode, ...] = ("air", "ground")
-MAX_VEHICLE_ID = 254  # MAVLink system ids are 1..255; 255 is by convention a ground station
+# A vehicle id names a vehicle in the swarm (the neighbour payload carries it in 16 bits,
+# adapters/zenoh/wire.py). Over MAVLink it is also the vehicle's system id, 1..254 (255 is by
+# convention a ground station): load.require_mavlink_ids refuses the rest there; offline runs
+# take any id up to MAX_VEHICLE_ID.
+MAX_VEHICLE_ID = 0xFFFF
+MAX_MAVLINK_SYSID = 254
 
 
 def _triple(name: str, value: tuple[float, ...]) -> None:
@@ -34,9 +39,7 @@ def _triple(name: str, value: tuple[float, ...]) -> None:
 
 def _vehicle_id(name: str, value: int) -> None:
     if not 1 <= value <= MAX_VEHICLE_ID:
-        raise ValueError(
-            f"{name}: must be in [1, {MAX_VEHICLE_ID}] (it is the MAVLink system id), got {value}"
-        )
+        raise ValueError(f"{name}: must be in [1, {MAX_VEHICLE_ID}], got {value}")
 
 
 @dataclass(frozen=True)
