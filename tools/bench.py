@@ -31,7 +31,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_targets import bench_big, bench_e2e, targets_table  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
-SECTIONS = ("step", "qp", "offline", "batch", "e2e", "big", "zenoh", "lockstep", "sil", "view")
+SECTIONS = (
+    "step", "instr", "qp", "offline", "batch", "e2e", "big", "zenoh", "lockstep", "sil", "view",
+)  # fmt: skip
 
 
 def _pct(samples_us: list[float]) -> dict[str, float]:
@@ -233,6 +235,11 @@ def main() -> int:
         type=Path,
         help="copy the sections not run (--only) from this earlier bench.json, marked as kept",
     )
+    ap.add_argument(
+        "--instr-base",
+        type=Path,
+        help="instr: also count another tree of the project (tools/bench_instr.py --base)",
+    )
     args = ap.parse_args()
     steps = 300 if args.quick else 2000
     out: dict[str, object] = {
@@ -244,6 +251,12 @@ def main() -> int:
     }
     if "step" in args.only:
         bench_steps(out, steps)
+    if "instr" in args.only:  # instructions per step (callgrind; robust under load)
+        from bench_instr import bench_instr
+
+        print("\nAgent step, instructions per step (callgrind), 6 neighbours")
+        out["step_instructions"] = ins = bench_instr(args.instr_base)
+        print(f"  {ins}")
     if "qp" in args.only:
         bench_qp(out, args.quick)
     if "offline" in args.only:
@@ -285,7 +298,8 @@ def main() -> int:
 
 
 SECTION_KEYS = {
-    "step": ("mpc_step_us",), "qp": ("qp_solve_us",), "offline": ("offline_real_time_factor",),
+    "step": ("mpc_step_us",), "instr": ("step_instructions",), "qp": ("qp_solve_us",),
+    "offline": ("offline_real_time_factor",),
     "batch": ("offline_batch_ab",), "e2e": ("end_to_end",), "big": ("big_swarm",),
     "zenoh": ("zenoh_round_trip",), "lockstep": ("lockstep",), "sil": ("sil_capacity",),
     "view": ("view_step_us",),

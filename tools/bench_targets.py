@@ -65,13 +65,25 @@ sc = load_scenario(Path(sys.argv[4]) / f"{name}.toml")
 c = dataclasses.replace(sc.controller, solver=solver)
 sc = dataclasses.replace(sc, duration_s=dur, settle_time_s=min(sc.settle_time_s, dur / 2),
                          controller=c)
+import mavformation.scenario.offline as offline
+report_s = []
+build_report = offline.build_report
+def timed_report(*a, **k):  # the summary after the flight (its pairs grow as V^2)
+    t = time.perf_counter()
+    try:
+        return build_report(*a, **k)
+    finally:
+        report_s.append(time.perf_counter() - t)
+offline.build_report = timed_report
 with tempfile.TemporaryDirectory() as d:
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     run_scenario(sc, Path(d), plots=False, record_timing=False)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
 rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+flight = wall - sum(report_s)
 print(json.dumps({"rtf": round(dur / wall, 3), "wall_s": round(wall, 1), "flown_s": dur,
-                  "max_rss_mib": round(rss)}))
+                  "cpu_s": round(cpu, 1), "report_s": round(sum(report_s), 1),
+                  "flight_rtf": round(dur / flight, 3), "max_rss_mib": round(rss)}))
 """
 
 
@@ -97,6 +109,13 @@ def _met(ok: bool | None) -> str:
     return "not measured" if ok is None else ("met" if ok else "not met")
 
 
+def _big_figure(key: str, v: dict[str, Any]) -> str:
+    """One large swarm's figures: the whole run's real-time factor (and the flight's alone,
+    without the summary, where measured), its peak memory."""
+    flight = f" (flight alone {v['flight_rtf']}x)" if "flight_rtf" in v else ""
+    return f"{key} {v['rtf']}x{flight}, {v['max_rss_mib']} MiB ({v['flown_s']} s flown)"
+
+
 def targets_table(b: dict[str, Any]) -> str:
     """Markdown: the issue's table with this run's figures (``b``: bench.json's content)."""
     rows = []
@@ -112,10 +131,14 @@ def targets_table(b: dict[str, Any]) -> str:
     ok = None if not r100 else max(r100.values()) >= 5.0
     rows.append(("100 vehicles offline", ">= 5x real time", ours, PEERS["offline_100"], _met(ok)))
     big = _get(b, "big_swarm") or {}
-    ours = ", ".join(f"{k} {v['rtf']}x, {v['max_rss_mib']} MiB ({v['flown_s']} s flown)"
-                     for k, v in big.items()) or "—"  # fmt: skip
-    ok = None if not big else any(v["rtf"] >= 0.5 and v["max_rss_mib"] < 4096 for v in big.values())
-    rows.append(("1000 vehicles offline (largest scenario: 250, MAVLink system ids end at 254)",
+    ours = ", ".join(_big_figure(k, v) for k, v in big.items()) or "—"
+    big1000 = {k: v for k, v in big.items() if k.startswith("grid_1000/")}
+    ok = (
+        None
+        if not big1000
+        else any(v["rtf"] >= 0.5 and v["max_rss_mib"] < 4096 for v in big1000.values())
+    )
+    rows.append(("1000 vehicles offline",
                  ">= 0.5x real time, memory < 4 GiB", ours,
                  PEERS["offline_1000"], _met(ok)))  # fmt: skip
     e2e = _get(b, "end_to_end") or {}
@@ -166,6 +189,40 @@ def targets_table(b: dict[str, Any]) -> str:
     return "\n".join(lines) + f"\n\nMachine: {b.get('machine', '?')}; {load}.\n"
 
 
+def speed_table(b: dict[str, Any]) -> str:
+    """Markdown for docs/speed.md: the step's figures, its instruction count and the large swarms
+    of one bench.json, with the run's load (``make docs-tables`` writes it)."""
+    lines = ["| agent step (paper settings) | p50 us | p99 us | steps that needed the solver |",
+             "| --- | --- | --- | --- |"]  # fmt: skip
+    for key, v in (_get(b, "mpc_step_us") or {}).items():
+        solver, n = key.split("/")
+        lines.append(f"| {solver.upper()}, {n} neighbours | {v['p50']} | {v['p99']} | "
+                     f"{v['solver_steps_pct']} % |")  # fmt: skip
+    ins = _get(b, "step_instructions") or {}
+    if "this_tree" in ins:
+        lines += ["", "| instructions per step (callgrind), 6 neighbours | OSQP | DAQP |",
+                  "| --- | --- | --- |"]  # fmt: skip
+        for label, name in (("base", "before this work"), ("this_tree", "this tree")):
+            if label in ins:
+                r = ins[label]
+                lines.append(f"| {name} | {r['osqp/6']:,} | {r['daqp/6']:,} |")
+    big = _get(b, "big_swarm") or {}
+    if big:
+        lines += ["", "| large swarm offline (DAQP) | flown s | real-time factor | flight alone "
+                  "| summary s | CPU s | peak memory MiB |",
+                  "| --- | --- | --- | --- | --- | --- | --- |"]  # fmt: skip
+        for k, v in big.items():
+            lines.append(f"| {k.split('/')[0]} | {v['flown_s']} | {v['rtf']}x | "
+                         f"{v.get('flight_rtf', '—')}x | {v.get('report_s', '—')} | "
+                         f"{v.get('cpu_s', '—')} | {v['max_rss_mib']} |")  # fmt: skip
+    start, end = b.get("load_avg_1min_start"), b.get("load_avg_1min_end")
+    kept = b.get("kept")
+    note = f"load average {start} at the start, {end} at the end"
+    if isinstance(kept, dict):
+        note += f" ({', '.join(kept['sections'])} kept from an earlier run)"
+    return "\n".join(lines) + f"\n\nMachine: {b.get('machine', '?')}; {note}.\n"
+
+
 def bench_e2e(out: dict[str, Any], quick: bool) -> None:
     print("\nEnd to end: `mavformation scenario run paper_fig9b.toml` in a fresh process (s)")
     runs = 1 if quick else 3
@@ -180,10 +237,11 @@ def bench_e2e(out: dict[str, Any], quick: bool) -> None:
 
 def bench_big(out: dict[str, Any], quick: bool) -> None:
     flown = 0.2 if quick else 1.0
-    print(f"\nLarge swarm offline: grid_250, {flown} s flown, fresh process")
-    r = big_swarm("grid_250", "daqp", flown)
-    out["big_swarm"] = {"grid_250/daqp": r}
-    print(f"  {r}")
+    out["big_swarm"] = res = {}
+    for name in ("grid_250", "grid_1000"):
+        print(f"\nLarge swarm offline: {name}, {flown} s flown, fresh process")
+        res[f"{name}/daqp"] = r = big_swarm(name, "daqp", flown)
+        print(f"  {r}")
 
 
 if __name__ == "__main__":

@@ -265,6 +265,19 @@ def bench_table() -> str:
     return targets_table(json.loads(BENCH_JSON.read_text()))
 
 
+SPEED_MD = REPO / "docs" / "speed.md"
+
+
+def speed_table() -> str:
+    """docs/speed.md's figures from the committed docs/bench.json."""
+    import json
+
+    sys.path.insert(0, str(REPO / "tools"))
+    from bench_targets import speed_table as table
+
+    return table(json.loads(BENCH_JSON.read_text()))
+
+
 def render(text: str, run_dir: RunDir) -> str:
     text = replace_section(text, "paper", paper_table(run_dir))
     text = replace_section(text, "bench", bench_table())
@@ -280,14 +293,19 @@ def main(argv: list[str] | None = None) -> int:
     text = a.readme.read_text()
     with tempfile.TemporaryDirectory(prefix="docs_tables_") as tmp:
         new = render(text, offline_runs(Path(tmp), a.runs))
+    speed = SPEED_MD.read_text()
+    new_speed = replace_section(speed, "speed", speed_table())
     if a.check:
-        if new != text:
-            print(f"{a.readme}: generated sections out of date (run make docs-tables)")
+        if new != text or new_speed != speed:
+            print(f"{a.readme} or {SPEED_MD}: generated sections out of date (make docs-tables)")
             return 1
         return 0
     if new != text:
         a.readme.write_text(new)
         print(f"{a.readme}: generated sections rewritten")
+    if new_speed != speed:
+        SPEED_MD.write_text(new_speed)
+        print(f"{SPEED_MD}: generated section rewritten")
     return 0
 
 
