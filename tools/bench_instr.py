@@ -19,6 +19,7 @@ import re
 import shutil
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 STEPS_SHORT, STEPS_LONG = 100, 600
@@ -67,17 +68,24 @@ def instructions_per_step(tree: Path | None, n_neighbours: int, solver: str) -> 
     return round((long - short) / (STEPS_LONG - STEPS_SHORT))
 
 
-def bench_instr(base: Path | None = None) -> dict[str, object]:
-    """{"this_tree": {"osqp/6": n, "daqp/6": n}, "base": {...} (with ``base``)}; {} without
-    valgrind."""
+def bench_instr(
+    base: Path | None = None, solvers: tuple[str, ...] = ("osqp", "daqp")
+) -> dict[str, object]:
+    """{"this_tree": {"osqp/6": n, ...}, "base": {...} (with ``base``)}; the trees are counted
+    side by side (two processes: a count does not depend on the load)."""
     if shutil.which("valgrind") is None:
         return {"skipped": "valgrind not installed"}
     trees: list[tuple[str, Path | None]] = [("this_tree", None)]
     if base is not None:
         trees.append(("base", base))
     out: dict[str, object] = {"steps": [STEPS_SHORT, STEPS_LONG]}
-    for label, tree in trees:
-        out[label] = {f"{s}/6": instructions_per_step(tree, 6, s) for s in ("osqp", "daqp")}
+    with ThreadPoolExecutor(len(trees)) as pool:
+        jobs = {
+            label: {f"{s}/6": pool.submit(instructions_per_step, tree, 6, s) for s in solvers}
+            for label, tree in trees
+        }
+        for label, counts in jobs.items():
+            out[label] = {k: f.result() for k, f in counts.items()}
     if base is not None:
         out["base_dir"] = str(base)
     return out
@@ -86,8 +94,9 @@ def bench_instr(base: Path | None = None) -> dict[str, object]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--base", type=Path, help="another tree of the project to count the same way")
+    ap.add_argument("--solvers", nargs="+", default=["osqp", "daqp"], choices=["osqp", "daqp"])
     args = ap.parse_args()
-    print(json.dumps(bench_instr(args.base), indent=2))
+    print(json.dumps(bench_instr(args.base, tuple(args.solvers)), indent=2))
     return 0
 
 

@@ -205,16 +205,19 @@ def speed_table(b: dict[str, Any]) -> str:
         for label, name in (("base", "before this work"), ("this_tree", "this tree")):
             if label in ins:
                 r = ins[label]
-                lines.append(f"| {name} | {r['osqp/6']:,} | {r['daqp/6']:,} |")
+                cells = [f"{r[k]:,}" if k in r else "—" for k in ("osqp/6", "daqp/6")]
+                lines.append(f"| {name} | {' | '.join(cells)} |")
     big = _get(b, "big_swarm") or {}
     if big:
         lines += ["", "| large swarm offline (DAQP) | flown s | real-time factor | flight alone "
-                  "| summary s | CPU s | peak memory MiB |",
-                  "| --- | --- | --- | --- | --- | --- | --- |"]  # fmt: skip
+                  "| summary s | CPU s | flown s / CPU s | peak memory MiB |",
+                  "| --- | --- | --- | --- | --- | --- | --- | --- |"]  # fmt: skip
         for k, v in big.items():
+            cpu = v.get("cpu_s")
+            per_cpu = "—" if not cpu else f"{v['flown_s'] / cpu:.3f}"
             lines.append(f"| {k.split('/')[0]} | {v['flown_s']} | {v['rtf']}x | "
                          f"{v.get('flight_rtf', '—')}x | {v.get('report_s', '—')} | "
-                         f"{v.get('cpu_s', '—')} | {v['max_rss_mib']} |")  # fmt: skip
+                         f"{cpu or '—'} | {per_cpu} | {v['max_rss_mib']} |")  # fmt: skip
     start, end = b.get("load_avg_1min_start"), b.get("load_avg_1min_end")
     kept = b.get("kept")
     note = f"load average {start} at the start, {end} at the end"

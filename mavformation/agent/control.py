@@ -27,18 +27,18 @@ vehicle flew each of them (and held the last one through lost states). It starts
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
+from mavformation.agent.hold_rows import hold_rows
+from mavformation.agent.loop import AgentLoop
 from mavformation.agent.ports import (
     AttitudeThrustSetpoint,
-    NeighbourBus,
     NeighbourState,
     OwnState,
-    VehicleLink,
 )
 from mavformation.agent.step_types import PendingStep, StepReport
 from mavformation.core.constraints import dominant_axes, merged_bounds, merged_motion_bounds
@@ -246,69 +246,11 @@ class FormationAgent:
     def _hold_rows(
         self, own: OwnState, neighbours: Mapping[int, NeighbourState]
     ) -> tuple[F64, F64, tuple[int, ...], tuple[int, ...], tuple[int, ...]] | None:
-        """``_collision_rows`` of the hold prediction on floats (a step has a few neighbours:
-        the same IEEE operations as merged_bounds, dominant_axes and ``_stale_margin_m`` on
-        arrays, without their per-call overhead). None when a coordinate is not finite: the
-        array path then keeps numpy's NaN semantics."""
-        mpc = self.cfg.mpc
-        stale_after_s = self.cfg.neighbour_stale_after_s
-        t_s = own.t_s
-        own_p = np.asarray(own.pos_enu_m, dtype=np.float64).tolist()
-        check = own_p[0] + own_p[1] + own_p[2]  # inf or NaN if any coordinate is
-        dominant = mpc.collision_axes == "dominant"
-        ignore = dominant or mpc.zero_axis_rule == "ignore"  # rows of d_a = 0 skipped
-        inf = math.inf
-        lo, hi = [-inf, -inf, -inf], [inf, inf, inf]
-        ids: list[int] = []
-        stale: list[int] = []
-        missing: list[int] = []
-        for nid, d_m, active_from_s in self._rules:
-            if t_s < active_from_s:
-                continue
-            nb = neighbours.get(nid)
-            if nb is None:
-                missing.append(nid)
-                continue
-            age_s = t_s - nb.t_s
-            p = np.asarray(nb.pos_enu_m, dtype=np.float64).tolist()
-            d: Sequence[float] = d_m
-            if age_s > 0.0:  # a late state: dead-reckoned for its age (see _collision_rows)
-                v = np.asarray(nb.vel_enu_m_s, dtype=np.float64).tolist()
-                h = min(age_s, stale_after_s)
-                p = [p[0] + v[0] * h, p[1] + v[1] * h, p[2] + v[2] * h]
-                if age_s > stale_after_s:  # D grown by _stale_margin_m
-                    stale.append(nid)
-                    t = age_s - stale_after_s
-                    grow = 0.5 * (mpc.g_m_s2 * math.tan(math.radians(mpc.phi_max_deg))) * t * t
-                    mx = self.cfg.stale_margin_max_m
-                    d = [d[a] + float(d[a] > 0) * min(abs(v[a]) * t + grow, mx) for a in range(3)]
-            ids.append(nid)
-            check += p[0] + p[1] + p[2] + d[0] + d[1] + d[2]
-            if dominant:  # D on the axis of the largest |rel_a| / d_a only (dominant_axes)
-                best, best_a = -inf, 0  # the first axis of the largest ratio, as argmax
-                for a in range(3):
-                    if d[a] > 0.0:
-                        r = abs(own_p[a] - p[a]) / d[a]
-                        if r > best:
-                            best, best_a = r, a
-                keep = d[best_a] if d[best_a] > 0.0 else 0.0
-                d = [0.0, 0.0, 0.0]
-                d[best_a] = keep
-            for a in range(3):
-                da = d[a]
-                if ignore and da == 0.0:
-                    continue
-                if own_p[a] - p[a] > 0.0:  # (4)-(12): stay above the neighbour on axis a
-                    c = p[a] + da
-                    if c > lo[a]:
-                        lo[a] = c
-                else:
-                    c = p[a] - da
-                    if c < hi[a]:
-                        hi[a] = c
-        if not math.isfinite(check):
-            return None
-        return np.array(lo), np.array(hi), tuple(ids), tuple(stale), tuple(missing)
+        """``_collision_rows`` of the hold prediction on floats (agent/hold_rows.py)."""
+        c = self.cfg
+        return hold_rows(
+            c.mpc, c.neighbour_stale_after_s, c.stale_margin_max_m, self._rules, own, neighbours
+        )
 
     def step(
         self, own: OwnState, neighbours: Mapping[int, NeighbourState]
@@ -435,45 +377,3 @@ class FormationAgent:
             safe_hi_enu_m=p.safe_hi_enu_m,
         )
         return sp, report
-
-
-class AgentLoop:
-    """The agent on its ports: ``sense`` reads and shares the own state, ``act`` solves and sends.
-
-    Split in two so that lockstep can wait for every neighbour's state of the same step between
-    them (see docs/lockstep.md).
-    """
-
-    def __init__(self, agent: FormationAgent, link: VehicleLink, bus: NeighbourBus) -> None:
-        self.agent = agent
-        self.link = link
-        self.bus = bus
-        self._own: OwnState | None = None
-
-    def sense(self) -> OwnState | None:
-        own = self.link.latest_state()
-        if own is not None:
-            self._own = own
-            self.bus.publish(
-                NeighbourState.of(self.agent.cfg.vehicle_id, own, self.agent.leg_status())
-            )
-        return own
-
-    def act(self) -> StepReport | None:
-        pending = self.begin_act()
-        if pending is None:
-            return None
-        return self.end_act(pending, self.agent.mpc.solve(*pending.qp_args()))
-
-    def begin_act(self) -> PendingStep | None:
-        """``act`` up to the QP (None without a new own state); ``end_act`` completes it."""
-        own, self._own = self._own, None
-        if own is None:
-            return None
-        return self.agent.begin(own, self.bus.neighbours())
-
-    def end_act(self, pending: PendingStep, res: MpcStep) -> StepReport:
-        """``act`` from the QP's solution ``res``: the setpoint sent, the step's report."""
-        sp, report = self.agent.finish(pending, res)
-        self.link.send_setpoint(sp)
-        return report
