@@ -22,6 +22,7 @@ import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+ROOT = Path(__file__).resolve().parent.parent
 STEPS_SHORT, STEPS_LONG = 100, 600
 
 _HARNESS = """
@@ -55,7 +56,9 @@ def _collected(tree: Path | None, n_neighbours: int, solver: str, steps: int) ->
         env["PYTHONPATH"] = str(tree) + os.pathsep + env.get("PYTHONPATH", "")
     cmd = ["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null", sys.executable]
     cmd += ["-c", _HARNESS, str(n_neighbours), solver, str(steps)]
-    out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True).stderr
+    # cwd: ``-c`` puts it first on sys.path, before PYTHONPATH: the tree counted is the cwd's.
+    cwd = tree if tree is not None else ROOT
+    out = subprocess.run(cmd, env=env, cwd=cwd, capture_output=True, text=True, check=True).stderr
     m = re.search(r"Collected : (\d+)", out)
     if m is None:
         raise RuntimeError(f"callgrind printed no count:\n{out[-2000:]}")
