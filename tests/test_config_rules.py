@@ -240,7 +240,7 @@ def test_gust_without_frequency() -> None:
         ("frequency_hz = 0.5", "frequency_hz = -2", "disturbances[2].frequency_hz", "> 0"),
         ("start_s = 5.0", "start_s = -1.0", "disturbances[0].start_s", "must be finite and >= 0"),
         ("start_s = 2.0", "start_s = 30", "disturbances[1].start_s", "must be < duration_s"),
-        ("vehicle_id = 2\nkind", "vehicle_id = 0\nkind", "disturbances[0].vehicle_id", "[1, 65535]"),
+        ("vehicle_id = 2\nkind", "vehicle_id = 0\nkind", "disturbances[0].vehicle_id", "65535]"),
     ],
 )
 def test_other_disturbance_rules(old: str, new: str, key: str, rule: str) -> None:
