@@ -34,9 +34,10 @@ scenario: $(STAMP)
 	$(BIN)/mavformation scenario run $(FILE) --out $(OUT)
 
 # Writes docs/bench.json, from which `make docs-tables` writes README's benchmark targets table.
+# INSTR_BASE=DIR: also count the agent step's instructions of another tree (tools/bench_instr.py).
 bench: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e '.[bench]'
-	$(BIN)/python tools/bench.py --out docs/bench.json
+	$(BIN)/python tools/bench.py --out docs/bench.json $(if $(INSTR_BASE),--instr-base $(INSTR_BASE))
 
 # SIL capacity (real processes, real time): missed control steps and latency per swarm size.
 bench-sil: $(STAMP)
