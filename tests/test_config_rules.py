@@ -69,9 +69,9 @@ from tests.support.scenario_text import SRC, assert_refused, edit
         ("protection_radius_m = 0.25", "protection_radius_m = 0", "protection_radius_m", "> 0"),
         (
             "vehicle_id = 7\nstart_enu_m",
-            "vehicle_id = 255\nstart_enu_m",
+            "vehicle_id = 65536\nstart_enu_m",
             "vehicles[2].vehicle_id",
-            "must be in [1, 254] (it is the MAVLink system id)",
+            "must be in [1, 65535]",
         ),
     ],
 )
@@ -240,7 +240,7 @@ def test_gust_without_frequency() -> None:
         ("frequency_hz = 0.5", "frequency_hz = -2", "disturbances[2].frequency_hz", "> 0"),
         ("start_s = 5.0", "start_s = -1.0", "disturbances[0].start_s", "must be finite and >= 0"),
         ("start_s = 2.0", "start_s = 30", "disturbances[1].start_s", "must be < duration_s"),
-        ("vehicle_id = 2\nkind", "vehicle_id = 0\nkind", "disturbances[0].vehicle_id", "[1, 254]"),
+        ("vehicle_id = 2\nkind", "vehicle_id = 0\nkind", "disturbances[0].vehicle_id", "65535]"),
     ],
 )
 def test_other_disturbance_rules(old: str, new: str, key: str, rule: str) -> None:

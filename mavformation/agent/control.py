@@ -33,24 +33,24 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from mavformation.agent.hold_rows import hold_rows
+from mavformation.agent.loop import AgentLoop
 from mavformation.agent.ports import (
     AttitudeThrustSetpoint,
-    NeighbourBus,
     NeighbourState,
     OwnState,
-    VehicleLink,
 )
 from mavformation.agent.step_types import PendingStep, StepReport
 from mavformation.core.constraints import dominant_axes, merged_bounds, merged_motion_bounds
 from mavformation.core.formation import VirtualStructure
 from mavformation.core.inner_loop import InnerLoopObserver
 from mavformation.core.leg_reference import LegReference
-from mavformation.core.model import incremental_state
+from mavformation.core.model import incremental_state_floats
 from mavformation.core.mpc import FormationMpc, MpcStep, SolveStatus
 from mavformation.core.params import CollisionRule, MpcConfig
 from mavformation.core.separation import SeparationPlanner, SeparationRows, exact_penalty_per_m2
 from mavformation.core.state_filter import PositionObserver
-from mavformation.core.thrust import attitude_from_input, saturate_input
+from mavformation.core.thrust import saturate_floats, thrust_and_quat
 
 __all__ = [
     "HARD_TOL_N", "AgentConfig", "AgentLoop", "FormationAgent", "PendingStep", "StepReport",
@@ -109,9 +109,9 @@ def _separation_planner(cfg: AgentConfig) -> SeparationPlanner | None:
 class FormationAgent:
     def __init__(self, cfg: AgentConfig, structure: VirtualStructure | LegReference) -> None:
         self.cfg = cfg
+        # The references (39)-(42); a scenario with [[legs]]: this agent's own view of the
+        # current leg (core/leg_reference.py), whose status/observe a VirtualStructure no-ops.
         self.structure = structure
-        # A scenario with [[legs]]: this agent's own view of the current leg (core/legs.py).
-        self.legs = structure if isinstance(structure, LegReference) else None
         self.separation = _separation_planner(cfg)  # None with the paper's rule
         budget = 0 if self.separation is None else len(self.separation.neighbour_ids)
         self.mpc = FormationMpc(cfg.mpc, budget)
@@ -141,7 +141,10 @@ class FormationAgent:
             cfg.mpc.ts_s, cfg.mpc.inner_loop_tau_s, cfg.mpc.inner_loop_delay_steps,
             cfg.mpc.velocity_from_position_tau_s,
         )  # fmt: skip
-        self._pos_prev, self._vel_prev = np.zeros(3), np.zeros(3)
+        self._pos_prev, self._vel_prev = [0.0] * 3, [0.0] * 3  # r, v of x(k-1), floats
+        self._inner_n = self.inner_loop.size
+        # The hold prediction's rows are formed on floats (``_hold_rows``); the rest on arrays.
+        self._float_rows = cfg.mpc.neighbour_prediction == "hold" and self.separation is None
         self.failures = 0
 
     def _stale_margin_m(self, vel_enu_m_s: F64, age_s: float) -> F64:
@@ -165,14 +168,16 @@ class FormationAgent:
 
     def leg_status(self) -> tuple[int, bool]:
         """(current leg index, settled in it) as published with the own state."""
-        if self.legs is None:
-            return (0, False)
-        st = self.legs.status()
+        st = self.structure.status()
         return (st.index, st.settled)
 
     def _collision_rows(
         self, own: OwnState, neighbours: Mapping[int, NeighbourState]
     ) -> tuple[F64, F64, tuple[int, ...], tuple[int, ...], tuple[int, ...]]:
+        if self._float_rows:
+            rows = self._hold_rows(own, neighbours)
+            if rows is not None:
+                return rows
         ids: list[int] = []
         stale: list[int] = []
         missing: list[int] = []
@@ -245,6 +250,15 @@ class FormationAgent:
         plan = None if self.separation is None else self.separation.shared_plan()
         return NeighbourState.of(self.cfg.vehicle_id, own, self.leg_status(), plan)
 
+    def _hold_rows(
+        self, own: OwnState, neighbours: Mapping[int, NeighbourState]
+    ) -> tuple[F64, F64, tuple[int, ...], tuple[int, ...], tuple[int, ...]] | None:
+        """``_collision_rows`` of the hold prediction on floats (agent/hold_rows.py)."""
+        c = self.cfg
+        return hold_rows(
+            c.mpc, c.neighbour_stale_after_s, c.stale_margin_max_m, self._rules, own, neighbours
+        )
+
     def step(
         self, own: OwnState, neighbours: Mapping[int, NeighbourState]
     ) -> tuple[AttitudeThrustSetpoint, StepReport]:
@@ -258,34 +272,40 @@ class FormationAgent:
         cfg = self.cfg.mpc
         prev = self._prev
         gap_s = 0.0 if prev is None else own.t_s - prev.t_s
-        # r, v of (23): the vehicle's, or observed from its position (core.state_filter)
-        pos, vel = self.observer.update(
-            own.pos_enu_m, own.vel_enu_m_s, self.inner_loop.previous(), self._u_prev, gap_s
-        )
+        if self.observer.enabled:  # r, v of (23) observed from its position (core.state_filter)
+            pos_a, vel_a = self.observer.update(
+                own.pos_enu_m, own.vel_enu_m_s, self.inner_loop.previous(), self._u_prev, gap_s
+            )
+            pos, vel = pos_a.tolist(), vel_a.tolist()
+        else:  # the vehicle's r, v
+            pos = np.asarray(own.pos_enu_m, dtype=np.float64).tolist()
+            vel = np.asarray(own.vel_enu_m_s, dtype=np.float64).tolist()
+        ts = cfg.ts_s
         if prev is None:  # first step: x(k-1) from the velocity, as if it had been steady
-            prev_pos = pos - vel * cfg.ts_s
+            prev_pos = [pos[a] - vel[a] * ts for a in range(3)]
             prev_vel = vel
         else:
             prev_pos, prev_vel = self._pos_prev, self._vel_prev
-            if gap_s > 0.0 and abs(gap_s - cfg.ts_s) > GAP_TOL_S:
+            if gap_s > 0.0 and abs(gap_s - ts) > GAP_TOL_S:
                 # Delta x of (23) is one step's increment: take the mean rate over the
                 # vehicle's own sample interval (x(k) - x(k-1)) Ts / gap, be the gap a lost
                 # state or the jitter of the vehicle's stream (PX4 SIH: 16-24 ms samples).
-                f = cfg.ts_s / gap_s
-                prev_pos = pos - f * (pos - prev_pos)
-                prev_vel = vel - f * (vel - prev_vel)
-            if gap_s > 1.5 * cfg.ts_s:
+                f = ts / gap_s
+                prev_pos = [pos[a] - f * (pos[a] - prev_pos[a]) for a in range(3)]
+                prev_vel = [vel[a] - f * (vel[a] - prev_vel[a]) for a in range(3)]
+            if gap_s > 1.5 * ts:
                 # The vehicle flew u(k-1) through the missed steps; so does the observer.
-                missed = min(int(round(gap_s / cfg.ts_s)) - 1, MAX_HELD_STEPS)
+                missed = min(int(round(gap_s / ts)) - 1, MAX_HELD_STEPS)
                 self.inner_loop.hold(missed, self._u_prev)
-        xi = incremental_state(pos, vel, prev_pos, prev_vel, self.inner_loop.increment())  # (23)
+        inner = self.inner_loop.increment() if self._inner_n else None
+        xi = incremental_state_floats(pos, vel, prev_pos, prev_vel, inner)  # (23)
         self._pos_prev, self._vel_prev = pos, vel
         if self.observer.enabled:
             # y(k): the reported position (the observed one lags a constant unmodelled
             # acceleration c by lambda^2 c gap^2 / b, core.state_filter; its increments do not)
             xi[-3:] = own.pos_enu_m
-        if self.legs is not None:  # the leg may change this step (only the references move)
-            self.legs.observe(own.t_s, own.pos_enu_m, neighbours)
+        # The leg may change this step (only the references move).
+        self.structure.observe(own.t_s, own.pos_enu_m, neighbours)
         refs = self._references(own.t_s)
         ref = refs[1:]
         self._slot_enu_m = refs[0]
@@ -309,12 +329,13 @@ class FormationAgent:
         )
         ok = acceptable and res.hard_violation_n <= HARD_TOL_N and res.delta_u_finite
         du_clipped = False
+        up = self._u_prev.tolist()
         if ok:
             du = res.delta_u
             if res.delta_u_violation_m_s2 > DELTA_U_TOL_M_S2:  # a stopped iterate: project it
                 du = np.clip(du, -cfg.delta_u_max_m_s2, cfg.delta_u_max_m_s2)
                 du_clipped = True
-            u = self._u_prev + du[:3]
+            step = du[:3].tolist()
             self._plan, self._plan_next = du, 1  # Delta u(k+1..k+M-1) remain
             if self.separation is not None:
                 self.separation.remember_plan(res.predicted_y_enu_m)
@@ -322,26 +343,32 @@ class FormationAgent:
             self.failures += 1
             j = self._plan_next
             if j < cfg.control_horizon_m:
-                u = self._u_prev + self._plan[3 * j : 3 * j + 3]
+                step = self._plan[3 * j : 3 * j + 3].tolist()
                 self._plan_next = j + 1
             else:
-                u = self._u_prev + np.zeros(3)
-        u, saturated = saturate_input(
-            u, cfg.mass_kg, cfg.g_m_s2, math.radians(cfg.phi_max_deg), cfg.f_min_n, cfg.f_max_n
+                step = [0.0, 0.0, 0.0]
+        # u*(k) = u*(k-1) + Delta u*(k), saturated into the true cone; (36)-(38)
+        ux, uy, uz, saturated = saturate_floats(
+            up[0] + step[0], up[1] + step[1], up[2] + step[2], cfg.mass_kg, cfg.g_m_s2,
+            math.radians(cfg.phi_max_deg), cfg.f_min_n, cfg.f_max_n,
+        )  # fmt: skip
+        thrust_n, tilt_rad, q = thrust_and_quat(
+            ux, uy, uz, cfg.mass_kg, cfg.g_m_s2, cfg.heading_enu_rad
         )
-        att = attitude_from_input(u, cfg.mass_kg, cfg.g_m_s2, cfg.heading_enu_rad)  # (36)-(38)
-        self._u_prev = u  # u*(k) = u*(k-1) + Delta u*(k)
-        self.inner_loop.advance(u)
+        u = np.array([ux, uy, uz])
+        self._u_prev = u
+        if self._inner_n:
+            self.inner_loop.advance(u)
         self._prev = own
-        sp = AttitudeThrustSetpoint(own.t_s, att.thrust_n, att.q_enu_flu, own.seq)
+        sp = AttitudeThrustSetpoint(own.t_s, thrust_n, np.array(q), own.seq)
         report = StepReport(
             t_s=own.t_s,
             pos_enu_m=own.pos_enu_m,
             vel_enu_m_s=own.vel_enu_m_s,
             ref_enu_m=p.ref_now_enu_m,
             u_enu_m_s2=u,
-            thrust_n=att.thrust_n,
-            tilt_deg=math.degrees(att.tilt_rad),
+            thrust_n=thrust_n,
+            tilt_deg=math.degrees(tilt_rad),
             status=res.status,
             iterations=res.iterations,
             solve_time_us=res.solve_time_us,
@@ -357,43 +384,3 @@ class FormationAgent:
             safe_hi_enu_m=p.safe_hi_enu_m,
         )
         return sp, report
-
-
-class AgentLoop:
-    """The agent on its ports: ``sense`` reads and shares the own state, ``act`` solves and sends.
-
-    Split in two so that lockstep can wait for every neighbour's state of the same step between
-    them (see docs/lockstep.md).
-    """
-
-    def __init__(self, agent: FormationAgent, link: VehicleLink, bus: NeighbourBus) -> None:
-        self.agent = agent
-        self.link = link
-        self.bus = bus
-        self._own: OwnState | None = None
-
-    def sense(self) -> OwnState | None:
-        own = self.link.latest_state()
-        if own is not None:
-            self._own = own
-            self.bus.publish(self.agent.published(own))
-        return own
-
-    def act(self) -> StepReport | None:
-        pending = self.begin_act()
-        if pending is None:
-            return None
-        return self.end_act(pending, self.agent.mpc.solve(*pending.qp_args()))
-
-    def begin_act(self) -> PendingStep | None:
-        """``act`` up to the QP (None without a new own state); ``end_act`` completes it."""
-        own, self._own = self._own, None
-        if own is None:
-            return None
-        return self.agent.begin(own, self.bus.neighbours())
-
-    def end_act(self, pending: PendingStep, res: MpcStep) -> StepReport:
-        """``act`` from the QP's solution ``res``: the setpoint sent, the step's report."""
-        sp, report = self.agent.finish(pending, res)
-        self.link.send_setpoint(sp)
-        return report

@@ -11,12 +11,13 @@ from collections.abc import Callable
 from mavformation.agent.control import FormationAgent
 from mavformation.agent.mission_protocol import Record
 from mavformation.agent.ports import MissionLink
+from mavformation.core.leg_reference import LegReference
 
 
 def leg_text(agent: FormationAgent, index: int) -> str:
     """``"leg k/n: name"`` (1-based, as a GCS counts mission items), at most 50 characters."""
-    assert agent.legs is not None
-    legs = agent.legs.legs
+    assert isinstance(agent.structure, LegReference)
+    legs = agent.structure.legs
     return f"leg {index + 1}/{len(legs)}: {legs[index].name}"[:50]
 
 
@@ -27,8 +28,6 @@ def announce_leg(
     longer ``shown``; returns the leg now shown. No-op for a scenario without legs. (The leg is
     the step's own, carried by its Record: a poll may take two lockstep steps before its
     actions are done.)"""
-    if agent.legs is None:
-        return shown
     index = rec.leg_index
     if index != shown:
         text = leg_text(agent, index)
