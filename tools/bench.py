@@ -1,6 +1,5 @@
-"""Benchmarks: figures measured in one run, printed as a table and written to bench.json.
-
-    make bench            (or: .venv/bin/python tools/bench.py [--quick])
+"""Benchmarks: figures measured in one run, printed as a table and written to bench.json
+(``make bench``, or ``.venv/bin/python tools/bench.py [--quick]``).
 
 Timing lives here, never in tests: this machine is shared and noisy, so read ratios measured in
 the same run rather than absolute numbers.
