@@ -116,33 +116,18 @@ def ours_on(instances: list[tuple[np.ndarray, ...]], solver: str, rescue: str) -
 
 def zenoh_latency(n: int) -> dict[str, float]:
     """Round trip of a neighbour state between two Zenoh peer buses on loopback, at 50 Hz."""
-    import socket
+    sys.path.insert(0, str(ROOT / "tools"))
+    from bench_plans import peer_pair, round_trip_ms
 
-    from mavformation.adapters.zenoh.bus import ZenohNeighbourBus
-    from mavformation.adapters.zenoh.config import mesh_peer_configs
-    from mavformation.agent.ports import SimClock
-
-    ports = []
-    for _ in range(2):
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            ports.append(s.getsockname()[1])
-    cfgs = mesh_peer_configs([f"tcp/127.0.0.1:{p}" for p in ports])
-    a = ZenohNeighbourBus(1, "bench", cfgs[0], SimClock())
-    b = ZenohNeighbourBus(2, "bench", cfgs[1], SimClock())
+    a, b = peer_pair()
     try:
-        a.wait_present([2], 5.0)
-        b.wait_present([1], 5.0)
         v = np.zeros(3)
         rtt = []
         for k in range(n + 20):
-            t0 = time.perf_counter()
-            a.publish(NeighbourState(1, k * 0.02, v, v, k))
-            if b.wait_for_step(k, [1], 1.0):
-                b.publish(NeighbourState(2, k * 0.02, v, v, k))
-                if a.wait_for_step(k, [2], 1.0) and k >= 20:
-                    rtt.append((time.perf_counter() - t0) * 1e3)
-            time.sleep(max(0.0, 0.02 - (time.perf_counter() - t0)))
+            ms = round_trip_ms(a, b, k, NeighbourState(1, k * 0.02, v, v, k),
+                               NeighbourState(2, k * 0.02, v, v, k))  # fmt: skip
+            if ms is not None and k >= 20:
+                rtt.append(ms)
     finally:
         a.close()
         b.close()

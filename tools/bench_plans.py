@@ -42,8 +42,9 @@ def codec_us(version: int, n: int = 20000) -> tuple[float, float]:
     return enc, dec
 
 
-def round_trips(rounds: int, per_round: int) -> dict[int, list[float]]:
-    """Round-trip times (ms) per payload version, v2 and v3 alternating round by round."""
+def peer_pair() -> tuple[ZenohNeighbourBus, ZenohNeighbourBus]:
+    """Two Zenoh peer buses (vehicles 1 and 2) on free loopback ports, once each sees the other
+    (or after 5 s); the caller closes both."""
     ports = []
     for _ in range(2):
         with socket.socket() as s:
@@ -52,22 +53,40 @@ def round_trips(rounds: int, per_round: int) -> dict[int, list[float]]:
     cfgs = mesh_peer_configs([f"tcp/127.0.0.1:{p}" for p in ports])
     a = ZenohNeighbourBus(1, "bench", cfgs[0], SimClock())
     b = ZenohNeighbourBus(2, "bench", cfgs[1], SimClock())
+    a.wait_present([2], 5.0)
+    b.wait_present([1], 5.0)
+    return a, b
+
+
+def round_trip_ms(
+    a: ZenohNeighbourBus, b: ZenohNeighbourBus, k: int, sa: NeighbourState, sb: NeighbourState
+) -> float | None:
+    """a publishes step ``k`` (``sa``), b answers it (``sb``): the round trip in ms, None when
+    either leg is lost within 1 s; paced to one round per 20 ms (50 Hz)."""
+    t0 = time.perf_counter()
+    rtt_ms = None
+    a.publish(sa)
+    if b.wait_for_step(k, [1], 1.0):
+        b.publish(sb)
+        if a.wait_for_step(k, [2], 1.0):
+            rtt_ms = (time.perf_counter() - t0) * 1e3
+    time.sleep(max(0.0, 0.02 - (time.perf_counter() - t0)))
+    return rtt_ms
+
+
+def round_trips(rounds: int, per_round: int) -> dict[int, list[float]]:
+    """Round-trip times (ms) per payload version, v2 and v3 alternating round by round."""
+    a, b = peer_pair()
     out: dict[int, list[float]] = {2: [], 3: []}
     try:
-        a.wait_present([2], 5.0)
-        b.wait_present([1], 5.0)
         k = 0
         for r in range(rounds):
             version = 2 if r % 2 == 0 else 3
             for i in range(per_round + 5):
                 k += 1
-                t0 = time.perf_counter()
-                a.publish(state(k, 1, version))
-                if b.wait_for_step(k, [1], 1.0):
-                    b.publish(state(k, 2, version))
-                    if a.wait_for_step(k, [2], 1.0) and i >= 5:
-                        out[version].append((time.perf_counter() - t0) * 1e3)
-                time.sleep(max(0.0, 0.02 - (time.perf_counter() - t0)))
+                rtt_ms = round_trip_ms(a, b, k, state(k, 1, version), state(k, 2, version))
+                if rtt_ms is not None and i >= 5:
+                    out[version].append(rtt_ms)
     finally:
         a.close()
         b.close()

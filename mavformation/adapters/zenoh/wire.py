@@ -50,6 +50,7 @@ import struct
 from enum import StrEnum
 
 import numpy as np
+from numpy.typing import NDArray
 
 from mavformation.agent.ports import NeighbourState
 
@@ -183,15 +184,7 @@ def decode_state(buf: bytes) -> NeighbourState:
     floats = (t_s, px, py, pz, vx, vy, vz)
     if not all(map(math.isfinite, floats)):
         raise PayloadError(PayloadReason.NON_FINITE, f"t, pos, vel = {floats}")
-    return NeighbourState(
-        vehicle_id=sender,
-        t_s=t_s,
-        pos_enu_m=_frozen_vec3((px, py, pz)),
-        vel_enu_m_s=_frozen_vec3((vx, vy, vz)),
-        seq=seq,
-        leg_index=leg_index,
-        leg_settled=bool(leg_flags & _SETTLED),
-    )
+    return _state(sender, seq, t_s, (px, py, pz), (vx, vy, vz), leg_index, leg_flags)
 
 
 def payload_size(version: int, plan_points: int = 0) -> int:
@@ -229,17 +222,7 @@ def _decode_v3(buf: bytes) -> NeighbourState:
         raise PayloadError(PayloadReason.PLAN, f"plan offsets of {_MAX_OFFSET_M:g} m or more")
     plan = np.array([px, py, pz]) + offsets.astype(np.float64).reshape(count, 3)
     plan.flags.writeable = False
-    return NeighbourState(
-        vehicle_id=sender,
-        t_s=t_s,
-        pos_enu_m=_frozen_vec3((px, py, pz)),
-        vel_enu_m_s=_frozen_vec3((vx, vy, vz)),
-        seq=seq,
-        leg_index=leg_index,
-        leg_settled=bool(leg_flags & _SETTLED),
-        plan_enu_m=plan,
-        plan_dt_s=float(dt),
-    )
+    return _state(sender, seq, t_s, (px, py, pz), (vx, vy, vz), leg_index, leg_flags, plan, dt)
 
 
 # --- key space -------------------------------------------------------------------------------
@@ -316,3 +299,28 @@ def vehicle_id_from_key(key: str, swarm: str, leaf: str) -> int | None:
         return None
     vid = int(seg)
     return vid if 1 <= vid <= MAX_VEHICLE_ID else None
+
+
+def _state(
+    sender: int,
+    seq: int,
+    t_s: float,
+    pos: tuple[float, float, float],
+    vel: tuple[float, float, float],
+    leg_index: int,
+    leg_flags: int,
+    plan: NDArray[np.float64] | None = None,
+    plan_dt_s: float = 0.0,
+) -> NeighbourState:
+    """The decoded state of every payload version (its fields already checked)."""
+    return NeighbourState(
+        vehicle_id=sender,
+        t_s=t_s,
+        pos_enu_m=_frozen_vec3(pos),
+        vel_enu_m_s=_frozen_vec3(vel),
+        seq=seq,
+        leg_index=leg_index,
+        leg_settled=bool(leg_flags & _SETTLED),
+        plan_enu_m=plan,
+        plan_dt_s=float(plan_dt_s),
+    )
