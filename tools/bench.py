@@ -263,6 +263,9 @@ def main() -> int:
         print("\nLockstep: one sim-vehicles --lockstep process, an agent answering at once")
         out["lockstep"] = lk = lockstep_timing(200 if args.quick else 500)
         print(f"  {lk}")
+        from bench_lockstep_swarm import bench_lockstep_swarm
+
+        bench_lockstep_swarm(out, args.quick)
     if "sil" in args.only:
         bench_sil_capacity(out, args.quick)
     if "view" in args.only:  # the view's cost to the control step (tools/bench_view.py)
@@ -285,7 +288,8 @@ SECTION_KEYS = {
     "step": ("mpc_step_us",), "instr": ("step_instructions",), "qp": ("qp_solve_us",),
     "offline": ("offline_real_time_factor",),
     "batch": ("offline_batch_ab",), "e2e": ("end_to_end",), "big": ("big_swarm",),
-    "zenoh": ("zenoh_round_trip",), "lockstep": ("lockstep",), "sil": ("sil_capacity",),
+    "zenoh": ("zenoh_round_trip",), "lockstep": ("lockstep", "lockstep_swarm"),
+    "sil": ("sil_capacity",),
     "view": ("view_step_us",),
 }  # fmt: skip
 

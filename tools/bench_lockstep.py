@@ -1,12 +1,18 @@
-"""Lockstep timing of a real ``sim-vehicles --lockstep`` process (docs/lockstep.md).
+"""Lockstep timing: a real ``sim-vehicles --lockstep`` process, and a lockstep swarm.
 
 The protocol is tested in tests/simulator/test_mavlink_lockstep.py; its timings live here:
 - steps per second with an agent that answers each state at once (lockstep runs faster than
   real time: > 50 steps/s);
 - the period at which a waiting vehicle re-sends its current state (100 ms);
-- the delay from the last answer to the counted miss, against ``--lockstep-timeout``.
+- the delay from the last answer to the counted miss, against ``--lockstep-timeout``;
+- ``--swarm``: the whole SIL swarm (``mavformation swarm --lockstep``: sim-vehicles, one
+  ``mavformation agent`` per vehicle, Zenoh): its real-time factor while stepping (flown time
+  over the wall time between the first step's state and the last's, from the vehicles' tlogs)
+  and end to end, and the CPU each process kind spends per control step
+  (tools/bench_lockstep_swarm.py).
 
     .venv/bin/python tools/bench_lockstep.py [--steps 500] [--timeout-s 0.5]
+    .venv/bin/python tools/bench_lockstep.py --swarm [tools/scenarios/paper_fig9b.toml]
 """
 
 from __future__ import annotations
@@ -98,7 +104,32 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--steps", type=int, default=500)
     ap.add_argument("--timeout-s", type=float, default=0.5)
+    ap.add_argument(
+        "--swarm",
+        nargs="?",
+        const=str(ROOT / "tools" / "scenarios" / "paper_fig9b.toml"),
+        default=None,
+        metavar="TOML",
+        help="fly this scenario as a lockstep swarm instead (default Fig 9(b))",
+    )
+    ap.add_argument("--runs", type=int, default=1, help="--swarm: fly it this many times")
+    ap.add_argument(
+        "--trees",
+        nargs="+",
+        type=Path,
+        default=[ROOT],
+        metavar="DIR",
+        help="--swarm: fly each run with each tree's code in turn (A/B)",
+    )
     a = ap.parse_args()
+    if a.swarm is not None:
+        from bench_lockstep_swarm import swarm_lockstep
+
+        for _ in range(a.runs):
+            for tree in a.trees:
+                r = swarm_lockstep(Path(a.swarm).resolve(), tree.resolve())
+                print(json.dumps({"tree": str(tree), **r}), flush=True)
+        return 0
     print(json.dumps(lockstep_timing(a.steps, a.timeout_s), indent=2))
     return 0
 

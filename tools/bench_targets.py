@@ -116,6 +116,24 @@ def _big_figure(key: str, v: dict[str, Any]) -> str:
     return f"{key} {v['rtf']}x{flight}, {v['max_rss_mib']} MiB ({v['flown_s']} s flown)"
 
 
+def _lockstep_cells(b: dict[str, Any]) -> tuple[str, str]:
+    """The lockstep row's figure and verdict: the swarm's (tools/bench_lockstep_swarm.py:
+    ``mavformation swarm --lockstep`` of Fig 9(b), MPC agents over MAVLink and Zenoh), beside
+    the vehicle side alone (an instant answerer: an upper bound on the swarm's factor)."""
+    lk, sw = _get(b, "lockstep"), _get(b, "lockstep_swarm")
+    alone = None if not isinstance(lk, dict) else lk.get("real_time_factor")
+    side = "" if alone is None else f"vehicle side alone (instant answers) {alone}x"
+    if not isinstance(sw, dict) or "real_time_factor" not in sw:
+        return (f"{side}; swarm not run" if side else "—"), _met(None)
+    cpu = sw.get("cpu_ms_per_step", {})
+    ours = (
+        f"swarm (Fig 9(b), 3 agents): {sw['real_time_factor']}x while stepping, "
+        f"{sw['end_to_end_factor']}x end to end; CPU per 20 ms step: agent {cpu.get('agent')} ms, "
+        f"sim-vehicles {cpu.get('sim_vehicles')} ms (3 vehicles); {side}"
+    )
+    return ours, _met(sw["real_time_factor"] >= 10.0)
+
+
 def targets_table(b: dict[str, Any]) -> str:
     """Markdown: the issue's table with this run's figures (``b``: bench.json's content)."""
     rows = []
@@ -155,13 +173,8 @@ def targets_table(b: dict[str, Any]) -> str:
     ok = None if sil is None else sil["vehicles"] >= 50
     rows.append(("real-time SIL", "50 vehicles < 1 % missed steps, none failed safe", ours,
                  PEERS["sil"], _met(ok)))  # fmt: skip
-    lk = _get(b, "lockstep")
-    lrtf = None if not isinstance(lk, dict) else lk.get("real_time_factor")
-    # The bench's lockstep section is the vehicle side alone (an instant answerer): an upper
-    # bound on the swarm's factor, not the 3-vehicle swarm with its MPC agents.
-    ours = "—" if lrtf is None else f"vehicle side alone (instant answers): {lrtf}x; swarm not run"
-    rows.append(("lockstep SIL, 3 vehicles", ">= 10x real time", ours, PEERS["lockstep"],
-                 _met(None)))  # fmt: skip
+    ours, verdict = _lockstep_cells(b)
+    rows.append(("lockstep SIL, 3 vehicles", ">= 10x real time", ours, PEERS["lockstep"], verdict))
     lines = [
         "| what | target | ours (this run) | peers (published) | |",
         "| --- | --- | --- | --- | --- |",
