@@ -11,6 +11,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavlink_common.frame_codec import split_datagram
+
 
 def classify_bad(msg: Any) -> str | None:
     """Counter kind of a frame the robust parser could not accept, or None if it is valid."""
@@ -41,7 +43,17 @@ class FrameParser:
         self._datagram = datagram
 
     def parse(self, data: bytes) -> tuple[list[Any], list[tuple[str, str]]]:
-        """The valid messages in ``data`` and the bad ones as (kind, detail)."""
+        """The valid messages in ``data`` and the bad ones as (kind, detail). A datagram of whole
+        MAVLink 2 frames is cut and decoded by mavlink_common/frame_codec.py (the messages
+        pymavlink's parser gives, faster); anything else goes through pymavlink's parser."""
+        if self._datagram and self.codec.buf_len() == 0:
+            msgs = split_datagram(self.codec, data)
+            if msgs is not None:
+                return self._sorted(msgs, [])
+        return self.parse_slow(data)
+
+    def parse_slow(self, data: bytes) -> tuple[list[Any], list[tuple[str, str]]]:
+        """``parse`` through pymavlink's byte-stream parser only."""
         bad: list[tuple[str, str]] = []
         codec = self.codec
         try:
@@ -54,6 +66,12 @@ class FrameParser:
             bad.append(("truncated_frame", f"{leftover} bytes of an incomplete frame dropped"))
             codec.buf, codec.buf_index = bytearray(), 0
             codec.expected_length = mavlink.HEADER_LEN_V1 + 2
+        return self._sorted(msgs, bad)
+
+    @staticmethod
+    def _sorted(
+        msgs: list[Any], bad: list[tuple[str, str]]
+    ) -> tuple[list[Any], list[tuple[str, str]]]:
         good = []
         for m in msgs:
             kind = classify_bad(m)

@@ -97,16 +97,28 @@ def _tlog_window(tlog_dir: Path, flown_s: float) -> tuple[float, float, int]:
 
 
 def _at(samples: list[tuple[float, dict[str, dict[str, float]]]], t: float) -> dict[str, Any]:
-    """Every process's per-thread CPU at wall time ``t``, linear between the two samples."""
-    times = [s[0] for s in samples]
-    i = min(max(bisect.bisect_left(times, t), 1), len(samples) - 1)
-    (t0, a), (t1, b) = samples[i - 1], samples[i]
-    w = 0.0 if t1 <= t0 else min(max((t - t0) / (t1 - t0), 0.0), 1.0)
+    """Every process's per-thread CPU at wall time ``t``: linear between its two samples around
+    ``t``; a process that had ended by then, its last sample (its CPU time at exit, to within a
+    sample); one not yet started, nothing."""
+    series: dict[str, list[tuple[float, dict[str, float]]]] = {}
+    for ts, s in samples:
+        for proc, threads in s.items():
+            series.setdefault(proc, []).append((ts, threads))
     out: dict[str, dict[str, float]] = {}
-    for proc in set(a) | set(b):
-        ta, tb = a.get(proc, {}), b.get(proc, b.get(proc, {}))
-        out[proc] = {k: (1 - w) * ta.get(k, tb.get(k, 0.0)) + w * tb.get(k, ta.get(k, 0.0))
-                     for k in set(ta) | set(tb)}  # fmt: skip
+    for proc, ser in series.items():
+        times = [x[0] for x in ser]
+        i = bisect.bisect_left(times, t)
+        if i == 0:
+            if t < times[0]:
+                continue
+            out[proc] = dict(ser[0][1])
+        elif i >= len(ser):
+            out[proc] = dict(ser[-1][1])
+        else:
+            (t0, a), (t1, b) = ser[i - 1], ser[i]
+            w = (t - t0) / (t1 - t0) if t1 > t0 else 1.0
+            out[proc] = {k: (1 - w) * a.get(k, 0.0) + w * b.get(k, a.get(k, 0.0))
+                         for k in set(a) | set(b)}  # fmt: skip
     return out
 
 
@@ -146,19 +158,17 @@ def swarm_lockstep(scenario: Path, tree: Path = ROOT) -> dict[str, Any]:
         if res.returncode != 0:
             raise RuntimeError(f"swarm exited {res.returncode}:\n{res.stdout}\n{res.stderr}")
         w0, w1, steps = _tlog_window(out / "tlog", flown_s)
+        vehicles = len(list((out / "tlog").glob("vehicle_*.tlog")))
     c0, c1 = _at(samples, w0), _at(samples, w1)
     per_kind: dict[str, float] = {}
     threads: dict[str, dict[str, float]] = {}
-    n_of: dict[str, int] = {}
     for proc in c1:
         kind = proc.split()[0]
-        n_of[kind] = n_of.get(kind, 0) + 1
         for th_name, cpu in c1[proc].items():
             d = cpu - c0.get(proc, {}).get(th_name, 0.0)
             per_kind[kind] = per_kind.get(kind, 0.0) + d
             threads.setdefault(kind, {})
             threads[kind][th_name] = threads[kind].get(th_name, 0.0) + d
-    vehicles = max(n_of.get("agent", 1), 1)  # one agent process per vehicle
     per_step = steps / vehicles  # control steps of one vehicle in the window
 
     def ms(x: float, n: int = 1) -> float:

@@ -15,6 +15,7 @@ from typing import Any, BinaryIO
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_common import signing
+from mavlink_common.frame_codec import pack_v2
 from mavlink_common.framing import FrameParser
 from mavlink_common.links import ByteLink, UdpLink, open_link
 
@@ -126,9 +127,14 @@ class MavLink:
     # ------------------------------------------------------------------ sending
     def send(self, msg: Any) -> None:
         """Pack (MAVLink 2, next sequence number, signed with a key) and send ``msg``."""
+        codec = self.codec
         if self.verifier is not None:
-            signing.advance_outgoing(self.codec)
-        self.codec.send(msg)
+            signing.advance_outgoing(codec)
+            codec.send(msg)
+            return
+        # unsigned: the bytes codec.send packs (mavlink_common/frame_codec.py), fewer lookups
+        self.send_raw(pack_v2(msg, codec.seq, codec.srcSystem, codec.srcComponent))
+        codec.seq = (codec.seq + 1) % 256
 
     def send_raw(self, frame: bytes) -> None:
         self.sent += 1
