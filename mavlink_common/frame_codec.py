@@ -56,7 +56,7 @@ class _Table:
         "arrays",
         "strings",
         "wire",
-        "raw",
+        "payload",
     )
 
     def __init__(self, cls: Any) -> None:
@@ -84,7 +84,14 @@ class _Table:
         self.wire = tuple(wire)
         # fields a class keeps as given under ``_<name>_raw`` (and decoded under ``<name>``)
         src = inspect.getsource(cls.__init__)
-        self.raw = {n: f"_{n}_raw" for n in cls.fieldnames if f"self._{n}_raw = " in src}
+        raw = {n: f"_{n}_raw" for n in cls.fieldnames if f"self._{n}_raw = " in src}
+        # the payload as the class's generated pack() builds it: one struct call on the fields
+        # in wire order, arrays spread (compiled once from the field names)
+        args = []
+        for name, n in self.wire:
+            key = repr(raw.get(name, name))
+            args += [f"d[{key}][{i}]" for i in range(n)] if n else [f"d[{key}]"]
+        self.payload = eval(f"lambda d: pack({', '.join(args)})", {"pack": cls.unpacker.pack})
 
 
 def struct_items(fmt: str) -> list[str]:
@@ -202,15 +209,7 @@ def pack_v2(msg: Any, seq: int, src: int, comp: int) -> bytes:
     t = _BY_CLASS.get(type(msg))
     if t is None:
         t = _BY_CLASS[type(msg)] = _Table(type(msg))
-    values: list[Any] = []
-    d = msg.__dict__
-    for name, n in t.wire:  # as the class's generated pack(): wire order, arrays spread
-        v = d[name] if name not in t.raw else d[t.raw[name]]
-        if n:
-            values.extend(v[:n])
-        else:
-            values.append(v)
-    full = t.pack(*values)
+    full = t.payload(msg.__dict__)
     plen = len(full)
     while plen > 1 and full[plen - 1] == 0:  # MAVLink 2 strips trailing zeros
         plen -= 1

@@ -40,7 +40,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import nnls
 
 F64 = NDArray[np.float64]
 _TINY = 1e-9
@@ -314,6 +313,8 @@ class SeparationPlanner:
         the cone of the rows' inward normals, p = -sum_i lambda_i nu_i with lambda >= 0 (KKT of
         the rows alone); the least clockwise turn out of that cone, plus ``ESCAPE_MARGIN_RAD``,
         lets the vehicle slide along one row's plane, past the other."""
+        from scipy.optimize import nnls  # ~1 s to import: only a deadlock's turn needs it
+
         p = pull_enu[:2] / max(float(np.linalg.norm(pull_enu[:2])), _TINY)
         cone = -normals_enu[:, :2].T  # (2, K)
         for deg in range(181):
