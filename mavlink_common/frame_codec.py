@@ -52,9 +52,7 @@ class _Table:
         "size",
         "unpack",
         "pack",
-        "order",
-        "arrays",
-        "strings",
+        "build",
         "wire",
         "payload",
     )
@@ -64,15 +62,18 @@ class _Table:
         self.crc_extra = bytes([cls.crc_extra])
         self.size = cls.unpacker.size
         self.unpack = cls.unpacker.unpack
-        lengths, order = list(cls.lengths), list(cls.orders)
-        # (wire index, array length or 0) of each field in the class's argument order; as
-        # pymavlink: a field of length 1, or a char[] (one bytes item), is taken as it is
-        self.arrays = sum(lengths) != len(lengths)
-        if self.arrays:
-            self.order = tuple((sum(lengths[:o]), lengths[o]) for o in order)  # (tip, L) per field
-        else:
-            self.order = tuple((o, 1) for o in order)
-        self.strings = "s" in cls.unpacker.format
+        lengths, items = list(cls.lengths), struct_items(cls.unpacker.format)
+        # the message from the unpacked wire tuple w, as pymavlink's decode builds it: the
+        # fields in the class's argument order, an array as a list, a char[] (one bytes item)
+        # without its trailing NULs; compiled once from the class's layout
+        args = []
+        for o in cls.orders:
+            tip, n = sum(lengths[:o]), lengths[o]
+            if items[tip][-1] in "sc":
+                args.append(f"w[{tip}].rstrip(b'\\x00')")
+            else:
+                args.append(f"w[{tip}]" if n == 1 else f"list(w[{tip}:{tip + n}])")
+        self.build = eval(f"lambda w: cls({', '.join(args)})", {"cls": cls})
         self.pack = cls.unpacker.pack
         # (field, elements spread or 0) in wire order; a char[] goes as one bytes item
         fmt = struct_items(cls.unpacker.format)
@@ -159,17 +160,8 @@ def decode_v2(codec: Any, msgbuf: bytearray) -> Any:
         w = t.unpack(payload[: t.size])
     except struct.error as emsg:  # pragma: no cover - the length is checked above
         raise mavlink.MAVError(f"Unable to unpack MAVLink payload: {emsg}") from None
-    if t.arrays:
-        fields: list[Any] = []
-        for tip, length in t.order:
-            f = w[tip]
-            fields.append(f if length == 1 or isinstance(f, bytes) else list(w[tip : tip + length]))
-    else:
-        fields = [w[o] for o, _ in t.order]
-    if t.strings:
-        fields = [f.rstrip(b"\x00") if isinstance(f, bytes) else f for f in fields]
     try:
-        m = t.cls(*fields)
+        m = t.build(w)
     except Exception as emsg:
         raise mavlink.MAVError(
             f"Unable to instantiate MAVLink message of type {t.cls} : {emsg}"

@@ -231,12 +231,28 @@ def speed_table(b: dict[str, Any]) -> str:
             lines.append(f"| {k.split('/')[0]} | {v['flown_s']} | {v['rtf']}x | "
                          f"{v.get('flight_rtf', '—')}x | {v.get('report_s', '—')} | "
                          f"{cpu or '—'} | {per_cpu} | {v['max_rss_mib']} |")  # fmt: skip
+    lines += _lockstep_swarm_rows(_get(b, "lockstep_swarm"))
     start, end = b.get("load_avg_1min_start"), b.get("load_avg_1min_end")
     kept = b.get("kept")
     note = f"load average {start} at the start, {end} at the end"
     if isinstance(kept, dict):
         note += f" ({', '.join(kept['sections'])} kept from an earlier run)"
     return "\n".join(lines) + f"\n\nMachine: {b.get('machine', '?')}; {note}.\n"
+
+
+def _lockstep_swarm_rows(sw: Any) -> list[str]:
+    """docs/speed.md: the lockstep swarm's factor and its CPU per control step by thread."""
+    if not isinstance(sw, dict) or "cpu_ms_per_step" not in sw:
+        return []
+    cpu, th = sw["cpu_ms_per_step"], sw.get("agent_threads_ms_per_step", {})
+    zenoh = round(sum(v for k, v in th.items() if k not in ("main", "python threads")), 3)
+    return ["", "| lockstep swarm, Fig 9(b), 3 vehicles | while stepping | end to end | CPU ms "
+            "per step: one agent (main thread, Python threads, Zenoh's threads) | sim-vehicles "
+            "(3 vehicles) | load |", "| --- | --- | --- | --- | --- | --- |",
+            f"| `tools/bench_lockstep.py --swarm` | {sw['real_time_factor']}x | "
+            f"{sw['end_to_end_factor']}x | {cpu['agent']} ({th.get('main', '—')}, "
+            f"{th.get('python threads', '—')}, {zenoh}) | {cpu['sim_vehicles']} | "
+            f"{sw.get('load_avg_1min', '—')} |"]  # fmt: skip
 
 
 def bench_e2e(out: dict[str, Any], quick: bool) -> None:
