@@ -22,11 +22,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-try:  # the C CRC pymavlink itself uses when it is installed (its x25crc_fast)
-    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
-except ImportError:  # pragma: no cover - pymavlink's pure-Python CRC instead
-    _mcrf4xx = None
-
+# the C CRC pymavlink itself uses when fastcrc is installed (its x25crc_fast), else None
+_MCRF4XX: Any = getattr(mavlink, "mcrf4xx", None)
 MAGIC_V2 = mavlink.PROTOCOL_MARKER_V2
 HEADER_V2 = 10
 SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
@@ -38,8 +35,8 @@ _CRC = struct.Struct("<H")
 
 def crc16(buf: bytes | bytearray) -> int:
     """X.25 / CRC-16/MCRF4XX of ``buf`` (MAVLink's checksum)."""
-    if _mcrf4xx is not None:
-        return int(_mcrf4xx(bytes(buf), 0xFFFF))
+    if _MCRF4XX is not None:
+        return int(_MCRF4XX(bytes(buf), 0xFFFF))
     return int(mavlink.x25crc(buf).crc)
 
 

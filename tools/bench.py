@@ -288,8 +288,8 @@ SECTION_KEYS = {
     "step": ("mpc_step_us",), "instr": ("step_instructions",), "qp": ("qp_solve_us",),
     "offline": ("offline_real_time_factor",),
     "batch": ("offline_batch_ab",), "e2e": ("end_to_end",), "big": ("big_swarm",),
-    "zenoh": ("zenoh_round_trip",), "lockstep": ("lockstep", "lockstep_swarm"),
-    "sil": ("sil_capacity",),
+    "zenoh": ("zenoh_round_trip",), "sil": ("sil_capacity",),
+    "lockstep": ("lockstep", "lockstep_swarm", "mavlink_codec_us_per_step"),
     "view": ("view_step_us",),
 }  # fmt: skip
 

@@ -212,3 +212,8 @@ def bench_lockstep_swarm(out: dict[str, Any], quick: bool) -> None:
               f"{r['flown_s']} s), {r['end_to_end_factor']}x end to end; CPU ms per step "
               f"{r['cpu_ms_per_step']}; load {r['load_avg_1min']}")  # fmt: skip
     out["lockstep_swarm"] = max(runs, key=lambda r: float(r["real_time_factor"]))
+    from bench_mavlink_codec import codec_us_per_step
+
+    print("\nMAVLink framing per lockstep step (CPU us), pymavlink against frame_codec")
+    out["mavlink_codec_us_per_step"] = c = codec_us_per_step(500 if quick else 2000)
+    print(f"  {c}")

@@ -232,6 +232,17 @@ def speed_table(b: dict[str, Any]) -> str:
                          f"{v.get('flight_rtf', '—')}x | {v.get('report_s', '—')} | "
                          f"{cpu or '—'} | {per_cpu} | {v['max_rss_mib']} |")  # fmt: skip
     lines += _lockstep_swarm_rows(_get(b, "lockstep_swarm"))
+    c = _get(b, "mavlink_codec_us_per_step")
+    if isinstance(c, dict):
+        lines += ["", "| MAVLink framing per step, CPU us (tools/bench_mavlink_codec.py) "
+                  "| pymavlink | mavlink_common/frame_codec.py | ratio |",
+                  "| --- | --- | --- | --- |"]  # fmt: skip
+        for side, what in (
+            ("agent", "agent: parse the step's API datagrams, pack the answer"),
+            ("vehicle", "vehicle: pack the step's API streams, parse the answer"),
+        ):
+            lines.append(f"| {what} | {c[side + '/pymavlink']} | {c[side + '/frame_codec']} | "
+                         f"{c[side + '/ratio']}x |")  # fmt: skip
     start, end = b.get("load_avg_1min_start"), b.get("load_avg_1min_end")
     kept = b.get("kept")
     note = f"load average {start} at the start, {end} at the end"
