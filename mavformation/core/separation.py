@@ -313,7 +313,7 @@ class SeparationPlanner:
         the cone of the rows' inward normals, p = -sum_i lambda_i nu_i with lambda >= 0 (KKT of
         the rows alone); the least clockwise turn out of that cone, plus ``ESCAPE_MARGIN_RAD``,
         lets the vehicle slide along one row's plane, past the other."""
-        from scipy.optimize import nnls  # ~1 s to import: only a deadlock's turn needs it
+        from scipy.optimize import nnls  # slow to import: only a deadlock's turn needs it
 
         p = pull_enu[:2] / max(float(np.linalg.norm(pull_enu[:2])), _TINY)
         cone = -normals_enu[:, :2].T  # (2, K)
