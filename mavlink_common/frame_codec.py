@@ -48,7 +48,6 @@ class _Table:
         "crc_extra",
         "size",
         "unpack",
-        "pack",
         "build",
         "wire",
         "payload",
@@ -71,16 +70,15 @@ class _Table:
             else:
                 args.append(f"w[{tip}]" if n == 1 else f"list(w[{tip}:{tip + n}])")
         self.build = eval(f"lambda w: cls({', '.join(args)})", {"cls": cls})
-        self.pack = cls.unpacker.pack
         # (field, elements spread or 0) in wire order; a char[] goes as one bytes item
-        fmt = struct_items(cls.unpacker.format)
         wire, k = [], 0
         for name, n in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True):
-            spread = n if n and not fmt[k].endswith("s") else 0
+            spread = n if n and not items[k].endswith("s") else 0
             wire.append((name, spread))
             k += spread or 1
         self.wire = tuple(wire)
-        # fields a class keeps as given under ``_<name>_raw`` (and decoded under ``<name>``)
+        # fields a class keeps as given under ``_<name>_raw`` (and decoded under ``<name>``),
+        # read from its generated __init__ (pymavlink ships its sources)
         src = inspect.getsource(cls.__init__)
         raw = {n: f"_{n}_raw" for n in cls.fieldnames if f"self._{n}_raw = " in src}
         # the payload as the class's generated pack() builds it: one struct call on the fields
