@@ -25,7 +25,14 @@ from . import F64, MIN_CI_INPUTS, Tally, budget_s, fuzz_settings, mutate_bytes, 
 from .conftest import REPO
 
 SRC = "fuzz.toml"
-FILES = sorted((REPO / "tools" / "scenarios").glob("*.toml"))
+# The corpus: the shipped scenario files. A CI round (no budget) leaves out the generated
+# formations over 64 kB (grid_250, grid_1000: tools/make_formation.py's output, the keys of
+# grid_100 with more slots): the loader takes ~4 ms per vehicle, so a draw of grid_1000 costs
+# what ~400 draws of a paper file cost, for no key or rule the smaller grids lack (ids above 254:
+# the value mutations 256, 2**63 - 1, 10**40). A budgeted run (`make fuzz`) fuzzes every file.
+ALL_FILES = sorted((REPO / "tools" / "scenarios").glob("*.toml"))
+CI_MAX_BYTES = 64_000
+FILES = [f for f in ALL_FILES if budget_s() > 0 or f.stat().st_size < CI_MAX_BYTES]
 TEXTS = [f.read_bytes() for f in FILES]
 DOCS = [tomllib.loads(t.decode()) for t in TEXTS]
 BATCH = 10
