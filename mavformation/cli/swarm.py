@@ -56,6 +56,7 @@ def _cmd_swarm(args: argparse.Namespace) -> int:
         autopilot_bin=_autopilot_bin(args),
         ignore_disturbances=args.ignore_disturbances,
         recording=not args.no_recording,
+        plots=not args.no_plots,
     )
     view_args, close_view = swarm_view(args, scenario)  # --view (docs/view.md)
     try:
@@ -94,6 +95,7 @@ def add_swarm_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     sw.add_argument("--gcs-port", type=int, default=14550)
     sw.add_argument("--zenoh-port-base", type=int, default=7450)
     sw.add_argument("--quiet", action="store_true")
+    sw.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     # Faults: --mavlink-* through a UDP relay per vehicle (both directions), --zenoh-* on every
     # agent's received neighbour states (mavformation/launch/faults.py).
     add_fault_arguments(sw, "mavlink-")

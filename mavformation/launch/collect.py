@@ -84,10 +84,11 @@ def collect(
         (out / "faults.json").write_text(json.dumps(doc, indent=2) + "\n")
     rows = merge_telemetry(out / "agents", out / "telemetry.csv")
     if rows:
-        build_report(out, scenario)
+        build_report(out, scenario, plots=opts.plots)
     print(f"run directory: {out} ({rows} telemetry rows)")
     if rows:
         print(f"  summary: {out / 'summary.json'}")
+    if rows and opts.plots:
         print(f"  plots: {out}/trajectories_xy.png, separation.png, position_time.png")
     if rows and opts.recording:  # recording.rrd from the merged telemetry (docs/view.md)
         from mavformation.view.replay import record_run

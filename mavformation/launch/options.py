@@ -28,6 +28,7 @@ class SwarmOptions:
     extra_vehicle_args: tuple[str, ...] = ()
     extra_agent_args: tuple[str, ...] = ()  # appended to every agent's command (e.g. --view-*)
     recording: bool = False  # recording.rrd from the merged telemetry at collect (docs/view.md)
+    plots: bool = True  # the report's PNG plots at collect (summary.json is always written)
     # Faults (mavformation/launch/faults.py). MAVLink: one UDP relay per vehicle, run by the
     # launcher, between the vehicle's API stream and its agent, the same spec in both directions;
     # the vehicles then send to relay_port_base + i (default api_port_base + 100). Zenoh: applied by

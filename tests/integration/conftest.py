@@ -109,9 +109,11 @@ def swarm_cli_cmd(
     lockstep: bool,
     sets: tuple[str, ...] = (),
     profile: str | None = PROFILE,
+    plots: bool = False,
 ) -> tuple[list[str], str]:
     """``mavformation swarm`` on every port of this test's block, and a note on how it was run;
-    ``profile``: ``--profile`` (None: the scenario file's vehicles)."""
+    ``profile``: ``--profile`` (None: the scenario file's vehicles); ``plots``: the report's PNG
+    plots (off: ~1.3 s of CPU a run that no test but one looks at)."""
     cmd = [
         PY, "-m", "mavformation.cli", "swarm", str(scenario), "--out", str(out), "--quiet",
         "--swarm", swarm, "--api-port-base", str(ports.api_port_base),
@@ -122,6 +124,8 @@ def swarm_cli_cmd(
     ]  # fmt: skip
     if lockstep:
         cmd.append("--lockstep")
+    if not plots:
+        cmd.append("--no-plots")
     if profile is not None:
         cmd += ["--profile", profile]
     for item in sets:

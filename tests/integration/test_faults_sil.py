@@ -37,10 +37,11 @@ NETWORKED = ("controller.neighbour_prediction=constant_velocity",)
 # over 4 seeds, and 0.832-0.981 m with the paper's hold rule.
 TOL_M = 0.03
 T_FROM_S = 6.0  # as offline: the rules come on at 5 s
-# Flown to 16 s of the figure's 20: the push on vehicle 2 ends at 14 s, and the separation it
+# Flown to 15 s of the figure's 20: the push on vehicle 2 ends at 14 s, and the separation it
 # pressed is at its least then (offline: 1.026 m at 14.02 s); once released it recovers (offline
-# >= 1.24 m from 15 s, 1.5 m by 16 s), 0.27 m clear of the bound, which no later second nears.
-DURATION_S = 16.0
+# >= 1.105 m from 14.5 s, >= 1.25 m from 15 s, 1.49 m by 16 s), 0.28 m clear of the bound at the
+# end, which no later second nears.
+DURATION_S = 15.0
 
 
 def _tracks(path: Path) -> dict[int, np.ndarray]:
@@ -64,6 +65,7 @@ def test_fig10_real_time_under_zenoh_and_mavlink_faults(tmp_path: Path) -> None:
         mavlink_faults=FaultSpec(loss=0.10),
         zenoh_faults=FaultSpec(loss=0.20, jitter_ms=50.0),
         fault_seed=5,
+        plots=False,
     )
     rc = run_swarm(sc, opts)  # stops every child it started, on failure too
     out = opts.out_dir

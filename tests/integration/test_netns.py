@@ -9,7 +9,7 @@ route beyond their own subnet, so the agents can reach each other only through t
 mode, connected to it alone. Each vehicle host runs its own ``sim-vehicles --spec`` with that
 vehicle only and its agent (MAVLink on the host's loopback).
 
-Mission: paper_fig9b cut to 12 s in real time (the push on vehicle 2 from 8 s kept). Checked as
+Mission: paper_fig9b cut to 10.5 s in real time (the push on vehicle 2 from 8 s kept). Checked as
 in test_swarm_realtime.py: vehicle 2 keeps 1.45 m - 3 cm from vehicle 1 along y while its rule is
 on, every vehicle within 5 cm of its reference on [7, 8) s. Each host's vehicle clock starts
 when its sim-vehicles is ready, so the hosts' mission clocks differ by the spread of those
@@ -39,7 +39,7 @@ from tests.support.procs import ready_lines
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
-DURATION_S = 12.0
+DURATION_S = 10.5  # the push's dip is all in [8, 10) s (test_swarm_realtime.py: DURATION_S)
 LEAD_S = 6.0  # vehicle seconds before t = 0: three agents start on two cores, via a router
 SEP_TOL_M = 0.03
 CONVERGED_M = 0.05
@@ -99,7 +99,7 @@ def hosts() -> Iterator[Hosts]:
 def test_formation_flies_across_hosts_through_a_router(
     hosts: Hosts, tmp_path: Path, sil: SimpleNamespace
 ) -> None:
-    src = sil.scenario_variant(sil.FIG9B, tmp_path / "fig9b_12s.toml", duration_s=DURATION_S)
+    src = sil.scenario_variant(sil.FIG9B, tmp_path / "fig9b_10s.toml", duration_s=DURATION_S)
     sc = load_scenario(src)
     ports = sil.port_block(5)  # the same block on every host: each has its own loopback
     swarm = "it-netns"

@@ -55,11 +55,16 @@ def test_lockstep_swarm_equals_offline_and_keeps_the_constraint(
 ) -> None:
     ports = sil.port_block(0)
     out = tmp_path / "sil"
-    cmd, how = sil.swarm_cli_cmd(sil.FIG9B, out, ports, "it-lockstep", lockstep=True, profile=None)
+    cmd, how = sil.swarm_cli_cmd(
+        sil.FIG9B, out, ports, "it-lockstep", lockstep=True, profile=None, plots=True
+    )
     rc, wall_s = sil.run_bounded(cmd, tmp_path / "swarm.log", timeout_s=120)
     log = (tmp_path / "swarm.log").read_text()
     print(f"ran: {how}; exit {rc} after {wall_s:.1f} s")
     assert rc == 0, log
+    # The launcher's report, plots included (the other SIL tests run with --no-plots).
+    for name in ("summary.json", "trajectories_xy.png", "separation.png", "position_time.png"):
+        assert (out / name).stat().st_size > 0, name
 
     # Every row (t, vehicle) in both runs, positions within OSQP_EQUAL_M.
     diff_m, only = sil.compare_runs(offline_fig9b, out / "telemetry.csv")

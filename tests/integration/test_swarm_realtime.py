@@ -1,6 +1,6 @@
 """paper_fig9b in real time (the launcher's default) keeps its constraint and converges.
 
-A 14 s variant of paper_fig9b.toml (the disturbance kept: -1.4 N on vehicle 2 from 8 s) through
+A 10.5 s variant of paper_fig9b.toml (the disturbance kept: -1.4 N on vehicle 2 from 8 s) through
 ``run_swarm`` in this process, with every port of the test's own block: one sim-vehicles process
 stepping on the wall clock, three agents solving on every LOCAL_POSITION_NED, Zenoh peers. The
 agents fly in two hosts (``--vehicles-per-process 2``: {1, 2} sharing a Zenoh session, {3} alone,
@@ -34,7 +34,10 @@ from mavformation.scenario.load import load_scenario
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
-DURATION_S = 14.0
+# 10.5 s: the push's dip is all in [8, 10) s (offline: within 1 cm of 3.45 m from 8.38 s, least
+# 3.4443 m at 8.76 s; from 10 s on y2 >= 3.4865 m, 3.7 cm clear of the bound, back at 3.50 m by
+# 12 s), and Fig 8's convergence is checked on [7, 8) s.
+DURATION_S = 10.5
 SEP_TOL_M = 0.03
 CONVERGED_M = 0.05
 
@@ -42,7 +45,7 @@ CONVERGED_M = 0.05
 @pytest.fixture(scope="module")
 def realtime_run(tmp_path_factory: pytest.TempPathFactory, sil: SimpleNamespace) -> Path:
     tmp = tmp_path_factory.mktemp("realtime")
-    src = sil.scenario_variant(sil.FIG9B, tmp / "fig9b_14s.toml", duration_s=DURATION_S)
+    src = sil.scenario_variant(sil.FIG9B, tmp / "fig9b_10s.toml", duration_s=DURATION_S)
     ports = sil.port_block(1)
     out = tmp / "sil"
     t0 = time.monotonic()
@@ -139,7 +142,8 @@ def test_realtime_telemetry_starts_at_the_start_positions(
     for v in sc.vehicles:
         t = tr[v.vehicle_id]
         at0 = int(np.sum(t[:, 0] == 0.0))
+        # one row per (t, vehicle), as offline and in lockstep (none: the first row's t is said)
+        assert at0 == 1, f"vehicle {v.vehicle_id}: {at0} rows at t = 0, first at {t[0, 0]} s"
         drift = float(np.linalg.norm(t[t[:, 0] == 0.0][-1, 1:4] - np.array(v.start_enu_m)))
         print(f"vehicle {v.vehicle_id}: {at0} rows at t = 0, {drift * 100:.1f} cm from start there")
-        assert at0 == 1  # one row per (t, vehicle), as offline and in lockstep
         assert drift <= 0.01  # origin quantisation (< 1 cm) only

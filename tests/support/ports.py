@@ -63,6 +63,9 @@ class PortBlock:
         return f"tcp/{host}:{self.zenoh_port_base + i}"
 
     def swarm_options(self, out_dir: Path, swarm: str, **kw: Any) -> SwarmOptions:
+        """The launcher's options on this block; without the report's PNG plots unless asked
+        (``plots=True``): no test here looks at them (the launcher's are checked once,
+        tests/integration/test_swarm_lockstep.py), and they cost ~1.3 s of CPU a run."""
         return SwarmOptions(
             out_dir=out_dir,
             swarm_name=swarm,
@@ -71,7 +74,7 @@ class PortBlock:
             gcs_port=self.gcs_port,
             gcs_local_base=self.gcs_local_base,
             zenoh_port_base=self.zenoh_port_base,
-            **({"relay_port_base": self.relay_port_base} | kw),
+            **({"relay_port_base": self.relay_port_base, "plots": False} | kw),
         )
 
     def vehicle_args(self) -> list[str]:
