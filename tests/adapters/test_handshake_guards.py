@@ -26,9 +26,10 @@ class ScriptedAutopilot:
     and GPS_GLOBAL_ORIGIN (``origin``), PARAM_REQUEST_READ for MPC_THR_HOVER, ACCEPTED for every
     command; records every parameter name it was asked for."""
 
-    def __init__(self, link_port: int, origin: GeoPoint, uid: int) -> None:
+    def __init__(self, link_port: int, origin: GeoPoint, uid: int, drop_versions: int = 0) -> None:
         self.dest = ("127.0.0.1", link_port)
         self.origin, self.uid = origin, uid
+        self.drop_versions = drop_versions  # AUTOPILOT_VERSION requests lost on the way
         self.asked: list[str] = []
         self.commands: list[int] = []
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -58,6 +59,9 @@ class ScriptedAutopilot:
             self.commands.append(m.command)
             self.send(mavlink.MAVLink_command_ack_message(m.command, 0, 0, 0, 245, 191))
             if m.command == mavlink.MAV_CMD_REQUEST_MESSAGE and int(m.param1) == 148:
+                if self.drop_versions > 0:
+                    self.drop_versions -= 1
+                    return
                 self.send(
                     mavlink.MAVLink_autopilot_version_message(
                         mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE, 0, 0, 0, 0,
@@ -98,12 +102,14 @@ def _free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _connect(origin: GeoPoint, uid: int, **cfg: Any) -> tuple[ScriptedAutopilot, Any]:
+def _connect(
+    origin: GeoPoint, uid: int, drop_versions: int = 0, **cfg: Any
+) -> tuple[ScriptedAutopilot, Any]:
     port = _free_udp_port()
     link = MavlinkVehicleLink(
         MavlinkLinkConfig(mass_kg=1.0, world_ref=WORLD, listen_port=port, **cfg)
     )
-    ap = ScriptedAutopilot(port, origin, uid)
+    ap = ScriptedAutopilot(port, origin, uid, drop_versions)
     try:
         return ap, link.connect(timeout_s=10.0)
     except LinkError as exc:
@@ -148,4 +154,15 @@ def test_sim_parameters_are_asked_only_of_sim_vehicles() -> None:
     sim, info = _connect(near, uid=(SIM_UID_TAG << 40) | 1)
     assert not isinstance(info, LinkError), info
     assert info.simulator
+    assert {"SIM_LOCKSTEP", "SIM_STEP_MS", "SIM_THR_SEMANTIC"} <= set(sim.asked)
+
+
+def test_a_lost_autopilot_version_is_asked_again() -> None:
+    """A lossy link (the fault relay drops 10 % each way) can lose the request or its answer;
+    taking the vehicle for a real autopilot would refuse a simulated disturbance (exit 2)."""
+    near = geodetic_from_enu(WORLD, 3.0, 4.0, 0.0)
+    sim, info = _connect(near, uid=(SIM_UID_TAG << 40) | 1, drop_versions=2)
+    assert not isinstance(info, LinkError), info
+    assert info.simulator
+    assert sim.drop_versions == 0
     assert {"SIM_LOCKSTEP", "SIM_STEP_MS", "SIM_THR_SEMANTIC"} <= set(sim.asked)

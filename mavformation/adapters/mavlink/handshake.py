@@ -209,7 +209,11 @@ def run_handshake(
             s.request_message(MSG_HEARTBEAT)
     assert v.sysid is not None and v.autopilot is not None
     kind = _kind(cfg.autopilot, v.autopilot)
-    if v.capabilities is None:
+    # AUTOPILOT_VERSION's uid tells our simulator from a real autopilot (a scenario disturbance
+    # is refused on the latter): asked again like a command, as a lossy link can drop either way.
+    for _ in range(1 + cfg.command_retries):
+        if v.capabilities is not None or left() <= 0.0:
+            break
         s.request_message(MSG_AUTOPILOT_VERSION)
         s.wait(lambda: v.capabilities is not None, min(cfg.optional_param_timeout_s, left()))
     s.bytewise = _bytewise(v.capabilities, kind)
