@@ -42,6 +42,7 @@ from mavformation.agent.ports import (
 )
 from mavformation.agent.step_types import PendingStep, StepReport
 from mavformation.core.constraints import dominant_axes, merged_bounds, merged_motion_bounds
+from mavformation.core.disturbance import DisturbanceObserver
 from mavformation.core.formation import VirtualStructure
 from mavformation.core.inner_loop import InnerLoopObserver
 from mavformation.core.leg_reference import LegReference
@@ -140,6 +141,11 @@ class FormationAgent:
         self.observer = PositionObserver(
             cfg.mpc.ts_s, cfg.mpc.inner_loop_tau_s, cfg.mpc.inner_loop_delay_steps,
             cfg.mpc.velocity_from_position_tau_s,
+        )  # fmt: skip
+        # r, v and an unseen acceleration d held over the horizon (core.disturbance), if on.
+        self.disturbance = DisturbanceObserver(
+            cfg.mpc.ts_s, cfg.mpc.inner_loop_tau_s, cfg.mpc.inner_loop_delay_steps,
+            cfg.mpc.disturbance_observer_tau_s,
         )  # fmt: skip
         self._pos_prev, self._vel_prev = [0.0] * 3, [0.0] * 3  # r, v of x(k-1), floats
         self._inner_n = self.inner_loop.size
@@ -272,8 +278,10 @@ class FormationAgent:
         cfg = self.cfg.mpc
         prev = self._prev
         gap_s = 0.0 if prev is None else own.t_s - prev.t_s
-        if self.observer.enabled:  # r, v of (23) observed from its position (core.state_filter)
-            pos_a, vel_a = self.observer.update(
+        offset_free = self.disturbance.enabled
+        est = self.disturbance if offset_free else self.observer
+        if est.enabled:  # r, v (and d) of (23) from its position (core.disturbance, state_filter)
+            pos_a, vel_a = est.update(
                 own.pos_enu_m, own.vel_enu_m_s, self.inner_loop.previous(), self._u_prev, gap_s
             )
             pos, vel = pos_a.tolist(), vel_a.tolist()
@@ -297,10 +305,14 @@ class FormationAgent:
                 # The vehicle flew u(k-1) through the missed steps; so does the observer.
                 missed = min(int(round(gap_s / ts)) - 1, MAX_HELD_STEPS)
                 self.inner_loop.hold(missed, self._u_prev)
+            if offset_free:  # x(k-1) that the model with d_hat maps onto x_hat(k) in one Ts
+                prev_pos, prev_vel = self.disturbance.virtual_previous(
+                    self.inner_loop.previous(), self._u_prev
+                )
         inner = self.inner_loop.increment() if self._inner_n else None
         xi = incremental_state_floats(pos, vel, prev_pos, prev_vel, inner)  # (23)
         self._pos_prev, self._vel_prev = pos, vel
-        if self.observer.enabled:
+        if est.enabled:
             # y(k): the reported position (the observed one lags a constant unmodelled
             # acceleration c by lambda^2 c gap^2 / b, core.state_filter; its increments do not)
             xi[-3:] = own.pos_enu_m

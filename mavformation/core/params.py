@@ -102,6 +102,10 @@ class MpcConfig:
     # r, v of (23) observed from the vehicle's reported position through the model, both poles
     # of the observer at exp(-Ts / this), s (core/state_filter.py); 0 = the vehicle's own r, v.
     velocity_from_position_tau_s: float = 0.0
+    # An unseen acceleration per axis estimated from the reported position and held over the
+    # horizon as a known input (offset-free MPC, core/disturbance.py): the observer's three
+    # poles at exp(-Ts / this), s; it then also gives r, v of (23). 0 = off (the paper's).
+    disturbance_observer_tau_s: float = 0.0
     osqp_eps_abs: float = 1.0e-4
     osqp_eps_rel: float = 1.0e-4
     osqp_max_iter: int = 1000  # ~8.5 ms worst case here (without a rescue solver)
@@ -230,6 +234,12 @@ class MpcConfig:
             raise ValueError(
                 f"velocity_from_position_tau_s: must be in [0, horizon_n ts_s = {t_h:g}) s "
                 f"(0 = off), got {self.velocity_from_position_tau_s}"
+            )
+        _finite("disturbance_observer_tau_s", self.disturbance_observer_tau_s)
+        if not 0.0 <= self.disturbance_observer_tau_s < t_h:
+            raise ValueError(
+                f"disturbance_observer_tau_s: must be in [0, horizon_n ts_s = {t_h:g}) s "
+                f"(0 = off), got {self.disturbance_observer_tau_s}"
             )
         for name in ("osqp_eps_abs", "osqp_eps_rel"):
             if not getattr(self, name) > 0:
