@@ -35,7 +35,21 @@ ESTIMATOR_TILT: tuple[float, float] | None = None
 in place of its drawn one (run_scenario's estimator_tilt_ne_m_s2)."""
 
 
-def _fly(sc: Scenario, out: Path) -> Rows:
+def _draw(sc: Scenario, draw: int) -> Scenario:
+    """Another estimator draw of the px4 profile: every start 1 mm per ``draw`` further north
+    (its seed is the start position in mm; 0 = the file's)."""
+    if draw == 0:
+        return sc
+    vs = tuple(
+        dataclasses.replace(v, start_enu_m=(v.start_enu_m[0], v.start_enu_m[1] + draw / 1000.0,
+                                            v.start_enu_m[2]))
+        for v in sc.vehicles
+    )  # fmt: skip
+    return dataclasses.replace(sc, vehicles=vs)
+
+
+def _fly(sc: Scenario, out: Path, draw: int = 0) -> Rows:
+    sc = _draw(sc, draw)
     tilt = None if ESTIMATOR_TILT is None else {v.vehicle_id: ESTIMATOR_TILT for v in sc.vehicles}
     run_scenario(sc, out, record_timing=True, plots=False, estimator_tilt_ne_m_s2=tilt)
     rows: dict[int, list[list[float]]] = {}
@@ -55,25 +69,40 @@ def _y_sep(a: np.ndarray, b: np.ndarray, t0: float) -> float:
     return float(np.min(np.abs(_after(a, t0)[:, 2] - _after(b, t0)[:, 2])))
 
 
-def single(sets: list[str], out: Path) -> str:
+def single(sets: list[str], out: Path, draw: int = 0) -> str:
+    return _single_line(single_metrics(sets, out, draw))
+
+
+def _single_line(m: dict[str, float]) -> str:
+    return (
+        f"tilt mean {m['tilt']:.2f} deg (std {m['tilt_std']:.3f}), sway {m['sway'] * 100:.2f} cm, "
+        f"max err {m['err'] * 100:.2f} cm, rescued {m['rescued']:.1%}, "
+        f"QP p50 {m['qp_ms']:.3f} ms"
+    )
+
+
+def single_metrics(sets: list[str], out: Path, draw: int = 0) -> dict[str, float]:
     sc = load_scenario(SCENARIOS / "paper_fig8.toml", sets)
     v2 = sc.vehicle(2)
     slots = tuple(s for s in sc.formation.slots if s.vehicle_id == 2)
     form = Formation(sc.formation.trajectory, slots)
     sc = dataclasses.replace(sc, vehicles=(dataclasses.replace(v2, collision=()),), formation=form)
-    late = _after(_fly(sc, out)[2], 8.0)
+    late = _after(_fly(sc, out, draw)[2], 8.0)
     e = late[:, 1:4] - late[:, 4:7]
-    return (
-        f"tilt mean {late[:, 7].mean():.2f} deg (std {late[:, 7].std():.3f}), "
-        f"sway {np.ptp(e, axis=0).max() * 100:.2f} cm, "
-        f"max err {np.linalg.norm(e, axis=1).max() * 100:.2f} cm, "
-        f"rescued {late[:, 8].mean():.1%}, QP p50 {np.nanmedian(late[:, 9]) / 1000:.3f} ms"
-    )
+    return {
+        "tilt": float(late[:, 7].mean()), "tilt_std": float(late[:, 7].std()),
+        "sway": float(np.ptp(e, axis=0).max()), "err": float(np.linalg.norm(e, axis=1).max()),
+        "rescued": float(late[:, 8].mean()), "qp_ms": float(np.nanmedian(late[:, 9]) / 1000),
+    }  # fmt: skip
 
 
-def figures(sets: list[str], out: Path) -> list[str]:
+def figures(sets: list[str], out: Path, draw: int = 0) -> list[str]:
+    return figure_metrics(sets, out, draw)[0]
+
+
+def figure_metrics(sets: list[str], out: Path, draw: int = 0) -> tuple[list[str], dict[str, float]]:
     def run(name: str) -> Rows:
-        return _fly(load_scenario(SCENARIOS / f"{name}.toml", sets), out / name)
+        return _fly(load_scenario(SCENARIOS / f"{name}.toml", sets), out / name, draw)
 
     lines = []
     f8 = run("paper_fig8")
@@ -95,7 +124,7 @@ def figures(sets: list[str], out: Path) -> list[str]:
         + ", ".join(f"{a}-{b} {s:.3f}" for (a, b), s in s11.items())
         + f" m (D 0.95, tolerance 5 cm: {ok})"
     )
-    return lines
+    return lines, {"fig8": err8, "fig9b": y9, "fig10": s10, "fig11": min(s11.values())}
 
 
 def main() -> int:
@@ -132,19 +161,24 @@ def main() -> int:
                 out.append(line)
                 print(line, flush=True)
     if args.write:
-        _write(Path(args.write[0]), args.write[1], out)
+        write_block(Path(args.write[0]), args.write[1], out)
     return 0
 
 
-def _write(doc: Path, block: str, lines: list[str]) -> None:
-    """Replace the block's text in ``doc`` by ``lines`` and the command that made them."""
+def write_block(
+    doc: Path, block: str, lines: list[str], script: str = "tools/lag_figures.py"
+) -> None:
+    """Replace the block's text in ``doc`` by ``lines`` and the command that made them
+    (``script`` and this process's arguments); lines of lag_figures.py are fenced, others
+    (markdown tables) are not."""
     import fcntl
     import shlex
     import sys
 
     start, end = f"<!-- lag_figures:{block} -->", f"<!-- /lag_figures:{block} -->"
-    cmd = " ".join(shlex.quote(a) for a in ["tools/lag_figures.py", *sys.argv[1:]])
-    body = "\n".join(["", f"`.venv/bin/python {cmd}`:", "", "```", *lines, "```", ""])
+    cmd = " ".join(shlex.quote(a) for a in [script, *sys.argv[1:]])
+    fence = ["```"] if script == "tools/lag_figures.py" else []
+    body = "\n".join(["", f"`.venv/bin/python {cmd}`:", "", *fence, *lines, *fence, ""])
     with open(doc, "r+", encoding="utf-8") as fh:  # several runs may write their blocks at once
         fcntl.flock(fh, fcntl.LOCK_EX)
         text = fh.read()

@@ -103,7 +103,7 @@ def _settings(scenario: Path) -> str:
     c = dataclasses.asdict(load_scenario(scenario, []).controller)
     keys = [k for k in c if k.startswith(("inner_loop", "rho", "eta", "delta_u", "solver",
                                           "phi_max", "horizon_n", "control_horizon",
-                                          "velocity_from"))]  # fmt: skip
+                                          "velocity_from", "disturbance_observer"))]  # fmt: skip
     head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"],
                           capture_output=True, text=True).stdout.strip()  # fmt: skip
     return f"commit {head}; [controller] " + ", ".join(f"{k} = {c[k]}" for k in keys)
@@ -161,6 +161,7 @@ def cmd_table(args: argparse.Namespace) -> int:
         )  # fmt: skip
 
     def record(case: str, name: str, fn: object) -> None:
+        name += args.label
         load0 = os.getloadavg()[0]
         try:
             results[case][name] = fn()  # type: ignore[operator]
@@ -308,6 +309,8 @@ def main(argv: list[str] | None = None) -> int:
         help="PX4 SIH fig8: record SIH's truth beside the estimate (truth_<id>.json)",
     )
     t.add_argument("--skip-arducopter", action="store_true")
+    t.add_argument("--label", default="", help="appended to every row's name (a variant's rows "
+                   "beside the earlier ones, merged with --from-results)")  # fmt: skip
     t.set_defaults(func=cmd_table)
     from tools import real_autopilots_swarm as swarm_fig
 
