@@ -85,7 +85,8 @@ def noise(taus_s: list[float], sigma_m: float) -> list[str]:
 
     p = INNER_LOOP_PRESETS["px4"]
     ts = 0.02
-    out = [f"d_hat std under white position noise of {sigma_m * 1000:.2f} mm (px4 preset's model):"]
+    out = [f"White position noise of {sigma_m * 1000:.2f} mm, the px4 preset's model:", "",
+           "| T [s] | d_hat std [m/s^2] |", "| --- | --- |"]  # fmt: skip
     for t in taus_s:
         rng = np.random.default_rng(0)
         obs = DisturbanceObserver(ts, p.tau_s, p.delay_steps(ts), t)
@@ -95,7 +96,7 @@ def noise(taus_s: list[float], sigma_m: float) -> list[str]:
             obs.update(sigma_m * rng.standard_normal(3), np.zeros(3), z, np.zeros(3),
                        ts if k else 0.0)  # fmt: skip
             d.append(obs.estimate_m_s2()[0])
-        out.append(f"  T = {t:g} s: {np.std(d[500:]):.4f} m/s^2")
+        out.append(f"| {t:g} | {np.std(d[500:]):.4f} |")
     return out
 
 
