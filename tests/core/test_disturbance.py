@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from mavformation.agent.control import AgentConfig, FormationAgent
 from mavformation.agent.ports import OwnState
@@ -150,3 +151,9 @@ def test_a_push_beyond_the_authority_does_not_lift_the_command_out_of_the_cone()
     assert tilts.max() <= 10.0 + 1e-6
     assert tilts[200:].min() > 9.0  # at the cap, not giving up
     assert errs[-1, 0] > 0.5
+
+
+def test_bad_bandwidths_are_refused_by_name() -> None:
+    for bad in (-0.1, 1.6, math.nan):  # 1.6 s = horizon_n ts_s: d_hat would not settle in it
+        with pytest.raises(ValueError, match="disturbance_observer_tau_s"):
+            MpcConfig(disturbance_observer_tau_s=bad)
