@@ -58,10 +58,21 @@ def bounds() -> list[str]:
     full authority a_m only after delta (the preset's lateral tau + delay: no estimate can act
     sooner on this vehicle), travels a_p delta^2 / 2 before and (a_p delta)^2 / (2 (a_m - a_p))
     after: x = a_p a_m delta^2 / (2 (a_m - a_p))."""
+    from sim_vehicles.physics.profiles import get_profile
+
     p = INNER_LOOP_PRESETS["px4"]
     delta = p.tau_s[1] + p.delay_s
-    out = []
-    for name in ("paper_fig9b", "paper_fig10"):
+    g = get_profile("px4").gains
+    assert g is not None
+    sd, tc = g.ekf_tilt_wander_m_s2, g.ekf_tilt_wander_time_s
+    step = sd * math.sqrt(2 * -math.expm1(-delta / tc))  # Gauss-Markov: std of d(t + delta) - d(t)
+    out = [
+        f"estimator wander (px4 profile: sd {sd:g} m/s^2, 1/e {tc:g} s): over delta = "
+        f"{delta:.2f} s it changes by sd sqrt(2 (1 - exp(-delta / T))) = {step:.3f} m/s^2 "
+        "(std): what a perfect, instantaneous d_hat still leaves by the time the vehicle acts",
+        "",
+    ]
+    for name in ("paper_fig9b", "paper_fig10", "paper_fig11"):
         sc = load_scenario(SCENARIOS / f"{name}.toml", [])
         c = sc.controller
         push = sc.disturbances[0]
@@ -75,6 +86,7 @@ def bounds() -> list[str]:
             f"countered only after delta = {delta:.2f} s, the pushed vehicle alone gives way "
             f"x = a_p a_m delta^2 / (2 (a_m - a_p)) = {x:.2f} m"
         )
+        out.append("")
     return out
 
 
