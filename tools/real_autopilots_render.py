@@ -46,6 +46,11 @@ NOTES = (
     "error) and sways too; the same profile without it is the profile's step responses "
     "(docs/vehicle_profiles.md), on which the lag-aware MPC holds the slot well inside the "
     "targets (docs/mpc.md).",
+    "- Rows named `..., disturbance observer T = ...`: the same flight with the px4 MPC and "
+    '`disturbance_observer_tau_s` = T (`--set`, `--label`; docs/mpc.md, "Offset-free: the '
+    "disturbance observer\"): the unseen acceleration estimated from EKF2's position and held "
+    "over the horizon. One flight each; a faster estimate differentiates more of EKF2's "
+    "position noise into the command.",
     "- `agent_view` is what the MPC sees (EKF2's LOCAL_POSITION_NED velocity); where its fit is "
     "refused, `mavformation identify` refuses to print values for that vehicle.",
 )
