@@ -67,8 +67,8 @@ def bounds() -> list[str]:
     sd, tc = g.ekf_tilt_wander_m_s2, g.ekf_tilt_wander_time_s
     step = sd * math.sqrt(2 * -math.expm1(-delta / tc))  # Gauss-Markov: std of d(t + delta) - d(t)
     out = [
-        f"estimator wander (px4 profile: sd {sd:g} m/s^2, 1/e {tc:g} s): over delta = "
-        f"{delta:.2f} s it changes by sd sqrt(2 (1 - exp(-delta / T))) = {step:.3f} m/s^2 "
+        f"estimator wander (px4 profile: sd {sd:g} m/s^2, 1/e T_c = {tc:g} s): over delta = "
+        f"{delta:.2f} s it changes by sd sqrt(2 (1 - exp(-delta / T_c))) = {step:.3f} m/s^2 "
         "(std): what a perfect, instantaneous d_hat still leaves by the time the vehicle acts",
         "",
     ]

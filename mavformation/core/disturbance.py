@@ -70,7 +70,8 @@ class DisturbanceObserver:
 
     def _model_step(self, r: F64, v: F64, z_prev: F64, u_prev_enu_m_s2: F64) -> F64:
         """[Ad x + Bd u]_{r, v} over one Ts, without d (interleaved rx vx ry vy rz vz)."""
-        return self._Ad @ np.concatenate([interleave(r, v), z_prev]) + self._Bd @ u_prev_enu_m_s2
+        out: F64 = self._Ad @ np.concatenate([interleave(r, v), z_prev])
+        return out + self._Bd @ u_prev_enu_m_s2
 
     def update(
         self, pos_enu_m: F64, vel_enu_m_s: F64, z_prev: F64, u_prev_enu_m_s2: F64, gap_s: float
