@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from mavformation.core.qp_backends import OsqpBackend, QpResult, SolveStatus
+from mavformation.core.qp_backends import DaqpBackend, OsqpBackend, QpResult, SolveStatus
 from mavformation.core.separation import SeparationRows
 
 if TYPE_CHECKING:
@@ -55,6 +55,19 @@ def _mv(M: F64, X: F64) -> F64:
     return out
 
 
+def _keeps_rows(A: F64, z: F64, l: F64, u: F64) -> bool:
+    """Whether z keeps every row, l <= A z <= u.
+
+    A z = [w; s = 0] with w = -q_w (the whitened cost's optimum over w, slacks at their bound)
+    that keeps every row is the QP's solution. DAQP, started cold from x = -H^-1 q (H block
+    diagonal, I on w), then adds only the slacks' bounds s >= 0 (their rows are the most
+    violated: a soft row holds s at the same negative value and is kept at z), rows without a
+    w column: its w is -q_w bit for bit, as measured on every such step of sweep flights
+    (tests/core/test_mpc_halfspace_free.py). Only its iteration count and time are not kept."""
+    az = np.dot(A, z)
+    return not (bool(np.less(az, l).any()) or bool(np.greater(az, u).any()))
+
+
 class MpcBatch:
     """The controllers ``mpcs`` (one config, one row count) stepped together."""
 
@@ -82,6 +95,11 @@ class MpcBatch:
         self._faces = qp.thrust.faces
         self._z = np.zeros((b, first.n_variables))  # [w; s = 0]: the unconstrained point
         self._free_ok = all(mp.separation_block is None for mp in mpcs)
+        # A half-space vehicle on DAQP alone (no OSQP workspace whose warm start the solve
+        # would move): the unconstrained point, where it keeps every row, is taken as it is.
+        self._exact_free = [
+            isinstance(mp.backend, DaqpBackend) and mp.rescue is None for mp in mpcs
+        ]
         self._fp = np.empty((b, 3))
         self._lo3, self._hi3 = np.empty((b, n, 3)), np.empty((b, n, 3))  # merged soft bounds
         # Views of the thrust rows' bounds: (B, M, faces) and (B, M) of l and u.
@@ -158,6 +176,11 @@ class MpcBatch:
                 data = sep.write(rows, F[i], L[i], Q[i], cfg.slack_weight_per_m)
                 if isinstance(mp.backend, OsqpBackend):
                     mp.backend.update_a(data[sep.data_idx], sep.data_idx)
+                elif self._exact_free[i]:
+                    t1 = time.perf_counter()
+                    if _keeps_rows(sep.A_dense, z[i], L[i], U[i]):
+                        times[i] = (time.perf_counter() - t1) * 1e6
+                        continue  # DAQP's answer would be this point's w, bit for bit
             res, rescued[i] = self._solve_one(mp, Q[i], L[i], U[i])
             status[i], iters[i], times[i] = res.status, res.iterations, res.solve_time_us
             if res.x is None:

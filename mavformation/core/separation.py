@@ -92,14 +92,24 @@ def halfspaces(rel_enu_m: F64, fallback_enu_m: F64, scale: F64) -> tuple[F64, F6
     neither has, the rule's first constrained axis."""
     e = scale[:, None, :]
     er = rel_enu_m * e
-    norm = np.linalg.norm(er, axis=2, keepdims=True)
-    fb = fallback_enu_m * scale
-    fb_norm = np.linalg.norm(fb, axis=1, keepdims=True)
-    fb_unit = np.where(fb_norm > _TINY, fb / np.maximum(fb_norm, _TINY), _first_axis(scale))
-    m = np.where(norm > _TINY, er / np.maximum(norm, _TINY), fb_unit[:, None, :])
+    norm = _norm(er, 2)
+    if bool((norm > _TINY).all()):  # the usual case: no fallback needed (np.where's same bits)
+        m = er / norm
+    else:
+        fb = fallback_enu_m * scale
+        fb_norm = _norm(fb, 1)
+        fb_unit = np.where(fb_norm > _TINY, fb / np.maximum(fb_norm, _TINY), _first_axis(scale))
+        m = np.where(norm > _TINY, er / np.maximum(norm, _TINY), fb_unit[:, None, :])
     n = m * e  # E m
-    n_norm = np.linalg.norm(n, axis=2)
-    return n / n_norm[:, :, None], 1.0 / n_norm
+    n_norm = _norm(n, 2)
+    return n / n_norm, 1.0 / n_norm[:, :, 0]
+
+
+def _norm(x: F64, axis: int) -> F64:
+    """``np.linalg.norm(x, axis=axis, keepdims=True)`` of a real array: its own arithmetic
+    (sqrt of ``add.reduce`` of x * x), without its dispatch."""
+    out: F64 = np.sqrt(np.add.reduce(x * x, axis=axis, keepdims=True))
+    return out
 
 
 def _first_axis(scale: F64) -> F64:
@@ -166,9 +176,15 @@ class SeparationPlanner:
     _waypoint_enu_m: F64 | None = field(init=False, default=None)
     _ref_prev: F64 | None = field(init=False, default=None)  # the last step's reference horizon
     _deadlock: dict[int, DeadlockState] = field(init=False, default_factory=dict)
+    _steps_s: F64 = field(init=False)  # (1, S) the rows' steps ahead, s
+    _plan_idx: NDArray[np.int64] = field(init=False)  # plan points at the rows' steps
+    _plan_n: int = field(init=False, default=0)
+    _scales: dict[bytes, tuple[F64, NDArray[np.bool_]]] = field(init=False, default_factory=dict)
 
     def __post_init__(self) -> None:
         self.steps = step_indices(self.horizon_n, self.rows_per_neighbour)
+        self._steps_s = np.multiply(self.steps[None, :], self.ts_s, dtype=np.float64)
+        self._plan_idx = np.zeros(0, dtype=np.int64)
         self._deadlock = {j: DeadlockState() for j in self.neighbour_ids}
 
     @property
@@ -215,9 +231,15 @@ class SeparationPlanner:
         """The largest distance from the vehicle to its reference over the horizon: the slot now
         and the reference horizon the QP was given the step before (the same points, one step
         on, bar the last)."""
-        err = _dist(own_pos_enu_m, slot_enu_m)
+        return self._tracking_error(own_pos_enu_m, slot_enu_m)
+
+    def _tracking_error(
+        self, own_pos_enu_m: F64, slot_enu_m: F64, err_now_m: float | None = None
+    ) -> float:
+        err = _dist(own_pos_enu_m, slot_enu_m) if err_now_m is None else err_now_m
         if self._ref_prev is not None:
-            err = max(err, float(np.linalg.norm(self._ref_prev - own_pos_enu_m, axis=1).max()))
+            d = self._ref_prev - own_pos_enu_m  # the largest norm is the root of the largest sum
+            err = max(err, math.sqrt(float(np.add.reduce(d * d, axis=1).max())))
         return err
 
     def rows(
@@ -239,35 +261,55 @@ class SeparationPlanner:
         neighbour (plan_dt_s, (P, 3) or None) of its state; with ``share_plans`` a neighbour
         with a plan is predicted along it, one without at its velocity."""
         k_max, n_s = len(self.neighbour_ids), int(self.steps.size)
-        normal = np.zeros((k_max, n_s, 3))
-        normal[:, :, 0] = 1.0  # idle rows keep a fixed, harmless pattern
-        rhs = np.full((k_max, n_s), -np.inf)
-        active = np.zeros(k_max, dtype=bool)
-        if ids:
+        if not ids:
+            normal = np.zeros((k_max, n_s, 3))
+            normal[:, :, 0] = 1.0  # idle rows keep a fixed, harmless pattern
+            rhs = np.full((k_max, n_s), -np.inf)
+            active = np.zeros(k_max, dtype=bool)
+            weight = self.weight_per_m2 * self._tracking_error(own_pos_enu_m, slot_enu_m)
+            return SeparationRows(normal, rhs, active, weight)
+        t = np.minimum(np.maximum(age_s[:, None] + self._steps_s, 0.0), extrapolation_s)  # clip
+        p_j = nb_pos_enu_m[:, None, :] + nb_vel_enu_m_s[:, None, :] * t[:, :, None]
+        for i, (dt_s, plan) in enumerate(plans if self.share_plans and plans else ()):
+            if plan is not None:  # along the neighbour's own plan, from its state's time
+                t_plan = age_s[i] + self.steps * self.ts_s
+                p_j[i] = plan_positions(nb_pos_enu_m[i], dt_s, plan, t_plan)
+        own_plan = self._own_plan(own_pos_enu_m)  # (S, 3)
+        rel = own_plan[None, :, :] - p_j
+        scale, round_ = self._scale(d_m)
+        nu, delta = halfspaces(rel, own_pos_enu_m - nb_pos_enu_m, scale)
+        b = np.einsum("ksa,ksa->ks", nu, p_j) + delta
+        if ids == self.neighbour_ids:  # every budgeted neighbour, in the budget's order
+            normal, rhs, active = nu, b, np.ones(k_max, dtype=bool)
+        else:
+            normal = np.zeros((k_max, n_s, 3))
+            normal[:, :, 0] = 1.0  # idle rows keep a fixed, harmless pattern
+            rhs = np.full((k_max, n_s), -np.inf)
+            active = np.zeros(k_max, dtype=bool)
             slot = np.array([self.neighbour_ids.index(j) for j in ids])
-            t = np.clip(age_s[:, None] + self.steps[None, :] * self.ts_s, 0.0, extrapolation_s)
-            p_j = nb_pos_enu_m[:, None, :] + nb_vel_enu_m_s[:, None, :] * t[:, :, None]
-            for i, (dt_s, plan) in enumerate(plans if self.share_plans and plans else ()):
-                if plan is not None:  # along the neighbour's own plan, from its state's time
-                    t_plan = age_s[i] + self.steps * self.ts_s
-                    p_j[i] = plan_positions(nb_pos_enu_m[i], dt_s, plan, t_plan)
-            own_plan = self._own_plan(own_pos_enu_m)  # (S, 3)
-            rel = own_plan[None, :, :] - p_j
-            nu, delta = halfspaces(rel, own_pos_enu_m - nb_pos_enu_m, ellipsoid_scale(d_m))
-            b = np.einsum("ksa,ksa->ks", nu, p_j) + delta
             normal[slot], rhs[slot], active[slot] = nu, b, True
-            # A neighbour blocks the way when the previous plan lies on one of its rows, the slot
-            # is beyond that row's plane (the row, not a push, keeps the vehicle from it), and
-            # its ellipsoid has a way round (two or more constrained axes; a slab has none).
-            margin = np.einsum("ksa,sa->ks", nu, own_plan) - b  # the previous plan's slack
-            beyond = nu[:, 0, :] @ (slot_enu_m - own_pos_enu_m) < 0.0
-            round_ = (d_m > 0.0).sum(axis=1) >= 2
-            blocks = (margin.min(axis=1) <= self.binding_tol_m) & beyond & round_
-            err = _dist(own_pos_enu_m, slot_enu_m)
-            pull = slot_enu_m - own_pos_enu_m
-            self._monitor(t_s, own_pos_enu_m, err, ids, blocks, nu[:, 0, :], pull)
-        weight = self.weight_per_m2 * self.tracking_error_m(own_pos_enu_m, slot_enu_m)
+        # A neighbour blocks the way when the previous plan lies on one of its rows, the slot
+        # is beyond that row's plane (the row, not a push, keeps the vehicle from it), and
+        # its ellipsoid has a way round (two or more constrained axes; a slab has none).
+        margin = np.einsum("ksa,sa->ks", nu, own_plan) - b  # the previous plan's slack
+        pull = slot_enu_m - own_pos_enu_m
+        beyond = nu[:, 0, :] @ pull < 0.0
+        blocks = (margin.min(axis=1) <= self.binding_tol_m) & beyond & round_
+        err = _dist(own_pos_enu_m, slot_enu_m)
+        self._monitor(t_s, own_pos_enu_m, err, ids, blocks, nu[:, 0, :], pull)
+        weight = self.weight_per_m2 * self._tracking_error(own_pos_enu_m, slot_enu_m, err)
         return SeparationRows(normal, rhs, active, weight)
+
+    def _scale(self, d_m: F64) -> tuple[F64, NDArray[np.bool_]]:
+        """``ellipsoid_scale(d_m)`` and whether each rule has a way round (two or more
+        constrained axes), kept per distinct D (a vehicle's rules rarely change)."""
+        key = d_m.tobytes()
+        hit = self._scales.get(key)
+        if hit is None or hit[0].shape != d_m.shape:
+            hit = (ellipsoid_scale(d_m), (d_m > 0.0).sum(axis=1) >= 2)
+            if len(self._scales) < 64:
+                self._scales[key] = hit
+        return hit
 
     def _own_plan(self, own_pos_enu_m: F64) -> F64:
         """ybar_i at the rows' steps: the previous plan shifted by one step (its last point held),
@@ -275,7 +317,9 @@ class SeparationPlanner:
         if self._prev_plan is None:
             return np.repeat(own_pos_enu_m[None, :], self.steps.size, axis=0)
         n = self._prev_plan.shape[0]
-        out: F64 = self._prev_plan[np.minimum(self.steps, n - 1)]
+        if self._plan_idx.size == 0 or n != self._plan_n:
+            self._plan_idx, self._plan_n = np.minimum(self.steps, n - 1), n
+        out: F64 = self._prev_plan[self._plan_idx]
         return out
 
     def _monitor(
