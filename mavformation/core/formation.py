@@ -51,6 +51,7 @@ class VirtualStructure:
         }
         tr = self._traj
         self._origin = np.asarray(tr.origin_enu_m, dtype=np.float64)
+        self._pose_last: tuple[bytes, tuple[F64, F64, F64, F64]] | None = None
         psi0 = tr.heading0_enu_rad
         # d/dt of the straight leg: speed [cos psi0, sin psi0] and the climb rate
         self._line_vel_row = np.array(
@@ -71,10 +72,20 @@ class VirtualStructure:
     def pose(self, t_s: F64) -> tuple[F64, F64]:
         """Structure position (len(t) x 3, ENU m) and heading (len(t), rad) at times t_s."""
         pos, psi, _, _ = self._pose(np.atleast_1d(np.asarray(t_s, dtype=np.float64)))
-        return pos, psi
+        return pos, psi.copy()
 
     def _pose(self, t: F64) -> tuple[F64, F64, F64, F64]:
-        """pose() and cos psi, sin psi (computed once for the turn and the offsets)."""
+        """pose() and cos psi, sin psi (computed once for the turn and the offsets); the last
+        times' pose is kept, as every vehicle of a swarm asks for the same horizon in a step
+        (a fresh position array each call: the caller adds its offsets to it)."""
+        key = t.tobytes()
+        hit = self._pose_last
+        if hit is None or hit[0] != key:
+            hit = self._pose_last = (key, self._pose_of(t))
+        pos, psi, c, s = hit[1]
+        return pos.copy(), psi, c, s
+
+    def _pose_of(self, t: F64) -> tuple[F64, F64, F64, F64]:
         tr = self._traj
         turning = tr.yaw_rate_rad_s != 0.0
         t_turn = np.maximum(t - tr.turn_start_s, 0.0) if turning else np.zeros_like(t)

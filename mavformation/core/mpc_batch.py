@@ -173,10 +173,11 @@ class MpcBatch:
             if sep is not None:  # the block's A values change every step: no dense shortcut
                 rows = None if separation is None else separation[i]
                 rows = sep.idle_rows() if rows is None else rows
-                data = sep.write(rows, F[i], L[i], Q[i], cfg.slack_weight_per_m)
+                exact_free = self._exact_free[i]
+                data = sep.write(rows, F[i], L[i], Q[i], cfg.slack_weight_per_m, csc=not exact_free)
                 if isinstance(mp.backend, OsqpBackend):
                     mp.backend.update_a(data[sep.data_idx], sep.data_idx)
-                elif self._exact_free[i]:
+                elif exact_free:
                     t1 = time.perf_counter()
                     if _keeps_rows(sep.A_dense, z[i], L[i], U[i]):
                         times[i] = (time.perf_counter() - t1) * 1e6

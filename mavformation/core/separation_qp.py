@@ -56,15 +56,26 @@ class SeparationBlock:
         c: F64 = np.einsum("ksa,san->ksn", rows.normal_enu, self.gw)
         return c.reshape(self.n_rows, -1)
 
-    def write(self, rows: SeparationRows, F_enu_m: F64, l: F64, q: F64, weight: float) -> F64:
-        """Write this step's coefficients into A (both copies), the rows' lower bounds into l and
-        the slacks' weights into q; returns the new A values for OSQP."""
+    def write(
+        self,
+        rows: SeparationRows,
+        F_enu_m: F64,
+        l: F64,
+        q: F64,
+        weight: float,
+        *,
+        csc: bool = True,
+    ) -> F64:
+        """Write this step's coefficients into A (both copies; the dense one alone with ``csc``
+        False: a DAQP vehicle), the rows' lower bounds into l and the slacks' weights into q;
+        returns A_csc's values for OSQP."""
         c = self.coefficients(rows)
         nu_dim = c.shape[1]
         r0, n = self.row0, self.n_rows
         self.A_dense[r0 : r0 + n, :nu_dim] = c
         data: F64 = self.A_csc.data
-        data[self.data_idx] = c.ravel()
+        if csc:
+            data[self.data_idx] = c.ravel()
         f_s = F_enu_m.reshape(-1, 3)[self.steps - 1]  # (S, 3)
         nf = np.einsum("ksa,sa->ks", rows.normal_enu, f_s)
         l[r0 : r0 + n] = (rows.rhs_m - nf).ravel()  # -inf stays -inf

@@ -38,7 +38,7 @@ from mavformation.scenario.faulty_medium import FaultyMediumBus
 from mavformation.scenario.legs_report import write_leg_history
 from mavformation.scenario.load import write_scenario_copy
 from mavformation.scenario.plot_worker import PlotJob
-from mavformation.scenario.report import build_report
+from mavformation.scenario.report import Track, build_report, read_tracks
 from mavformation.scenario.schema import DisturbanceSpec, Scenario, VehicleSpec
 from mavformation.scenario.telemetry import TelemetryWriter
 from sim_vehicles.physics.airframe import Airframe
@@ -168,6 +168,7 @@ class RunResult:
     out_dir: Path
     summary: dict[str, object]
     steps: int
+    tracks: dict[int, Track] | None = None  # telemetry.csv as read for the summary
 
 
 def run_scenario(
@@ -254,14 +255,15 @@ def run_scenario(
     if scenario.legs:  # when each agent began each leg (mavformation/scenario/legs_report.py)
         write_leg_history(out_dir, scenario, {vid: loop.agent for vid, loop, _, _ in loops})
     try:
-        summary = build_report(out_dir, scenario, plots=False)
+        tracks = read_tracks(out_dir / "telemetry.csv")
+        summary = build_report(out_dir, scenario, plots=False, tracks=tracks)
     except BaseException:
         if plot_job is not None:
             plot_job.cancel()
         raise
     if plot_job is not None:
         plot_job.draw(out_dir)
-    return RunResult(out_dir, summary, steps)
+    return RunResult(out_dir, summary, steps, tracks)
 
 
 def terminal_progress(label: str) -> Callable[[int, int], None]:

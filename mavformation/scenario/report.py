@@ -227,8 +227,17 @@ def plot(
     return paths
 
 
-def build_report(run_dir: Path, scenario: Scenario, *, plots: bool = True) -> dict[str, Any]:
-    tracks = read_tracks(run_dir / "telemetry.csv")
+def build_report(
+    run_dir: Path,
+    scenario: Scenario,
+    *,
+    plots: bool = True,
+    tracks: dict[int, Track] | None = None,
+) -> dict[str, Any]:
+    """summary.json (and the plots) of ``run_dir``; ``tracks``: its telemetry.csv already read
+    (``read_tracks``), else it is read here."""
+    if tracks is None:
+        tracks = read_tracks(run_dir / "telemetry.csv")
     if not tracks:
         raise ValueError(f"{run_dir / 'telemetry.csv'}: no complete rows")
     grid = on_grid(tracks, scenario)
