@@ -2,6 +2,7 @@
 
     .venv/bin/python tools/bench_sweep.py tools/sweeps/random_1000_halfspace.toml --cases 0-9
     .venv/bin/python tools/bench_sweep.py SPEC --cases 0,6 --base DIR   # DIR: another tree
+    .venv/bin/python tools/bench_sweep.py SPEC --cases 0-5 --base DIR --doc docs/sweeps.md
 
 Each case flies in a fresh process (``mavformation.sweep.cases.fly_case``, as a sweep worker
 flies it), and its CPU time is the flight's thread time the sweep records (``cpu_s``) plus the
@@ -20,6 +21,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+BEGIN, END = "<!-- bench_sweep begin -->", "<!-- bench_sweep end -->"
 TIMING_KEYS = {"wall_s", "cpu_s", "qp_p50_us", "qp_p99_us", "process_cpu_s"}
 
 _CHILD = """
@@ -59,32 +61,54 @@ def main() -> int:
     ap.add_argument("spec", type=Path)
     ap.add_argument("--cases", default="0-4", help="case indices: 0-9 or 0,3,6")
     ap.add_argument("--base", type=Path, help="another tree of the project to compare with")
+    ap.add_argument("--doc", type=Path, help="write the table into this file between markers")
     args = ap.parse_args()
+    if args.doc is not None and BEGIN not in args.doc.read_text():
+        print(f"error: --doc {args.doc}: needs the lines {BEGIN!r} and {END!r}", file=sys.stderr)
+        return 2
     spec = args.spec.resolve()
     trees = [("this", ROOT)] + ([("base", args.base.resolve())] if args.base else [])
-    sums = {name: [0.0, 0.0] for name, _ in trees}
+    names = [n for n, _ in trees]
+    load0 = os.getloadavg()[0]
+    head = "| case | vehicles | " + " | ".join(
+        f"{n}: flight CPU s | {n}: process CPU s" for n in names
+    )
+    rows = [head + (" | records equal |" if args.base else " |")]
+    rows.append("|" + " --- |" * (2 + 2 * len(names) + bool(args.base)))
+    sums = {n: [0.0, 0.0] for n in names}
     differ = 0
-    print(f"load average at start {os.getloadavg()[0]:.1f}")
-    for i in parse_cases(args.cases):
+    cases = parse_cases(args.cases)
+    for i in cases:
         recs = {}
         for name, tree in trees[::-1]:
             recs[name] = r = fly(tree, spec, i)
             sums[name][0] += float(r["cpu_s"])  # type: ignore[arg-type]
             sums[name][1] += float(r["process_cpu_s"])  # type: ignore[arg-type]
-        line = " | ".join(
-            f"{n}: flight {recs[n]['cpu_s']} s, process {recs[n]['process_cpu_s']} s"
-            for n, _ in trees
-        )
+        cells = " | ".join(f"{recs[n]['cpu_s']} | {recs[n]['process_cpu_s']}" for n in names)
         same = ""
         if args.base:
-            a, b = ({k: v for k, v in recs[n].items() if k not in TIMING_KEYS} for n in recs)
-            same = ", records equal" if a == b else ", RECORDS DIFFER"
+            a, b = ({k: v for k, v in recs[n].items() if k not in TIMING_KEYS} for n in names)
+            same = " yes |" if a == b else " NO |"
             differ += a != b
-        print(f"{recs['this']['case']} ({recs['this'].get('vehicles')} vehicles): {line}{same}")
-    n = len(parse_cases(args.cases))
-    for name, (flight, proc) in sums.items():
-        print(f"{name}: mean CPU per case {flight / n:.2f} s flight, {proc / n:.2f} s process")
-    print(f"load average at end {os.getloadavg()[0]:.1f}")
+        rows.append(f"| {recs['this']['case']} | {recs['this'].get('vehicles')} | {cells} |{same}")
+        print(rows[-1], flush=True)
+    means = " | ".join(
+        f"{sums[n][0] / len(cases):.2f} | {sums[n][1] / len(cases):.2f}" for n in names
+    )
+    rows.append(
+        f"| mean | | {means} |" + (f" {len(cases) - differ}/{len(cases)} |" if args.base else "")
+    )
+    load1 = os.getloadavg()[0]
+    text = "\n".join(rows) + (
+        f"\n\n{args.spec.name}, cases {args.cases}; load average {load0:.1f} at the start, "
+        f'{load1:.1f} at the end (2 cores). "flight": the thread time the sweep records '
+        '(cpu_s); "process": the case\'s whole process (imports and setup included).\n'
+    )
+    print(text)
+    if args.doc is not None:
+        doc = args.doc.read_text()
+        i, j = doc.index(BEGIN) + len(BEGIN), doc.index(END)
+        args.doc.write_text(doc[:i] + "\n" + text + doc[j:])
     return 1 if differ else 0
 
 

@@ -69,31 +69,42 @@ def _keeps_rows(A: F64, z: F64, l: F64, u: F64) -> bool:
 
 
 class MpcBatch:
-    """The controllers ``mpcs`` (one config, one row count) stepped together."""
+    """The controllers ``mpcs`` (one config) stepped together.
+
+    Their QPs share the paper's rows and variables (the config's); half-space vehicles add a
+    block of their own size after them (core.separation_qp), so the rows of q, l, u are as long
+    as the largest QP's, and each vehicle's solver is given its own prefix of them."""
 
     def __init__(self, mpcs: Sequence[FormationMpc]) -> None:
         if not mpcs:
             raise ValueError("MpcBatch: no controllers")
         first = mpcs[0]
         for m in mpcs:
-            if m.qp is not first.qp or m.n_rows != first.n_rows:
-                raise ValueError("MpcBatch: controllers of one config and row count only")
+            if m.qp is not first.qp:
+                raise ValueError("MpcBatch: controllers of one config only")
+            if (m.separation_block is None) != (first.separation_block is None):
+                raise ValueError("MpcBatch: controllers with a half-space block, or none")
         self.mpcs = tuple(mpcs)
         cfg, qp = first.cfg, first.qp
         b, n, m_ = len(mpcs), cfg.horizon_n, cfg.control_horizon_m
         self._b, self._n, self._nu, self._ns = b, n, 3 * m_, qp.n_slack
         self._nt = qp.thrust.A.shape[0]
         self._cfg, self._qp = cfg, qp
-        # q, l, u of every vehicle, one row each (the constant rows as FormationMpc set them up).
-        self._q = np.zeros((b, first.n_variables))
-        self._l = np.stack([mp.l_init for mp in mpcs])
-        self._u = np.stack([mp.u_init for mp in mpcs])
+        # q, l, u of every vehicle, one row each (the constant rows as FormationMpc set them up),
+        # a shorter QP's padded (l = -inf, u = inf, q = 0 beyond its own size).
+        n_var, n_row = max(mp.n_variables for mp in mpcs), max(mp.n_rows for mp in mpcs)
+        self._sizes = [(mp.n_variables, mp.n_rows) for mp in mpcs]
+        self._q = np.zeros((b, n_var))
+        self._l = np.full((b, n_row), -np.inf)
+        self._u = np.full((b, n_row), np.inf)
+        for i, mp in enumerate(mpcs):
+            self._l[i, : mp.n_rows], self._u[i, : mp.n_rows] = mp.l_init, mp.u_init
         self._box_lo3 = np.tile(np.asarray(cfg.r_min_enu_m, dtype=np.float64), (n, 1))
         self._box_hi3 = np.tile(np.asarray(cfg.r_max_enu_m, dtype=np.float64), (n, 1))
         t_h = cfg.horizon_n * cfg.ts_s  # farthest reach off the free prediction: 1/2 a_max T^2
         self._reach_m = 0.5 * (cfg.f_max_n / cfg.mass_kg) * t_h**2 + 1.0
         self._faces = qp.thrust.faces
-        self._z = np.zeros((b, first.n_variables))  # [w; s = 0]: the unconstrained point
+        self._z = np.zeros((b, n_var))  # [w; s = 0]: the unconstrained point
         self._free_ok = all(mp.separation_block is None for mp in mpcs)
         # A half-space vehicle on DAQP alone (no OSQP workspace whose warm start the solve
         # would move): the unconstrained point, where it keeps every row, is taken as it is.
@@ -169,20 +180,22 @@ class MpcBatch:
         for i, mp in enumerate(self.mpcs):
             if free is not None and free[i]:
                 continue
+            nv, nr = self._sizes[i]
+            q_i, l_i, u_i = Q[i, :nv], L[i, :nr], U[i, :nr]
             sep = mp.separation_block
             if sep is not None:  # the block's A values change every step: no dense shortcut
                 rows = None if separation is None else separation[i]
                 rows = sep.idle_rows() if rows is None else rows
                 exact_free = self._exact_free[i]
-                data = sep.write(rows, F[i], L[i], Q[i], cfg.slack_weight_per_m, csc=not exact_free)
+                data = sep.write(rows, F[i], l_i, q_i, cfg.slack_weight_per_m, csc=not exact_free)
                 if isinstance(mp.backend, OsqpBackend):
                     mp.backend.update_a(data[sep.data_idx], sep.data_idx)
                 elif exact_free:
                     t1 = time.perf_counter()
-                    if _keeps_rows(sep.A_dense, z[i], L[i], U[i]):
+                    if _keeps_rows(sep.A_dense, z[i, :nv], l_i, u_i):
                         times[i] = (time.perf_counter() - t1) * 1e6
                         continue  # DAQP's answer would be this point's w, bit for bit
-            res, rescued[i] = self._solve_one(mp, Q[i], L[i], U[i])
+            res, rescued[i] = self._solve_one(mp, q_i, l_i, u_i)
             status[i], iters[i], times[i] = res.status, res.iterations, res.solve_time_us
             if res.x is None:
                 no_x.append(i)

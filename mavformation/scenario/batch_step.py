@@ -34,10 +34,10 @@ class SwarmStep:
 
     def __init__(self, loops: Sequence[AgentLoop]) -> None:
         self.loops = tuple(loops)
-        groups: dict[tuple[int, int], list[int]] = {}
-        for i, loop in enumerate(self.loops):  # one batch per QP shape (one config, row count)
+        groups: dict[tuple[int, bool], list[int]] = {}
+        for i, loop in enumerate(self.loops):  # one batch per config, half-space block or none
             mpc = loop.agent.mpc
-            groups.setdefault((id(mpc.qp), mpc.n_rows), []).append(i)
+            groups.setdefault((id(mpc.qp), mpc.separation_block is None), []).append(i)
         self._groups = [
             (idx, MpcBatch([self.loops[i].agent.mpc for i in idx])) for idx in groups.values()
         ]
