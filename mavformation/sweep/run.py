@@ -28,6 +28,18 @@ from mavformation.sweep.table import plot_records, read_records, render_tables
 TWO_L_M = 0.6  # the generator's protection radius l = 0.3 m, both ways
 
 
+# The local cluster's own CPU, which its workers would otherwise spend beside every flight: no
+# statistical profiler (a stack sample of the flight every 10 ms) and the resource monitors at
+# 5 s instead of 0.5 s (nothing here reads them: no dashboard). A flight's numbers do not depend
+# on it.
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.admin.system-monitor.disk": False,
+    "distributed.worker.memory.monitor-interval": "5s",
+}
+
+
 class SweepError(RuntimeError):
     """A sweep that cannot start (its message says why)."""
 
@@ -54,11 +66,13 @@ def dask_client(scheduler: str | None, workers: int) -> Iterator[Any]:
         finally:
             client.close()
         return
-    cluster = dist.LocalCluster(
-        n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-        dashboard_address=None, silence_logs=40,
-    )  # fmt: skip
-    client = dist.Client(cluster)
+    dask_config: Any = importlib.import_module("dask").config
+    with dask_config.set(LOCAL_CLUSTER_CONFIG):  # the workers get it from their nannies
+        cluster = dist.LocalCluster(
+            n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+            dashboard_address=None, silence_logs=40,
+        )  # fmt: skip
+        client = dist.Client(cluster)
     try:
         yield client
     finally:
