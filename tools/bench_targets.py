@@ -116,6 +116,24 @@ def _big_figure(key: str, v: dict[str, Any]) -> str:
     return f"{key} {v['rtf']}x{flight}, {v['max_rss_mib']} MiB ({v['flown_s']} s flown)"
 
 
+def _lockstep_cells(b: dict[str, Any]) -> tuple[str, str]:
+    """The lockstep row's figure and verdict: the swarm's (tools/bench_lockstep_swarm.py:
+    ``mavformation swarm --lockstep`` of Fig 9(b), MPC agents over MAVLink and Zenoh), beside
+    the vehicle side alone (an instant answerer: an upper bound on the swarm's factor)."""
+    lk, sw = _get(b, "lockstep"), _get(b, "lockstep_swarm")
+    alone = None if not isinstance(lk, dict) else lk.get("real_time_factor")
+    side = "" if alone is None else f"vehicle side alone (instant answers) {alone}x"
+    if not isinstance(sw, dict) or "real_time_factor" not in sw:
+        return (f"{side}; swarm not run" if side else "—"), _met(None)
+    cpu = sw.get("cpu_ms_per_step", {})
+    ours = (
+        f"swarm (Fig 9(b), 3 agents): {sw['real_time_factor']}x while stepping, "
+        f"{sw['end_to_end_factor']}x end to end; CPU per 20 ms step: agent {cpu.get('agent')} ms, "
+        f"sim-vehicles {cpu.get('sim_vehicles')} ms (3 vehicles); {side}"
+    )
+    return ours, _met(sw["real_time_factor"] >= 10.0)
+
+
 def targets_table(b: dict[str, Any]) -> str:
     """Markdown: the issue's table with this run's figures (``b``: bench.json's content)."""
     rows = []
@@ -155,13 +173,8 @@ def targets_table(b: dict[str, Any]) -> str:
     ok = None if sil is None else sil["vehicles"] >= 50
     rows.append(("real-time SIL", "50 vehicles < 1 % missed steps, none failed safe", ours,
                  PEERS["sil"], _met(ok)))  # fmt: skip
-    lk = _get(b, "lockstep")
-    lrtf = None if not isinstance(lk, dict) else lk.get("real_time_factor")
-    # The bench's lockstep section is the vehicle side alone (an instant answerer): an upper
-    # bound on the swarm's factor, not the 3-vehicle swarm with its MPC agents.
-    ours = "—" if lrtf is None else f"vehicle side alone (instant answers): {lrtf}x; swarm not run"
-    rows.append(("lockstep SIL, 3 vehicles", ">= 10x real time", ours, PEERS["lockstep"],
-                 _met(None)))  # fmt: skip
+    ours, verdict = _lockstep_cells(b)
+    rows.append(("lockstep SIL, 3 vehicles", ">= 10x real time", ours, PEERS["lockstep"], verdict))
     lines = [
         "| what | target | ours (this run) | peers (published) | |",
         "| --- | --- | --- | --- | --- |",
@@ -218,12 +231,39 @@ def speed_table(b: dict[str, Any]) -> str:
             lines.append(f"| {k.split('/')[0]} | {v['flown_s']} | {v['rtf']}x | "
                          f"{v.get('flight_rtf', '—')}x | {v.get('report_s', '—')} | "
                          f"{cpu or '—'} | {per_cpu} | {v['max_rss_mib']} |")  # fmt: skip
+    lines += _lockstep_swarm_rows(_get(b, "lockstep_swarm"))
+    c = _get(b, "mavlink_codec_us_per_step")
+    if isinstance(c, dict):
+        lines += ["", "| MAVLink framing per step, CPU us (tools/bench_mavlink_codec.py) "
+                  "| pymavlink | mavlink_common/frame_codec.py | ratio |",
+                  "| --- | --- | --- | --- |"]  # fmt: skip
+        for side, what in (
+            ("agent", "agent: parse the step's API datagrams, pack the answer"),
+            ("vehicle", "vehicle: pack the step's API streams, parse the answer"),
+        ):
+            lines.append(f"| {what} | {c[side + '/pymavlink']} | {c[side + '/frame_codec']} | "
+                         f"{c[side + '/ratio']}x |")  # fmt: skip
     start, end = b.get("load_avg_1min_start"), b.get("load_avg_1min_end")
     kept = b.get("kept")
     note = f"load average {start} at the start, {end} at the end"
     if isinstance(kept, dict):
         note += f" ({', '.join(kept['sections'])} kept from an earlier run)"
     return "\n".join(lines) + f"\n\nMachine: {b.get('machine', '?')}; {note}.\n"
+
+
+def _lockstep_swarm_rows(sw: Any) -> list[str]:
+    """docs/speed.md: the lockstep swarm's factor and its CPU per control step by thread."""
+    if not isinstance(sw, dict) or "cpu_ms_per_step" not in sw:
+        return []
+    cpu, th = sw["cpu_ms_per_step"], sw.get("agent_threads_ms_per_step", {})
+    zenoh = round(sum(v for k, v in th.items() if k not in ("main", "python threads")), 3)
+    return ["", "| lockstep swarm, Fig 9(b), 3 vehicles | while stepping | end to end | CPU ms "
+            "per step: one agent (main thread, Python threads, Zenoh's threads) | sim-vehicles "
+            "(3 vehicles) | load |", "| --- | --- | --- | --- | --- | --- |",
+            f"| `tools/bench_lockstep.py --swarm` | {sw['real_time_factor']}x | "
+            f"{sw['end_to_end_factor']}x | {cpu['agent']} ({th.get('main', '—')}, "
+            f"{th.get('python threads', '—')}, {zenoh}) | {cpu['sim_vehicles']} | "
+            f"{sw.get('load_avg_1min', '—')} |"]  # fmt: skip
 
 
 def bench_e2e(out: dict[str, Any], quick: bool) -> None:
