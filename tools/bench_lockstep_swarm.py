@@ -25,6 +25,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from mavformation.launch.procstat import processes
+
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "tools" / "scenarios" / "paper_fig9b.toml"
 TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
@@ -56,14 +58,10 @@ def _threads(pid: int) -> dict[str, float]:
 def _sample(run_dir: Path) -> dict[str, dict[str, float]]:
     """{"<kind> <pid>": {thread: CPU s}} of every process naming ``run_dir``."""
     res = {}
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
+    for pid, cmd in processes(str(run_dir)).items():
         try:
-            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            if str(run_dir) in cmd:
-                res[f"{_kind(cmd)} {d.name}"] = _threads(int(d.name))
-        except (OSError, ValueError):
+            res[f"{_kind(cmd)} {pid}"] = _threads(pid)
+        except (OSError, ValueError):  # the process ended meanwhile
             continue
     return res
 

@@ -7,19 +7,29 @@ import json
 from pathlib import Path
 
 
-def rss_mib(cmdline_contains: str) -> dict[int, float]:
-    """{pid: resident set in MiB} of every process whose command line contains the string."""
+def processes(cmdline_contains: str) -> dict[int, str]:
+    """{pid: command line} of every process whose command line contains the string."""
     res = {}
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
             continue
         try:
             cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            if cmdline_contains not in cmd:
-                continue
-            for line in (d / "status").read_text().splitlines():
+        except OSError:  # the process ended meanwhile
+            continue
+        if cmdline_contains in cmd:
+            res[int(d.name)] = cmd
+    return res
+
+
+def rss_mib(cmdline_contains: str) -> dict[int, float]:
+    """{pid: resident set in MiB} of every process whose command line contains the string."""
+    res = {}
+    for pid in processes(cmdline_contains):
+        try:
+            for line in Path(f"/proc/{pid}/status").read_text().splitlines():
                 if line.startswith("VmRSS:"):
-                    res[int(d.name)] = int(line.split()[1]) / 1024.0
+                    res[pid] = int(line.split()[1]) / 1024.0
         except OSError:  # the process ended meanwhile
             continue
     return res
