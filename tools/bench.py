@@ -44,6 +44,17 @@ def _pct(samples_us: list[float]) -> dict[str, float]:
     }
 
 
+def cpu_model() -> str:
+    """/proc/cpuinfo's model name (platform.processor() is empty on Linux), or "?"."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "?"
+
+
 def mpc_step(n_neighbours: int, solver: str, steps: int) -> dict[str, float]:
     """Agent step (bounds update + solve + thrust/attitude) at the paper's settings, flying a
     straight line past neighbours that sit 2 m to the side with D = [0, 1, 0]: their rows are
@@ -227,7 +238,7 @@ def main() -> int:
     args = ap.parse_args()
     steps = 300 if args.quick else 2000
     out: dict[str, object] = {
-        "machine": f"{platform.machine()}, {platform.processor() or '?'}, "
+        "machine": f"{platform.machine()}, {cpu_model()}, {os.cpu_count()} cores, "
         f"python {platform.python_version()}",
         "load_avg_1min_start": round(os.getloadavg()[0], 1),
         "mpc_step_us": {},
