@@ -16,11 +16,13 @@ import logging
 import math
 import signal
 import sys
+import time
 from types import FrameType
 
 from mavlink_common import signing
 from mavlink_common.geo import GeoPoint
 from mavlink_common.url import parse_mavlink_url
+from sim_vehicles.cli_start import add_start_flag, held, serve_start
 from sim_vehicles.physics.disturbance import Disturbance
 from sim_vehicles.physics.params import VehicleParams
 from sim_vehicles.physics.profiles import DEFAULT_PROFILE, PROFILE_NAMES
@@ -35,15 +37,8 @@ from sim_vehicles.vehicle_config import (
 )
 
 DEFAULT_HOME = GeoPoint(47.397742, 8.545594, 488.0)  # PX4's Zurich SITL home
-SPEC_EXCLUSIVE = (
-    "count",
-    "start_positions",
-    "sysids",
-    "base_sysid",
-    "home_lat",
-    "home_lon",
-    "home_alt",
-)
+SPEC_EXCLUSIVE = ("count", "start_positions", "sysids", "base_sysid", "home_lat", "home_lon",
+                  "home_alt")  # fmt: skip
 """Options that --spec replaces (an error if given with it)."""
 Vec3 = tuple[float, float, float]
 
@@ -176,6 +171,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--exit-with-parent", action="store_true", help="stop when the launching process dies"
     )
+    add_start_flag(p)  # sim_vehicles/cli_start.py: t = 0 from the launcher
     return p
 
 
@@ -334,11 +330,13 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=a.log_level.upper(), format="%(asctime)s %(name)s %(message)s")
     try:
         configs = build_configs(a)
+        if a.start_from_stdin:
+            if a.lockstep:
+                raise UsageError("--start-from-stdin: lockstep's t = 0 is step 0 (drop one)")
+            configs = held(configs)
     except UsageError as exc:
         print(f"sim-vehicles: {exc}", file=sys.stderr)
         return 2
-    import time
-
     vehicles: list[SimVehicle] = []
     try:
         for c in configs:
@@ -379,6 +377,8 @@ def main(argv: list[str] | None = None) -> int:
         )
     # Ready: the launcher's one protocol (mavformation/launch/readiness.py), a JSON line on stdout.
     print(json.dumps({"ready": "sim-vehicles", "vehicles": [c.sysid for c in configs]}), flush=True)
+    if a.start_from_stdin:
+        serve_start(vehicles)
     try:
         stats = runner.run(a.duration)
     finally:

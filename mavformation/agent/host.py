@@ -25,7 +25,7 @@ import zenoh
 from mavformation.adapters.mavlink.session import LinkError
 from mavformation.adapters.zenoh.bus import ZenohNeighbourBus
 from mavformation.adapters.zenoh.config import BusError, close_session, open_session
-from mavformation.agent.mission_driver import MissionDriver, Slot, watch_parent
+from mavformation.agent.mission_driver import MissionDriver, Slot, read_starts, watch_parent
 from mavformation.agent.mission_protocol import EXIT_HOST, EXIT_VEHICLE
 from mavformation.agent.options import AgentOptions, HostOptions
 from mavformation.agent.ports import MissionBus
@@ -67,6 +67,8 @@ class AgentHost:
                 except LinkError as exc:  # the API port cannot be bound
                     _say("err", f"agent {a.vehicle_id}: {exc}")
                     rcs.append(EXIT_VEHICLE)
+            if any(a.start_from_stdin for a in self.opts.agents):
+                read_starts(self.drivers)  # t = 0 from the launcher (launch/start.py)
             rcs += self._drive()
         finally:
             session, self.session = self.session, None

@@ -19,9 +19,7 @@ What may block (connect, open the bus, takeoff, offboard + arm, hand-back) is as
 itself on its ports without blocking: read the newest own state, publish it, solve (the control
 law, mavformation/agent/control.py), send the setpoint, check heartbeat and mode. Lines for
 stdout/stderr and telemetry rows are actions too (``Say``, ``Record``), so the mission does no I/O
-of its own.
-
-Exit status: mission_protocol's EXIT_* (docs/mission.md).
+of its own. Exit status: mission_protocol's EXIT_* (docs/mission.md).
 """
 
 from __future__ import annotations
@@ -156,6 +154,8 @@ class Mission(MissionStart):
                 self._synced(now_s, ev)
             else:
                 self._op_done(now_s, ev)
+        else:  # StartGiven: the launcher's t = 0 (mission_launcher_start.py)
+            self._start_given(now_s, ev.mission_start_s)
 
     def _op_done(self, now_s: float, ev: OpDone) -> None:
         vid, err = self.cfg.vehicle_id, ev.error

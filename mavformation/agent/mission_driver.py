@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import logging
 import os
+import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Literal, TextIO
 
 from mavformation.agent.control import StepReport
 from mavformation.agent.legs_notice import announce_leg
@@ -38,6 +39,7 @@ from mavformation.agent.mission_protocol import (
     Record,
     Run,
     Say,
+    StartGiven,
     Stop,
 )
 from mavformation.agent.ports import (
@@ -47,6 +49,7 @@ from mavformation.agent.ports import (
     NeighbourBusError,
     VehicleLinkError,
 )
+from mavformation.launch.start import parse_mission_start
 from mavformation.scenario.telemetry import TelemetryWriter
 
 log = logging.getLogger("mavformation.agent")
@@ -246,6 +249,27 @@ class MissionDriver:
             self._workers.append(worker)
 
 
+def read_starts(drivers: Sequence[MissionDriver], stream: TextIO | None = None) -> threading.Thread:
+    """t = 0 from the launcher (--start-from-stdin, launch/start.py): each ``{"mission_start_s":
+    T}`` line on ``stream`` (stdin) goes to every slot's mission as StartGiven (a daemon thread)."""
+    src = sys.stdin if stream is None else stream
+
+    def read() -> None:
+        for line in src:
+            t0 = parse_mission_start(line)
+            if t0 is None:
+                if line.strip():
+                    log.warning("stdin: not a mission start: %r", line.strip()[:80])
+                continue
+            for d in drivers:
+                for s in d.slots:
+                    d.post(s, StartGiven(t0))
+
+    t = threading.Thread(target=read, name="start-from-stdin", daemon=True)
+    t.start()
+    return t
+
+
 def watch_parent(on_gone: Callable[[], None], period_s: float = 0.5) -> threading.Thread:
     """A launcher killed with SIGKILL cannot stop its children: they notice being re-parented
     and call ``on_gone`` once (a daemon thread)."""
@@ -262,4 +286,4 @@ def watch_parent(on_gone: Callable[[], None], period_s: float = 0.5) -> threadin
     return t
 
 
-__all__ = ["MissionDriver", "Slot", "spawn_inline", "spawn_thread", "watch_parent"]
+__all__ = ["MissionDriver", "Slot", "read_starts", "spawn_inline", "spawn_thread", "watch_parent"]

@@ -49,6 +49,9 @@ class MissionConfig:
     # Vehicle time of the mission's t = 0 (expert override); None: agreed over the bus with
     # every agent of ``group_ids`` (mavformation/agent/mission_clock.py). Lockstep: always 0.
     mission_start_s: float | None = None
+    # Real time on sim-vehicles: t = 0 given by the launcher once every agent is ready (a
+    # StartGiven event; mavformation/launch/start.py), awaited at most clock_wait_s.
+    start_from_launcher: bool = False
     group_ids: tuple[int, ...] = ()  # every vehicle of the scenario (the clock's group)
     # world = "from_vehicle" (mission_world.py): the vehicle the world is derived from (None:
     # the scenario's [world], ``world_lla``, which the clock votes carry), and the longest
@@ -98,6 +101,8 @@ class MissionConfig:
             raise ValueError(f"max_start_offset_m: must be > 0 m, got {self.max_start_offset_m!r}")
         if self.mission_start_s is not None and not math.isfinite(self.mission_start_s):
             raise ValueError(f"mission_start_s: must be finite, got {self.mission_start_s!r}")
+        if self.start_from_launcher and (self.mission_start_s is not None or self.lockstep):
+            raise ValueError("start_from_launcher: not with mission_start_s or lockstep")
         if not (math.isfinite(self.world_wait_s) and self.world_wait_s > 0.0):
             raise ValueError(f"world_wait_s: must be finite and > 0 s, got {self.world_wait_s!r}")
         if self.world_from_vehicle is not None and self.world_from_vehicle not in self.group_ids:
@@ -155,11 +160,18 @@ class BusOpened:
 
 
 @dataclass(frozen=True)
+class StartGiven:
+    """The launcher's t = 0 on the vehicle's clock (start_from_launcher)."""
+
+    mission_start_s: float
+
+
+@dataclass(frozen=True)
 class Stop:
     """SIGINT/SIGTERM, or the launcher is gone: hand back and exit 0."""
 
 
-Event = OpDone | BusOpened | Stop
+Event = OpDone | BusOpened | StartGiven | Stop
 
 
 # --- actions (mission -> driver) -------------------------------------------------------------

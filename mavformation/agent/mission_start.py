@@ -23,6 +23,7 @@ from mavformation.agent.mission_clock import (
     Refused,
     mission_start_vehicle_s,
 )
+from mavformation.agent.mission_launcher_start import LauncherStart
 from mavformation.agent.mission_protocol import (
     ALIVE_CHECK_S,
     AT_START_M,
@@ -68,7 +69,7 @@ _BEFORE_OFFBOARD = (Phase.WAITING_WORLD, Phase.WAITING_NEIGHBOURS, Phase.TAKING_
                     Phase.SYNCING, Phase.AGREEING, Phase.WAITING_START)  # fmt: skip
 
 
-class MissionStart:
+class MissionStart(LauncherStart):
     """What Mission (its subclass) owns and these states use."""
 
     cfg: MissionConfig
@@ -119,7 +120,8 @@ class MissionStart:
         """Vehicle reached and bus open: ready, in the launcher's one protocol; then the world
         (derived: the reference derives it, the others wait for it) and the neighbours."""
         c = self.cfg
-        self._say(ready_line("agent", vehicle=c.vehicle_id))
+        if not c.start_from_launcher:  # else: once it awaits t = 0 (mission_launcher_start.py)
+            self._say(ready_line("agent", vehicle=c.vehicle_id))
         if c.world_from_vehicle is None:
             self._world_known(now_s)
             return
@@ -227,6 +229,8 @@ class MissionStart:
             self._deadline_s = now_s + c.climb_wait_s
             self._last_state_s = now_s
             self._climb(now_s)
+        elif c.start_from_launcher and self.start_s is None:
+            self._await_launcher(now_s)
         elif self.start_s is None:  # t = 0 agreed over the bus
             group = c.group_ids or tuple(sorted({c.vehicle_id, *c.rule_ids}))
             world = c.world_lla if self._world is None or self._world.world is None else (
@@ -337,6 +341,9 @@ class MissionStart:
         self._wait_start(now_s)
 
     def _wait_start(self, now_s: float) -> None:
+        if self.start_s is None:
+            self._launcher_wait(now_s)
+            return
         ag, bus = self._agreement, self.bus
         if ag is not None and bus is not None and now_s >= self._next_vote_s:
             self._next_vote_s = now_s + VOTE_PERIOD_S  # others may still be counting confirms

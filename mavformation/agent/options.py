@@ -23,6 +23,7 @@ class AgentOptions:
     swarm: str = "default"
     lockstep: bool = False
     mission_start_s: float | None = None  # vehicle time of t = 0; None: agreed over Zenoh
+    start_from_stdin: bool = False  # t = 0 from the launcher, on stdin (launch/start.py)
     max_start_offset_m: float = 1.0  # refused farther than this from its start at t = 0
     clock_wait_s: float = 30.0  # longest wait for an agreed t = 0
     world_wait_s: float = 30.0  # world = "from_vehicle": longest wait for the derived world
@@ -78,6 +79,7 @@ def mission_config(o: AgentOptions, retry_connect: bool = False) -> MissionConfi
         lockstep=o.lockstep,
         ground_start=sc.start == "ground",
         mission_start_s=o.mission_start_s,
+        start_from_launcher=o.start_from_stdin,
         group_ids=tuple(sorted(x.vehicle_id for x in sc.vehicles)),
         world_from_vehicle=sc.world.from_vehicle,
         world_wait_s=o.world_wait_s,

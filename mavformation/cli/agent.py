@@ -90,6 +90,10 @@ def _cmd_agent(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return EXIT_CONFIG
+    if args.start_from_stdin and (args.mission_start_s is not None or args.lockstep):
+        print("error: --start-from-stdin: not with --mission-start-s or --lockstep (they fix "
+              "t = 0 themselves)", file=sys.stderr)  # fmt: skip
+        return EXIT_CONFIG
     if args.hover_thrust is not None and not 0.0 < args.hover_thrust < 1.0:
         print(f"error: --hover-thrust: must be in (0, 1), got {args.hover_thrust}", file=sys.stderr)
         return EXIT_CONFIG
@@ -140,6 +144,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
                 swarm=args.swarm,
                 lockstep=args.lockstep,
                 mission_start_s=args.mission_start_s,
+                start_from_stdin=args.start_from_stdin,
                 clock_wait_s=args.clock_wait_s,
                 world_wait_s=args.world_wait_s,
                 neighbour_wait_s=args.neighbour_wait_s,
@@ -226,6 +231,11 @@ def add_agent_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
         "--mission-start-s", type=float, default=None,
         help="expert override: vehicle time of t = 0 (default: t = 0 agreed over Zenoh with "
         "every agent of the scenario, mapped to the vehicle's clock by TIMESYNC; lockstep: 0)",
+    )  # fmt: skip
+    ag.add_argument(
+        "--start-from-stdin", action="store_true",
+        help='t = 0 from the launcher: ready once it awaits t = 0, then {"mission_start_s": T} '
+        "(vehicle time) on stdin (the swarm launcher's, docs/mission_clock.md)",
     )  # fmt: skip
     ag.add_argument(
         "--clock-wait-s", type=float, default=30.0, help="longest wait for an agreed t = 0 [s]"

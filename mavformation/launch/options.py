@@ -20,7 +20,7 @@ class SwarmOptions:
     gcs_port: int = 14550
     gcs_local_base: int = 18570
     zenoh_port_base: int = 7450  # agent (or host, or the secure router) j listens on + j
-    lead_s: float | None = None  # real time: vehicle seconds before the mission starts
+    lead_s: float | None = None  # real time: from the start request to t = 0 (launch/start.py)
     common_origin: bool | None = None  # None: on in lockstep (exact frames), off in real time
     stop_timeout_s: float = 10.0
     ready_timeout_s: float = 30.0  # longest wait for a relay, the vehicles or the router

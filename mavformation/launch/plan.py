@@ -21,6 +21,7 @@ from mavformation.core.frames import enu_to_ned
 from mavformation.launch.autopilots import AGENT_AUTOPILOT, READY_TEXT, autopilot_children
 from mavformation.launch.faults import FaultSpec
 from mavformation.launch.options import SwarmOptions
+from mavformation.launch.start import START_AFTER_READY_S, START_WAIT_S
 from mavformation.scenario.airframes import vehicle_params
 from mavformation.scenario.schema import Scenario
 from mavlink_common.geo import GeoPoint, LatLonAlt
@@ -49,6 +50,7 @@ class ChildSpec:
     cwd: Path | None = None  # its working directory (None: the launcher's)
     env: tuple[tuple[str, str], ...] = ()  # added to the launcher's environment
     ready_text: str | None = None  # ready once a stdout line contains this (no ready line)
+    takes_start: bool = False  # stdin is a pipe: t = 0 is handed to it (launch/start.py)
 
     @property
     def ready_count(self) -> int:
@@ -77,8 +79,9 @@ class RunFiles:
 class SwarmPlan:
     children: tuple[ChildSpec, ...]
     vehicle_spec: dict[str, Any]  # the document to write to RunFiles.spec_file
-    lead_s: float  # vehicle time of the mission's t = 0
+    lead_s: float  # from the start request to t = 0 [s] (launch/start.py); lockstep: 0
     wall_bound_s: float  # every vehicle and relay ends by itself after this
+    launcher_starts: bool = False  # t = 0 given once every agent is ready (launch/start.py)
 
     def of(self, *roles: Role) -> tuple[ChildSpec, ...]:
         return tuple(c for c in self.children if c.role in roles)
@@ -94,8 +97,9 @@ def fault_flags(prefix: str, spec: FaultSpec) -> list[str]:
     return out
 
 
-def vehicle_spec(scenario: Scenario, mission_start_s: float) -> dict[str, Any]:
-    """The sim-vehicles --spec document (docs/mavlink.md) for a scenario."""
+def vehicle_spec(scenario: Scenario, mission_start_s: float | None) -> dict[str, Any]:
+    """The sim-vehicles --spec document (docs/mavlink.md) for a scenario; ``mission_start_s``
+    None: none (given on stdin later, sim-vehicles --start-from-stdin)."""
     yaw_ned = math.pi / 2 - scenario.controller.heading_enu_rad
     vehicles = []
     for i, v in enumerate(scenario.vehicles):
@@ -130,12 +134,15 @@ def vehicle_spec(scenario: Scenario, mission_start_s: float) -> dict[str, Any]:
             }
         )
     w = site_of(scenario)
-    return {
+    doc: dict[str, Any] = {
         "version": 1,
         "world": {"lat_deg": w.lat_deg, "lon_deg": w.lon_deg, "alt_m": w.alt_m},
         "mission_start_s": mission_start_s,
         "vehicles": vehicles,
     }
+    if mission_start_s is None:
+        del doc["mission_start_s"]
+    return doc
 
 
 # Where the launcher boots the vehicles of a scenario whose world is derived from a vehicle
@@ -174,14 +181,18 @@ def check_options(scenario: Scenario, opts: SwarmOptions) -> None:
         )
 
 
+def launcher_starts(opts: SwarmOptions) -> bool:
+    """Whether the launcher gives t = 0 (launch/start.py): real time on sim-vehicles. Lockstep's
+    t = 0 is step 0; real autopilots agree theirs over Zenoh (agent/mission_clock.py)."""
+    return not opts.lockstep and not opts.real_autopilots
+
+
 def mission_lead_s(scenario: Scenario, opts: SwarmOptions) -> float:
-    """Vehicle seconds before t = 0: real time, for the agents to connect (and, from the ground,
-    to take off to their start positions: 2 m at the vehicles' climb rate takes ~5 s)."""
+    """Vehicle seconds from the launcher's start request (sent once every agent is ready, and a
+    ground start has climbed) to t = 0; lockstep: 0."""
     if opts.lockstep:
         return 0.0
-    if opts.lead_s is not None:
-        return opts.lead_s
-    return 4.0 + 0.5 * len(scenario.vehicles) + (10.0 if scenario.start == "ground" else 0.0)
+    return START_AFTER_READY_S if opts.lead_s is None else opts.lead_s
 
 
 def wall_bound_s(scenario: Scenario, opts: SwarmOptions, lead_s: float) -> float:
@@ -189,7 +200,8 @@ def wall_bound_s(scenario: Scenario, opts: SwarmOptions, lead_s: float) -> float
     the launcher is killed with SIGKILL (the agents end with the mission, or with their parent)."""
     if opts.lockstep:
         return 3.0 * scenario.duration_s + 120.0
-    return 2.0 * (lead_s + scenario.duration_s) + 60.0  # a loaded machine runs them slow
+    # a loaded machine runs them slow; the start comes at most START_WAIT_S after the agents'
+    return 2.0 * (START_WAIT_S + lead_s + scenario.duration_s) + 60.0
 
 
 def plan_swarm(
@@ -230,7 +242,8 @@ def plan_swarm(
         api_ports = [ap.api_port for ap in aps]
     else:
         vcmd = _vehicles_cmd(scenario, opts, files, python, bound)
-        children.append(ChildSpec("sim-vehicles", "vehicles", vcmd, tuple(ids)))
+        children.append(ChildSpec("sim-vehicles", "vehicles", vcmd, tuple(ids),
+                                  takes_start=launcher_starts(opts)))  # fmt: skip
         api_ports = [opts.api_port_base + i for i in range(n)]
     if opts.secure:
         rcmd = (python, "-m", "mavformation.cli", "router", "--config", str(files.router_config))
@@ -241,12 +254,15 @@ def plan_swarm(
     endpoints = [f"tcp/127.0.0.1:{opts.zenoh_port_base + j}" for j in range(len(groups))]
     for h, group in enumerate(groups):
         vids = tuple(ids[i] for i in group)
-        acmd = _agent_cmd(opts, files, python, lead, [api_ports[i] for i in group], vids, h,
-                          endpoints)  # fmt: skip
+        acmd = _agent_cmd(opts, files, python, [api_ports[i] for i in group], vids, h, endpoints)
         name = f"agent_{vids[0]}" if k == 1 else f"agents_{vids[0]}-{vids[-1]}"
-        # Agents are not awaited: each connects and waits for its neighbours by itself.
-        children.append(ChildSpec(name, "agent", acmd, vids, await_ready=False))
-    return SwarmPlan(tuple(children), vehicle_spec(scenario, lead), lead, bound)
+        # Agents are not awaited here: each connects and waits for its neighbours by itself; in
+        # real time on sim-vehicles their ready lines then gate t = 0 (launch/start.py).
+        children.append(ChildSpec(name, "agent", acmd, vids, await_ready=False,
+                                  takes_start=launcher_starts(opts)))  # fmt: skip
+    starts = launcher_starts(opts)
+    spec = vehicle_spec(scenario, None if starts else lead)
+    return SwarmPlan(tuple(children), spec, lead, bound, starts)
 
 
 def _vehicles_cmd(
@@ -264,6 +280,8 @@ def _vehicles_cmd(
     ]  # fmt: skip
     if opts.lockstep:
         cmd += ["--lockstep", "--lockstep-timeout", "2.0"]
+    else:
+        cmd.append("--start-from-stdin")  # t = 0 once every agent is ready (launch/start.py)
     if opts.lockstep if opts.common_origin is None else opts.common_origin:
         cmd.append("--common-origin")
     cmd += list(opts.extra_vehicle_args)
@@ -276,7 +294,6 @@ def _agent_cmd(
     opts: SwarmOptions,
     files: RunFiles,
     python: str,
-    lead_s: float,
     ports: list[int],
     vids: tuple[int, ...],
     me: int,
@@ -299,8 +316,8 @@ def _agent_cmd(
                 "--clock-wait-s", "120" if slow else "60",
                 "--neighbour-wait-s", "120" if slow else "30",
                 "--world-wait-s", "120" if slow else "30"]  # fmt: skip
-    else:
-        cmd += ["--mission-start-s", str(lead_s)]
+    elif not opts.lockstep:  # t = 0 from the launcher once every agent is ready (launch/start.py)
+        cmd += ["--start-from-stdin", "--clock-wait-s", f"{START_WAIT_S:g}"]
     if opts.secure:  # one session per agent, each with its own certificate
         for vid in vids:
             cmd += ["--zenoh-mode", "client", "--zenoh-config", str(files.agent_zenoh_configs[vid])]

@@ -16,6 +16,7 @@ from mavformation.launch.options import SwarmOptions
 from mavformation.launch.plan import ChildSpec, PlanError, RunFiles, check_options, plan_swarm
 from mavformation.launch.sitl_prep import AutopilotPrep, prepare_autopilots
 from mavformation.launch.sitl_run import start_winds
+from mavformation.launch.start import START_WAIT_S, give_start
 from mavformation.launch.supervisor import Child, StartFailed, Supervisor
 from mavformation.scenario.load import write_scenario_copy
 from mavformation.scenario.schema import Scenario
@@ -106,7 +107,8 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
     rc = 0
     try:
         with Supervisor(opts.out_dir, stop_timeout_s=opts.stop_timeout_s) as sup:
-            rc = _supervise(sup, plan.children, opts, interrupted, prep)
+            start_lead = plan.lead_s if plan.launcher_starts else None
+            rc = _supervise(sup, plan.children, opts, interrupted, prep, start_lead)
             sup.stop_all()
             relays, agents = sup.of("relay"), sup.of("agent")
         # Leaving the supervisor joined every reader: the records are final.
@@ -124,9 +126,11 @@ def _supervise(
     opts: SwarmOptions,
     interrupted: threading.Event,
     prep: AutopilotPrep | None = None,
+    start_lead_s: float | None = None,
 ) -> int:
-    """Start the groups in order, then watch the agents until they end (or a vehicle does, or
-    Ctrl-C); the exit status so far."""
+    """Start the groups in order; ``start_lead_s``: give t = 0 once every agent is ready
+    (launch/start.py); then watch the agents until they end (or a vehicle does, or Ctrl-C); the
+    exit status so far."""
     t0 = time.monotonic()
     for role in ("relay", "vehicles", "router"):
         group = [s for s in specs if s.role == role]
@@ -139,6 +143,12 @@ def _supervise(
             return 130 if interrupted.is_set() else 1
     agents = [sup.start(s) for s in specs if s.role == "agent"]
     vehicles = sup.of("vehicles")
+    if start_lead_s is not None:
+        given = give_start(agents, vehicles[0], sup.send, sup.wait_for, start_lead_s,
+                           START_WAIT_S, interrupted.is_set)  # fmt: skip
+        if isinstance(given, str):
+            print(f"no mission start: {given}", file=sys.stderr)
+            return 130 if interrupted.is_set() else 1
     winds = None if prep is None else start_winds(sup, opts, prep)
     try:
         return _watch(sup, agents, vehicles, opts, interrupted, t0)

@@ -23,6 +23,7 @@ from typing import IO, Any
 
 from mavformation.launch.plan import STOP_ORDER, ChildSpec
 from mavformation.launch.readiness import parse_ready
+from mavformation.launch.start import parse_mission_start
 
 _WATCH_S = 0.1  # longest a wait goes without looking at exits and interrupts
 
@@ -41,6 +42,7 @@ class Child:
     bus: dict[int, dict[str, Any]] = field(default_factory=dict)
     relay: dict[str, Any] = field(default_factory=dict)
     clock: dict[int, dict[str, Any]] = field(default_factory=dict)  # agents: the agreed t = 0
+    mission_start_s: float | None = None  # sim-vehicles: t = 0 it took (launch/start.py)
     eof: bool = False  # its stdout closed (it exited, or is exiting)
 
     @property
@@ -69,6 +71,10 @@ class Child:
         ready = parse_ready(s)
         if ready is not None:
             self.ready.append(ready)
+            return
+        t0 = parse_mission_start(s)
+        if t0 is not None:
+            self.mission_start_s = t0
             return
         try:
             msg = json.loads(s)
@@ -124,7 +130,7 @@ class Supervisor:
                 list(spec.cmd),
                 stdout=subprocess.PIPE,
                 stderr=log,
-                stdin=subprocess.DEVNULL,
+                stdin=subprocess.PIPE if spec.takes_start else subprocess.DEVNULL,
                 text=True,
                 errors="replace",
                 env=dict(self.env, **dict(spec.env)) if spec.env else self.env,
@@ -201,6 +207,17 @@ class Supervisor:
 
     # --- watch ----------------------------------------------------------------------------------
 
+    @staticmethod
+    def send(child: Child, line: str) -> None:
+        """One line on the child's stdin (ChildSpec.takes_start); a child gone is left to the
+        watch."""
+        stream = child.proc.stdin
+        if stream is None:
+            raise ValueError(f"{child.name}: its stdin is not a pipe (ChildSpec.takes_start)")
+        with contextlib.suppress(BrokenPipeError, ValueError):
+            stream.write(line + "\n")
+            stream.flush()
+
     def wait_for(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
         """Wait until ``predicate()`` (over the children's records) holds, at most timeout_s."""
         with self._cond:
@@ -249,8 +266,10 @@ class Supervisor:
                 t.join(timeout=2)
             self._threads.clear()
             for c in self.children:
-                if c.proc.stdout is not None:
-                    c.proc.stdout.close()
+                for pipe in (c.proc.stdout, c.proc.stdin):
+                    if pipe is not None:
+                        with contextlib.suppress(OSError):
+                            pipe.close()
                 c.log.close()
 
     def of(self, *roles: str) -> list[Child]:

@@ -11,6 +11,7 @@ import pytest
 from mavformation.core.frames import enu_to_ned
 from mavformation.launch.faults import FaultSpec
 from mavformation.launch.options import SwarmOptions
+from mavformation.agent.mission_protocol import START_LEAD_S
 from mavformation.launch.plan import (
     START_ORDER,
     STOP_ORDER,
@@ -20,6 +21,7 @@ from mavformation.launch.plan import (
     plan_swarm,
     vehicle_spec,
 )
+from mavformation.launch.start import START_AFTER_READY_S, START_WAIT_S
 from mavformation.scenario.load import load_scenario
 from mavformation.scenario.schema import Scenario
 
@@ -63,10 +65,14 @@ def test_default_plan_px4_sitl_layout(fig9b: Scenario, tmp_path: Path) -> None:
     assert flag(v.cmd, "--gcs-local-base") == "18570"
     assert flag(v.cmd, "--tlog") == str(out / "tlog") and "--exit-with-parent" in v.cmd
     assert "--signing-key" not in v.cmd
-    # Real time: t = 0 after 4 s + 0.5 s per vehicle of vehicle time; the wall bound covers
-    # twice the flight plus a minute.
-    assert plan.lead_s == 4.0 + 0.5 * 3
-    assert plan.wall_bound_s == 2.0 * (plan.lead_s + fig9b.duration_s) + 60.0
+    # Real time: t = 0 given by the launcher once every agent is ready (launch/start.py), the
+    # offboard lead plus a second after the request; the vehicles hold until then (stdin is
+    # their pipe). The wall bound covers twice the longest wait for it and the flight, plus a
+    # minute.
+    assert plan.launcher_starts and plan.lead_s == START_AFTER_READY_S == START_LEAD_S + 1.0
+    assert "--start-from-stdin" in v.cmd and v.takes_start
+    assert "mission_start_s" not in plan.vehicle_spec
+    assert plan.wall_bound_s == 2.0 * (START_WAIT_S + plan.lead_s + fig9b.duration_s) + 60.0
     assert flag(v.cmd, "--duration") == f"{plan.wall_bound_s:.0f}"
     endpoints = [f"tcp/127.0.0.1:{7450 + i}" for i in range(3)]
     for i, a in enumerate(plan.of("agent")):
@@ -74,7 +80,8 @@ def test_default_plan_px4_sitl_layout(fig9b: Scenario, tmp_path: Path) -> None:
         assert a.cmd[:5] == (PY, "-m", "mavformation.cli", "agent", str(out / "scenario.toml"))
         assert flag(a.cmd, "--vehicle-id") == str(i + 1)
         assert flag(a.cmd, "--api-port") == str(14540 + i)
-        assert flag(a.cmd, "--mission-start-s") == str(plan.lead_s)
+        assert "--mission-start-s" not in a.cmd and "--start-from-stdin" in a.cmd
+        assert a.takes_start and flag(a.cmd, "--clock-wait-s") == f"{START_WAIT_S:g}"
         assert flag(a.cmd, "--out") == str(out / "agents")
         assert flag(a.cmd, "--swarm") == "default" and "--exit-with-parent" in a.cmd
         assert flags(a.cmd, "--zenoh-listen") == [endpoints[i]]
@@ -85,7 +92,8 @@ def test_default_plan_px4_sitl_layout(fig9b: Scenario, tmp_path: Path) -> None:
 def test_spec_is_the_scenario_in_ned(fig9b: Scenario, tmp_path: Path) -> None:
     plan = plan_swarm(fig9b, SwarmOptions(), files(tmp_path), python=PY)
     spec = plan.vehicle_spec
-    assert spec == vehicle_spec(fig9b, plan.lead_s) and spec["mission_start_s"] == plan.lead_s
+    assert spec == vehicle_spec(fig9b, None) and "mission_start_s" not in spec  # on stdin
+    assert vehicle_spec(fig9b, 1.5)["mission_start_s"] == 1.5
     assert spec["world"]["lat_deg"] == fig9b.world.lat_deg
     for i, (v, sv) in enumerate(zip(fig9b.vehicles, spec["vehicles"], strict=True)):
         assert sv["sysid"] == v.vehicle_id and sv["instance"] == i
@@ -138,6 +146,10 @@ def test_lockstep_and_ground(fig9b: Scenario, tmp_path: Path) -> None:
     assert plan.lead_s == 0.0 and plan.wall_bound_s == 3.0 * fig9b.duration_s + 120.0
     assert flag(v.cmd, "--lockstep-timeout") == "2.0" and "--common-origin" in v.cmd
     assert all("--lockstep" in a.cmd for a in plan.of("agent"))
+    # Lockstep: t = 0 is step 0 of every vehicle, as before (no start protocol, no pipe).
+    assert not plan.launcher_starts and plan.vehicle_spec["mission_start_s"] == 0.0
+    assert not any(c.takes_start for c in plan.children)
+    assert not any("--start-from-stdin" in c.cmd for c in plan.children)
     own = plan_swarm(fig9b, SwarmOptions(lockstep=True, common_origin=False), files(tmp_path))
     assert "--common-origin" not in own.of("vehicles")[0].cmd
     ground = load_scenario(FIG9B, ['start="ground"'])
@@ -145,7 +157,8 @@ def test_lockstep_and_ground(fig9b: Scenario, tmp_path: Path) -> None:
         plan_swarm(ground, SwarmOptions(lockstep=True), files(tmp_path))
     g = plan_swarm(ground, SwarmOptions(), files(tmp_path))
     assert "--in-air" not in g.of("vehicles")[0].cmd
-    assert g.lead_s == 4.0 + 0.5 * 3 + 10.0  # 10 s more: the vehicles' own takeoff
+    # A ground start climbs before its agent is ready: no extra lead for the takeoff.
+    assert g.launcher_starts and g.lead_s == START_AFTER_READY_S
     assert plan_swarm(fig9b, SwarmOptions(lead_s=2.5), files(tmp_path)).lead_s == 2.5
 
 
