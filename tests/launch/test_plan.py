@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mavformation.agent.mission_protocol import START_LEAD_S
 from mavformation.core.frames import enu_to_ned
 from mavformation.launch.faults import FaultSpec
 from mavformation.launch.options import SwarmOptions
-from mavformation.agent.mission_protocol import START_LEAD_S
 from mavformation.launch.plan import (
     START_ORDER,
     STOP_ORDER,
