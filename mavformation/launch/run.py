@@ -146,9 +146,12 @@ def _supervise(
     if start_lead_s is not None:
         given = give_start(agents, vehicles[0], sup.send, sup.wait_for, start_lead_s,
                            START_WAIT_S, interrupted.is_set)  # fmt: skip
+        if isinstance(given, str) and interrupted.is_set():
+            print("interrupted: stopping agents, then vehicles", file=sys.stderr)
+            return 130
         if isinstance(given, str):
             print(f"no mission start: {given}", file=sys.stderr)
-            return 130 if interrupted.is_set() else 1
+            return 1
     winds = None if prep is None else start_winds(sup, opts, prep)
     try:
         return _watch(sup, agents, vehicles, opts, interrupted, t0)
