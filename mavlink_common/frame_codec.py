@@ -10,8 +10,9 @@ the same errors (``MAVError`` with pymavlink's text, which the robust parser tur
 BAD_DATA), and the same message object (its class called with the same field values; header,
 payload, CRC and buffer set as pymavlink sets them). Anything else (MAVLink 1, a frame cut
 short, bytes between frames, unknown incompat flags) is left to pymavlink: ``split_datagram``
-returns None. ``pack_v2`` packs an unsigned MAVLink 2 frame as ``MAVLink_message.pack`` does.
-tests/shared/test_frame_codec.py checks both against pymavlink on every message of the dialect.
+returns None. ``pack_v2`` packs an unsigned MAVLink 2 frame as ``MAVLink_message.pack`` does;
+``pack_next`` is a sender's next frame, signed or not (both MAVLink endpoints send with it).
+tests/shared/test_frame_codec.py checks them against pymavlink on every message of the dialect.
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ import struct
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
+
+from mavlink_common import signing
 
 # the C CRC pymavlink itself uses when fastcrc is installed (its x25crc_fast), else None
 _MCRF4XX: Any = getattr(mavlink, "mcrf4xx", None)
@@ -210,3 +213,18 @@ def pack_v2(msg: Any, seq: int, src: int, comp: int) -> bytes:
     msg._msgbuf = buf
     msg._crc = crc
     return bytes(buf)
+
+
+def pack_next(codec: Any, msg: Any, signed: bool) -> bytes:
+    """The next frame of ``codec``'s stream, as ``codec.send`` packs it (without writing it):
+    ``msg`` at the codec's sequence number, which then moves on. ``signed`` (a codec signing
+    with mavlink_common/signing.py's ``enable_outgoing``): the signature's timestamp brought up to
+    the wall clock first, then pymavlink's pack and sign; unsigned: ``pack_v2``, the same bytes
+    with fewer lookups. A pack that raises (a field out of its wire range) leaves the sequence."""
+    if signed:
+        signing.advance_outgoing(codec)
+        buf = bytes(msg.pack(codec))
+    else:
+        buf = pack_v2(msg, codec.seq, codec.srcSystem, codec.srcComponent)
+    codec.seq = (codec.seq + 1) % 256
+    return buf

@@ -5,7 +5,9 @@ what it is (``"sim-vehicles"``, ``"agent"``, ``"router"``, ``"relay"``) and the 
 it offers (its vehicle ids, its listen addresses). An agent host prints one line per vehicle it
 serves, each with ``"vehicle": ID``. Ready means the process holds its sockets (vehicles, relay,
 router) or has reached its vehicle and opened its Zenoh session (agent): a launcher may then
-start what depends on it.
+start what depends on it. An agent started with ``--start-from-stdin`` (the launcher's real-time
+sim-vehicles swarms) says it later, once it awaits t = 0: then the launcher gives the start
+(mavformation/launch/start.py).
 
     {"ready": "sim-vehicles", "vehicles": [1, 2, 3]}
     {"ready": "agent", "vehicle": 2}

@@ -15,7 +15,7 @@ from typing import Any, BinaryIO
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_common import signing
-from mavlink_common.frame_codec import pack_v2
+from mavlink_common.frame_codec import pack_next
 from mavlink_common.framing import FrameParser
 from mavlink_common.links import ByteLink, UdpLink, open_link
 
@@ -63,16 +63,6 @@ class Counters:
         self.counts[kind] = self.counts.get(kind, 0) + 1
 
 
-class _Sink:
-    """File-like object the codec writes packed frames into."""
-
-    def __init__(self, link: MavLink) -> None:
-        self._link = link
-
-    def write(self, buf: bytes) -> None:
-        self._link.send_raw(bytes(buf))
-
-
 class MavLink:
     """A MAVLink endpoint of a vehicle over a byte link (mavlink_common.links): by default UDP
     bound at ``local`` sending to ``remote`` (replaced by the address of the last peer that sent a
@@ -105,7 +95,8 @@ class MavLink:
             )
         except OSError as exc:
             raise OSError(f"{name}: {exc}") from exc
-        self.codec = mavlink.MAVLink(_Sink(self), srcSystem=sysid, srcComponent=compid)
+        # packs only (frame_codec.pack_next); frames go out through send_raw
+        self.codec = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self._parser = FrameParser(sysid, compid, self.link.datagram)
         self.verifier: signing.SignatureVerifier | None = None
         if signing_key is not None:
@@ -127,14 +118,7 @@ class MavLink:
     # ------------------------------------------------------------------ sending
     def send(self, msg: Any) -> None:
         """Pack (MAVLink 2, next sequence number, signed with a key) and send ``msg``."""
-        codec = self.codec
-        if self.verifier is not None:
-            signing.advance_outgoing(codec)
-            codec.send(msg)
-            return
-        # unsigned: the bytes codec.send packs (mavlink_common/frame_codec.py), fewer lookups
-        self.send_raw(pack_v2(msg, codec.seq, codec.srcSystem, codec.srcComponent))
-        codec.seq = (codec.seq + 1) % 256
+        self.send_raw(pack_next(self.codec, msg, self.verifier is not None))
 
     def send_raw(self, frame: bytes) -> None:
         self.sent += 1

@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from mavlink_common import frame_codec
+from mavlink_common import frame_codec, signing
 from mavlink_common.framing import FrameParser
 
 _INT = {"int8_t": (-128, 127), "uint8_t": (0, 255), "int16_t": (-(2**15), 2**15 - 1),
@@ -71,6 +71,40 @@ def test_every_message_packs_and_decodes_as_pymavlink_does(zeros: bool) -> None:
             assert frame_codec.pack_v2(twin, tx.seq, 7, 42) == ref, cls.msgname
             _same(twin, msg)
             _same(frame_codec.decode_v2(rx, bytearray(ref)), rx.decode(bytearray(ref)))
+
+
+class _Wire:
+    """The file a pymavlink codec writes its frames to."""
+
+    def __init__(self) -> None:
+        self.frames: list[bytes] = []
+
+    def write(self, buf: bytes) -> None:
+        self.frames.append(bytes(buf))
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_pack_next_is_what_codec_send_writes(signed: bool) -> None:
+    """Both endpoints' sends (agent transport, sim-vehicles endpoint): the bytes pymavlink's
+    ``send`` writes, signed or not, and the same sequence (wrapping at 256)."""
+    rng = random.Random(5 + signed)
+    wire = _Wire()
+    ref = mavlink.MAVLink(wire, 7, 42)
+    ours = mavlink.MAVLink(None, 7, 42)
+    if signed:
+        key = bytes(range(32))
+        for c in (ref, ours):
+            signing.enable_outgoing(c, key, 3)
+            # ahead of the wall clock: advance_outgoing leaves it, both sign the same instants
+            c.signing.timestamp = signing.timestamp_now() + 10**9
+    ref.seq = ours.seq = 250
+    for i, cls in enumerate(CLASSES):
+        args = _args(cls, rng)
+        ref.send(cls(*args))
+        assert frame_codec.pack_next(ours, cls(*args), signed) == wire.frames[-1], cls.msgname
+        assert ours.seq == ref.seq == (251 + i) % 256
+        assert bool(wire.frames[-1][2] & frame_codec.SIGNED) is signed
+    assert ours.signing.timestamp == ref.signing.timestamp
 
 
 def _error(fn: Any, frame: bytearray) -> str:

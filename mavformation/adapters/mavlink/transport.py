@@ -20,7 +20,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_common import signing
-from mavlink_common.frame_codec import pack_v2
+from mavlink_common.frame_codec import pack_next
 from mavlink_common.framing import FrameParser
 from mavlink_common.links import ByteLink, UdpLink
 
@@ -93,17 +93,11 @@ class MavlinkTransport:
             if self.link.peer is None:
                 error, detail = "send_no_peer", f"{msg.get_type()}: the vehicle has not spoken yet"
             else:
-                tx = self._tx
                 try:
-                    if self._verifier is not None:
-                        signing.advance_outgoing(tx)
-                        buf = msg.pack(tx)
-                    else:  # the same bytes (mavlink_common/frame_codec.py), fewer lookups
-                        buf = pack_v2(msg, tx.seq, tx.srcSystem, tx.srcComponent)
+                    buf = pack_next(self._tx, msg, self._verifier is not None)
                 except Exception as exc:  # a field out of its wire range: a bug, not a crash
                     buf, error, detail = b"", "pack_error", f"{msg.get_type()}: {exc!r}"
                 if buf:
-                    self._tx.seq = (self._tx.seq + 1) % 256
                     error = self.link.write(buf)
                     detail = self.link.error or msg.get_type()
         if error:
