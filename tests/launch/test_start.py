@@ -9,6 +9,7 @@ import math
 import re
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import pytest
 
@@ -197,3 +198,20 @@ def test_agents_driver_hands_each_start_line_to_every_slot() -> None:
         ("slot_1", 4.9),
         ("slot_2", 4.9),
     ]
+
+
+def test_both_ends_refuse_a_start_from_stdin_with_a_fixed_t0(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from mavformation.cli.main import main as mavformation
+    from sim_vehicles.cli import main as sim_vehicles
+
+    assert sim_vehicles(["--lockstep", "--start-from-stdin"]) == 2
+    assert "--start-from-stdin: lockstep's t = 0 is step 0" in capsys.readouterr().err
+    fig9b = str(Path(__file__).resolve().parents[2] / "tools" / "scenarios" / "paper_fig9b.toml")
+    for fixed in (["--mission-start-s", "5.5"], ["--lockstep"]):
+        rc = mavformation(["agent", fig9b, "--vehicle-id", "1", "--start-from-stdin", *fixed])
+        assert rc == 2
+        assert "--start-from-stdin: not with --mission-start-s or --lockstep" in (
+            capsys.readouterr().err
+        )
