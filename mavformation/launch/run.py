@@ -8,6 +8,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from mavformation.launch import security
@@ -72,6 +73,23 @@ def progress_line(agents: list[Child], t0: float) -> str:
         d = min(math.dist(pos[a], pos[b]) for i, a in enumerate(ids) for b in ids[i + 1 :])
         sep = f" | min sep {d:.2f} m"
     return f"[{time.monotonic() - t0:5.1f}s] " + "  ".join(parts) + sep
+
+
+def progress_printer(
+    sup: Supervisor, agents: list[Child], opts: SwarmOptions, t0: float
+) -> Callable[[], None]:
+    """The progress line on stderr, at most every 0.5 s (a terminal) or 5 s (a log)."""
+    tty, last = sys.stderr.isatty(), [0.0]
+
+    def show() -> None:
+        now = time.monotonic()
+        if opts.progress and now - last[0] >= (0.5 if tty else 5.0):
+            last[0] = now
+            line = sup.snapshot(lambda: progress_line(agents, t0))
+            sys.stderr.write(("\r" + line[:200]) if tty else line + "\n")
+            sys.stderr.flush()
+
+    return show
 
 
 def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
@@ -144,8 +162,9 @@ def _supervise(
     agents = [sup.start(s) for s in specs if s.role == "agent"]
     vehicles = sup.of("vehicles")
     if start_lead_s is not None:
+        show = progress_printer(sup, agents, opts, t0)
         given = give_start(agents, vehicles[0], sup.send, sup.wait_for, start_lead_s,
-                           START_WAIT_S, interrupted.is_set)  # fmt: skip
+                           START_WAIT_S, interrupted.is_set, on_wait=show)  # fmt: skip
         if isinstance(given, str) and interrupted.is_set():
             print("interrupted: stopping agents, then vehicles", file=sys.stderr)
             return 130
@@ -170,7 +189,7 @@ def _watch(
 ) -> int:
     """Watch the agents until they end, a vehicle process does (sim-vehicles: the swarm; an
     autopilot: its agent fails by itself, the others fly on, unless none is left), or Ctrl-C."""
-    last_print = 0.0
+    show = progress_printer(sup, agents, opts, t0)
     tty = sys.stderr.isatty()
     rc = 0
     gone: set[str] = set()
@@ -187,12 +206,7 @@ def _watch(
                 rc = 1
         if ended and len(ended) == len(vehicles):
             break
-        now = time.monotonic()
-        if opts.progress and now - last_print >= (0.5 if tty else 5.0):
-            last_print = now
-            line = sup.snapshot(lambda: progress_line(agents, t0))
-            sys.stderr.write(("\r" + line[:200]) if tty else line + "\n")
-            sys.stderr.flush()
+        show()
         sup.wait_for(
             lambda: all(a.eof for a in agents) or len(gone) < sum(v.eof for v in vehicles),
             _WATCH_S,

@@ -98,6 +98,7 @@ def give_start(
     timeout_s: float,
     interrupted: Callable[[], bool],
     clock: Callable[[], float] = time.monotonic,
+    on_wait: Callable[[], None] = lambda: None,
 ) -> float | str:
     """Wait until every agent is ready, then start the vehicles and hand T to the agents.
 
@@ -115,6 +116,7 @@ def give_start(
         )
 
     while not wait_for(ready_or_over, min(0.1, max(0.0, deadline - clock()))):
+        on_wait()
         if clock() >= deadline:
             slow = ", ".join(a.name for a in agents if not a.is_ready)
             return f"{slow} not ready for t = 0 after {timeout_s:g} s (see their logs)"
