@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from mavformation.agent.loop import AgentLoop
 from mavformation.scenario import offline
 from mavformation.scenario.load import load_scenario, profile_overrides
 from mavformation.scenario.report import read_tracks
@@ -31,37 +32,54 @@ SETS = (*profile_overrides("px4"), "controller.solver=daqp")
 VID, RULE_NEIGHBOUR = 2, 1
 
 
-def fly(out: Path, k: int, lost: int = 0, vehicle_miss: bool = False) -> Path:
-    """The offline run with the fault (none: the clean twin); its telemetry.csv."""
-    neighbours, send = offline._MediumBus.neighbours, offline.InMemoryVehicleLink.send_setpoint
-    seen: list[dict[int, Any]] = []
-    links: list[Any] = []
+class _LostStates:
+    """A bus whose rule-neighbour state is held at step K-1 over steps K .. K+N-1."""
 
-    def faulty_neighbours(bus: Any) -> Mapping[int, Any]:
-        view = neighbours(bus)
-        if bus._view._own_id != VID:
-            return view
-        seen.append(dict(view.items()))
-        step = len(seen) - 1
-        if lost and k <= step < k + lost:
-            return {**seen[-1], RULE_NEIGHBOUR: seen[k - 1][RULE_NEIGHBOUR]}
+    def __init__(self, bus: Any, k: int, lost: int) -> None:
+        self.bus, self.k, self.lost, self.step = bus, k, lost, -1
+        self.held: Any = None
+
+    def neighbours(self) -> Mapping[int, Any]:
+        view = self.bus.neighbours()
+        self.step += 1
+        if self.step == self.k - 1:
+            self.held = view[RULE_NEIGHBOUR]
+        if self.k <= self.step < self.k + self.lost:
+            return {**dict(view.items()), RULE_NEIGHBOUR: self.held}
         return view
 
-    def faulty_send(link: Any, sp: Any) -> None:
-        if link not in links:
-            links.append(link)
-        if vehicle_miss and links.index(link) == VID - 1 and link.seq == k:
-            return  # the step flies the previous command
-        send(link, sp)
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.bus, name)
 
-    offline._MediumBus.neighbours = faulty_neighbours  # type: ignore[method-assign]
-    offline.InMemoryVehicleLink.send_setpoint = faulty_send  # type: ignore[method-assign]
+
+def fly(out: Path, k: int, lost: int = 0, vehicle_miss: bool = False) -> Path:
+    """The offline run with the fault (none: the clean twin); its telemetry.csv."""
+
+    class Loop(AgentLoop):
+        def __init__(self, agent: Any, link: Any, bus: Any) -> None:
+            if agent.cfg.vehicle_id == VID and lost:
+                bus = _LostStates(bus, k, lost)
+            super().__init__(agent, link, bus)
+
+    class Link(offline.InMemoryVehicleLink):
+        def send_setpoint(self, sp: Any) -> None:
+            if not (vehicle_miss and self.vehicle_id == VID and self.seq == k):
+                super().send_setpoint(sp)  # else: the step flies the previous command
+
+    made: list[Link] = []
+
+    def link(*args: Any) -> Link:
+        made.append(lk := Link(*args))
+        lk.vehicle_id = len(made)  # the scenario's vehicles in order: ids 1, 2, 3
+        return lk
+
+    saved = offline.AgentLoop, offline.InMemoryVehicleLink
+    offline.AgentLoop, offline.InMemoryVehicleLink = Loop, link  # type: ignore[misc, assignment]
     try:
         out.mkdir(parents=True, exist_ok=True)
         offline.run_scenario(load_scenario(FIG9B, SETS), out, record_timing=False, plots=False)
     finally:
-        offline._MediumBus.neighbours = neighbours  # type: ignore[method-assign]
-        offline.InMemoryVehicleLink.send_setpoint = send  # type: ignore[method-assign]
+        offline.AgentLoop, offline.InMemoryVehicleLink = saved  # type: ignore[misc]
     return out / "telemetry.csv"
 
 
