@@ -137,6 +137,9 @@ def test_realtime_agents_report_their_steps(realtime_run: Path, sil: SimpleNames
 def test_realtime_telemetry_starts_at_the_start_positions(
     realtime_run: Path, sil: SimpleNamespace
 ) -> None:
+    """t = 0 is given by the launcher once every agent is ready (mavformation/launch/start.py), so
+    every agent's first row is its start at t = 0 however long the agents took to get ready (a
+    loaded machine: with a fixed lead after the vehicles' boot, a late agent began after t = 0)."""
     sc = load_scenario(realtime_run / "scenario.toml")
     tr = sil.read_tracks(realtime_run / "telemetry.csv")
     for v in sc.vehicles:
