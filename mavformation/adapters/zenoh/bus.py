@@ -105,8 +105,14 @@ class ZenohNeighbourBus:
             session if session is not None else open_session(session_config)
         )
         try:
+            # Lockstep may lose no state (a later one would stand in for it in neighbours_at,
+            # uncounted): its puts block on a full queue; real time drops (Zenoh's default)
+            # rather than hold the control loop.
+            congestion = (
+                zenoh.CongestionControl.BLOCK if keep_steps else zenoh.CongestionControl.DROP
+            )
             self._publisher: zenoh.Publisher = self._session.declare_publisher(
-                wire.state_key(swarm, own_id), express=True
+                wire.state_key(swarm, own_id), express=True, congestion_control=congestion
             )
             self._subscriber: zenoh.Subscriber[None] = self._session.declare_subscriber(
                 wire.state_wildcard(swarm),
