@@ -8,17 +8,10 @@ import functools
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from mavformation.adapters.mavlink.link import LinkError, MavlinkVehicleLink
-from mavformation.agent.identify import (
-    AXES,
-    IdentifyConfig,
-    IdentifyFailed,
-    IdentifyRefused,
-    IdentifyResult,
-    Record,
-    identify,
-)
+if TYPE_CHECKING:  # imported by run_cli: pymavlink stays off every other command's start
+    from mavformation.agent.identify import IdentifyResult, Record
 
 EXIT_REFUSED, EXIT_FAILED = 3, 4
 
@@ -33,11 +26,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ardupilot-hold-mode", type=int, default=5,
                    help="ArduPilot mode number of the hand-back (5 LOITER; 4 GUIDED holds without "
                    "a pilot's throttle)")  # fmt: skip
-    p.add_argument("--tilt-deg", type=float, default=IdentifyConfig.tilt_step_deg)
-    p.add_argument("--thrust-step", type=float, default=IdentifyConfig.thrust_step_m_s2,
-                   help="vertical step [m/s^2]")  # fmt: skip
-    p.add_argument("--step-s", type=float, default=IdentifyConfig.step_s)
-    p.add_argument("--repeats", type=int, default=IdentifyConfig.repeats)
+    # The steps' defaults are IdentifyConfig's (mavformation/agent/identify.py), filled in by
+    # run_cli: that module imports pymavlink, which every other command's start does without.
+    p.add_argument("--tilt-deg", type=float, help="tilt step [deg] (default 3)")
+    p.add_argument("--thrust-step", type=float, help="vertical step [m/s^2] (default 1)")
+    p.add_argument("--step-s", type=float, help="step length [s] (default 1)")
+    p.add_argument("--repeats", type=int, help="steps per axis and sign (default 2)")
     p.add_argument("--json", metavar="FILE", help="also write the fit and the record as JSON")
 
 
@@ -45,7 +39,19 @@ def run_cli(args: argparse.Namespace) -> int:
     """`mavformation identify`: exit 0 with the [controller] values printed, 2 bad input, 3
     refused (nothing commanded), 4 failed (vehicle back in hold)."""
     from mavformation.adapters.mavlink.config import PX4_API_PORT_BASE, MavlinkLinkConfig
+    from mavformation.adapters.mavlink.link import LinkError, MavlinkVehicleLink
+    from mavformation.agent.identify import (
+        IdentifyConfig,
+        IdentifyFailed,
+        IdentifyRefused,
+        identify,
+    )
     from mavformation.scenario.load import load_scenario
+
+    d = IdentifyConfig()  # the defaults of the flags left out
+
+    def given(value: float | None, default: float) -> float:
+        return default if value is None else value
 
     sc = load_scenario(args.scenario, args.set)
     ids = [v.vehicle_id for v in sc.vehicles]
@@ -56,8 +62,11 @@ def run_cli(args: argparse.Namespace) -> int:
     port = args.api_port or PX4_API_PORT_BASE + ids.index(args.vehicle_id)
     try:
         cfg = IdentifyConfig(
-            tilt_step_deg=args.tilt_deg, thrust_step_m_s2=args.thrust_step, step_s=args.step_s,
-            repeats=args.repeats, ts_s=sc.controller.ts_s,
+            tilt_step_deg=given(args.tilt_deg, d.tilt_step_deg),
+            thrust_step_m_s2=given(args.thrust_step, d.thrust_step_m_s2),
+            step_s=given(args.step_s, d.step_s),
+            repeats=d.repeats if args.repeats is None else args.repeats,
+            ts_s=sc.controller.ts_s,
         )  # fmt: skip
         link_cfg = MavlinkLinkConfig(
             mass_kg=sc.controller.mass_kg, g_m_s2=sc.controller.g_m_s2, world_ref=sc.world,
@@ -91,6 +100,8 @@ def run_cli(args: argparse.Namespace) -> int:
 
 
 def result_json(res: IdentifyResult) -> dict[str, object]:
+    from mavformation.agent.identify import AXES
+
     r = res.record
     return {
         "kind": res.kind,

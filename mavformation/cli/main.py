@@ -28,6 +28,7 @@ def _cmd_scenario_run(args: argparse.Namespace) -> int:
             plots=not args.no_plots,
             progress=None if args.quiet else terminal_progress(scenario.name),
             observe=view.observe,
+            after_flight=view.end_input,
         )
     finally:
         view.close()

@@ -183,13 +183,16 @@ def run_scenario(
     fault_seed: int = 0,
     observe: Callable[[dict[int, StepReport], dict[int, np.ndarray]], None] | None = None,
     estimator_tilt_ne_m_s2: Mapping[int, tuple[float, float]] | None = None,
+    after_flight: Callable[[], None] | None = None,
 ) -> RunResult:
     """Fly ``scenario`` offline into ``out_dir``. ``medium_faults``: the neighbour states go
     through that network fault model (mavformation/scenario/faulty_medium.py), seeded per receiver
     from ``fault_seed``. ``observe``: called once per control step with every vehicle's report and
     its airframe's attitude q_ned_frd (the view's recorder, mavformation/view).
     ``estimator_tilt_ne_m_s2``: per vehicle id, a px4-profile vehicle's constant estimator tilt
-    error (sim_vehicles.physics.fleet.profile_airframe; tools/real_autopilots_compare.py)."""
+    error (sim_vehicles.physics.fleet.profile_airframe; tools/real_autopilots_compare.py).
+    ``after_flight``: called once telemetry.csv is closed, before the summary and the plots (the
+    view's writer is told its input has ended, and finishes while the plots are drawn)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     write_scenario_copy(scenario, out_dir / "scenario.toml")
     ts = scenario.controller.ts_s
@@ -252,6 +255,8 @@ def run_scenario(
         raise
     finally:
         writer.close()
+    if after_flight is not None:
+        after_flight()
     if scenario.legs:  # when each agent began each leg (mavformation/scenario/legs_report.py)
         write_leg_history(out_dir, scenario, {vid: loop.agent for vid, loop, _, _ in loops})
     try:
@@ -262,7 +267,7 @@ def run_scenario(
             plot_job.cancel()
         raise
     if plot_job is not None:
-        plot_job.draw(out_dir)
+        plot_job.draw(out_dir, scenario, tracks)
     return RunResult(out_dir, summary, steps, tracks)
 
 

@@ -1,21 +1,31 @@
 """A run's plots drawn beside it: a child process imports matplotlib while the run flies.
 
 ``PlotJob.start()`` at the start of a run spawns ``python -m mavformation.scenario.plot_worker
-FIGURE..`` per share of the figures (one child for all three: two import matplotlib twice,
-docs/speed.md), which imports matplotlib and the report while the swarm flies and then waits for one
-line on stdin: a run directory. ``PlotJob.draw(run_dir)`` sends it once telemetry.csv is closed, so
-the plots never hold up the telemetry, and waits for the PNGs. A child reads the directory as
-``mavformation report`` does (scenario.toml, telemetry.csv).
+FIGURE..``, which imports matplotlib and the report and draws a throwaway figure (fonts, PIL's
+PNG writer: the first figure's one-off costs) while the swarm flies, then waits on stdin for the
+run: ``PlotJob.draw(run_dir, scenario, tracks)`` sends the directory with its scenario and its
+telemetry.csv as the runner read it (``report.read_tracks``: the same arrays the child would
+read), once telemetry.csv is closed, so the plots never hold up the telemetry. The child then
+draws its figures in parallel, one forked process per figure (fork after the imports costs a
+few milliseconds), and prints their paths. ``draw(run_dir)`` alone makes the child read the
+directory as ``mavformation report`` does (scenario.toml, telemetry.csv).
 """
 
 from __future__ import annotations
 
+import os
+import pickle
 import subprocess
 import sys
+import traceback
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from mavformation.scenario.report import Track
+    from mavformation.scenario.schema import Scenario
 
 DRAW_TIMEOUT_S = 300.0  # a 250-vehicle run's plots take tens of seconds
-SHARES = (("position_time", "trajectories_xy", "separation"),)  # report.FIGURES, per child
 
 
 class PlotError(RuntimeError):
@@ -23,59 +33,97 @@ class PlotError(RuntimeError):
 
 
 class PlotJob:
-    """Child processes that draw one run directory's plots (see module docstring)."""
+    """The child process that draws one run directory's plots (see module docstring)."""
 
-    def __init__(self, procs: list[subprocess.Popen[str]]) -> None:
-        self._procs = procs
+    def __init__(self, proc: subprocess.Popen[bytes]) -> None:
+        self._proc = proc
 
     @classmethod
     def start(cls) -> PlotJob:
-        procs = [
-            subprocess.Popen(
-                [sys.executable, "-m", "mavformation.scenario.plot_worker", *share],
-                stdin=subprocess.PIPE,
-                stdout=subprocess.PIPE,
-                stderr=subprocess.PIPE,
-                text=True,
-            )
-            for share in SHARES
-        ]
-        return cls(procs)
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "mavformation.scenario.plot_worker"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+        )
+        return cls(proc)
 
-    def draw(self, run_dir: Path) -> list[Path]:
-        """Draw ``run_dir``'s plots (its telemetry.csv complete); the PNG paths written."""
-        line = f"{run_dir.resolve()}\n"
-        for proc in self._procs:  # every child starts drawing before any is waited for
-            assert proc.stdin is not None
-            proc.stdin.write(line)
-            proc.stdin.flush()  # communicate() closes it
-        paths: list[Path] = []
-        errors = []
-        for proc in self._procs:
-            try:
-                out, err = proc.communicate(timeout=DRAW_TIMEOUT_S)
-            except subprocess.TimeoutExpired:
-                self.cancel()
-                raise PlotError(
-                    f"{run_dir}: plots not drawn within {DRAW_TIMEOUT_S:.0f} s"
-                ) from None
-            if proc.returncode != 0:
-                errors.append(err.strip() or f"exit status {proc.returncode}")
-            paths += [Path(p) for p in out.splitlines() if p]
-        if errors:
-            raise PlotError(f"{run_dir}: plots failed: {'; '.join(errors)}")
-        return paths
+    def draw(
+        self,
+        run_dir: Path,
+        scenario: Scenario | None = None,
+        tracks: dict[int, Track] | None = None,
+    ) -> list[Path]:
+        """Draw ``run_dir``'s plots (its telemetry.csv complete; ``scenario`` and ``tracks``:
+        as read from it, else the child reads them); the PNG paths written."""
+        payload = pickle.dumps((str(run_dir.resolve()), scenario, tracks), protocol=5)
+        proc = self._proc
+        try:
+            out, err = proc.communicate(payload, timeout=DRAW_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            self.cancel()
+            raise PlotError(f"{run_dir}: plots not drawn within {DRAW_TIMEOUT_S:.0f} s") from None
+        if proc.returncode != 0:
+            why = err.decode(errors="replace").strip() or f"exit status {proc.returncode}"
+            raise PlotError(f"{run_dir}: plots failed: {why}")
+        return [Path(p) for p in out.decode().splitlines() if p]
 
     @property
     def running(self) -> bool:
-        return any(proc.poll() is None for proc in self._procs)
+        return self._proc.poll() is None
 
     def cancel(self) -> None:
-        """Stop the children without drawing (the run failed)."""
-        for proc in self._procs:
-            if proc.poll() is None:
-                proc.kill()
-            proc.communicate()
+        """Stop the child without drawing (the run failed)."""
+        if self._proc.poll() is None:
+            self._proc.kill()
+        self._proc.communicate()
+
+
+def warm_up() -> None:
+    """One small figure drawn to PNG in memory: the fonts, the text layout and PIL's PNG
+    writer are loaded before the run's figures need them (their bytes do not depend on it)."""
+    import io
+
+    import matplotlib.pyplot as plt
+
+    from mavformation.scenario.report import PNG_OPTIONS
+
+    fig, ax = plt.subplots(figsize=(2, 2))
+    ax.plot([0.0, 1.0], [0.0, 1.0], label="warm-up")
+    ax.set_title("warm-up")
+    ax.legend()
+    fig.savefig(io.BytesIO(), format="png", **PNG_OPTIONS)
+    plt.close(fig)
+
+
+def draw_forked(figures: tuple[str, ...], draw_one: Any) -> list[str]:
+    """``draw_one(name)`` for every figure, each but the first in a forked child, all at once;
+    the failures' messages (a child's traceback goes to stderr)."""
+    pids = {}
+    for name in figures[1:]:
+        pid = os.fork()
+        if pid == 0:  # the child: draw, and leave without the parent's exit handlers
+            code = 1
+            try:
+                draw_one(name)
+                code = 0
+            except BaseException:
+                traceback.print_exc()
+            finally:
+                sys.stderr.flush()
+                os._exit(code)
+        pids[pid] = name
+    errors = []
+    if figures:
+        try:
+            draw_one(figures[0])
+        except Exception as exc:
+            errors.append(f"{figures[0]}: {exc!r}")
+    for pid, name in pids.items():
+        _, status = os.waitpid(pid, 0)
+        if os.waitstatus_to_exitcode(status) != 0:
+            errors.append(f"{name}: exit status {os.waitstatus_to_exitcode(status)}")
+    return errors
 
 
 def main() -> int:
@@ -94,14 +142,23 @@ def main() -> int:
             f"plot_worker: unknown figures {unknown} (known: {', '.join(FIGURES)})", file=sys.stderr
         )
         return 2
-    line = sys.stdin.readline().strip()
-    if not line:  # cancelled before the run ended
+    warm_up()
+    data = sys.stdin.buffer.read()
+    if not data:  # cancelled before the run ended
         return 0
+    line, scenario, tracks = pickle.loads(data)
     run_dir = Path(line)
-    scenario = load_scenario(run_dir / "scenario.toml")
-    tracks = read_tracks(run_dir / "telemetry.csv")
-    for path in plot(tracks, scenario, run_dir, on_grid(tracks, scenario), figures):
-        print(path)
+    if scenario is None:
+        scenario = load_scenario(run_dir / "scenario.toml")
+    if tracks is None:
+        tracks = read_tracks(run_dir / "telemetry.csv")
+    grid = on_grid(tracks, scenario)
+    errors = draw_forked(figures, lambda name: plot(tracks, scenario, run_dir, grid, (name,)))
+    if errors:
+        print(f"plots failed: {'; '.join(errors)}", file=sys.stderr)
+        return 1
+    for name in figures:
+        print(run_dir / f"{name}.png")
     return 0
 
 

@@ -151,7 +151,7 @@ def summarize(
 # to measure it; legends outside the axes at a fixed place instead of loc="best", which searches
 # every line's points. PNGs written with light compression (zlib level 1).
 _MARGINS = {"left": 0.08, "right": 0.80, "bottom": 0.11, "top": 0.91}
-_PNG: dict[str, Any] = {"dpi": 110, "pil_kwargs": {"compress_level": 1}}
+PNG_OPTIONS: dict[str, Any] = {"dpi": 110, "pil_kwargs": {"compress_level": 1}}
 
 
 FIGURES = ("trajectories_xy", "separation", "position_time")
@@ -176,7 +176,7 @@ def plot(
 
     def save(fig: Any, name: str) -> Path:
         path = out_dir / f"{name}.png"
-        fig.savefig(path, **_PNG)
+        fig.savefig(path, **PNG_OPTIONS)
         plt.close(fig)
         return path
 

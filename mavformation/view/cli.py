@@ -46,6 +46,7 @@ class OfflineSession:
 
     observe: Callable[..., None] | None
     close: Callable[[], None]
+    end_input: Callable[[], None] | None = None  # run_scenario's after_flight
 
 
 def offline_session(args: argparse.Namespace, scenario: Scenario, out: Path) -> OfflineSession:
@@ -92,7 +93,7 @@ def offline_session(args: argparse.Namespace, scenario: Scenario, out: Path) -> 
                     pass
             viewer.stop()
 
-    return OfflineSession(view, close)
+    return OfflineSession(view, close, view.end_input)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -176,6 +176,7 @@ class ViewFeed:
         self._written = self._done = 0
         self.proc: subprocess.Popen[bytes] | None = None
         self._unannounced = 0  # slots written but not yet told to the writer
+        self._input_ended = False
         self._stage = _Slot(np.zeros(lay.slot_len), lay)  # packed here, copied in one go
         # A live loop drops what the writer cannot take, so the writer may yield to everything
         # else (SCHED_IDLE: it never preempts the loop); an offline run waits for it, so it
@@ -303,14 +304,21 @@ class ViewFeed:
 
     # --- the end -----------------------------------------------------------------------
 
+    def end_input(self) -> None:
+        """No more steps: the writer sends the rest and exits (``close`` waits for it)."""
+        if self.proc is None or self._input_ended:
+            return
+        if self._unannounced and self.failed is None:
+            self._announce()
+        self._input_ended = True
+        os.close(self._wake_w)  # end of input
+
     def close(self, timeout_s: float = 60.0) -> int | None:
         """Let the writer finish (bounded); its exit status (None: it was stopped)."""
-        if self.proc is not None and self._unannounced and self.failed is None:
-            self._announce()
+        self.end_input()
         proc, self.proc = self.proc, None
         if proc is None:
             return None
-        os.close(self._wake_w)  # end of input: the writer sends the rest and exits
         try:
             rc: int | None = proc.wait(timeout_s)
         except subprocess.TimeoutExpired:

@@ -48,6 +48,10 @@ class OfflineView:
         """Why the recording is not complete (said on stderr when it happened), or None."""
         return self.feed.failed
 
+    def end_input(self) -> None:
+        """The run has flown its last step: the writer finishes while the run goes on."""
+        self.feed.end_input()
+
     def close(self, timeout_s: float = 120.0) -> None:
         """Wait (bounded) for the writer to finish the recording."""
         self.feed.close(timeout_s)
