@@ -4,10 +4,11 @@
     .venv/bin/python tools/bench_e2e.py --phases                        # where the wall time goes
 
 Each timed run is a fresh ``python -m mavformation.cli scenario run SCENARIO --quiet`` (with and
-without ``--no-plots``) with the tree on PYTHONPATH, so a tree made by ``git archive REV | tar -x
--C DIR`` runs its own code with this venv's packages. The rounds alternate the trees, so a
-change of the machine's load falls on both. ``--phases`` runs the command in this process with
-timers around its parts (imports, parser, scenario, flight, summary, the plots' wait, the view
+without ``--no-plots``) with the tree on PYTHONPATH, its bytecode compiled first (as
+bench_targets.end_to_end does), so a tree made by ``git archive REV | tar -x -C DIR`` runs its
+own code with this venv's packages. The rounds alternate the trees, so a change of the
+machine's load falls on both. ``--phases`` runs the command in this process with timers around
+its parts (imports, parser, scenario, flight, summary, the plots' wait, the view
 writer's wait) and prints the CPU time of the children (the plot and view-writer processes).
 """
 
@@ -28,6 +29,9 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "tools"))
+from bench_targets import compile_bytecode  # noqa: E402
+
 SCENARIO = ROOT / "tools" / "scenarios" / "paper_fig9b.toml"
 
 
@@ -43,6 +47,8 @@ def timed_run(tree: Path, scenario: Path, out: Path, plots: bool) -> float:
 
 
 def ab(trees: list[Path], scenario: Path, runs: int) -> dict[str, dict[str, Any]]:
+    for tree in trees:
+        compile_bytecode(tree)
     walls: dict[str, dict[str, list[float]]] = {
         str(t): {"plots": [], "no_plots": []} for t in trees
     }

@@ -31,9 +31,19 @@ PEERS = {
 }
 
 
+def compile_bytecode(tree: Path = ROOT) -> None:
+    """The tree's modules compiled to __pycache__ (as Python does on a user's first run; this
+    machine's environment may set PYTHONDONTWRITEBYTECODE, which would make every timed run
+    compile them from source again, about 0.1 s)."""
+    pkgs = [str(tree / p) for p in ("mavformation", "sim_vehicles", "mavlink_common")]
+    subprocess.run([sys.executable, "-m", "compileall", "-q", *pkgs], check=True)
+
+
 def end_to_end(scenario: str, plots: bool, runs: int = 3) -> dict[str, float]:
     """Wall time of `mavformation scenario run` as a user types it (a fresh process: imports,
-    flight, summary and, with ``plots``, the three PNGs), the best and the median of ``runs``."""
+    flight, summary and, with ``plots``, the three PNGs), the best and the median of ``runs``;
+    the tree's bytecode compiled first (``compile_bytecode``)."""
+    compile_bytecode()
     walls = []
     with tempfile.TemporaryDirectory(prefix="bench_e2e_") as tmp:
         for k in range(runs):
@@ -49,7 +59,9 @@ def end_to_end(scenario: str, plots: bool, runs: int = 3) -> dict[str, float]:
 
 
 def import_time(module: str = "mavformation.scenario.offline") -> float:
-    """Wall time of a fresh interpreter importing ``module`` (the CLI's fixed cost), s."""
+    """Wall time of a fresh interpreter importing ``module`` (the CLI's fixed cost), s; after
+    ``compile_bytecode``."""
+    compile_bytecode()
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-c", f"import {module}"], check=True)
     return round(time.perf_counter() - t0, 3)

@@ -32,33 +32,20 @@ from mavformation.core.frames import (
 )
 from mavformation.core.leg_reference import agent_reference
 from mavformation.launch.faults import FaultSpec
-from mavformation.scenario.airframes import vehicle_params
+from mavformation.scenario.airframes import to_plant_disturbance, vehicle_params
 from mavformation.scenario.batch_step import SwarmStep
 from mavformation.scenario.faulty_medium import FaultyMediumBus
 from mavformation.scenario.legs_report import write_leg_history
 from mavformation.scenario.load import write_scenario_copy
 from mavformation.scenario.plot_worker import PlotJob
 from mavformation.scenario.report import Track, build_report, read_tracks
-from mavformation.scenario.schema import DisturbanceSpec, Scenario, VehicleSpec
+from mavformation.scenario.schema import Scenario, VehicleSpec
 from mavformation.scenario.telemetry import TelemetryWriter
 from sim_vehicles.physics.airframe import Airframe
 from sim_vehicles.physics.attitude_control import AttitudeThrustCmd
-from sim_vehicles.physics.disturbance import Disturbance, GustForce, RampForce, StepForce, force_at
+from sim_vehicles.physics.disturbance import Disturbance, force_at
 from sim_vehicles.physics.fleet import profile_airframe, step_many
 from sim_vehicles.physics.profiles import advertised_hover_thrust
-
-
-def to_plant_disturbance(d: DisturbanceSpec) -> Disturbance:
-    """A scenario disturbance (ENU) as the simulated vehicle's (NED) force."""
-    f = tuple(float(v) for v in enu_to_ned(d.force_enu_n))
-    f3 = (f[0], f[1], f[2])
-    if d.kind == "step":
-        return StepForce(f3, d.start_s, d.end_s)
-    if d.kind == "ramp":
-        assert d.ramp_s is not None
-        return RampForce(f3, d.start_s, d.ramp_s, d.end_s)
-    assert d.frequency_hz is not None
-    return GustForce(f3, d.frequency_hz, d.start_s, d.end_s)
 
 
 def agent_config(scenario: Scenario, v: VehicleSpec) -> AgentConfig:

@@ -27,12 +27,15 @@ import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from mavformation.agent.control import StepReport
 from mavformation.scenario.schema import Scenario
+
+if TYPE_CHECKING:  # the writer process does without the agent (osqp, scipy)
+    from mavformation.agent.control import StepReport
 
 F64 = NDArray[np.float64]
 MAX_SLOTS = 2048

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from mavformation.core.formation import VirtualStructure
 from mavformation.core.frames import ned_to_enu
-from mavformation.scenario.offline import to_plant_disturbance
+from mavformation.scenario.airframes import to_plant_disturbance
 from mavformation.scenario.schema import Scenario
 from mavformation.view import paths as P
 from mavformation.view.samples import VehicleSample, tilt_deg_of

@@ -8,14 +8,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from mavformation.agent.control import StepReport
 from mavformation.core.frames import q_enu_flu_from_q_ned_frd
 from mavformation.core.params import MpcConfig
 from mavformation.core.thrust import attitude_from_input
+
+if TYPE_CHECKING:  # the writer process does without the agent (osqp, scipy)
+    from mavformation.agent.control import StepReport
 
 F64 = NDArray[np.float64]
 
