@@ -12,7 +12,8 @@ from typing import Any
 
 from mavformation.launch.options import SwarmOptions
 from mavformation.launch.supervisor import Child
-from mavformation.scenario.report import build_report
+from mavformation.scenario.plot_worker import PlotJob
+from mavformation.scenario.report import build_report, read_tracks
 from mavformation.scenario.schema import Scenario
 from mavformation.scenario.telemetry import COLUMNS
 
@@ -72,6 +73,9 @@ def collect(
 ) -> int:
     """Everything after the stop: the launcher's exit status (``rc`` or 1 if an agent failed)."""
     out = opts.out_dir
+    # The plots' process imports matplotlib while the telemetry is merged, then draws each figure
+    # in its own forked process (mavformation/scenario/plot_worker.py).
+    plot_job = PlotJob.start() if opts.plots else None
     failed = failed_agents(agents)
     if failed and rc == 0:
         rc = 1
@@ -82,9 +86,20 @@ def collect(
     if opts.active_mavlink_faults or opts.active_zenoh_faults:
         doc = fault_report(scenario, opts, relays, agents)
         (out / "faults.json").write_text(json.dumps(doc, indent=2) + "\n")
-    rows = merge_telemetry(out / "agents", out / "telemetry.csv")
-    if rows:
-        build_report(out, scenario, plots=opts.plots)
+    try:
+        rows = merge_telemetry(out / "agents", out / "telemetry.csv")
+        tracks = read_tracks(out / "telemetry.csv") if rows else None
+        if tracks is not None:
+            build_report(out, scenario, plots=False, tracks=tracks)
+    except BaseException:
+        if plot_job is not None:
+            plot_job.cancel()
+        raise
+    if plot_job is not None:
+        if tracks is None:
+            plot_job.cancel()
+        else:
+            plot_job.draw(out, scenario, tracks)
     print(f"run directory: {out} ({rows} telemetry rows)")
     if rows:
         print(f"  summary: {out / 'summary.json'}")
