@@ -35,21 +35,26 @@ from bench_targets import compile_bytecode  # noqa: E402
 SCENARIO = ROOT / "tools" / "scenarios" / "paper_fig9b.toml"
 
 
-def timed_run(tree: Path, scenario: Path, out: Path, plots: bool) -> float:
-    """Wall seconds of one fresh `scenario run` with ``tree``'s code."""
+def timed_run(tree: Path, scenario: Path, out: Path, plots: bool) -> tuple[float, float]:
+    """Wall seconds of one fresh `scenario run` with ``tree``'s code, and the CPU seconds of
+    it and its children (the plot and view-writer processes)."""
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(p for p in (str(tree), env.get("PYTHONPATH")) if p)
     cmd = [sys.executable, "-m", "mavformation.cli", "scenario", "run", str(scenario)]
     cmd += ["--out", str(out), "--quiet", *([] if plots else ["--no-plots"])]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, capture_output=True, cwd=tree, env=env)
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+    return wall, cpu
 
 
 def ab(trees: list[Path], scenario: Path, runs: int) -> dict[str, dict[str, Any]]:
     for tree in trees:
         compile_bytecode(tree)
-    walls: dict[str, dict[str, list[float]]] = {
+    walls: dict[str, dict[str, list[tuple[float, float]]]] = {
         str(t): {"plots": [], "no_plots": []} for t in trees
     }
     with tempfile.TemporaryDirectory(prefix="bench_e2e_") as tmp:
@@ -61,7 +66,11 @@ def ab(trees: list[Path], scenario: Path, runs: int) -> dict[str, dict[str, Any]
     res: dict[str, dict[str, Any]] = {}
     for tree, modes in walls.items():
         res[tree] = {
-            m: {"best_s": round(min(w), 3), "median_s": round(statistics.median(w), 3)}
+            m: {
+                "best_s": round(min(x[0] for x in w), 3),
+                "median_s": round(statistics.median(x[0] for x in w), 3),
+                "median_cpu_s": round(statistics.median(x[1] for x in w), 3),
+            }
             for m, w in modes.items()
         }
     return res
