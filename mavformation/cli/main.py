@@ -14,13 +14,23 @@ from mavformation.scenario.load import ConfigError, load_scenario
 
 
 def _cmd_scenario_run(args: argparse.Namespace) -> int:
-    from mavformation.scenario.offline import run_scenario, terminal_progress
+    from mavformation.scenario.plot_worker import PlotJob
     from mavformation.view.cli import offline_session
 
     scenario = load_scenario(args.file, scenario_overrides(args))
     out = Path(args.out) if args.out else Path("runs") / scenario.name
-    view = offline_session(args, scenario, out)  # recording.rrd and/or --view (docs/view.md)
+    # The plots' and the recording's processes start before the runner's imports (osqp, scipy,
+    # the agent), which they overlap on the second core.
+    plot_job = None if args.no_plots else PlotJob.start()
     try:
+        view = offline_session(args, scenario, out)  # recording.rrd and/or --view (docs/view.md)
+    except BaseException:
+        if plot_job is not None:
+            plot_job.cancel()
+        raise
+    try:
+        from mavformation.scenario.offline import run_scenario, terminal_progress
+
         result = run_scenario(
             scenario,
             out,
@@ -29,7 +39,12 @@ def _cmd_scenario_run(args: argparse.Namespace) -> int:
             progress=None if args.quiet else terminal_progress(scenario.name),
             observe=view.observe,
             after_flight=view.end_input,
+            plot_job=plot_job,
         )
+    except BaseException:
+        if plot_job is not None and plot_job.running:
+            plot_job.cancel()
+        raise
     finally:
         view.close()
     s = result.summary

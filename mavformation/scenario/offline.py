@@ -171,6 +171,7 @@ def run_scenario(
     observe: Callable[[dict[int, StepReport], dict[int, np.ndarray]], None] | None = None,
     estimator_tilt_ne_m_s2: Mapping[int, tuple[float, float]] | None = None,
     after_flight: Callable[[], None] | None = None,
+    plot_job: PlotJob | None = None,
 ) -> RunResult:
     """Fly ``scenario`` offline into ``out_dir``. ``medium_faults``: the neighbour states go
     through that network fault model (mavformation/scenario/faulty_medium.py), seeded per receiver
@@ -179,7 +180,10 @@ def run_scenario(
     ``estimator_tilt_ne_m_s2``: per vehicle id, a px4-profile vehicle's constant estimator tilt
     error (sim_vehicles.physics.fleet.profile_airframe; tools/real_autopilots_compare.py).
     ``after_flight``: called once telemetry.csv is closed, before the summary and the plots (the
-    view's writer is told its input has ended, and finishes while the plots are drawn)."""
+    view's writer is told its input has ended, and finishes while the plots are drawn).
+    ``plot_job``: the plots' process, already started (the CLI starts it before it imports this
+    module, so that its matplotlib import uses the second core from the start); with
+    ``plots=False`` it is cancelled."""
     out_dir.mkdir(parents=True, exist_ok=True)
     write_scenario_copy(scenario, out_dir / "scenario.toml")
     ts = scenario.controller.ts_s
@@ -217,7 +221,11 @@ def run_scenario(
     writer = TelemetryWriter(out_dir / "telemetry.csv", record_timing=record_timing)
     # The plots' process imports matplotlib while the swarm flies; it draws once the telemetry
     # is closed (mavformation/scenario/plot_worker.py).
-    plot_job = PlotJob.start() if plots else None
+    if not plots and plot_job is not None:
+        plot_job.cancel()
+        plot_job = None
+    elif plots and plot_job is None:
+        plot_job = PlotJob.start()
     try:
         for k in range(steps + 1):
             clock_k[0] = k
