@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -57,6 +58,7 @@ def _cmd_scenario_run(args: argparse.Namespace) -> int:
     print(f"  QP solve (us): {json.dumps(s['qp_solve_us'])}, failures: {s['qp_failures']}")
     if not args.no_plots:
         print(f"  plots: {out}/trajectories_xy.png, separation.png, position_time.png")
+    args.skip_teardown = True  # every file is closed and every child has exited: see main()
     return 0
 
 
@@ -187,6 +189,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command line; ``argv`` None: this process's own (the console script, ``python -m``),
+    which a finished ``scenario run`` leaves without the interpreter's teardown."""
+    own_process = argv is None
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["bench"]:  # every flag after it is the benchmark's own (tools/bench.py)
         return _cmd_bench(argparse.Namespace(bench_args=argv[1:]))
@@ -200,6 +205,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    if own_process and getattr(args, "skip_teardown", False):
+        # Freeing numpy's, scipy's and osqp's modules and objects one by one takes longer than
+        # the summary; the run's files are closed and its children reaped, so leave at once.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
     return rc
 
 

@@ -163,4 +163,9 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    status = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    # The PNGs are closed and their paths sent: skip the interpreter's teardown of matplotlib's
+    # modules, which the runner would otherwise wait for (about as long as drawing a figure).
+    os._exit(status)
