@@ -60,9 +60,11 @@ def _cmd_swarm(args: argparse.Namespace) -> int:
     )
     view_args, close_view = swarm_view(args, scenario)  # --view (docs/view.md)
     try:
-        return run_swarm(scenario, dataclasses.replace(opts, extra_agent_args=view_args))
+        rc = run_swarm(scenario, dataclasses.replace(opts, extra_agent_args=view_args))
     finally:
         close_view()
+    args.skip_teardown = True  # every child reaped, the run directory written (cli/main.py)
+    return rc
 
 
 def _autopilot_bin(args: argparse.Namespace) -> Path | None:
