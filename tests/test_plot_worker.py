@@ -36,3 +36,21 @@ def test_cancel_stops_the_child(tmp_path: Path) -> None:
     job.cancel()
     assert not job.running
     assert not any(tmp_path.iterdir())
+
+
+def test_the_forked_figures_are_those_drawn_in_turn(tmp_path: Path) -> None:
+    """The worker draws each figure in its own forked process from the runner's tracks: the
+    same PNG bytes as report.plot drawing them one after the other in this process."""
+    from mavformation.scenario.report import FIGURES, build_report, read_tracks
+
+    sc = load_scenario(SCENARIOS / "paper_fig9b.toml")
+    sc = dataclasses.replace(sc, duration_s=1.0, settle_time_s=0.5, disturbances=())
+    run_scenario(sc, tmp_path / "worker", record_timing=False, plots=True)
+    alone = tmp_path / "alone"
+    alone.mkdir()
+    (alone / "telemetry.csv").write_bytes((tmp_path / "worker" / "telemetry.csv").read_bytes())
+    build_report(alone, sc, plots=True, tracks=read_tracks(alone / "telemetry.csv"))
+    for name in FIGURES:
+        png = (tmp_path / "worker" / f"{name}.png").read_bytes()
+        assert png.startswith(PNG)
+        assert png == (alone / f"{name}.png").read_bytes(), name
