@@ -32,33 +32,20 @@ from mavformation.core.frames import (
 )
 from mavformation.core.leg_reference import agent_reference
 from mavformation.launch.faults import FaultSpec
-from mavformation.scenario.airframes import vehicle_params
+from mavformation.scenario.airframes import to_plant_disturbance, vehicle_params
 from mavformation.scenario.batch_step import SwarmStep
 from mavformation.scenario.faulty_medium import FaultyMediumBus
 from mavformation.scenario.legs_report import write_leg_history
 from mavformation.scenario.load import write_scenario_copy
 from mavformation.scenario.plot_worker import PlotJob
 from mavformation.scenario.report import Track, build_report, read_tracks
-from mavformation.scenario.schema import DisturbanceSpec, Scenario, VehicleSpec
+from mavformation.scenario.schema import Scenario, VehicleSpec
 from mavformation.scenario.telemetry import TelemetryWriter
 from sim_vehicles.physics.airframe import Airframe
 from sim_vehicles.physics.attitude_control import AttitudeThrustCmd
-from sim_vehicles.physics.disturbance import Disturbance, GustForce, RampForce, StepForce, force_at
+from sim_vehicles.physics.disturbance import Disturbance, force_at
 from sim_vehicles.physics.fleet import profile_airframe, step_many
 from sim_vehicles.physics.profiles import advertised_hover_thrust
-
-
-def to_plant_disturbance(d: DisturbanceSpec) -> Disturbance:
-    """A scenario disturbance (ENU) as the simulated vehicle's (NED) force."""
-    f = tuple(float(v) for v in enu_to_ned(d.force_enu_n))
-    f3 = (f[0], f[1], f[2])
-    if d.kind == "step":
-        return StepForce(f3, d.start_s, d.end_s)
-    if d.kind == "ramp":
-        assert d.ramp_s is not None
-        return RampForce(f3, d.start_s, d.ramp_s, d.end_s)
-    assert d.frequency_hz is not None
-    return GustForce(f3, d.frequency_hz, d.start_s, d.end_s)
 
 
 def agent_config(scenario: Scenario, v: VehicleSpec) -> AgentConfig:
@@ -183,13 +170,20 @@ def run_scenario(
     fault_seed: int = 0,
     observe: Callable[[dict[int, StepReport], dict[int, np.ndarray]], None] | None = None,
     estimator_tilt_ne_m_s2: Mapping[int, tuple[float, float]] | None = None,
+    after_flight: Callable[[], None] | None = None,
+    plot_job: PlotJob | None = None,
 ) -> RunResult:
     """Fly ``scenario`` offline into ``out_dir``. ``medium_faults``: the neighbour states go
     through that network fault model (mavformation/scenario/faulty_medium.py), seeded per receiver
     from ``fault_seed``. ``observe``: called once per control step with every vehicle's report and
     its airframe's attitude q_ned_frd (the view's recorder, mavformation/view).
     ``estimator_tilt_ne_m_s2``: per vehicle id, a px4-profile vehicle's constant estimator tilt
-    error (sim_vehicles.physics.fleet.profile_airframe; tools/real_autopilots_compare.py)."""
+    error (sim_vehicles.physics.fleet.profile_airframe; tools/real_autopilots_compare.py).
+    ``after_flight``: called once telemetry.csv is closed, before the summary and the plots (the
+    view's writer is told its input has ended, and finishes while the plots are drawn).
+    ``plot_job``: the plots' process, already started (the CLI starts it before it imports this
+    module, so that its matplotlib import uses the second core from the start); with
+    ``plots=False`` it is cancelled."""
     out_dir.mkdir(parents=True, exist_ok=True)
     write_scenario_copy(scenario, out_dir / "scenario.toml")
     ts = scenario.controller.ts_s
@@ -227,7 +221,11 @@ def run_scenario(
     writer = TelemetryWriter(out_dir / "telemetry.csv", record_timing=record_timing)
     # The plots' process imports matplotlib while the swarm flies; it draws once the telemetry
     # is closed (mavformation/scenario/plot_worker.py).
-    plot_job = PlotJob.start() if plots else None
+    if not plots and plot_job is not None:
+        plot_job.cancel()
+        plot_job = None
+    elif plots and plot_job is None:
+        plot_job = PlotJob.start()
     try:
         for k in range(steps + 1):
             clock_k[0] = k
@@ -252,6 +250,8 @@ def run_scenario(
         raise
     finally:
         writer.close()
+    if after_flight is not None:
+        after_flight()
     if scenario.legs:  # when each agent began each leg (mavformation/scenario/legs_report.py)
         write_leg_history(out_dir, scenario, {vid: loop.agent for vid, loop, _, _ in loops})
     try:
@@ -262,7 +262,7 @@ def run_scenario(
             plot_job.cancel()
         raise
     if plot_job is not None:
-        plot_job.draw(out_dir)
+        plot_job.draw(out_dir, scenario, tracks)
     return RunResult(out_dir, summary, steps, tracks)
 
 
