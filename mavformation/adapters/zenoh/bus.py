@@ -101,19 +101,13 @@ class ZenohNeighbourBus:
             self._faults = FaultyReceiver(faults, fault_seed, self._receive, self._count_faults)
 
         self._owns_session = session is None
-        self._session: zenoh.Session = (
-            session if session is not None else open_session(session_config)
-        )
+        self._session: zenoh.Session = session or open_session(session_config)
         try:
-            # Lockstep may lose no state (a later one would stand in for it in neighbours_at,
-            # uncounted): its puts block on a full queue; real time drops (Zenoh's default)
-            # rather than hold the control loop.
-            congestion = (
-                zenoh.CongestionControl.BLOCK if keep_steps else zenoh.CongestionControl.DROP
-            )
+            cc = zenoh.CongestionControl  # lockstep loses no state (docs/lockstep.md)
             self._publisher: zenoh.Publisher = self._session.declare_publisher(
-                wire.state_key(swarm, own_id), express=True, congestion_control=congestion
-            )
+                wire.state_key(swarm, own_id), express=True,
+                congestion_control=cc.BLOCK if keep_steps else cc.DROP,
+            )  # fmt: skip
             self._subscriber: zenoh.Subscriber[None] = self._session.declare_subscriber(
                 wire.state_wildcard(swarm),
                 self._on_state_sample,
