@@ -162,13 +162,13 @@ class SimVehicle:
 
     def _kinematics(self) -> Kinematics:
         s = self.airframe.state
-        p, v, q = s.pos_ned_m, s.vel_ned_m_s, s.q_ned_frd
+        q = s.q_ned_frd
         q4 = (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
         estimate = getattr(self.airframe.inner_loop, "estimate", None)
         if estimate is not None:  # the px4 profile reports its estimate, as PX4 (px4_estimator)
             q4 = estimate(q4)
-        pos, vel = (float(p[0]), float(p[1]), float(p[2])), (float(v[0]), float(v[1]), float(v[2]))
-        return Kinematics(pos, vel, q4, self.airframe.on_ground)
+        n, e, d, vn, ve, vd = self.airframe.reported_pos_vel_ned  # EKF2's position (px4)
+        return Kinematics((n, e, d), (vn, ve, vd), q4, self.airframe.on_ground)
 
     @property
     def ardupilot(self) -> bool:

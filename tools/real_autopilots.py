@@ -261,6 +261,13 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return compare_main(args.flights, runs, args.out, " ".join(shown_args()))
 
 
+def cmd_sway(args: argparse.Namespace) -> int:
+    from tools.real_autopilots_render import shown_args
+    from tools.real_autopilots_sway import main as sway_main
+
+    return sway_main(args.flights, args.out, args.json, " ".join(shown_args()))
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -335,6 +342,11 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--runs", default=str(REPO / "runs" / "real_autopilots_compare"))
     c.add_argument("--out", help="markdown (docs/real_autopilots_compare.md)")
     c.set_defaults(func=cmd_compare)
+    s = sub.add_parser("sway", help="PX4 SIH fig8-slot sway against EKF2's errors, by band")
+    s.add_argument("flights", nargs="+", metavar="NAME=RUN_DIR", help="a `table` run directory")
+    s.add_argument("--out", help="markdown (docs/real_autopilots_sway.md)")
+    s.add_argument("--json", help="per-flight results")
+    s.set_defaults(func=cmd_sway)
     args = p.parse_args(argv)
     ensure_netns([sys.executable, str(Path(__file__).resolve()), *(argv or sys.argv[1:])])
     rc: int = args.func(args)

@@ -42,15 +42,19 @@ NOTES = (
     "- What bounds fig8's slot on PX4 SIH: EKF2. The agent flies EKF2's position (the truth "
     "rows above: off the true position by a wandering error), and PX4 holds EKF2's attitude, "
     "whose tilt error is an acceleration the agent does not see ([real_autopilots_ekf.md]"
-    "(real_autopilots_ekf.md)). Our `px4` profile carries that tilt error (not the position "
-    "error) and sways too; the same profile without it is the profile's step responses "
-    "(docs/vehicle_profiles.md), on which the lag-aware MPC holds the slot well inside the "
-    "targets (docs/mpc.md).",
+    "(real_autopilots_ekf.md)). The sway, split by frequency against both errors in PX4's own "
+    "logs ([real_autopilots_sway.md](real_autopilots_sway.md), `tools/real_autopilots.py "
+    "sway`): in its lowest band it follows the tilt error's wander, from 0.5 Hz up EKF2's "
+    "position error, amplified by the loop near the crossover the inner loop's delay allows. "
+    "Our `px4` profile carries both errors (the position error fitted on that page); without "
+    "them it is the profile's step responses (docs/vehicle_profiles.md), on which the "
+    "lag-aware MPC holds the slot well inside the targets (docs/mpc.md).",
     "- Rows named `..., disturbance observer T = ...`: the same flight with the px4 MPC and "
     '`disturbance_observer_tau_s` = T (`--set`, `--label`; docs/mpc.md, "Offset-free: the '
     "disturbance observer\"): the unseen acceleration estimated from EKF2's position and held "
-    "over the horizon. One flight each; a faster estimate differentiates more of EKF2's "
-    "position noise into the command.",
+    "over the horizon; `..., preset (observer T = 0.1 s)`: the px4 preset, which now sets it. "
+    "A faster estimate differentiates more of EKF2's position noise into the command, a "
+    "slower one leaves the tilt error's wander longer unanswered.",
     "- `agent_view` is what the MPC sees (EKF2's LOCAL_POSITION_NED velocity); where its fit is "
     "refused, `mavformation identify` refuses to print values for that vehicle.",
 )

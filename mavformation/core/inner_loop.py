@@ -29,6 +29,7 @@ class InnerLoopPreset:
     rho: float  # input-increment weight R = rho I (35): the smallest with the margins below
     delta_u_max_m_s2: float  # bound on |Delta u| per step, 0 = off
     velocity_from_position_tau_s: float = 0.0  # core/state_filter.py; 0 = the vehicle's r, v
+    disturbance_observer_tau_s: float = 0.0  # core/disturbance.py; 0 = off
 
     def delay_steps(self, ts_s: float) -> int:
         return int(round(self.delay_s / ts_s))
@@ -52,12 +53,17 @@ class InnerLoopPreset:
 #   0.05 s + 7 steps on z. EKF2's velocity wanders off the truth by 0.1-0.3 m/s at 0.3-2 Hz in
 #   flight while its position follows the true velocity to ~0.05 m/s (docs/real_autopilots.md,
 #   "What the agent sees"): v is observed from the position, T = the lateral tau + d (0.26 s):
-#   nothing unexplained can be answered faster than that by this vehicle.
+#   nothing unexplained can be answered faster than that by this vehicle. EKF2's tilt error
+#   (docs/real_autopilots_ekf.md) is an unseen acceleration: the disturbance observer estimates
+#   it (replacing that velocity filter), T = 0.1 s: on PX4 SIH's fig8 slot the lowest sway and
+#   error of T = 0.05, 0.1, 0.2, 0.3 s and off, two flights each (docs/real_autopilots.md;
+#   0.05 s turns EKF2's position noise into the command), and better than off offline on the
+#   px4 profile's paper figures (docs/mpc.md, "Offset-free: the disturbance observer").
 # arducopter: ArduCopter SITL, GUIDED_NOGPS, thrust as thrust: attitude ~0.14 s late,
 #   ATC_INPUT_TC 0.15 (docs/real_autopilots.md); z: no lag.
 INNER_LOOP_PRESETS: dict[str, InnerLoopPreset] = {
     "ideal": InnerLoopPreset((0.0, 0.0, 0.0), 0.0, 0.01, 0.2),  # the paper's, MpcConfig's defaults
-    "px4": InnerLoopPreset((0.12, 0.12, 0.05), 0.14, 0.3, 0.0, 0.26),
+    "px4": InnerLoopPreset((0.12, 0.12, 0.05), 0.14, 0.3, 0.0, 0.26, 0.1),
     "arducopter": InnerLoopPreset((0.14, 0.14, 0.0), 0.0, 0.1, 0.0),
 }
 

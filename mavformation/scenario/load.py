@@ -245,8 +245,8 @@ def _world(value: object, vehicles: object) -> object:
 
 def _controller(value: object) -> object:
     """[controller] before MpcConfig is built: the preset ``inner_loop`` fills
-    ``inner_loop_tau_s``, ``inner_loop_delay_steps``, ``rho``, ``delta_u_max_m_s2`` and
-    ``velocity_from_position_tau_s`` where they are not given
+    ``inner_loop_tau_s``, ``inner_loop_delay_steps``, ``rho``, ``delta_u_max_m_s2``,
+    ``velocity_from_position_tau_s`` and ``disturbance_observer_tau_s`` where they are not given
     (core.inner_loop.INNER_LOOP_PRESETS), and a scalar ``inner_loop_tau_s`` stands for every
     axis."""
     if not isinstance(value, dict):
@@ -267,6 +267,7 @@ def _controller(value: object) -> object:
         table.setdefault("rho", preset.rho)
         table.setdefault("delta_u_max_m_s2", preset.delta_u_max_m_s2)
         table.setdefault("velocity_from_position_tau_s", preset.velocity_from_position_tau_s)
+        table.setdefault("disturbance_observer_tau_s", preset.disturbance_observer_tau_s)
     tau = table.get("inner_loop_tau_s")
     if isinstance(tau, int | float) and not isinstance(tau, bool):
         table["inner_loop_tau_s"] = [tau, tau, tau]

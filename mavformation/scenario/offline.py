@@ -98,7 +98,9 @@ class InMemoryVehicleLink:
         self._fresh = False
         t_s = self.seq * self._step_ms / 1000.0  # time_boot_ms / 1000
         # Through float32 and NED -> ENU: what _f32 and ned_to_enu do, on 6 floats at once.
-        n, e, d, vn, ve, vd = np.array(self.airframe.pos_vel_ned, dtype=np.float32).tolist()
+        n, e, d, vn, ve, vd = np.array(
+            self.airframe.reported_pos_vel_ned, dtype=np.float32
+        ).tolist()
         return OwnState(t_s, np.array([e, n, -d]), np.array([ve, vn, -vd]), self.seq)
 
     def send_setpoint(self, sp: AttitudeThrustSetpoint) -> None:

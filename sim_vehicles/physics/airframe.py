@@ -40,7 +40,7 @@ from sim_vehicles.physics.dynamics import (
     rk4_kernel,
     rotor_force_torque,
 )
-from sim_vehicles.physics.inner_loops import InnerLoop
+from sim_vehicles.physics.inner_loops import InnerLoop, Px4InnerLoop
 from sim_vehicles.physics.params import VehicleParams
 
 
@@ -142,6 +142,17 @@ class Airframe:
         """(pos_ned_m, vel_ned_m_s) as 6 floats: ``state`` without building its arrays."""
         s = self._s
         return (s[0], s[1], s[2], s[3], s[4], s[5])
+
+    @property
+    def reported_pos_vel_ned(self) -> tuple[float, float, float, float, float, float]:
+        """``pos_vel_ned`` as the estimator reports it: the px4 profile's EKF2 position error and
+        its rate added where on (px4_estimator.PositionError), else the truth."""
+        s = self._s
+        err = self.inner_loop.position_error if isinstance(self.inner_loop, Px4InnerLoop) else None
+        if err is None or not err.enabled:
+            return (s[0], s[1], s[2], s[3], s[4], s[5])
+        (n, e), (vn, ve) = err.n_e_m(), err.rate_n_e_m_s()
+        return (s[0] + n, s[1] + e, s[2], s[3] + vn, s[4] + ve, s[5])
 
     @property
     def accel_ned_m_s2(self) -> NDArray[np.float64]:

@@ -32,7 +32,7 @@ from sim_vehicles.physics.loop_math import (
     rotate,
 )
 from sim_vehicles.physics.profiles import Px4Gains
-from sim_vehicles.physics.px4_estimator import TiltBias
+from sim_vehicles.physics.px4_estimator import PositionError, TiltBias
 
 U4 = tuple[float, float, float, float]
 _LAYOUT = ROTOR_LAYOUT["quad_x"]
@@ -185,9 +185,11 @@ class Px4InnerLoop:
     the gyro / angular-acceleration filters."""
 
     def __init__(self, gains: Px4Gains, seed: int = 0) -> None:
-        """``seed``: of the estimator's tilt error (px4_estimator.TiltBias), one per vehicle."""
+        """``seed``: of the estimator's tilt and position errors (px4_estimator.TiltBias,
+        PositionError), one per vehicle."""
         self.gains = gains
         self.tilt_bias = TiltBias(seed)
+        self.position_error = PositionError(seed)
         self.reset()
 
     def reset(self, q_ned_frd: Quat | None = None, thrust_norm: float | None = None) -> None:
@@ -236,6 +238,9 @@ class Px4InnerLoop:
         """One cycle: state ``s`` (13-state), ``ref`` = q_ned_frd (attitude) or body rates."""
         g = self.gains
         self.tilt_bias.step(h, g.ekf_tilt_wander_m_s2, g.ekf_tilt_wander_time_s)
+        self.position_error.step(
+            h, g.ekf_pos_vel_sd_m_s, g.ekf_pos_vel_time_s, g.ekf_pos_time_s, g.ekf_pos_noise_m
+        )
         q = self.estimate((s[6], s[7], s[8], s[9]))  # PX4 holds its estimate
         rate = (s[10], s[11], s[12])
         self._since_sp_s += h

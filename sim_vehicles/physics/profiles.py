@@ -114,20 +114,33 @@ class Px4Gains:
     (north and east pooled); 0 = no wander."""
     ekf_tilt_wander_time_s: float = 2.8
     """Its 1/e correlation time [s]."""
+    ekf_pos_vel_sd_m_s: float = 0.14
+    """EKF2's horizontal position error (sim_vehicles/physics/px4_estimator.PositionError): the
+    std of the Gauss-Markov velocity error its position integrates, per axis [m/s]; 0 = the
+    reported position is the truth. These three values are fitted to PX4 SIH's position error
+    against SIH's truth (docs/real_autopilots_sway.md, `tools/real_autopilots.py sway`), rounded;
+    that page prints them beside the fit."""
+    ekf_pos_vel_time_s: float = 4.3
+    """That velocity error's 1/e correlation time [s]."""
+    ekf_pos_time_s: float = 1.1
+    """Time constant with which the position error is pulled back to the truth [s]."""
+    ekf_pos_noise_m: float = 0.0004
+    """White noise on each reported position, per axis [m] (the floor of the measured error's
+    spectrum above 5 Hz)."""
 
     def __post_init__(self) -> None:
         _check_fields(
             self,
             positive=(
-                "ekf_tilt_wander_time_s", "roll_p_1_s", "pitch_p_1_s", "yaw_p_1_s", "yaw_weight",
-                "roll_rate_max_rad_s",
+                "ekf_tilt_wander_time_s", "ekf_pos_vel_time_s", "ekf_pos_time_s", "roll_p_1_s",
+                "pitch_p_1_s", "yaw_p_1_s", "yaw_weight", "roll_rate_max_rad_s",
                 "pitch_rate_max_rad_s", "yaw_rate_max_rad_s", "rate_k", "gyro_cutoff_hz",
                 "dgyro_cutoff_hz", "hover_thrust_param", "ref_w_n_rad_s",
             ),
             non_negative=(
                 "ref_ff", "ref_ff_max_rad_s", "thrust_delay_s", "ekf_tilt_wander_m_s2",
-                "ekf_tilt_offset_sd_m_s2",
-                "roll_rate_p", "roll_rate_i",
+                "ekf_tilt_offset_sd_m_s2", "ekf_pos_vel_sd_m_s",
+                "ekf_pos_noise_m", "roll_rate_p", "roll_rate_i",
                 "roll_rate_d", "pitch_rate_p", "pitch_rate_i", "pitch_rate_d", "yaw_rate_p",
                 "yaw_rate_i", "rate_int_lim",
             ),

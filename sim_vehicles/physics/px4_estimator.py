@@ -71,3 +71,58 @@ class TiltBias:
         b_n, b_e = self.n_e_m_s2(mean_n_m_s2, mean_e_m_s2, offset_sd_m_s2)
         rot = from_rotation_vector((math.atan(b_e / G_M_S2), -math.atan(b_n / G_M_S2), 0.0))
         return qmul(rot, q_ned_frd)
+
+
+class PositionError:
+    """EKF2's horizontal position error n [m, north and east] and the velocity error it implies,
+    as measured on PX4 SIH against SIH's truth (``tools/real_autopilots.py sway``,
+    docs/real_autopilots_sway.md): per axis a Gauss-Markov velocity error w (std, 1/e time T_w)
+    that the position integrates, pulled back to the truth with time T_n (GPS fusion):
+
+        dn/dt = w - n / T_n,    reported position = true + n + v,  velocity = true + dn/dt
+
+    (spectrum 4 sd^2 T_w T_n^2 / ((1 + (w T_n)^2) (1 + (w T_w)^2))), v a white floor drawn at
+    every step (each report sees a fresh one). Starts at 0 (aligned at take-off), stepped
+    exactly for w and with w held over the step for n; its own seeded generator (the tilt
+    error's draws are not moved by it)."""
+
+    def __init__(self, seed: int) -> None:
+        self._rng = random.Random(seed ^ 0x5EED_B05)
+        self._w = [0.0, 0.0]
+        self._n = [0.0, 0.0]
+        self._white = (0.0, 0.0)
+        self._w_started = False
+        self._pos_time_s = 1.0
+        self.enabled = False
+        """True once stepped with an error > 0 (the reported state is the truth until then)."""
+
+    def step(
+        self, h: float, sd_m_s: float, vel_time_s: float, pos_time_s: float, noise_m: float
+    ) -> None:
+        if noise_m > 0.0:
+            self.enabled = True
+            self._white = (noise_m * self._rng.gauss(0.0, 1.0), noise_m * self._rng.gauss(0.0, 1.0))
+        if sd_m_s <= 0.0:
+            return  # the error stays where it is
+        self.enabled = True
+        if not self._w_started:
+            self._w = [sd_m_s * self._rng.gauss(0.0, 1.0), sd_m_s * self._rng.gauss(0.0, 1.0)]
+            self._w_started = True
+        a = math.exp(-h / vel_time_s)
+        s = sd_m_s * math.sqrt(1.0 - a * a)
+        p = math.exp(-h / pos_time_s)
+        for k in range(2):
+            self._n[k] = p * self._n[k] + pos_time_s * (1.0 - p) * self._w[k]
+            self._w[k] = a * self._w[k] + s * self._rng.gauss(0.0, 1.0)
+        self._pos_time_s = pos_time_s
+
+    def n_e_m(self) -> tuple[float, float]:
+        """n + v, north and east [m]."""
+        return (self._n[0] + self._white[0], self._n[1] + self._white[1])
+
+    def rate_n_e_m_s(self) -> tuple[float, float]:
+        """dn/dt, north and east [m/s]: the reported velocity's error."""
+        if not self.enabled:
+            return (0.0, 0.0)
+        t = self._pos_time_s
+        return (self._w[0] - self._n[0] / t, self._w[1] - self._n[1] / t)

@@ -211,6 +211,7 @@ def test_preset_fills_its_settings_and_explicit_values_win() -> None:
     c = loads_scenario(MINIMAL.format(controller='inner_loop = "px4"'), "m.toml").controller
     assert c.inner_loop_tau_s == px4.tau_s and c.inner_loop_delay_steps == px4.delay_steps(TS)
     assert c.rho == px4.rho and c.delta_u_max_m_s2 == px4.delta_u_max_m_s2
+    assert c.disturbance_observer_tau_s == px4.disturbance_observer_tau_s > 0.0
     assert (
         MpcConfig()
         == loads_scenario(MINIMAL.format(controller='inner_loop = "ideal"'), "m").controller
