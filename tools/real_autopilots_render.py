@@ -55,6 +55,10 @@ NOTES = (
     "over the horizon; `..., preset (observer T = 0.1 s)`: the px4 preset, which now sets it. "
     "A faster estimate differentiates more of EKF2's position noise into the command, a "
     "slower one leaves the tilt error's wander longer unanswered.",
+    "- Our `px4` (offline) rows: the profile carries EKF2's position error "
+    "(sim_vehicles/physics/px4_estimator.py, `PositionError`) in the rows named `..., preset "
+    "(observer T = 0.1 s)` (flown offline again after the fit, `--skip-px4`, merged over the "
+    "SIH flights' own) and not in the rows before them (flown before it was added).",
     "- `agent_view` is what the MPC sees (EKF2's LOCAL_POSITION_NED velocity); where its fit is "
     "refused, `mavformation identify` refuses to print values for that vehicle.",
 )
@@ -216,21 +220,24 @@ def render(results: dict[str, dict[str, object]], settings: str, bins: dict[str,
         "Metrics after the scenario's settle time (8 s), from the agent's telemetry (its",
         "vehicle's LOCAL_POSITION_NED against its reference). Issue 10's targets in the header.",
         "Real time on a shared 2-core machine: the load column is the 1-minute load average",
-        "during the flight (QP times and missed steps grow with it).",
+        "during the flight (QP times and missed steps grow with it); steps: the agent's",
+        "telemetry rows after settling (one per 20 ms control step it flew: fewer are steps it",
+        "missed).",
         "",
         "| vehicle | "
         + " | ".join(f"{h} ({TARGET[k]})" for k, h in zip(SLOT_ROWS, SLOT_HEAD, strict=True))
-        + " | load (1 min) | targets not met |",
-        "| --- |" + " --- |" * len(SLOT_ROWS) + " --- | --- |",
+        + " | load (1 min) | steps | targets not met |",
+        "| --- |" + " --- |" * len(SLOT_ROWS) + " --- | --- | --- |",
     ]
     for name, m in results["fig8"].items():
         if isinstance(m, dict) and "error" in m:
-            lines.append(f"| {name} | failed: {m['error']} |" + " |" * (len(SLOT_ROWS) + 1))
+            lines.append(f"| {name} | failed: {m['error']} |" + " |" * (len(SLOT_ROWS) + 2))
         else:
             assert isinstance(m, dict)
             cells = " | ".join(_fmt(k, m[k]) for k in SLOT_ROWS)
             missed = [h for k, h in zip(SLOT_ROWS, SLOT_HEAD, strict=True) if not MET[k](m[k])]
             lines.append(f"| {name} | {cells} | {m.get('load_1min', '-')} | "
+                         f"{m.get('n_steps', '-')} | "
                          f"{', '.join(missed) if missed else 'none: all met'} |")  # fmt: skip
     lines += ["", "## 3 vehicles, paper_fig10 with its push on vehicle 2", "",
               "| vehicle | min 1-2 distance along y while the rule is on (D = 1 m; target >= "

@@ -176,6 +176,22 @@ def render(doc: dict[str, Any], shown: str) -> str:
     return "\n".join(lines)
 
 
+def merged(files: list[str]) -> dict[str, Any]:
+    """Saved results, rows of the later files after the first's: a row name seen before gets
+    ", flight N" (the same case flown again)."""
+    doc: dict[str, Any] = {"commit": "", "results": {}}
+    seen: dict[str, int] = {}
+    commits = []
+    for f in files:
+        d = json.loads(Path(f).read_text())
+        commits.append(d["commit"])
+        for name, row in d["results"].items():
+            seen[name] = seen.get(name, 0) + 1
+            doc["results"][name if seen[name] == 1 else f"{name}, flight {seen[name]}"] = row
+    doc["commit"] = ", ".join(dict.fromkeys(commits))
+    return doc
+
+
 def main(args: Any) -> int:
     from tools.real_autopilots_procs import ARDUCOPTER_ENV, PX4_ENV, binary
 
@@ -183,7 +199,9 @@ def main(args: Any) -> int:
     js = Path(args.json) if args.json else out.with_suffix(".json")
     shown = "tools/real_autopilots.py swarm" + (" --from-json" if args.from_json else "")
     if args.from_json:
-        doc = json.loads(Path(args.from_json).read_text())
+        doc = merged(args.from_json)
+        if args.json:
+            js.write_text(json.dumps(doc, indent=1) + "\n")
     else:
         runs = Path(args.runs)
         runs.mkdir(parents=True, exist_ok=True)

@@ -6,7 +6,8 @@ beside the two errors of PX4's estimator (EKF2) that reach the loop.
 
 RUN_DIR: a run of ``tools/real_autopilots.py table`` (``fig8_px4sih/telemetry.csv`` and PX4's
 log ``fig8_px4sih/px4_0/log/*/*.ulg``; ``fig8_px4/telemetry.csv``, the offline twin on our
-``px4`` profile, when present). After the settle time, per ENU axis of the flight:
+``px4`` profile as this checkout has it, when present). After the settle time, per ENU axis of
+the flight:
 
 - e: the agent's view, LOCAL_POSITION_NED minus the reference (what the table's sway is);
 - n: EKF2's position minus SIH's (vehicle_local_position against its groundtruth): fed back
@@ -324,6 +325,17 @@ def render(flights: dict[str, dict[str, Any]], fit: dict[str, Any] | None, cmd: 
             rows.append(("twin e [cm]", f["twin"]["x"]["view"], 100.0, "{:.2f}"))
         for label, vals, scale, fmt in rows:
             lines.append(f"| {name} | {label} | {_band_cells(vals, scale, fmt)} |")
+    lines += [
+        "",
+        "Reading it: in the lowest band e is coherent with b (the tilt error's wander, which the "
+        "loop answers one inner-loop delay late) and n is large but does not reach e (the loop "
+        "follows it: it moves the true vehicle, the true p-p column). From 0.5 Hz up e is "
+        "coherent with n and larger than it: the loop's crossover, which the inner loop's delay "
+        "holds below 0.5 Hz, amplifies EKF2's position error there, while b in those bands "
+        "moves an open loop by a fraction of it. The commanded u is largest in the same bands. "
+        "A slower loop or estimate leaves more of b, a faster one amplifies more of n: the sway "
+        "is what EKF2's two errors leave through a loop that the inner loop's delay keeps slow.",
+    ]
     if fit is not None:
         lines += _fit_lines(fit)
     lines.append("")
@@ -343,7 +355,8 @@ def main(items: list[str], out: str | None, json_out: str | None, cmd: str) -> i
     fit = position_error_fit(runs, settle)
     text = render(flights, fit, cmd)
     if json_out:
-        Path(json_out).write_text(json.dumps({"flights": flights, "fit": fit}, indent=1) + "\n")
+        doc = {"cmd": cmd, "flights": flights, "fit": fit}
+        Path(json_out).write_text(json.dumps(doc, indent=1) + "\n")
     if out:
         Path(out).write_text(text)
     print(text)

@@ -114,17 +114,17 @@ class Px4Gains:
     (north and east pooled); 0 = no wander."""
     ekf_tilt_wander_time_s: float = 2.8
     """Its 1/e correlation time [s]."""
-    ekf_pos_vel_sd_m_s: float = 0.14
+    ekf_pos_vel_sd_m_s: float = 0.11
     """EKF2's horizontal position error (sim_vehicles/physics/px4_estimator.PositionError): the
     std of the Gauss-Markov velocity error its position integrates, per axis [m/s]; 0 = the
     reported position is the truth. These three values are fitted to PX4 SIH's position error
     against SIH's truth (docs/real_autopilots_sway.md, `tools/real_autopilots.py sway`), rounded;
     that page prints them beside the fit."""
-    ekf_pos_vel_time_s: float = 4.3
+    ekf_pos_vel_time_s: float = 2.5
     """That velocity error's 1/e correlation time [s]."""
-    ekf_pos_time_s: float = 1.1
+    ekf_pos_time_s: float = 2.4
     """Time constant with which the position error is pulled back to the truth [s]."""
-    ekf_pos_noise_m: float = 0.0004
+    ekf_pos_noise_m: float = 0.0006
     """White noise on each reported position, per axis [m] (the floor of the measured error's
     spectrum above 5 Hz)."""
 

@@ -31,7 +31,7 @@ def test_stationary_std_is_the_models_closed_form() -> None:
     """dn/dt = w - n / T_n with w Gauss-Markov (sd, T_w): Var n = sd^2 T_w T_n^2 / (T_w + T_n).
     Over L = 4000 s, with the series' correlation time T_n + T_w at most, a std estimate has
     N_eff >= L / (2 (T_w + T_n)) independent samples and a relative error of 1 / sqrt(2 N_eff)
-    (4.2 % here, per axis): pooled over both axes, 4 of those (12 %) bound it."""
+    (3.5 % here, per axis): pooled over both axes, 4 of those (10 %) bound it."""
     g = Px4Gains()
     sd, tw, tn = g.ekf_pos_vel_sd_m_s, g.ekf_pos_vel_time_s, g.ekf_pos_time_s
     warm = int(10 * (tw + tn) / H_S)
@@ -54,10 +54,10 @@ def test_white_floor_adds_a_fresh_draw_per_step() -> None:
 def test_reported_velocity_error_is_the_positions_rate() -> None:
     """n(k+1) - n(k) = h dn/dt(k) to O(h / T_n) of the step (w held over it): within 3 %."""
     err = PositionError(seed=3)
-    err.step(H_S, 0.14, 4.3, 1.1, 0.0)
+    err.step(H_S, 0.11, 2.5, 2.4, 0.0)
     for _ in range(500):
         n0, rate_h = np.array(err.n_e_m()), np.array(err.rate_n_e_m_s()) * H_S
-        err.step(H_S, 0.14, 4.3, 1.1, 0.0)
+        err.step(H_S, 0.11, 2.5, 2.4, 0.0)
         assert np.allclose(np.array(err.n_e_m()) - n0, rate_h, rtol=0.03, atol=1e-9)
 
 
