@@ -83,19 +83,21 @@ def test_swarm_figures_doc_is_its_json_rendered() -> None:
 
 
 def test_sway_bands_and_coherence_of_known_signals() -> None:
-    """tools/real_autopilots_sway.py: a 0.7 Hz sine of amplitude A has RMS A / sqrt(2), all in
-    the 0.5-1 Hz band (Hann leakage into its neighbours < 1 %); a copy scaled by 2 plus
-    independent noise is coherent with it where the sine is and has gain 2 there."""
+    """tools/real_autopilots_sway.py: a 5 Hz sine of amplitude A has RMS A / sqrt(2), all in
+    the 2-25 Hz band (Hann's main lobe, +-2 bins of 0.2 Hz, stays inside it: < 1 % leaks); a
+    copy of a 0.7 Hz sine scaled by 2 plus independent noise is coherent with it in the
+    0.5-1 Hz band and has gain 2 there."""
     import numpy as np
 
     from tools.real_autopilots_sway import BANDS_HZ, FS_HZ, bands, coherence
 
     t = np.arange(0.0, 60.0, 1.0 / FS_HZ)
-    x = 0.01 * np.sin(2 * np.pi * 0.7 * t)
-    rms = bands(x)
-    k = BANDS_HZ.index((0.5, 1.0))
+    rms = bands(0.01 * np.sin(2 * np.pi * 5.0 * t))
+    k = BANDS_HZ.index((2.0, 25.0))
     assert rms[k] == pytest.approx(0.01 / np.sqrt(2), rel=0.02)
     assert sum(r * r for i, r in enumerate(rms) if i != k) < 0.01 * rms[k] ** 2
+    x = 0.01 * np.sin(2 * np.pi * 0.7 * t)
+    k = BANDS_HZ.index((0.5, 1.0))
     y = 2 * x + 1e-4 * np.random.default_rng(1).standard_normal(len(t))
     coh, gain = coherence(y, x)
     assert coh[k] > 0.99 and gain[k] == pytest.approx(2.0, rel=0.01)
