@@ -327,7 +327,7 @@ def main(argv: list[str] | None = None) -> int:
     w.add_argument("--runs", default=str(REPO / "runs" / "real_autopilots_swarm"))
     w.add_argument("--only", nargs="+", choices=[c[1] for c in swarm_fig.CASES])
     w.add_argument("--from-json", metavar="JSON", nargs="+",
-                   help="render saved results (rows merged), fly nothing")  # fmt: skip
+                   help="render saved results, FILE[:SLUG,...] (merged), fly nothing")  # fmt: skip
     w.set_defaults(func=swarm_fig.main)
     e = sub.add_parser("ekf", help="EKF2's tilt error in PX4 SIH flights' logs (px4 profile)")
     e.add_argument("dirs", nargs="+", metavar="RUN_DIR", help="searched for *.ulg")

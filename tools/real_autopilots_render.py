@@ -55,6 +55,10 @@ NOTES = (
     "over the horizon; `..., preset (observer T = 0.1 s)`: the px4 preset, which now sets it. "
     "A faster estimate differentiates more of EKF2's position noise into the command, a "
     "slower one leaves the tilt error's wander longer unanswered.",
+    "- Fig 10 on three PX4 SIH with the px4 preset's observer (`--profile px4`), beside our "
+    "`px4` profile on sim-vehicles, two flights each: [real_autopilots_swarm_observer.md]"
+    "(real_autopilots_swarm_observer.md) (`tools/real_autopilots.py swarm --only px4_sih_lag "
+    "sim_px4`).",
     "- Our `px4` (offline) rows: the profile carries EKF2's position error "
     "(sim_vehicles/physics/px4_estimator.py, `PositionError`) in the rows named `..., preset "
     "(observer T = 0.1 s)` (flown offline again after the fit, `--skip-px4`, merged over the "

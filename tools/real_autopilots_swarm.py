@@ -177,15 +177,19 @@ def render(doc: dict[str, Any], shown: str) -> str:
 
 
 def merged(files: list[str]) -> dict[str, Any]:
-    """Saved results, rows of the later files after the first's: a row name seen before gets
-    ", flight N" (the same case flown again)."""
+    """Saved results ``FILE[:SLUG,...]`` (only those cases of that file), rows of the later
+    files after the first's: a row name seen before gets ", flight N" (the case flown again)."""
     doc: dict[str, Any] = {"commit": "", "results": {}}
     seen: dict[str, int] = {}
     commits = []
-    for f in files:
+    for item in files:
+        f, _, only = item.partition(":")
+        keep = {c[0] for c in CASES if c[1] in only.split(",")} if only else None
         d = json.loads(Path(f).read_text())
         commits.append(d["commit"])
         for name, row in d["results"].items():
+            if keep is not None and name not in keep:
+                continue
             seen[name] = seen.get(name, 0) + 1
             doc["results"][name if seen[name] == 1 else f"{name}, flight {seen[name]}"] = row
     doc["commit"] = ", ".join(dict.fromkeys(commits))

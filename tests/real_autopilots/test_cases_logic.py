@@ -113,3 +113,15 @@ def test_sway_doc_is_its_json_rendered() -> None:
     doc = json.loads((REPO / "docs" / "real_autopilots_sway.json").read_text())
     text = render(doc["flights"], doc["fit"], doc["cmd"])
     assert (REPO / "docs" / "real_autopilots_sway.md").read_text() == text
+
+
+def test_swarm_observer_doc_is_its_json_rendered() -> None:
+    """docs/real_autopilots_swarm_observer.md: `swarm --from-json` of the merged results beside
+    it (Fig 10 with the px4 preset's disturbance observer)."""
+    import json
+
+    from tools.real_autopilots_swarm import render
+
+    doc = json.loads((REPO / "docs" / "real_autopilots_swarm_observer.json").read_text())
+    text = render(doc, "tools/real_autopilots.py swarm --from-json")
+    assert (REPO / "docs" / "real_autopilots_swarm_observer.md").read_text() == text
