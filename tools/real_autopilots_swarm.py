@@ -107,7 +107,8 @@ def push_m_s2(name: str) -> float | None:
     from mavformation.scenario.airframes import vehicle_params
     from mavformation.scenario.load import load_scenario, profile_overrides
 
-    extra = next((c[2] for c in CASES if c[0] == name), None)
+    base = name.split(", flight ")[0]  # the same case flown again (merged)
+    extra = next((c[2] for c in CASES if c[0] == base), None)
     if extra is None:
         return None
     prof = extra[extra.index("--profile") + 1] if "--profile" in extra else None
