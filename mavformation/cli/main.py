@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -14,13 +15,23 @@ from mavformation.scenario.load import ConfigError, load_scenario
 
 
 def _cmd_scenario_run(args: argparse.Namespace) -> int:
-    from mavformation.scenario.offline import run_scenario, terminal_progress
+    from mavformation.scenario.plot_worker import PlotJob
     from mavformation.view.cli import offline_session
 
     scenario = load_scenario(args.file, scenario_overrides(args))
     out = Path(args.out) if args.out else Path("runs") / scenario.name
-    view = offline_session(args, scenario, out)  # recording.rrd and/or --view (docs/view.md)
+    # The plots' and the recording's processes start before the runner's imports (osqp, scipy,
+    # the agent), which they overlap on the second core.
+    plot_job = None if args.no_plots else PlotJob.start()
     try:
+        view = offline_session(args, scenario, out)  # recording.rrd and/or --view (docs/view.md)
+    except BaseException:
+        if plot_job is not None:
+            plot_job.cancel()
+        raise
+    try:
+        from mavformation.scenario.offline import run_scenario, terminal_progress
+
         result = run_scenario(
             scenario,
             out,
@@ -28,7 +39,13 @@ def _cmd_scenario_run(args: argparse.Namespace) -> int:
             plots=not args.no_plots,
             progress=None if args.quiet else terminal_progress(scenario.name),
             observe=view.observe,
+            after_flight=view.end_input,
+            plot_job=plot_job,
         )
+    except BaseException:
+        if plot_job is not None and plot_job.running:
+            plot_job.cancel()
+        raise
     finally:
         view.close()
     s = result.summary
@@ -41,6 +58,7 @@ def _cmd_scenario_run(args: argparse.Namespace) -> int:
     print(f"  QP solve (us): {json.dumps(s['qp_solve_us'])}, failures: {s['qp_failures']}")
     if not args.no_plots:
         print(f"  plots: {out}/trajectories_xy.png, separation.png, position_time.png")
+    args.skip_teardown = True  # every file is closed and every child has exited: see main()
     return 0
 
 
@@ -171,6 +189,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command line; ``argv`` None: this process's own (the console script, ``python -m``),
+    which a finished ``scenario run`` leaves without the interpreter's teardown."""
+    own_process = argv is None
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["bench"]:  # every flag after it is the benchmark's own (tools/bench.py)
         return _cmd_bench(argparse.Namespace(bench_args=argv[1:]))
@@ -184,6 +205,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    if own_process and getattr(args, "skip_teardown", False):
+        # Freeing numpy's, scipy's and osqp's modules and objects one by one takes longer than
+        # the summary; the run's files are closed and its children reaped, so leave at once.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
     return rc
 
 

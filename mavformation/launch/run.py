@@ -8,6 +8,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from mavformation.launch import security
@@ -16,6 +17,7 @@ from mavformation.launch.options import SwarmOptions
 from mavformation.launch.plan import ChildSpec, PlanError, RunFiles, check_options, plan_swarm
 from mavformation.launch.sitl_prep import AutopilotPrep, prepare_autopilots
 from mavformation.launch.sitl_run import start_winds
+from mavformation.launch.start import START_WAIT_S, give_start
 from mavformation.launch.supervisor import Child, StartFailed, Supervisor
 from mavformation.scenario.load import write_scenario_copy
 from mavformation.scenario.schema import Scenario
@@ -73,6 +75,23 @@ def progress_line(agents: list[Child], t0: float) -> str:
     return f"[{time.monotonic() - t0:5.1f}s] " + "  ".join(parts) + sep
 
 
+def progress_printer(
+    sup: Supervisor, agents: list[Child], opts: SwarmOptions, t0: float
+) -> Callable[[], None]:
+    """The progress line on stderr, at most every 0.5 s (a terminal) or 5 s (a log)."""
+    tty, last = sys.stderr.isatty(), [0.0]
+
+    def show() -> None:
+        now = time.monotonic()
+        if opts.progress and now - last[0] >= (0.5 if tty else 5.0):
+            last[0] = now
+            line = sup.snapshot(lambda: progress_line(agents, t0))
+            sys.stderr.write(("\r" + line[:200]) if tty else line + "\n")
+            sys.stderr.flush()
+
+    return show
+
+
 def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
     """The SIL swarm of ``scenario``; the exit status (0 ok, 1 a child failed, 2 bad options,
     130 interrupted)."""
@@ -106,7 +125,8 @@ def run_swarm(scenario: Scenario, opts: SwarmOptions) -> int:
     rc = 0
     try:
         with Supervisor(opts.out_dir, stop_timeout_s=opts.stop_timeout_s) as sup:
-            rc = _supervise(sup, plan.children, opts, interrupted, prep)
+            start_lead = plan.lead_s if plan.launcher_starts else None
+            rc = _supervise(sup, plan.children, opts, interrupted, prep, start_lead)
             sup.stop_all()
             relays, agents = sup.of("relay"), sup.of("agent")
         # Leaving the supervisor joined every reader: the records are final.
@@ -124,9 +144,11 @@ def _supervise(
     opts: SwarmOptions,
     interrupted: threading.Event,
     prep: AutopilotPrep | None = None,
+    start_lead_s: float | None = None,
 ) -> int:
-    """Start the groups in order, then watch the agents until they end (or a vehicle does, or
-    Ctrl-C); the exit status so far."""
+    """Start the groups in order; ``start_lead_s``: give t = 0 once every agent is ready
+    (launch/start.py); then watch the agents until they end (or a vehicle does, or Ctrl-C); the
+    exit status so far."""
     t0 = time.monotonic()
     for role in ("relay", "vehicles", "router"):
         group = [s for s in specs if s.role == role]
@@ -139,6 +161,16 @@ def _supervise(
             return 130 if interrupted.is_set() else 1
     agents = [sup.start(s) for s in specs if s.role == "agent"]
     vehicles = sup.of("vehicles")
+    if start_lead_s is not None:
+        show = progress_printer(sup, agents, opts, t0)
+        given = give_start(agents, vehicles[0], sup.send, sup.wait_for, start_lead_s,
+                           START_WAIT_S, interrupted.is_set, on_wait=show)  # fmt: skip
+        if isinstance(given, str) and interrupted.is_set():
+            print("interrupted: stopping agents, then vehicles", file=sys.stderr)
+            return 130
+        if isinstance(given, str):
+            print(f"no mission start: {given}", file=sys.stderr)
+            return 1
     winds = None if prep is None else start_winds(sup, opts, prep)
     try:
         return _watch(sup, agents, vehicles, opts, interrupted, t0)
@@ -157,7 +189,7 @@ def _watch(
 ) -> int:
     """Watch the agents until they end, a vehicle process does (sim-vehicles: the swarm; an
     autopilot: its agent fails by itself, the others fly on, unless none is left), or Ctrl-C."""
-    last_print = 0.0
+    show = progress_printer(sup, agents, opts, t0)
     tty = sys.stderr.isatty()
     rc = 0
     gone: set[str] = set()
@@ -174,12 +206,7 @@ def _watch(
                 rc = 1
         if ended and len(ended) == len(vehicles):
             break
-        now = time.monotonic()
-        if opts.progress and now - last_print >= (0.5 if tty else 5.0):
-            last_print = now
-            line = sup.snapshot(lambda: progress_line(agents, t0))
-            sys.stderr.write(("\r" + line[:200]) if tty else line + "\n")
-            sys.stderr.flush()
+        show()
         sup.wait_for(
             lambda: all(a.eof for a in agents) or len(gone) < sum(v.eof for v in vehicles),
             _WATCH_S,
