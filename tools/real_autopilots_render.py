@@ -42,15 +42,27 @@ NOTES = (
     "- What bounds fig8's slot on PX4 SIH: EKF2. The agent flies EKF2's position (the truth "
     "rows above: off the true position by a wandering error), and PX4 holds EKF2's attitude, "
     "whose tilt error is an acceleration the agent does not see ([real_autopilots_ekf.md]"
-    "(real_autopilots_ekf.md)). Our `px4` profile carries that tilt error (not the position "
-    "error) and sways too; the same profile without it is the profile's step responses "
-    "(docs/vehicle_profiles.md), on which the lag-aware MPC holds the slot well inside the "
-    "targets (docs/mpc.md).",
+    "(real_autopilots_ekf.md)). The sway, split by frequency against both errors in PX4's own "
+    "logs ([real_autopilots_sway.md](real_autopilots_sway.md), `tools/real_autopilots.py "
+    "sway`): in its lowest band it follows the tilt error's wander, from 0.5 Hz up EKF2's "
+    "position error, amplified by the loop near the crossover the inner loop's delay allows. "
+    "Our `px4` profile carries both errors (the position error fitted on that page); without "
+    "them it is the profile's step responses (docs/vehicle_profiles.md), on which the "
+    "lag-aware MPC holds the slot well inside the targets (docs/mpc.md).",
     "- Rows named `..., disturbance observer T = ...`: the same flight with the px4 MPC and "
     '`disturbance_observer_tau_s` = T (`--set`, `--label`; docs/mpc.md, "Offset-free: the '
     "disturbance observer\"): the unseen acceleration estimated from EKF2's position and held "
-    "over the horizon. One flight each; a faster estimate differentiates more of EKF2's "
-    "position noise into the command.",
+    "over the horizon; `..., preset (observer T = 0.1 s)`: the px4 preset, which now sets it. "
+    "A faster estimate differentiates more of EKF2's position noise into the command, a "
+    "slower one leaves the tilt error's wander longer unanswered.",
+    "- Fig 10 on three PX4 SIH with the px4 preset's observer (`--profile px4`), beside our "
+    "`px4` profile on sim-vehicles, two flights each: [real_autopilots_swarm_observer.md]"
+    "(real_autopilots_swarm_observer.md) (`tools/real_autopilots.py swarm --only px4_sih_lag "
+    "sim_px4`).",
+    "- Our `px4` (offline) rows: the profile carries EKF2's position error "
+    "(sim_vehicles/physics/px4_estimator.py, `PositionError`) in the rows named `..., preset "
+    "(observer T = 0.1 s)` (flown offline again after the fit, `--skip-px4`, merged over the "
+    "SIH flights' own) and not in the rows before them (flown before it was added).",
     "- `agent_view` is what the MPC sees (EKF2's LOCAL_POSITION_NED velocity); where its fit is "
     "refused, `mavformation identify` refuses to print values for that vehicle.",
 )
@@ -212,21 +224,24 @@ def render(results: dict[str, dict[str, object]], settings: str, bins: dict[str,
         "Metrics after the scenario's settle time (8 s), from the agent's telemetry (its",
         "vehicle's LOCAL_POSITION_NED against its reference). Issue 10's targets in the header.",
         "Real time on a shared 2-core machine: the load column is the 1-minute load average",
-        "during the flight (QP times and missed steps grow with it).",
+        "during the flight (QP times and missed steps grow with it); steps: the agent's",
+        "telemetry rows after settling (one per 20 ms control step it flew: fewer are steps it",
+        "missed).",
         "",
         "| vehicle | "
         + " | ".join(f"{h} ({TARGET[k]})" for k, h in zip(SLOT_ROWS, SLOT_HEAD, strict=True))
-        + " | load (1 min) | targets not met |",
-        "| --- |" + " --- |" * len(SLOT_ROWS) + " --- | --- |",
+        + " | load (1 min) | steps | targets not met |",
+        "| --- |" + " --- |" * len(SLOT_ROWS) + " --- | --- | --- |",
     ]
     for name, m in results["fig8"].items():
         if isinstance(m, dict) and "error" in m:
-            lines.append(f"| {name} | failed: {m['error']} |" + " |" * (len(SLOT_ROWS) + 1))
+            lines.append(f"| {name} | failed: {m['error']} |" + " |" * (len(SLOT_ROWS) + 2))
         else:
             assert isinstance(m, dict)
             cells = " | ".join(_fmt(k, m[k]) for k in SLOT_ROWS)
             missed = [h for k, h in zip(SLOT_ROWS, SLOT_HEAD, strict=True) if not MET[k](m[k])]
             lines.append(f"| {name} | {cells} | {m.get('load_1min', '-')} | "
+                         f"{m.get('n_steps', '-')} | "
                          f"{', '.join(missed) if missed else 'none: all met'} |")  # fmt: skip
     lines += ["", "## 3 vehicles, paper_fig10 with its push on vehicle 2", "",
               "| vehicle | min 1-2 distance along y while the rule is on (D = 1 m; target >= "

@@ -107,7 +107,8 @@ def push_m_s2(name: str) -> float | None:
     from mavformation.scenario.airframes import vehicle_params
     from mavformation.scenario.load import load_scenario, profile_overrides
 
-    extra = next((c[2] for c in CASES if c[0] == name), None)
+    base = name.split(", flight ")[0]  # the same case flown again (merged)
+    extra = next((c[2] for c in CASES if c[0] == base), None)
     if extra is None:
         return None
     prof = extra[extra.index("--profile") + 1] if "--profile" in extra else None
@@ -176,6 +177,26 @@ def render(doc: dict[str, Any], shown: str) -> str:
     return "\n".join(lines)
 
 
+def merged(files: list[str]) -> dict[str, Any]:
+    """Saved results ``FILE[:SLUG,...]`` (only those cases of that file), rows of the later
+    files after the first's: a row name seen before gets ", flight N" (the case flown again)."""
+    doc: dict[str, Any] = {"commit": "", "results": {}}
+    seen: dict[str, int] = {}
+    commits = []
+    for item in files:
+        f, _, only = item.partition(":")
+        keep = {c[0] for c in CASES if c[1] in only.split(",")} if only else None
+        d = json.loads(Path(f).read_text())
+        commits.append(d["commit"])
+        for name, row in d["results"].items():
+            if keep is not None and name not in keep:
+                continue
+            seen[name] = seen.get(name, 0) + 1
+            doc["results"][name if seen[name] == 1 else f"{name}, flight {seen[name]}"] = row
+    doc["commit"] = ", ".join(dict.fromkeys(commits))
+    return doc
+
+
 def main(args: Any) -> int:
     from tools.real_autopilots_procs import ARDUCOPTER_ENV, PX4_ENV, binary
 
@@ -183,7 +204,9 @@ def main(args: Any) -> int:
     js = Path(args.json) if args.json else out.with_suffix(".json")
     shown = "tools/real_autopilots.py swarm" + (" --from-json" if args.from_json else "")
     if args.from_json:
-        doc = json.loads(Path(args.from_json).read_text())
+        doc = merged(args.from_json)
+        if args.json:
+            js.write_text(json.dumps(doc, indent=1) + "\n")
     else:
         runs = Path(args.runs)
         runs.mkdir(parents=True, exist_ok=True)
