@@ -93,10 +93,12 @@ def test_pack_next_is_what_codec_send_writes(signed: bool) -> None:
     ours = mavlink.MAVLink(None, 7, 42)
     if signed:
         key = bytes(range(32))
+        # one instant ahead of the wall clock: advance_outgoing leaves it, both sign the same
+        # timestamps (read once: two reads can fall in different 10 us ticks)
+        ahead = signing.timestamp_now() + 10**9
         for c in (ref, ours):
             signing.enable_outgoing(c, key, 3)
-            # ahead of the wall clock: advance_outgoing leaves it, both sign the same instants
-            c.signing.timestamp = signing.timestamp_now() + 10**9
+            c.signing.timestamp = ahead
     ref.seq = ours.seq = 250
     for i, cls in enumerate(CLASSES):
         args = _args(cls, rng)
