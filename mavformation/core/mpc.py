@@ -18,7 +18,7 @@ from mavformation.core.mpc_lone import LoneMpc
 from mavformation.core.mpc_matrices import early_steps, qp_matrices
 from mavformation.core.params import MpcConfig
 from mavformation.core.qp_backends import DaqpBackend, OsqpBackend, QpBackend, SolveStatus
-from mavformation.core.separation import SeparationRows, step_indices
+from mavformation.core.separation import SeparationRows, slack_coefficients, step_indices
 from mavformation.core.separation_qp import SeparationBlock, extend_qp
 
 __all__ = ["FormationMpc", "MpcBatch", "MpcStep", "SolveStatus", "early_steps"]
@@ -50,7 +50,14 @@ class FormationMpc:
         if cfg.separation_rule == "halfspace" and separation_neighbours > 0:
             steps = step_indices(n, cfg.separation_rows_per_neighbour)
             self._sep = extend_qp(
-                P, self._A, qp.G, qp.W, separation_neighbours, steps, cfg.slack_quad_weight
+                P,
+                self._A,
+                qp.G,
+                qp.W,
+                separation_neighbours,
+                steps,
+                cfg.slack_quad_weight,
+                slack_coefficients(steps, n, cfg.separation_slack_exponent),
             )
             P, self._A = self._sep.P, self._sep.A_csc
             P_dense, A_dense = self._sep.P_dense, self._sep.A_dense

@@ -66,6 +66,10 @@ class MpcConfig:
     # core/separation.py). With "halfspace", collision_axes and zero_axis_rule do not apply.
     separation_rule: Literal["paper", "halfspace"] = "paper"
     separation_rows_per_neighbour: int = 20  # S: half-spaces per neighbour, every N/S-th step
+    # The slack sigma_j relaxes the row at step k+s by (s/N)^p sigma_j (docs/mpc.md, "One slack
+    # per neighbour, growing with the lookahead"): 2, a neighbour's unmodelled acceleration;
+    # 0, every row by sigma_j alike (a far row that cannot be met then licenses violation now).
+    separation_slack_exponent: float = 2.0
     # Deadlock rule of "halfspace" (docs/mpc.md, "Deadlock"): while a neighbour's rows bind and
     # the vehicle has not come deadlock_progress_m closer to its slot for deadlock_after_s, its
     # reference horizon is turned deadlock_turn_deg to the right about the vehicle (the
@@ -136,6 +140,12 @@ class MpcConfig:
             raise ValueError(
                 "separation_rows_per_neighbour: must be >= 1, "
                 f"got {self.separation_rows_per_neighbour}"
+            )
+        _finite("separation_slack_exponent", self.separation_slack_exponent)
+        if not 0.0 <= self.separation_slack_exponent <= 4.0:
+            raise ValueError(
+                "separation_slack_exponent: must be in [0, 4], "
+                f"got {self.separation_slack_exponent}"
             )
         for name in ("deadlock_after_s", "deadlock_progress_m", "deadlock_release_m"):
             v = getattr(self, name)

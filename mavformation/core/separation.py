@@ -4,7 +4,7 @@ An alternative to the paper's per-axis rows (4)-(12): for neighbour j and each o
 steps k+s, one half-space whose normal follows the line between the pair (the linearised
 separating hyperplane of BVC / LSC):
 
-    nu_s^T (y_i(k+s) - p_j(k+s)) >= delta_s - sigma_j,   sigma_j >= 0,
+    nu_s^T (y_i(k+s) - p_j(k+s)) >= delta_s - c_s sigma_j,   sigma_j >= 0,
 
 - E = diag(1/d_a) over the axes with d_a > 0 (0 elsewhere): D = [d, d, 0] is a vertical
   cylinder of radius d, D = [0, d, 0] the paper's slab |y_i - y_j| >= d; the rule keeps the
@@ -15,7 +15,8 @@ separating hyperplane of BVC / LSC):
   nu_s = E m_s / |E m_s|, delta_s = 1 / |E m_s| (= d for a cylinder).
 - Since |E x| >= m^T E x for a unit m, every point of the half-space is outside the ellipsoid:
   the linearisation is conservative (LSC's argument).
-- sigma_j is one slack per neighbour with the soft rows' exact L-inf penalty.
+- sigma_j is one slack per neighbour with the soft rows' exact L-inf penalty; it relaxes the row
+  at step k+s by c_s sigma_j, c_s = (s/N)^p (``slack_coefficients``): the near rows hardly.
 
 Deadlock (docs/mpc.md, "Deadlock"): when rows of a neighbour are binding with the slot beyond them
 (and the rule's ellipsoid has a way round: two constrained axes or more), and the vehicle has made
@@ -69,6 +70,16 @@ def exact_penalty_per_m2(eta: float, horizon_n: int) -> float:
     """The half-space slack weight per metre of tracking error that keeps the rows exact:
     WEDGE_COVER 2 eta N (docs/mpc.md, "Exact penalty of the half-space rows")."""
     return WEDGE_COVER * 2.0 * eta * horizon_n
+
+
+def slack_coefficients(steps: NDArray[np.int64], horizon_n: int, exponent: float) -> F64:
+    """c_s = (s / N)^p: how much of sigma_j relaxes the row at step k+s (docs/mpc.md, "One slack
+    per neighbour, growing with the lookahead"). p = 2: sigma_j is the violation at the horizon's
+    end of a neighbour that leaves its predicted motion with a constant acceleration, a t^2 / 2,
+    so a far row that cannot be met (a neighbour predicted at its velocity, that turns away in
+    turn) no longer licenses the same violation at the first steps. p = 0: c_s = 1."""
+    out: F64 = (steps.astype(np.float64) / horizon_n) ** exponent
+    return out
 
 
 def step_indices(horizon_n: int, rows_per_neighbour: int) -> NDArray[np.int64]:

@@ -1,8 +1,10 @@
 """The half-space rows' multipliers read from the QP itself (docs/mpc.md, "Exact penalty of the
 half-space rows"): a vehicle at rest, held at its neighbours' planes (cylinders of radius d),
 with its reference e metres beyond them along +x. DAQP's duals give each neighbour's multiplier
-sum Lambda_j, the cost the QP gains per metre of violating that neighbour's rows; the slack's
-weight keeps the rows exact while it exceeds Lambda_j. ``tools/exact_penalty.py`` prints them.
+sum Lambda_j, the cost the QP gains per metre of violating that neighbour's rows, and
+sum_s c_s lambda_js, what its slack carries (c_s: the slack's share of the row at step k+s); the
+slack's weight keeps the rows exact while it exceeds the latter (<= Lambda_j).
+``tools/exact_penalty.py`` prints them.
 """
 
 from __future__ import annotations
@@ -16,7 +18,11 @@ from numpy.typing import NDArray
 from mavformation.core.mpc import FormationMpc
 from mavformation.core.params import MpcConfig
 from mavformation.core.qp_backends import QpBackend, QpResult
-from mavformation.core.separation import SeparationPlanner, exact_penalty_per_m2
+from mavformation.core.separation import (
+    SeparationPlanner,
+    exact_penalty_per_m2,
+    slack_coefficients,
+)
 
 F64 = NDArray[np.float64]
 
@@ -37,6 +43,8 @@ class _Recording:
 @dataclass(frozen=True)
 class Blocked:
     multiplier_per_neighbour: F64  # Lambda_j: the rows' multiplier sum, per m of violation
+    # sum_s c_s lambda_js: the multiplier sigma_j carries (its weight keeps the rows exact above it)
+    slack_multiplier_per_neighbour: F64
     slack_m: F64  # sigma_j of the soft optimum
     weight_per_m: float  # the slack weight the QP used
 
@@ -85,6 +93,9 @@ def blocked(
     # the plan cannot move (within the model's delay) duplicate sigma_j >= 0 there: their share
     # of the multiplier is arbitrary, and they are left out.
     moves = np.abs(sep.gw).sum(axis=(1, 2)) > 0.0
-    lam = -(res.y[sep.row0 : sep.row0 + sep.n_rows].reshape(k, -1)[:, moves]).sum(axis=1)
+    lam_s = -res.y[sep.row0 : sep.row0 + sep.n_rows].reshape(k, -1)[:, moves]
+    c_s = slack_coefficients(sep.steps, cfg.horizon_n, cfg.separation_slack_exponent)[moves]
     sigma = res.x[sep.slack0 : sep.slack0 + k]
-    return Blocked(lam, sigma, max(cfg.slack_weight_per_m, rows.slack_weight_per_m))
+    return Blocked(
+        lam_s.sum(axis=1), lam_s @ c_s, sigma, max(cfg.slack_weight_per_m, rows.slack_weight_per_m)
+    )

@@ -3,8 +3,9 @@
 The QP of ``core.mpc`` is extended once, at construction, by a fixed block:
 
 - K more variables sigma_j (one slack per budgeted neighbour), after the paper's slacks;
-- K S rows  nu_s^T G_s W w + sigma_j >= rhs_s - nu_s^T F_s  (G_s, F_s: the prediction (28)-(29)
-  at step k+s), then K rows sigma_j >= 0.
+- K S rows  nu_s^T G_s W w + c_s sigma_j >= rhs_s - nu_s^T F_s  (G_s, F_s: the prediction
+  (28)-(29) at step k+s; c_s of ``core.separation.slack_coefficients``), then K rows
+  sigma_j >= 0.
 
 Every coefficient of the block is a structural nonzero of A, so a step changes A's values (the
 normals), never its sparsity; an idle row has l = -inf.
@@ -100,9 +101,10 @@ def extend_qp(
     k_max: int,
     steps: NDArray[np.int64],
     slack_quad_weight: float,
+    slack_coef: F64 | None = None,
 ) -> SeparationBlock:
     """The extended (P, A) with the half-space block appended (rows at the end, sigma columns
-    after the existing variables)."""
+    after the existing variables); ``slack_coef`` (S,): c_s of each step's rows (None: 1)."""
     nu = W.shape[0]
     n_row, n_var = A.shape
     n_s = int(steps.size)
@@ -130,11 +132,12 @@ def extend_qp(
     )
     # The values: old rows, placeholder coefficients (1.0, rewritten every step), sigma entries.
     ones = sp.coo_matrix((np.ones(n_sep * nu), (coef.row, coef.col)), shape=(n_sep, n_var))
-    slack_one = sp.coo_matrix((np.ones(n_sep), (slack_cols.row, slack_cols.col)), (n_sep, k_max))
+    c_s = np.ones(n_s) if slack_coef is None else np.asarray(slack_coef, dtype=np.float64)
+    slack_c = sp.coo_matrix((np.tile(c_s, k_max), (slack_cols.row, slack_cols.col)), (n_sep, k_max))
     A_ext = sp.bmat(
         [
             [A, None],
-            [ones, slack_one],
+            [ones, slack_c],
             [None, sp.eye(k_max)],
         ],
         format="csc",

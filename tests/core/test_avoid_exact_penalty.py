@@ -9,6 +9,7 @@ a vehicle held at a neighbour's plane with its reference beyond it, alone and in
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import pytest
 
@@ -32,8 +33,6 @@ def test_one_blocking_neighbour_carries_at_most_2_eta_n_per_metre(
 ) -> None:
     """Held at the plane, the rows carry the cost's pull along their normal: at most 2 eta N e
     (a uniform shift of the plan would carry exactly that; the first outputs cannot move)."""
-    from dataclasses import replace
-
     b = blocked(replace(HARD, **kw), e_m, ONE, derived=False)  # type: ignore[arg-type]
     assert 0.8 * TWO_ETA_N * e_m < b.multiplier_per_neighbour[0] <= TWO_ETA_N * e_m
     assert b.slack_m[0] == pytest.approx(0.0, abs=1e-9)
@@ -57,17 +56,33 @@ def test_a_wedge_shares_the_pull_as_1_over_2_cos_theta(theta_deg: float) -> None
 def test_the_derived_weight_keeps_the_rows_hard_where_1e3_gives_way(
     nbs: list[list[float]],
 ) -> None:
-    """18 m: a crossing's largest slot move (10 vehicles, 2 m apart). The MPC's 1e3 lets the
-    rows give way (by 1-30 cm in one solve; solve after solve the vehicle creeps in, as in the
-    crossing sweep at 1e3); the derived weight keeps them exact."""
-    cfg = MpcConfig(altitude_band_m=0.2)
-    default = blocked(cfg, 18.0, nbs, derived=False)
-    derived = blocked(cfg, 18.0, nbs, derived=True)
-    hard = blocked(HARD, 18.0, nbs, derived=False)
+    """18 m: a crossing's largest slot move (10 vehicles, 2 m apart). With every row relaxed by
+    sigma_j alike (exponent 0) the MPC's 1e3 lets the rows give way (by 1-30 cm in one solve;
+    solve after solve the vehicle creeps in, as in the crossing sweep at 1e3); the derived
+    weight keeps them exact, with either exponent."""
+    for p in (0.0, 2.0):
+        cfg = MpcConfig(altitude_band_m=0.2, separation_slack_exponent=p)
+        derived = blocked(cfg, 18.0, nbs, derived=True)
+        hard = blocked(replace(HARD, separation_slack_exponent=p), 18.0, nbs, derived=False)
+        assert derived.weight_per_m == pytest.approx(WEDGE_COVER * TWO_ETA_N * 18.0)
+        assert hard.slack_multiplier_per_neighbour.max() < derived.weight_per_m
+        assert derived.slack_m.max() == pytest.approx(0.0, abs=1e-9)
+    uniform = MpcConfig(altitude_band_m=0.2, separation_slack_exponent=0.0)
+    default = blocked(uniform, 18.0, nbs, derived=False)
     assert default.weight_per_m == 1e3 and default.slack_m.max() > 0.005
-    assert derived.weight_per_m == pytest.approx(WEDGE_COVER * TWO_ETA_N * 18.0)
-    assert hard.multiplier_per_neighbour.max() < derived.weight_per_m
-    assert derived.slack_m.max() == pytest.approx(0.0, abs=1e-9)
+
+
+def test_the_slack_carries_at_most_the_rows_multiplier_sum() -> None:
+    """sigma_j relaxes the row at step k+s by c_s sigma_j with c_s = (s/N)^p <= 1: it carries
+    sum_s c_s lambda_js <= Lambda_j, so the weight derived from Lambda_j's bound stays exact;
+    with p = 0 the two are the same sum."""
+    for p in (0.0, 1.0, 2.0):
+        b = blocked(replace(HARD, separation_slack_exponent=p), 6.0, ONE, derived=False)
+        assert 0.0 < b.slack_multiplier_per_neighbour[0] <= b.multiplier_per_neighbour[0] + 1e-9
+        if p == 0.0:
+            assert b.slack_multiplier_per_neighbour[0] == pytest.approx(
+                b.multiplier_per_neighbour[0], rel=1e-9
+            )
 
 
 def test_a_small_error_keeps_the_configured_weight() -> None:
