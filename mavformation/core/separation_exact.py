@@ -47,6 +47,7 @@ class Blocked:
     slack_multiplier_per_neighbour: F64
     slack_m: F64  # sigma_j of the soft optimum
     weight_per_m: float  # the slack weight the QP used
+    row_gap_m: F64  # (K, S): how far the solved plan lies inside each row (<= 0: met)
 
 
 def around(theta_deg: float, d_m: float = 1.0, z_m: float = 2.0) -> list[list[float]]:
@@ -60,10 +61,11 @@ def around(theta_deg: float, d_m: float = 1.0, z_m: float = 2.0) -> list[list[fl
 
 def blocked(
     cfg: MpcConfig, e_m: float, neighbours_enu_m: list[list[float]], derived: bool,
-    d_m: float = 1.0, z_m: float = 2.0,
+    d_m: float = 1.0, z_m: float = 2.0, neighbours_vel_enu_m_s: list[list[float]] | None = None,
 ) -> Blocked:  # fmt: skip
     """The vehicle at [0, 0, z] at rest, D = [d, d, 0] to each neighbour, its reference at
-    [e, 0, z] over the horizon; ``derived``: the per-step weight of ``exact_penalty_per_m2``."""
+    [e, 0, z] over the horizon; ``derived``: the per-step weight of ``exact_penalty_per_m2``;
+    ``neighbours_vel_enu_m_s``: the neighbours predicted at these velocities (else held)."""
     cfg = replace(cfg, solver="daqp", separation_rule="halfspace")
     k = len(neighbours_enu_m)
     mpc = FormationMpc(cfg, k)
@@ -78,13 +80,14 @@ def blocked(
     )  # fmt: skip
     own = np.array([0.0, 0.0, z_m])
     ref = np.tile([e_m, 0.0, z_m], (cfg.horizon_n, 1))
+    vel = np.zeros((k, 3)) if neighbours_vel_enu_m_s is None else np.array(neighbours_vel_enu_m_s)
     rows = planner.rows(
-        0.0, own, ref[0], ids, np.array(neighbours_enu_m, dtype=np.float64), np.zeros((k, 3)),
-        np.zeros(k), np.tile([d_m, d_m, 0.0], (k, 1)), cfg.neighbour_extrapolation_s,
+        0.0, own, ref[0], ids, np.array(neighbours_enu_m, dtype=np.float64), vel, np.zeros(k),
+        np.tile([d_m, d_m, 0.0], (k, 1)), cfg.neighbour_extrapolation_s,
     )  # fmt: skip
     xi = np.zeros(mpc.qp.Phi.shape[1])
     xi[-3:] = own  # at rest: Delta x = 0, y = the position (and no lagged state)
-    mpc.solve(xi, np.zeros(3), ref, np.full(3, -np.inf), np.full(3, np.inf), rows)
+    step = mpc.solve(xi, np.zeros(3), ref, np.full(3, -np.inf), np.full(3, np.inf), rows)
     sep = mpc.separation_block
     res = rec.last[0]
     if sep is None or res.x is None or res.y is None:
@@ -96,6 +99,7 @@ def blocked(
     lam_s = -res.y[sep.row0 : sep.row0 + sep.n_rows].reshape(k, -1)[:, moves]
     c_s = slack_coefficients(sep.steps, cfg.horizon_n, cfg.separation_slack_exponent)[moves]
     sigma = res.x[sep.slack0 : sep.slack0 + k]
-    return Blocked(
-        lam_s.sum(axis=1), lam_s @ c_s, sigma, max(cfg.slack_weight_per_m, rows.slack_weight_per_m)
-    )
+    ys = step.predicted_y_enu_m.reshape(-1, 3)[sep.steps - 1]
+    gap = rows.rhs_m - np.einsum("ksa,sa->ks", rows.normal_enu, ys)
+    weight = max(cfg.slack_weight_per_m, rows.slack_weight_per_m)
+    return Blocked(lam_s.sum(axis=1), lam_s @ c_s, sigma, weight, gap)

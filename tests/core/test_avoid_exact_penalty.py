@@ -88,3 +88,28 @@ def test_the_slack_carries_at_most_the_rows_multiplier_sum() -> None:
 def test_a_small_error_keeps_the_configured_weight() -> None:
     """Below 1e3 / (4 eta N) = 3.1 m of tracking error the MPC's weight is the larger."""
     assert blocked(MpcConfig(), 2.0, ONE, derived=True).weight_per_m == 1e3
+
+
+@pytest.mark.parametrize("p", [0.0, 1.0, 2.0])
+@pytest.mark.parametrize(
+    "nb", [[1.2, 0.3, 2.0], [1.0, 0.1, 2.0]], ids=["far rows unmet", "first row unmet"]
+)
+def test_the_slack_relaxes_row_s_by_c_s_sigma(p: float, nb: list[float]) -> None:
+    """A neighbour ahead predicted to come on (constant velocity, 1 s) while the slot pulls the
+    vehicle toward it: rows that cannot be met. Each row of the soft optimum is inside its
+    half-space by at most c_s sigma_j, c_s = (s/N)^p, and the most violated one by exactly that
+    (docs/mpc.md, "One slack per neighbour, growing with the lookahead"). With the first row
+    unmet (the vehicle cannot get out in 4 steps) sigma_j is at least that row's gap / c_4, and
+    the far rows are released by as much: the price."""
+    from mavformation.core.separation import slack_coefficients, step_indices
+
+    cfg = MpcConfig(altitude_band_m=0.2, separation_slack_exponent=p)
+    v = [[-1.5 if nb[0] > 1.1 else -0.5, 0.0, 0.0]]
+    b = blocked(cfg, 6.0, [nb], derived=True, neighbours_vel_enu_m_s=v)
+    steps = step_indices(cfg.horizon_n, cfg.separation_rows_per_neighbour)
+    relax = slack_coefficients(steps, cfg.horizon_n, p) * b.slack_m[0]
+    assert b.slack_m[0] > 0.1  # some row cannot be met
+    assert (b.row_gap_m[0] <= relax + 1e-6).all()
+    assert (relax - b.row_gap_m[0]).min() == pytest.approx(0.0, abs=1e-6)
+    if nb[0] < 1.1:  # the first row unmet: sigma_j >= its gap / c_4 releases the far rows
+        assert b.row_gap_m[0, 0] > 0.01
