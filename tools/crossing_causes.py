@@ -106,7 +106,7 @@ def fly(seed: int, sets: tuple[str, ...]) -> dict[str, Any]:
 
 def table(rows: list[dict[str, Any]], sets: tuple[str, ...]) -> str:
     head = (
-        f"`{' '.join(sys.argv[1:])}`\n\n"
+        f"`.venv/bin/python tools/crossing_causes.py {' '.join(sys.argv[1:])}`\n\n"
         "| seed | vehicles | worst pair | margin (m) | at (s) | leg, s after it began "
         "| largest far-row gap in the 1 s before (m @ step) | step-4 gap at the worst (m) "
         "| deadlock turn under way | least cos(normal, line) | dz (m) |\n"
