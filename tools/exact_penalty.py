@@ -39,7 +39,8 @@ def table() -> list[str]:
     n = base.horizon_n
     out = []
     out.append("| case | e (m) | Lambda_j (per m) | Lambda_j / (2 eta N e) | sum c_s lambda_s "
-          "| derived weight | sigma at 1e3, p = 0 (m) | sigma at 1e3 (m) | sigma derived (m) |")  # fmt: skip
+          "| derived weight | sigma at 1e3, p = 0 (m) | sigma at 1e3 (m) "
+          "| sigma derived (m) |")  # fmt: skip
     out.append("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     uniform = MpcConfig(altitude_band_m=0.2, separation_slack_exponent=0.0)
     for name, nbs in cases.items():
