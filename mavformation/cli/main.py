@@ -25,29 +25,25 @@ def _cmd_scenario_run(args: argparse.Namespace) -> int:
     plot_job = None if args.no_plots else PlotJob.start()
     try:
         view = offline_session(args, scenario, out)  # recording.rrd and/or --view (docs/view.md)
-    except BaseException:
-        if plot_job is not None:
-            plot_job.cancel()
-        raise
-    try:
-        from mavformation.scenario.offline import run_scenario, terminal_progress
+        try:
+            from mavformation.scenario.offline import run_scenario, terminal_progress
 
-        result = run_scenario(
-            scenario,
-            out,
-            record_timing=not args.reproducible,
-            plots=not args.no_plots,
-            progress=None if args.quiet else terminal_progress(scenario.name),
-            observe=view.observe,
-            after_flight=view.end_input,
-            plot_job=plot_job,
-        )
+            result = run_scenario(
+                scenario,
+                out,
+                record_timing=not args.reproducible,
+                plots=not args.no_plots,
+                progress=None if args.quiet else terminal_progress(scenario.name),
+                observe=view.observe,
+                after_flight=view.end_input,
+                plot_job=plot_job,
+            )
+        finally:
+            view.close()
     except BaseException:
         if plot_job is not None and plot_job.running:
             plot_job.cancel()
         raise
-    finally:
-        view.close()
     s = result.summary
     print(f"run directory: {out}")
     print(f"  min separation (m): {json.dumps(s['min_separation_m'])}")
