@@ -326,6 +326,9 @@ def main(argv: list[str] | None = None) -> int:
     w.add_argument("--json", help="raw results (default: --out with .json)")
     w.add_argument("--runs", default=str(REPO / "runs" / "real_autopilots_swarm"))
     w.add_argument("--only", nargs="+", choices=[c[1] for c in swarm_fig.CASES])
+    w.add_argument("--scenario", default=str(swarm_fig.FIG10),
+                   help="the Fig 10 scenario file flown (default paper_fig10.toml; vehicle 2 "
+                   "pushed, D between 1 and 2)")  # fmt: skip
     w.add_argument("--from-json", metavar="JSON", nargs="+",
                    help="render saved results, FILE[:SLUG,...] (merged), fly nothing")  # fmt: skip
     w.set_defaults(func=swarm_fig.main)

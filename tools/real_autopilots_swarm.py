@@ -33,7 +33,42 @@ CASES: tuple[tuple[str, str, list[str]], ...] = (
     ("ArduCopter SITL", "arducopter_sitl", ["--vehicles", "ardupilot-sitl"]),
     ("ArduCopter SITL, `--profile arducopter`", "arducopter_sitl_lag",
      ["--vehicles", "ardupilot-sitl", "--profile", "arducopter"]),
+    ("our `arducopter` (sim-vehicles), push scaled to its mass", "sim_arducopter_scaled",
+     ["--profile", "arducopter"]),
+    ("ArduCopter SITL, `--profile arducopter`, push scaled to its mass",
+     "arducopter_sitl_lag_scaled", ["--vehicles", "ardupilot-sitl", "--profile", "arducopter"]),
 )  # fmt: skip
+SCALED = {"sim_arducopter_scaled", "arducopter_sitl_lag_scaled"}
+"""Cases flown on a copy of the scenario whose every push is scaled by the mass ratio of the
+profile's airframe to the file's (scaled_scenario): the file's acceleration, so the same share
+of the lateral authority g tan(phi_max) cos(pi/8), an acceleration whatever the mass."""
+
+
+def _profile(extra: list[str]) -> str | None:
+    return extra[extra.index("--profile") + 1] if "--profile" in extra else None
+
+
+def scaled_scenario(src: Path, dst: Path, profile: str) -> Path:
+    """``src`` with every disturbance's force times m(profile) / m(file) of its vehicle."""
+    import tomllib
+
+    from tomli_w import dumps
+
+    from mavformation.scenario.airframes import vehicle_params
+    from mavformation.scenario.load import load_scenario, profile_overrides
+
+    plain, prof = load_scenario(src, []), load_scenario(src, list(profile_overrides(profile)))
+    mass = {v.vehicle_id: vehicle_params(v).mass_kg for v in plain.vehicles}
+    mass_p = {v.vehicle_id: vehicle_params(v).mass_kg for v in prof.vehicles}
+    doc = tomllib.loads(src.read_text())
+    for d in doc.get("disturbances", []):
+        k = mass_p[d["vehicle_id"]] / mass[d["vehicle_id"]]
+        d["force_enu_n"] = [round(k * f, 6) for f in d["force_enu_n"]]
+    doc["name"] = f"{doc['name']}_push_x_mass_{profile}"
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    dst.write_text(f"# {src.name}, every push times m({profile}) / m(file) (real_autopilots_"
+                   f"swarm.scaled_scenario)\n" + dumps(doc))  # fmt: skip
+    return dst
 
 
 def done_lines(run: Path) -> list[dict[str, Any]]:
@@ -45,12 +80,12 @@ def done_lines(run: Path) -> list[dict[str, Any]]:
     return out
 
 
-def measure(run: Path) -> dict[str, Any]:
+def measure(run: Path, scenario: Path = FIG10) -> dict[str, Any]:
     from mavformation.scenario.load import load_scenario
     from tools import real_autopilots_cases as cases
 
     summary = json.loads((run / "summary.json").read_text())
-    sc = load_scenario(FIG10, [])
+    sc = load_scenario(scenario, [])
     rule_from = min(c.active_from_s for v in sc.vehicles for c in v.collision)
     f10 = cases.fig10_metrics(cases.read_telemetry(run / "telemetry.csv"), rule_from)
     done = done_lines(run)
@@ -70,9 +105,18 @@ def measure(run: Path) -> dict[str, Any]:
     }
 
 
-def fly(slug: str, extra: list[str], runs: Path, bins: dict[str, str | None]) -> dict[str, Any]:
+def fly(
+    slug: str,
+    extra: list[str],
+    runs: Path,
+    bins: dict[str, str | None],
+    scenario: Path = FIG10,
+) -> dict[str, Any]:
     run = runs / slug
-    cmd = [sys.executable, "-m", "mavformation.cli", "swarm", str(FIG10), "--out", str(run),
+    prof = _profile(extra)
+    if slug in SCALED and prof is not None:
+        scenario = scaled_scenario(scenario, runs / f"{slug}.toml", prof)
+    cmd = [sys.executable, "-m", "mavformation.cli", "swarm", str(scenario), "--out", str(run),
            "--quiet", *extra]  # fmt: skip
     if "px4-sih" in extra:
         if not bins["px4"]:
@@ -83,20 +127,39 @@ def fly(slug: str, extra: list[str], runs: Path, bins: dict[str, str | None]) ->
             return {"error": "not flown: MAVFORMATION_ARDUCOPTER_BIN unset"}
         cmd += ["--arducopter-bin", bins["arducopter"]]
     load0 = os.getloadavg()[0]
+    push, share = push_of(scenario, prof)
     t0 = time.monotonic()
     log = runs / f"{slug}.log"
     with log.open("w") as fh:
         rc = subprocess.run(cmd, stdout=fh, stderr=subprocess.STDOUT, timeout=900).returncode
     row: dict[str, Any] = {"rc": rc, "wall_s": round(time.monotonic() - t0, 1),
-                           "load_1min": round((load0 + os.getloadavg()[0]) / 2, 1)}  # fmt: skip
+                           "load_1min": round((load0 + os.getloadavg()[0]) / 2, 1),
+                           "load_start": round(load0, 1), "push_m_s2": push,
+                           "push_share": share}  # fmt: skip
     if rc != 0:
         row["error"] = f"swarm exited {rc}: " + log.read_text(errors="replace")[-300:]
         return row
-    row.update(measure(run))
+    row.update(measure(run, scenario))
     winds = run / "winds.json"
     if winds.exists():
         row["winds"] = json.loads(winds.read_text())["events"]
     return row
+
+
+def push_of(scenario: Path, profile: str | None) -> tuple[float, float]:
+    """Vehicle 2's push on ``scenario`` flown on ``profile``'s airframe: |F| / m [m/s^2], and
+    its share of the lateral authority g tan(phi_max) cos(pi/8) (the 8-faced pyramid's)."""
+    import math
+
+    from mavformation.scenario.airframes import vehicle_params
+    from mavformation.scenario.load import load_scenario, profile_overrides
+
+    sc = load_scenario(scenario, list(profile_overrides(profile)) if profile else [])
+    d = next(d for d in sc.disturbances if d.vehicle_id == 2)
+    v2 = next(v for v in sc.vehicles if v.vehicle_id == 2)
+    a = math.hypot(*d.force_enu_n) / vehicle_params(v2).mass_kg
+    c = sc.controller
+    return a, a / (c.g_m_s2 * math.tan(math.radians(c.phi_max_deg)) * math.cos(math.pi / 8))
 
 
 def push_m_s2(name: str) -> float | None:
@@ -118,17 +181,29 @@ def push_m_s2(name: str) -> float | None:
     return math.hypot(*d.force_enu_n) / m
 
 
+SCALED_NOTE = (
+    'Rows "push scaled to its mass" fly a copy of the scenario whose push is the file\'s force',
+    "times the mass ratio of the profile's airframe to the file's (`scaled_scenario`, written",
+    "into the run directory): the file's acceleration, the same share of the lateral authority",
+    "g tan(phi_max) cos(pi/8) (in brackets), which is an acceleration whatever the mass. That is",
+    "the file's test (a push just inside what the vehicle can answer) on the heavier airframe.",
+)
+
+
 def _f(v: Any, fmt: str) -> str:
     return "-" if v is None else format(v, fmt)
 
 
-def render(doc: dict[str, Any], shown: str) -> str:
+def render(doc: dict[str, Any], shown: str, json_name: str = "real_autopilots_swarm.json") -> str:
+    """The document of ``doc``; one with a ``scenario`` (flown with ``--scenario``) names it
+    and gives each row's push as flown, with its share of the authority."""
+    scenario = doc.get("scenario", "tools/scenarios/paper_fig10.toml")
     lines = [
         "# Fig 10 as one `mavformation swarm` command, our vehicles and real autopilots",
         "",
         "Generated by `tools/real_autopilots.py swarm` (do not edit by hand; raw results in",
-        "[real_autopilots_swarm.json](real_autopilots_swarm.json)). Each row is one command,",
-        "`mavformation swarm tools/scenarios/paper_fig10.toml` plus the flags of its row, in real",
+        f"[{json_name}]({json_name})). Each row is one command,",
+        f"`mavformation swarm {scenario}` plus the flags of its row, in real",
         "time: our profiles on sim-vehicles (`--profile NAME`), PX4 SIH (`--vehicles px4-sih`) and",
         "ArduCopter SITL (`--vehicles ardupilot-sitl`), one autopilot per vehicle homed at its",
         "start, taken off by its agent, t = 0 agreed over Zenoh, vehicle 2's push as the",
@@ -147,6 +222,7 @@ def render(doc: dict[str, Any], shown: str) -> str:
         "The push is the scenario's force on the scenario's vehicle: `--profile arducopter`",
         "flies 3 kg airframes (docs/vehicle_profiles.md), so the same force is a smaller",
         "acceleration there (column 2) and a weaker wind on ArduCopter SITL.",
+        *SCALED_NOTE * ("scenario" in doc),
         "",
         "| vehicles | vehicle 2's push [m/s^2] | max tracking error after 8 s [m] | min 1-2 "
         "distance along y, rule on [m] (>= 0.95) | vehicle 2 max height error [m] | max rule "
@@ -154,7 +230,10 @@ def render(doc: dict[str, Any], shown: str) -> str:
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for name, r in doc["results"].items():
-        push = _f(push_m_s2(name), ".2f")
+        if "push_m_s2" in r:
+            push = f"{r['push_m_s2']:.2f} ({100 * r['push_share']:.0f} %)"
+        else:
+            push = _f(push_m_s2(name), ".2f")
         if "error" in r:
             lines.append(f"| {name} | {push} | {r['error'].splitlines()[0][:120]} | | | | | | | |")
             continue
@@ -188,12 +267,16 @@ def merged(files: list[str]) -> dict[str, Any]:
         keep = {c[0] for c in CASES if c[1] in only.split(",")} if only else None
         d = json.loads(Path(f).read_text())
         commits.append(d["commit"])
+        if d.get("scenario") != doc.setdefault("scenario", d.get("scenario")):
+            raise SystemExit(f"error: {f}: flew {d.get('scenario')}, not {doc['scenario']}")
         for name, row in d["results"].items():
             if keep is not None and name not in keep:
                 continue
             seen[name] = seen.get(name, 0) + 1
             doc["results"][name if seen[name] == 1 else f"{name}, flight {seen[name]}"] = row
     doc["commit"] = ", ".join(dict.fromkeys(commits))
+    if doc["scenario"] is None:
+        del doc["scenario"]
     return doc
 
 
@@ -202,6 +285,8 @@ def main(args: Any) -> int:
 
     out = Path(args.out)
     js = Path(args.json) if args.json else out.with_suffix(".json")
+    scenario = Path(args.scenario).resolve()
+    given = scenario != FIG10
     shown = "tools/real_autopilots.py swarm" + (" --from-json" if args.from_json else "")
     if args.from_json:
         doc = merged(args.from_json)
@@ -215,13 +300,15 @@ def main(args: Any) -> int:
         head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"],
                               capture_output=True, text=True).stdout.strip()  # fmt: skip
         doc = {"commit": head, "results": {}}
+        if given:
+            doc["scenario"] = str(scenario.relative_to(REPO))
         for name, slug, extra in CASES:
             if args.only and slug not in args.only:
                 continue
-            doc["results"][name] = fly(slug, extra, runs, bins)
+            doc["results"][name] = fly(slug, extra, runs, bins, scenario)
             print(name, {k: v for k, v in doc["results"][name].items() if k != "winds"},
                   flush=True)  # fmt: skip
         js.write_text(json.dumps(doc, indent=1) + "\n")
-    out.write_text(render(doc, shown))
+    out.write_text(render(doc, shown, *([js.name] if "scenario" in doc else [])))
     print(out.read_text())
     return 0

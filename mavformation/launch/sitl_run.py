@@ -18,7 +18,7 @@ from typing import Any
 from mavformation.launch.options import SwarmOptions
 from mavformation.launch.sitl_gcs import GcsLink, WindPlayer
 from mavformation.launch.sitl_prep import AutopilotPrep, Schedule, wind_model
-from mavformation.launch.sitl_wind import SihWind, wind_schedule
+from mavformation.launch.sitl_wind import ARDUCOPTER_WIND_SETUP, SihWind, wind_schedule
 from mavformation.launch.supervisor import Supervisor
 from mavformation.scenario.airframes import vehicle_params
 
@@ -67,6 +67,12 @@ class SitlWinds:
                 )
                 ds = [d for d in sc.disturbances if d.vehicle_id == vid]
                 sched = wind_schedule(ds, model, mass_kg, sc.duration_s)
+            else:  # the wind as set, at any height, without its 5 s slew (sitl_wind.py)
+                bad = [k for k, v in ARDUCOPTER_WIND_SETUP.items()
+                       if self._gcs.set(vid, k, v) is None]  # fmt: skip
+                if bad:
+                    self._error(f"winds: vehicle {vid}: {', '.join(bad)} not echoed: not pushed")
+                    continue
             self.models[vid] = {"model": type(model).__name__, **dataclasses.asdict(model)}
             schedules[vid] = sched
         if not self._closed.is_set():

@@ -23,6 +23,13 @@ docs/real_autopilots.md):
   give) the drag is separable per axis, D(v) = k v|v| + c v, and the wind per axis solves
   D(w) = F_sim. Exact while the vehicle's own velocity along the force is ~0 and its tilt
   small (10 deg: cos = 0.985); the vehicle's own drag, in both simulators, stays theirs.
+- ArduCopter SITL does not apply SIM_WIND_SPD as set (libraries/AP_HAL_SITL/SITL_State.cpp,
+  SITL_State::_simulator_servos, the wind it passes to the model): it slews it with the time
+  constant SIM_WIND_TC (default 5 s, floor 0.1 s), and under the default SIM_WIND_T = 0
+  ("square law") scales it by sqrt(h / SIM_WIND_T_ALT) below SIM_WIND_T_ALT = 60 m: at the
+  paper's 2 m, 0.18 of the speed. The launcher sets ``ARDUCOPTER_WIND_SETUP`` (SIM_WIND_T = 1,
+  no height law; SIM_WIND_TC = 0.1 s, its floor) before the first wind, so the wind above is
+  the wind the model sees, a step reaching it with a 0.1 s lag.
 - Neither takes a vertical wind that acts as a vertical force: a disturbance with an Up
   component is refused.
 
@@ -38,6 +45,7 @@ from dataclasses import dataclass
 from mavformation.scenario.schema import DisturbanceSpec
 
 SAMPLE_S = 0.1  # ramps and gusts: one wind update per this many seconds
+ARDUCOPTER_WIND_SETUP = {"SIM_WIND_T": 1.0, "SIM_WIND_TC": 0.1}  # no height law, fastest slew
 _G = 9.80665
 
 

@@ -125,3 +125,63 @@ def test_swarm_observer_doc_is_its_json_rendered() -> None:
     doc = json.loads((REPO / "docs" / "real_autopilots_swarm_observer.json").read_text())
     text = render(doc, "tools/real_autopilots.py swarm --from-json")
     assert (REPO / "docs" / "real_autopilots_swarm_observer.md").read_text() == text
+
+
+def test_scaled_push_keeps_the_files_share_of_the_authority(tmp_path: Path) -> None:
+    """`swarm`'s "push scaled to its mass": on the arducopter airframe (3 kg) the scaled file's
+    push is the file's acceleration on the file's vehicle (1.58 m/s^2, 98.9 % of
+    g tan 10 deg cos(pi/8)); unscaled it is a third of it."""
+    from tools.real_autopilots_swarm import push_of, scaled_scenario
+
+    hs = REPO / "tools" / "scenarios" / "paper_fig10_halfspace.toml"
+    a_file, share_file = push_of(hs, None)
+    a_light, _ = push_of(hs, "arducopter")
+    a_scaled, share = push_of(scaled_scenario(hs, tmp_path / "s.toml", "arducopter"), "arducopter")
+    assert a_file == pytest.approx(1.58) and share_file == pytest.approx(0.9887, abs=1e-4)
+    assert a_light == pytest.approx(a_file / 3.0)
+    assert a_scaled == pytest.approx(a_file, rel=1e-6) and share == pytest.approx(share_file)
+
+
+def test_swarm_halfspace_doc_is_its_json_rendered() -> None:
+    """docs/real_autopilots_swarm_halfspace.md: `swarm --scenario ...halfspace.toml
+    --from-json` of the results beside it."""
+    import json
+
+    from tools.real_autopilots_swarm import render
+
+    doc = json.loads((REPO / "docs" / "real_autopilots_swarm_halfspace.json").read_text())
+    text = render(doc, "tools/real_autopilots.py swarm --from-json",
+                  "real_autopilots_swarm_halfspace.json")  # fmt: skip
+    assert (REPO / "docs" / "real_autopilots_swarm_halfspace.md").read_text() == text
+
+
+def test_paper_table_metrics_of_known_tracks() -> None:
+    """tools/lag_paper_table.py's checks: Fig 10's distance and height from 6 s (a dip before
+    the rules are on does not count), Fig 11's closest pair, and the targets' directions."""
+    from tools.lag_paper_table import held, metrics
+
+    t = np.arange(0.0, 20.0, 0.02)
+
+    def track(y: np.ndarray, dz: float = 0.0) -> np.ndarray:
+        z = np.full_like(t, 2.0)
+        return np.column_stack([t, 0.5 * t, y, z + np.where(t > 10, dz, 0.0), 0.5 * t, y, z])
+
+    one = track(np.where(t < 5, 1.5, 2.0))
+    two = track(np.where(t > 12, 3.05, 3.1), dz=0.25)
+    three = track(np.full_like(t, 0.6))
+    m10 = metrics("paper_fig10", {1: one, 2: two})
+    assert m10["fig10_sep_m"] == pytest.approx(1.05) and m10["fig10_dz_m"] == pytest.approx(0.25)
+    m11 = metrics("paper_fig11", {1: one, 2: two, 3: three})
+    assert m11["fig11_min_sep_m"] == pytest.approx(0.9)  # 1-3 before 5 s: Fig 11 counts from 0
+    assert held("fig10_sep_m", 0.96) and not held("fig10_sep_m", 0.959)
+    assert held("fig8_err_m", 0.049) and not held("fig8_err_m", 0.05)
+
+
+def test_paper_table_doc_is_its_json_rendered() -> None:
+    """docs/real_autopilots_paper_figures.md: `tools/lag_paper_table.py --from-json`."""
+    import json
+
+    from tools.lag_paper_table import render
+
+    doc = json.loads((REPO / "docs" / "real_autopilots_paper_figures.json").read_text())
+    assert (REPO / "docs" / "real_autopilots_paper_figures.md").read_text() == render(doc)
