@@ -116,6 +116,61 @@ def fly(case: tuple[str, str, str]) -> dict[str, Any]:
         return metrics(fig, tracks(Path(tmp) / "run" / "telemetry.csv"))
 
 
+# Fig 8 on the px4 profile, what keeps it: parts of the profile's EKF2 model off (Px4Gains
+# fields at 0: the reported position is then the truth / the attitude estimate has no tilt
+# error), and the disturbance observer's T (the preset's 0.1 s; 0: off, the alpha-beta
+# velocity of velocity_from_position_tau_s instead).
+NO_POSITION = {"ekf_pos_vel_sd_m_s": 0.0, "ekf_pos_noise_m": 0.0}
+NO_TILT = {"ekf_tilt_bias_n_m_s2": 0.0, "ekf_tilt_bias_e_m_s2": 0.0,
+           "ekf_tilt_offset_sd_m_s2": 0.0, "ekf_tilt_wander_m_s2": 0.0}  # fmt: skip
+FIG8_PARTS: dict[str, tuple[dict[str, float], tuple[str, ...]]] = {
+    "the px4 preset (EKF2 position and tilt errors, observer T 0.1 s)": ({}, ()),
+    "no EKF2 position error": (NO_POSITION, ()),
+    "no EKF2 tilt error": (NO_TILT, ()),
+    "neither": ({**NO_POSITION, **NO_TILT}, ()),
+    "observer off": ({}, ("controller.disturbance_observer_tau_s=0.0",)),
+    "observer T 0.05 s": ({}, ("controller.disturbance_observer_tau_s=0.05",)),
+    "observer T 0.2 s": ({}, ("controller.disturbance_observer_tau_s=0.2",)),
+    "observer off, no EKF2 position error": (NO_POSITION,
+                                             ("controller.disturbance_observer_tau_s=0.0",)),
+    "rho 1 (a slower loop than the preset's 0.3)": ({}, ("controller.rho=1.0",)),
+    "rho 1, no EKF2 tilt error": (NO_TILT, ("controller.rho=1.0",)),
+    "rho 0.1, no EKF2 tilt error": (NO_TILT, ("controller.rho=0.1",)),
+}  # fmt: skip
+
+
+def fly_fig8_part(name: str) -> dict[str, Any]:
+    """paper_fig8 on the px4 profile with FIG8_PARTS[name]: in this process, the profile's
+    gains replaced where the airframes are built (as tests/simulator/test_px4_position_error.py
+    switches the position error off), then the run's max error after 15 s per vehicle."""
+    import dataclasses
+
+    from mavformation.scenario.load import load_scenario, profile_overrides
+    from mavformation.scenario.offline import run_scenario
+    from sim_vehicles.physics import fleet
+
+    gains, sets = FIG8_PARTS[name]
+    own = fleet.get_profile  # type: ignore[attr-defined]
+
+    def get_profile(profile: str) -> Any:
+        prof = own(profile)
+        if profile != "px4" or not gains:
+            return prof
+        return dataclasses.replace(prof, gains=dataclasses.replace(prof.gains, **gains))
+
+    setattr(fleet, "get_profile", get_profile)  # noqa: B010
+    try:
+        sc = load_scenario(SCEN / "paper_fig8.toml", [*profile_overrides("px4"), *sets])
+        with tempfile.TemporaryDirectory(prefix="lag_fig8_") as tmp:
+            run_scenario(sc, Path(tmp), record_timing=False, plots=False)
+            tr = tracks(Path(tmp) / "telemetry.csv")
+    finally:
+        setattr(fleet, "get_profile", own)  # noqa: B010
+    late = {v: _after(t, 15.0) for v, t in tr.items()}
+    return {str(v): float(np.linalg.norm(t[:, 1:4] - t[:, 4:7], axis=1).max())
+            for v, t in late.items()}  # fmt: skip
+
+
 def render(doc: dict[str, Any]) -> str:
     cols = list(TARGETS)
     heads = {
@@ -156,6 +211,25 @@ def render(doc: dict[str, Any]) -> str:
             name = "paper's" if rule == "paper" else "`*_halfspace`"
             lines.append(f"| {name} | {variant} | " + " | ".join(cells) + " |")
     lines.append("")
+    parts = doc.get("fig8_parts")
+    if parts:
+        lines += [
+            "## Fig 8 on the `px4` profile: what keeps it above 5 cm",
+            "",
+            "`--fig8-parts`: paper_fig8 with `--profile px4`, parts of the profile's EKF2 model",
+            "switched off (sim_vehicles/physics/px4_estimator.py: the position error the agent",
+            "sees, and the attitude estimate's tilt error, an acceleration it does not see), and",
+            "the disturbance observer's T varied. Max 3-D error after 15 s per vehicle:",
+            "",
+            "| case | vehicle 1 [m] | vehicle 2 [m] | vehicle 3 [m] | worst (< 0.05) |",
+            "| --- | --- | --- | --- | --- |",
+        ]
+        for name, r in parts.items():
+            worst = max(r.values())
+            ok = "yes" if held("fig8_err_m", worst) else "**no**"
+            lines.append(f"| {name} | " + " | ".join(f"{r[k]:.4f}" for k in ("1", "2", "3"))
+                         + f" | {worst:.4f} {ok} |")  # fmt: skip
+        lines.append("")
     return "\n".join(lines)
 
 
@@ -167,11 +241,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--variants", nargs="+", choices=VARIANTS, default=list(VARIANTS))
     p.add_argument("--rules", nargs="+", choices=RULES, default=list(RULES))
     p.add_argument("--from-json", action="store_true", help="render --json again, fly nothing")
+    p.add_argument("--fig8-parts", action="store_true",
+                   help="fly only Fig 8 on px4 with parts of its EKF2 model off (FIG8_PARTS), "
+                   "into --json's results")  # fmt: skip
     args = p.parse_args(argv)
     out = Path(args.out)
     js = Path(args.json) if args.json else out.with_suffix(".json")
     if args.from_json:
         doc = json.loads(js.read_text())
+    elif args.fig8_parts:
+        doc = json.loads(js.read_text())
+        with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+            parts = list(pool.map(fly_fig8_part, FIG8_PARTS))
+        doc["fig8_parts"] = dict(zip(FIG8_PARTS, parts, strict=True))
+        doc["cmd"] += "; then " + " ".join(["tools/lag_paper_table.py", *(argv or sys.argv[1:])])
+        js.write_text(json.dumps(doc, indent=1) + "\n")
     else:
         cases = [(v, r, f) for r in args.rules for v in args.variants for f in FIGS
                  if r == "paper" or f in TWINS]  # fmt: skip

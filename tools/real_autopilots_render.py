@@ -65,6 +65,29 @@ NOTES = (
     "SIH flights' own) and not in the rows before them (flown before it was added).",
     "- `agent_view` is what the MPC sees (EKF2's LOCAL_POSITION_NED velocity); where its fit is "
     "refused, `mavformation identify` refuses to print values for that vehicle.",
+    "- Fig 10 with the half-space rule and altitude first "
+    "(tools/scenarios/paper_fig10_halfspace.toml) on three PX4 SIH (`--profile px4`) and "
+    "three ArduCopter SITL (`--profile arducopter`), beside our profiles on sim-vehicles, "
+    "each row flown twice with the load recorded: "
+    "[real_autopilots_swarm_halfspace.md](real_autopilots_swarm_halfspace.md) "
+    "(`tools/real_autopilots.py swarm --scenario "
+    "tools/scenarios/paper_fig10_halfspace.toml`). `--profile arducopter` flies 3 kg "
+    "airframes: the file's force is a third of the file's acceleration there, a third of "
+    "the share of the lateral authority (an acceleration, g tan(phi_max) cos(pi/8), "
+    "whatever the mass) that makes Fig 10 a test. The fair test is the file's acceleration,"
+    " the rows `push scaled to its mass` (the force times the mass ratio).",
+    "- ArduCopter SITL's wind, before the launcher set SIM_WIND_T = 1 and SIM_WIND_TC = 0.1"
+    " s (mavformation/launch/sitl_wind.py): under SITL's defaults the wind is scaled by "
+    "sqrt(h / 60 m) below 60 m and slewed in with a 5 s time constant, so at Fig 10's 2 m "
+    "the vehicle met a small part of the push the wind was computed for. The ArduCopter "
+    "SITL rows of [real_autopilots_swarm.md](real_autopilots_swarm.md) (and issue 10's "
+    "SIM_WIND flights) were flown so: they do not test Fig 10's push. The half-space page's"
+    " rows name the setup they were flown with.",
+    "- The paper figures offline per profile, from the paper's files and their half-space "
+    "twins, against tests/test_paper_figures.py's tolerances, and what keeps Fig 8 on the "
+    "`px4` profile above 5 cm (parts of the profile's EKF2 model switched off): "
+    "[real_autopilots_paper_figures.md](real_autopilots_paper_figures.md) "
+    "(`tools/lag_paper_table.py`).",
 )
 
 

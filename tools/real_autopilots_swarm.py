@@ -142,7 +142,11 @@ def fly(
     row.update(measure(run, scenario))
     winds = run / "winds.json"
     if winds.exists():
-        row["winds"] = json.loads(winds.read_text())["events"]
+        w = json.loads(winds.read_text())
+        row["winds"] = w["events"]
+        setup = [m["setup"] for m in w["models"].values() if "setup" in m]
+        if setup:
+            row["wind_setup"] = setup[0]
     return row
 
 
@@ -247,6 +251,9 @@ def render(doc: dict[str, Any], shown: str, json_name: str = "real_autopilots_sw
     lines += ["", "Vehicle 2's wind as set (PARAM_SET echoed by the vehicle), against its "
               "mission time:", ""]  # fmt: skip
     for name, r in doc["results"].items():
+        if r.get("wind_setup"):
+            set_ = ", ".join(f"{k} = {v:g}" for k, v in r["wind_setup"].items())
+            lines.append(f"- {name}: {set_} before the first wind (sitl_wind.py)")
         for e in r.get("winds", []):
             late = e["confirmed_late_s"]
             when = "never" if late is None else f"{1e3 * late:.1f} ms after it"

@@ -74,6 +74,8 @@ class SitlWinds:
                     self._error(f"winds: vehicle {vid}: {', '.join(bad)} not echoed: not pushed")
                     continue
             self.models[vid] = {"model": type(model).__name__, **dataclasses.asdict(model)}
+            if kind != "px4-sih":
+                self.models[vid]["setup"] = dict(ARDUCOPTER_WIND_SETUP)
             schedules[vid] = sched
         if not self._closed.is_set():
             self._player = WindPlayer(self._gcs, schedules, self._clock_of)
