@@ -134,6 +134,7 @@ FIG8_PARTS: dict[str, tuple[dict[str, float], tuple[str, ...]]] = {
     "observer off, no EKF2 position error": (NO_POSITION,
                                              ("controller.disturbance_observer_tau_s=0.0",)),
     "rho 1 (a slower loop than the preset's 0.3)": ({}, ("controller.rho=1.0",)),
+    "rho 0.1 (faster, a smaller delay margin: docs/mpc.md)": ({}, ("controller.rho=0.1",)),
     "rho 1, no EKF2 tilt error": (NO_TILT, ("controller.rho=1.0",)),
     "rho 0.1, no EKF2 tilt error": (NO_TILT, ("controller.rho=0.1",)),
 }  # fmt: skip

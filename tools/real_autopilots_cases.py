@@ -101,7 +101,7 @@ def read_telemetry(path: Path) -> dict[int, dict[str, np.ndarray]]:
     for vid, rs in rows.items():
         cols = {}
         for k in ("t_s", "x_m", "y_m", "z_m", "ref_x_m", "ref_y_m", "ref_z_m", "tilt_deg",
-                  "qp_solve_us", "qp_rescued"):  # fmt: skip
+                  "thrust_n", "qp_solve_us", "qp_rescued"):  # fmt: skip
             cols[k] = np.array([float(r[k]) if r[k] not in ("", "nan") else math.nan for r in rs])
         out[vid] = cols
     return out

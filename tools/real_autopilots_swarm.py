@@ -22,6 +22,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 REPO = Path(__file__).resolve().parents[1]
 FIG10 = REPO / "tools" / "scenarios" / "paper_fig10.toml"
 CASES: tuple[tuple[str, str, list[str]], ...] = (
@@ -88,6 +90,13 @@ def measure(run: Path, scenario: Path = FIG10) -> dict[str, Any]:
     sc = load_scenario(scenario, [])
     rule_from = min(c.active_from_s for v in sc.vehicles for c in v.collision)
     f10 = cases.fig10_metrics(cases.read_telemetry(run / "telemetry.csv"), rule_from)
+    thrust_at_bounds = {}
+    c = sc.controller
+    for vid, t in cases.read_telemetry(run / "telemetry.csv").items():
+        f = t["thrust_n"]  # the command's collective thrust, within 1 % of f_min or f_max
+        tol = 0.01 * (c.f_max_n - c.f_min_n)
+        at = (f <= c.f_min_n + tol) | (f >= c.f_max_n - tol)
+        thrust_at_bounds[str(vid)] = float(np.mean(at[t["t_s"] >= 0.0]))
     done = done_lines(run)
     lat = [d["latency_ms"] for d in done if d.get("latency_ms")]
     steps = sum(d["steps"] for d in done)
@@ -102,6 +111,7 @@ def measure(run: Path, scenario: Path = FIG10) -> dict[str, Any]:
         "missed_share": missed / (steps + missed) if steps + missed else None,
         "qp_p50_ms": summary["qp_solve_us"]["p50"] / 1e3,
         "agents_done": len(done),
+        "thrust_at_bounds": thrust_at_bounds,
     }
 
 
@@ -216,7 +226,8 @@ def render(doc: dict[str, Any], shown: str, json_name: str = "real_autopilots_sw
         "the scenario's own, the paper's double integrator. Rerun:",
         "",
         "    MAVFORMATION_PX4_BIN=.../bin/px4 MAVFORMATION_ARDUCOPTER_BIN=.../bin/arducopter \\",
-        "        .venv/bin/python tools/real_autopilots.py swarm",
+        "        .venv/bin/python tools/real_autopilots.py swarm"
+        + (f" --scenario {scenario}" if "scenario" in doc else ""),
         "",
         f"This file: `{shown}`; commit {doc['commit']}.",
         "Real time on a shared 2-core machine: latency, missed steps and QP times grow with the",
@@ -226,7 +237,7 @@ def render(doc: dict[str, Any], shown: str, json_name: str = "real_autopilots_sw
         "The push is the scenario's force on the scenario's vehicle: `--profile arducopter`",
         "flies 3 kg airframes (docs/vehicle_profiles.md), so the same force is a smaller",
         "acceleration there (column 2) and a weaker wind on ArduCopter SITL.",
-        *SCALED_NOTE * ("scenario" in doc),
+        *SCALED_NOTE * any("push scaled to its mass" in n for n in doc["results"]),
         "",
         "| vehicles | vehicle 2's push [m/s^2] | max tracking error after 8 s [m] | min 1-2 "
         "distance along y, rule on [m] (>= 0.95) | vehicle 2 max height error [m] | max rule "
@@ -248,6 +259,20 @@ def render(doc: dict[str, Any], shown: str, json_name: str = "real_autopilots_sw
             f"{_f(r['latency_p50_ms'], '.1f')} / {_f(r['latency_p99_ms'], '.1f')} | {miss} | "
             f"{r['qp_p50_ms']:.2f} | {r['load_1min']} |"
         )
+    bounds = {n: r["thrust_at_bounds"] for n, r in doc["results"].items()
+              if "thrust_at_bounds" in r}  # fmt: skip
+    if bounds:
+        lines += [
+            "",
+            "Share of each vehicle's control steps whose commanded thrust sits at "
+            "f_min or f_max (within 1 % of the range; a vertical limit cycle shows as a "
+            "large share):",
+            "",
+            "| vehicles | vehicle 1 | vehicle 2 | vehicle 3 |",
+            "| --- | --- | --- | --- |",
+        ]
+        for n, b in bounds.items():
+            lines.append(f"| {n} | " + " | ".join(f"{100 * b[k]:.0f} %" for k in sorted(b)) + " |")
     lines += ["", "Vehicle 2's wind as set (PARAM_SET echoed by the vehicle), against its "
               "mission time:", ""]  # fmt: skip
     for name, r in doc["results"].items():
@@ -270,6 +295,7 @@ def merged(files: list[str]) -> dict[str, Any]:
     seen: dict[str, int] = {}
     commits = []
     for item in files:
+        item, _, runs = item.partition("@")
         f, _, only = item.partition(":")
         keep = {c[0] for c in CASES if c[1] in only.split(",")} if only else None
         d = json.loads(Path(f).read_text())
@@ -279,9 +305,23 @@ def merged(files: list[str]) -> dict[str, Any]:
         for name, row in d["results"].items():
             if keep is not None and name not in keep:
                 continue
+            if runs:  # measured again from its run directory (this checkout's measure)
+                slug = next(c[1] for c in CASES if c[0] == name)
+                scen = REPO / d.get("scenario", str(FIG10.relative_to(REPO)))
+                if slug in SCALED:
+                    scen = Path(runs) / f"{slug}.toml"
+                row = {**row, **measure(Path(runs) / slug, scen)}
             seen[name] = seen.get(name, 0) + 1
             doc["results"][name if seen[name] == 1 else f"{name}, flight {seen[name]}"] = row
     doc["commit"] = ", ".join(dict.fromkeys(commits))
+    order = {c[0]: i for i, c in enumerate(CASES)}
+
+    def key(name: str) -> tuple[int, str]:
+        base = name.split(", flight ")[0]
+        return (order.get(base, len(order)), name)
+
+    if doc["scenario"] is not None:  # a case's flights together, in CASES' order
+        doc["results"] = {k: doc["results"][k] for k in sorted(doc["results"], key=key)}
     if doc["scenario"] is None:
         del doc["scenario"]
     return doc
@@ -316,6 +356,6 @@ def main(args: Any) -> int:
             print(name, {k: v for k, v in doc["results"][name].items() if k != "winds"},
                   flush=True)  # fmt: skip
         js.write_text(json.dumps(doc, indent=1) + "\n")
-    out.write_text(render(doc, shown, *([js.name] if "scenario" in doc else [])))
+    out.write_text(render(doc, shown, js.name))
     print(out.read_text())
     return 0
