@@ -88,6 +88,18 @@ NOTES = (
     "`px4` profile above 5 cm (parts of the profile's EKF2 model switched off): "
     "[real_autopilots_paper_figures.md](real_autopilots_paper_figures.md) "
     "(`tools/lag_paper_table.py`).",
+    "- Not met on PX4 SIH with `--profile px4` and the half-space file: in every flight "
+    "vehicle 3 (no rule, not pushed, the longest way to its slot, at the tilt cap) commands"
+    " its thrust at f_min or f_max for a large share of its steps (the thrust table of "
+    "[real_autopilots_swarm_halfspace.md](real_autopilots_swarm_halfspace.md)): a vertical "
+    "limit cycle, which spread to vehicle 2 in the flights where vehicle 2 climbed past 0.3"
+    " m and to all three in the flight whose 1-2 distance broke. It is not seen with the "
+    "paper's MPC on PX4 SIH (the same file) nor, beyond a few per cent on vehicle 2, on our"
+    " `px4` profile on sim-vehicles, and the flight with the altitude band off (`--set "
+    "controller.altitude_band_m=0.0`) has none on vehicle 3 but lets vehicle 2 climb: the "
+    "band's rows, which vehicle 3 rides while the cone's edge buys lateral force with "
+    "thrust, against PX4 SIH's vertical response to thrust at the tilt cap, which our `px4`"
+    " profile does not reproduce. Not fixed here.",
 )
 
 

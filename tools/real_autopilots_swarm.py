@@ -35,6 +35,8 @@ CASES: tuple[tuple[str, str, list[str]], ...] = (
     ("ArduCopter SITL", "arducopter_sitl", ["--vehicles", "ardupilot-sitl"]),
     ("ArduCopter SITL, `--profile arducopter`", "arducopter_sitl_lag",
      ["--vehicles", "ardupilot-sitl", "--profile", "arducopter"]),
+    ("PX4 SIH, `--profile px4`, altitude band off", "px4_sih_lag_noband",
+     ["--vehicles", "px4-sih", "--profile", "px4", "--set", "controller.altitude_band_m=0.0"]),
     ("our `arducopter` (sim-vehicles), push scaled to its mass", "sim_arducopter_scaled",
      ["--profile", "arducopter"]),
     ("ArduCopter SITL, `--profile arducopter`, push scaled to its mass",
