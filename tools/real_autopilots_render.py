@@ -100,6 +100,13 @@ NOTES = (
     "band's rows, which vehicle 3 rides while the cone's edge buys lateral force with "
     "thrust, against PX4 SIH's vertical response to thrust at the tilt cap, which our `px4`"
     " profile does not reproduce. Not fixed here.",
+    "- paper_fig10 (the paper's rule, no band) on ArduCopter SITL again with the wind as "
+    "set (the launcher's SIM_WIND_T/TC setup), the paper's MPC and `--profile arducopter` "
+    "with the push scaled to its mass: "
+    "[real_autopilots_swarm_wind.md](real_autopilots_swarm_wind.md) "
+    "(`tools/real_autopilots.py swarm --only arducopter_sitl arducopter_sitl_lag_scaled`). "
+    "Rows flown while another session's swarm loaded the machine miss a large share of "
+    "their control steps (the missed-steps column) and say nothing about the controller.",
 )
 
 

@@ -185,3 +185,17 @@ def test_paper_table_doc_is_its_json_rendered() -> None:
 
     doc = json.loads((REPO / "docs" / "real_autopilots_paper_figures.json").read_text())
     assert (REPO / "docs" / "real_autopilots_paper_figures.md").read_text() == render(doc)
+
+
+def test_swarm_wind_doc_is_its_json_rendered() -> None:
+    """docs/real_autopilots_swarm_wind.md: paper_fig10 on ArduCopter SITL with the launcher's
+    SIM_WIND_T/TC setup, `swarm --from-json` of the results beside it."""
+    import json
+
+    from tools.real_autopilots_swarm import render
+
+    doc = json.loads((REPO / "docs" / "real_autopilots_swarm_wind.json").read_text())
+    text = render(
+        doc, "tools/real_autopilots.py swarm --from-json", "real_autopilots_swarm_wind.json"
+    )
+    assert (REPO / "docs" / "real_autopilots_swarm_wind.md").read_text() == text
