@@ -95,11 +95,11 @@ NOTES = (
     "limit cycle, which spread to vehicle 2 in the flights where vehicle 2 climbed past 0.3"
     " m and to all three in the flight whose 1-2 distance broke. It is not seen with the "
     "paper's MPC on PX4 SIH (the same file) nor, beyond a few per cent on vehicle 2, on our"
-    " `px4` profile on sim-vehicles, and the flight with the altitude band off (`--set "
-    "controller.altitude_band_m=0.0`) has none on vehicle 3 but lets vehicle 2 climb: the "
-    "band's rows, which vehicle 3 rides while the cone's edge buys lateral force with "
-    "thrust, against PX4 SIH's vertical response to thrust at the tilt cap, which our `px4`"
-    " profile does not reproduce. Not fixed here.",
+    " `px4` profile on sim-vehicles, and the flights with the altitude band off (`--set "
+    "controller.altitude_band_m=0.0`) have none on vehicle 3 but let vehicle 2 climb (in "
+    "one of them through the 1-2 distance): the band's rows, which vehicle 3 rides while "
+    "the cone's edge buys lateral force with thrust, against PX4 SIH's vertical response to"
+    " thrust at the tilt cap, which our `px4` profile does not reproduce. Not fixed here.",
     "- paper_fig10 (the paper's rule, no band) on ArduCopter SITL again with the wind as "
     "set (the launcher's SIM_WIND_T/TC setup), the paper's MPC and `--profile arducopter` "
     "with the push scaled to its mass: "
