@@ -99,7 +99,8 @@ NOTES = (
     "controller.altitude_band_m=0.0`) have none on vehicle 3 but let vehicle 2 climb (in "
     "one of them through the 1-2 distance): the band's rows, which vehicle 3 rides while "
     "the cone's edge buys lateral force with thrust, against PX4 SIH's vertical response to"
-    " thrust at the tilt cap, which our `px4` profile does not reproduce. Not fixed here.",
+    " thrust at the tilt cap, which our `px4` profile does not reproduce, are the suspect. "
+    "Not fixed here.",
     "- paper_fig10 (the paper's rule, no band) on ArduCopter SITL again with the wind as "
     "set (the launcher's SIM_WIND_T/TC setup), the paper's MPC and `--profile arducopter` "
     "with the push scaled to its mass: "
