@@ -101,6 +101,12 @@ NOTES = (
     "the cone's edge buys lateral force with thrust, against PX4 SIH's vertical response to"
     " thrust at the tilt cap, which our `px4` profile does not reproduce, are the suspect. "
     "Not fixed here.",
+    "- The same PX4 SIH row with the paper's Delta u bound (`--set "
+    "controller.delta_u_max_m_s2=0.2`, which the px4 preset turns off: docs/mpc.md): no "
+    "vehicle's thrust at its bounds in either flight, and the 1-2 distance broken in both "
+    "(docs/mpc.md: the bound delays the answer to a push). The limit cycle is not the only "
+    "miss: with the push at 99 % of the authority, PX4 SIH's EKF2 tilt error (docs/mpc.md, "
+    '"What bounds them") and the answer\'s speed decide the flight as well.',
     "- paper_fig10 (the paper's rule, no band) on ArduCopter SITL again with the wind as "
     "set (the launcher's SIM_WIND_T/TC setup), the paper's MPC and `--profile arducopter` "
     "with the push scaled to its mass: "

@@ -37,6 +37,8 @@ CASES: tuple[tuple[str, str, list[str]], ...] = (
      ["--vehicles", "ardupilot-sitl", "--profile", "arducopter"]),
     ("PX4 SIH, `--profile px4`, altitude band off", "px4_sih_lag_noband",
      ["--vehicles", "px4-sih", "--profile", "px4", "--set", "controller.altitude_band_m=0.0"]),
+    ("PX4 SIH, `--profile px4`, Delta u bound 0.2 m/s^2", "px4_sih_lag_du",
+     ["--vehicles", "px4-sih", "--profile", "px4", "--set", "controller.delta_u_max_m_s2=0.2"]),
     ("our `arducopter` (sim-vehicles), push scaled to its mass", "sim_arducopter_scaled",
      ["--profile", "arducopter"]),
     ("ArduCopter SITL, `--profile arducopter`, push scaled to its mass",
