@@ -55,7 +55,7 @@ def _threads(pid: int) -> dict[str, float]:
     return out
 
 
-def _sample(run_dir: Path) -> dict[str, dict[str, float]]:
+def sample_threads(run_dir: Path) -> dict[str, dict[str, float]]:
     """{"<kind> <pid>": {thread: CPU s}} of every process naming ``run_dir``."""
     res = {}
     for pid, cmd in processes(str(run_dir)).items():
@@ -142,7 +142,7 @@ def swarm_lockstep(scenario: Path, tree: Path = ROOT) -> dict[str, Any]:
 
         def sample() -> None:
             while not stop.wait(SAMPLE_S):
-                s = _sample(out)
+                s = sample_threads(out)
                 if s:
                     samples.append((time.time(), s))
 

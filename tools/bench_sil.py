@@ -31,6 +31,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tools"))
 
+from bench_lockstep_swarm import sample_threads  # noqa: E402
 from make_formation import scenario_text  # noqa: E402
 
 from mavformation.launch.procstat import newest_mission_t, rss_mib  # noqa: E402
@@ -81,6 +82,77 @@ def _qp_stats(agent_dir: Path) -> dict[str, float]:
     }
 
 
+STEP_S = 0.02  # the control step at 50 Hz
+
+
+def _sim_summary(log: Path) -> dict[str, object]:
+    """sim-vehicles' exit line (ticks, overruns: ticks dropped after a lag of > 5 steps, CPU
+    and wall s), or {} when it did not print one (killed)."""
+    try:
+        lines = log.read_text().splitlines()
+    except OSError:
+        return {}
+    for line in reversed(lines):
+        if line.startswith("SUMMARY "):
+            d = json.loads(line[len("SUMMARY ") :])
+            return {k: d[k] for k in ("ticks", "overruns", "cpu_s", "wall_s") if k in d}
+    return {}
+
+
+def _flight_rtf(tlog: Path) -> float | None:
+    """The vehicles' real-time factor over the flight (one vehicle's tlog, from its first
+    SET_ATTITUDE_TARGET to its last state): vehicle time (time_boot_ms) over wall time (the
+    tlog's stamps). Below 1: the vehicles' loop dropped ticks (a starved sim-vehicles)."""
+    from pymavlink import mavutil
+
+    m = mavutil.mavlink_connection(str(tlog))
+    first = last = None
+    flying = False
+    try:
+        while (msg := m.recv_match(type=["SET_ATTITUDE_TARGET", "LOCAL_POSITION_NED"])) is not None:
+            if msg.get_type() == "SET_ATTITUDE_TARGET":
+                flying = True
+            elif flying:
+                last = (msg._timestamp, msg.time_boot_ms / 1e3)
+                first = first or last
+    finally:
+        m.close()
+    if first is None or last is None or last[0] <= first[0]:
+        return None
+    return round((last[1] - first[1]) / (last[0] - first[0]), 3)
+
+
+def _thread_cpu(
+    a: tuple[float, float, dict[str, dict[str, float]]],
+    b: tuple[float, float, dict[str, dict[str, float]]],
+    n: int,
+) -> dict[str, object]:
+    """CPU between two samples (wall s, newest mission t, per-thread CPU s of every process), by
+    kind of process and thread: as cores busy, and as us per vehicle-step flown in between (n
+    vehicles; the mission times are the agents' 1 s status lines, so the window is +-1 s)."""
+    (w0, t0, c0), (w1, t1, c1) = a, b
+    if w1 <= w0 or t1 <= t0:
+        return {}
+    steps = n * (t1 - t0) / STEP_S
+    by: dict[str, dict[str, float]] = {}
+    for proc, threads in c1.items():
+        if proc not in c0:  # started or ended inside the window
+            continue
+        kind = proc.split()[0]
+        for name, cpu in threads.items():
+            k = by.setdefault(kind, {})
+            k[name] = k.get(name, 0.0) + cpu - c0[proc].get(name, 0.0)
+    return {
+        "window_wall_s": round(w1 - w0, 1),
+        "window_mission_s": round(t1 - t0, 1),
+        "cores": {k: round(sum(v.values()) / (w1 - w0), 2) for k, v in by.items()},
+        "us_per_vehicle_step": {
+            k: {th: round(1e6 * c / steps, 1) for th, c in sorted(v.items(), key=lambda x: -x[1])}
+            for k, v in by.items()
+        },
+    }
+
+
 def fly(
     n: int,
     seconds: float,
@@ -108,6 +180,7 @@ def fly(
     )  # fmt: skip
     samples: list[dict[int, float]] = []
     cpu: list[dict[str, float]] = []  # at mission t >= 1 s, and the last before the end
+    threads: list[tuple[float, float, dict[str, dict[str, float]]]] = []  # the same two
     stop = threading.Event()
 
     def sample() -> None:
@@ -116,10 +189,13 @@ def fly(
             t = newest_mission_t(out)
             if 1.0 <= t < seconds - 0.5:
                 c = _cpu_s(out)
+                th_cpu = (time.monotonic(), t, sample_threads(out))
                 if cpu and len(cpu) == 2:
                     cpu[1] = c
+                    threads[1] = th_cpu
                 else:
                     cpu.append(c)
+                    threads.append(th_cpu)
 
     th = threading.Thread(target=sample, daemon=True)
     th.start()
@@ -173,6 +249,10 @@ def fly(
         "rss_growth_mib_second_half": growth,
         "cpu_cores_busy": busy,
         "qp": _qp_stats(out / "agents"),
+        "threads": _thread_cpu(threads[0], threads[1], n) if len(threads) == 2 else {},
+        "sim_vehicles": _sim_summary(out / "sim-vehicles.log"),
+        "flight_real_time_factor": _flight_rtf(out / "tlog" / "vehicle_1.tlog"),
+        "load_avg_1min": round(os.getloadavg()[0], 1),
         # vehicles that failed safe (setpoint stream lost > COM_OF_LOSS_T, 1 s): a missed
         # deadline the agents' own counters cannot see (the vehicle's STATUSTEXT, in its tlog)
         "failsafe_vehicles": sum(

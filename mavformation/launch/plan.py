@@ -80,7 +80,7 @@ class SwarmPlan:
     children: tuple[ChildSpec, ...]
     vehicle_spec: dict[str, Any]  # the document to write to RunFiles.spec_file
     lead_s: float  # from the start request to t = 0 [s] (launch/start.py); lockstep: 0
-    wall_bound_s: float  # every vehicle and relay ends by itself after this
+    wall_bound_s: float  # every relay ends by itself after this
     launcher_starts: bool = False  # t = 0 given once every agent is ready (launch/start.py)
 
     def of(self, *roles: Role) -> tuple[ChildSpec, ...]:
@@ -196,8 +196,10 @@ def mission_lead_s(scenario: Scenario, opts: SwarmOptions) -> float:
 
 
 def wall_bound_s(scenario: Scenario, opts: SwarmOptions, lead_s: float) -> float:
-    """A bound on the vehicles' and relays' wall time, so that they end by themselves even if
-    the launcher is killed with SIGKILL (the agents end with the mission, or with their parent)."""
+    """A bound on the relays' wall time, so that they end by themselves even if the launcher is
+    killed with SIGKILL. sim-vehicles and the agents have none: they end with their parent
+    (``--exit-with-parent``) or when told; a wall bound guessed from the mission's length ended
+    a 50-vehicle swarm mid-mission on a machine too loaded to fly it in real time."""
     if opts.lockstep:
         return 3.0 * scenario.duration_s + 120.0
     # a loaded machine runs them slow; the start comes at most START_WAIT_S after the agents'
@@ -241,7 +243,7 @@ def plan_swarm(
                                       ready_text=READY_TEXT[opts.vehicles]))  # fmt: skip
         api_ports = [ap.api_port for ap in aps]
     else:
-        vcmd = _vehicles_cmd(scenario, opts, files, python, bound)
+        vcmd = _vehicles_cmd(scenario, opts, files, python)
         children.append(ChildSpec("sim-vehicles", "vehicles", vcmd, tuple(ids),
                                   takes_start=launcher_starts(opts)))  # fmt: skip
         api_ports = [opts.api_port_base + i for i in range(n)]
@@ -266,7 +268,7 @@ def plan_swarm(
 
 
 def _vehicles_cmd(
-    scenario: Scenario, opts: SwarmOptions, files: RunFiles, python: str, bound_s: float
+    scenario: Scenario, opts: SwarmOptions, files: RunFiles, python: str
 ) -> tuple[str, ...]:
     api_base = opts.relay_base if opts.active_mavlink_faults else opts.api_port_base
     cmd = [python, "-m", "sim_vehicles.cli", "--spec", str(files.spec_file)]
@@ -275,8 +277,7 @@ def _vehicles_cmd(
     cmd += [
         "--api-port-base", str(api_base), "--api-local-base", str(opts.api_local_base),
         "--gcs-port", str(opts.gcs_port), "--gcs-local-base", str(opts.gcs_local_base),
-        "--tlog", str(files.out_dir / "tlog"),
-        "--duration", f"{bound_s:.0f}", "--exit-with-parent",
+        "--tlog", str(files.out_dir / "tlog"), "--exit-with-parent",
     ]  # fmt: skip
     if opts.lockstep:
         cmd += ["--lockstep", "--lockstep-timeout", "2.0"]

@@ -67,13 +67,16 @@ def test_default_plan_px4_sitl_layout(fig9b: Scenario, tmp_path: Path) -> None:
     assert "--signing-key" not in v.cmd
     # Real time: t = 0 given by the launcher once every agent is ready (launch/start.py), the
     # offboard lead plus a second after the request; the vehicles hold until then (stdin is
-    # their pipe). The wall bound covers twice the longest wait for it and the flight, plus a
-    # minute.
+    # their pipe). The relays' wall bound covers twice the longest wait for it and the flight,
+    # plus a minute. The vehicles have none: on a machine too loaded to fly in real time their
+    # loop drops ticks and the mission takes longer than any bound from its length (a 50-vehicle
+    # swarm's sim-vehicles ended at its bound with the mission half flown); they end with their
+    # parent (--exit-with-parent, above) or when the launcher stops them.
     assert plan.launcher_starts and plan.lead_s == START_AFTER_READY_S == START_LEAD_S + 1.0
     assert "--start-from-stdin" in v.cmd and v.takes_start
     assert "mission_start_s" not in plan.vehicle_spec
     assert plan.wall_bound_s == 2.0 * (START_WAIT_S + plan.lead_s + fig9b.duration_s) + 60.0
-    assert flag(v.cmd, "--duration") == f"{plan.wall_bound_s:.0f}"
+    assert "--duration" not in v.cmd
     endpoints = [f"tcp/127.0.0.1:{7450 + i}" for i in range(3)]
     for i, a in enumerate(plan.of("agent")):
         assert a.vehicle_ids == (i + 1,) and not a.await_ready and a.ready_count == 1
