@@ -14,6 +14,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from sim_vehicles.mavlink.endpoint import MavLink
+from sim_vehicles.physics.fleet import MIN_BATCH, step_many
 from sim_vehicles.vehicle import SimVehicle
 
 MAX_LAG_STEPS = 5
@@ -66,6 +67,25 @@ class Runner:
                 self._sel.register(fd, selectors.EVENT_READ, (v, link))
         self._fds[id(link)] = fds
 
+    def advance_all(self) -> None:
+        """Every vehicle's control step. From MIN_BATCH vehicles on: every autopilot, then every
+        airframe at once (fleet.step_many: the vehicles of one airframe on arrays, bitwise as
+        one by one), then every vehicle's telemetry; fewer: each vehicle's advance in turn."""
+        if len(self.vehicles) < MIN_BATCH:
+            for v in self.vehicles:
+                v.advance()
+            return
+        inputs = [v.step_inputs() for v in self.vehicles]
+        dts = {dt for _, dt, _ in inputs}
+        if len(dts) == 1:
+            airframes = [v.airframe for v in self.vehicles]
+            step_many(airframes, [c for c, _, _ in inputs], dts.pop(), [f for _, _, f in inputs])
+        else:
+            for v, (cmd, dt, f) in zip(self.vehicles, inputs, strict=True):
+                v.airframe.step(cmd, dt, f)
+        for v in self.vehicles:
+            v.step_done()
+
     def stop(self) -> None:
         """Ask the loop to return (thread-safe; effective within MAX_SLEEP_S)."""
         self._stop.set()
@@ -87,8 +107,7 @@ class Runner:
                     break
                 ticked = False
                 if not self.lockstep and now >= next_tick:
-                    for v in self.vehicles:
-                        v.advance()
+                    self.advance_all()
                     self.stats.ticks += 1
                     ticked = True
                     next_tick += self.step_s

@@ -21,6 +21,7 @@ from sim_vehicles.autopilot.setpoints import SetpointRejected, validate_attitude
 from sim_vehicles.autopilot.state_machine import Autopilot, Kinematics
 from sim_vehicles.mavlink import commands, params_protocol, telemetry
 from sim_vehicles.mavlink.endpoint import Counters, MavLink, TlogWriter
+from sim_vehicles.physics.attitude_control import Command
 from sim_vehicles.physics.disturbance import Disturbance, force_at
 from sim_vehicles.physics.fleet import profile_airframe
 from sim_vehicles.physics.params import VehicleParams
@@ -43,9 +44,7 @@ class SimVehicle:
         self.cfg = cfg
         prof = get_profile(cfg.profile)
         self.vp = vparams or cfg.params or prof.airframe
-        n, e, d = cfg.start_world_ned_m
-        if not cfg.in_air:
-            d = 0.0
+        n, e, d = cfg.start_world_ned_m if cfg.in_air else (*cfg.start_world_ned_m[:2], 0.0)
         if cfg.common_origin:
             self.origin = cfg.world_ref
             start = (n, e, d)
@@ -70,16 +69,14 @@ class SimVehicle:
         for name in RATE_PARAMS:
             self.table.on_change(name, lambda _v: self._rates_from_params())
         self.kin = self._kinematics()
-        self.autopilot = Autopilot(
-            self.vp, self.table, self.kin, cfg.in_air, thrust_rescale=prof.gains is None
-        )
+        self.autopilot = Autopilot(self.vp, self.table, self.kin, cfg.in_air,
+                                   thrust_rescale=prof.gains is None)  # fmt: skip
         self.disturbances: list[Disturbance] = list(cfg.disturbances)
         self.dist_until_s = math.inf
-        tlog = None
         if cfg.tlog_dir is not None:
             os.makedirs(cfg.tlog_dir, exist_ok=True)
-            tlog = TlogWriter(os.path.join(cfg.tlog_dir, f"vehicle_{cfg.sysid}.tlog"))
-        self.tlog = tlog
+        self.tlog = tlog = None if cfg.tlog_dir is None else TlogWriter(
+            os.path.join(cfg.tlog_dir, f"vehicle_{cfg.sysid}.tlog"))  # fmt: skip
         key = cfg.signing_key
         self.api = MavLink(
             "api", cfg.sysid, cfg.compid, cfg.api_local, cfg.api_remote, self.counters, tlog,
@@ -98,8 +95,7 @@ class SimVehicle:
         self._rates_from_params()
         self.k = 0
         self.load_permille = 0
-        self.lockstep_started = False
-        self.lockstep_misses = 0
+        self.lockstep_started, self.lockstep_misses = False, 0
         self._wait_since_wall_s = wall_now_s
         self._last_resend_wall_s = wall_now_s
         self._last_paused_streams_wall_s = -math.inf
@@ -250,7 +246,12 @@ class SimVehicle:
 
     # ------------------------------------------------------------------ stepping
     def advance(self) -> None:
-        """One control step: autopilot -> airframe -> k += 1 -> telemetry."""
+        """One control step: autopilot -> airframe -> k += 1 -> telemetry (the runner may step
+        many airframes at once between ``step_inputs`` and ``step_done``: fleet.step_many)."""
+        self.airframe.step(*self.step_inputs())
+        self.step_done()
+
+    def step_inputs(self) -> tuple[Command, float, tuple[float, float, float]]:
         dt = self.cfg.step_s
         cmd = self.autopilot.update(self.t_s, dt, self.kin)
         self.flush_autopilot_messages()
@@ -259,16 +260,15 @@ class SimVehicle:
                 self.table.set(name, 0.0)
                 params_protocol.broadcast_param(self, name)
             self.dist_until_s = math.inf
-        f = (
-            self.table.get("SIM_DIST_FX"),
-            self.table.get("SIM_DIST_FY"),
-            self.table.get("SIM_DIST_FZ"),
-        )
+        fx, fy, fz = (self.table.get(n) for n in ("SIM_DIST_FX", "SIM_DIST_FY", "SIM_DIST_FZ"))
+        f = (fx, fy, fz)
         if self.disturbances:  # at the step's start time, held over the step (as scenario.py)
             t_s = self.airframe.t_s + self.cfg.boot_age_s  # on the reported clock
             fs = force_at(self.disturbances, t_s - self.cfg.mission_start_s)
             f = (f[0] + float(fs[0]), f[1] + float(fs[1]), f[2] + float(fs[2]))
-        self.airframe.step(cmd, dt, f)
+        return cmd, dt, f
+
+    def step_done(self) -> None:
         self.k += 1
         self.kin = self._kinematics()
         self._publish_step()

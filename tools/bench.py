@@ -323,7 +323,7 @@ def bench_sil_capacity(out: dict[str, object], quick: bool) -> None:
     """The real-time SIL swarm (separate processes, real MAVLink and Zenoh) at growing sizes:
     the largest with < 1 % of control steps missed at 50 Hz (tools/bench_sil.py for more)."""
     sys.path.insert(0, str(ROOT / "tools"))
-    from bench_sil import fly
+    from bench_sil import fly, real_time_ok
 
     sizes = (3, 10) if quick else (10, 20, 30, 50)
     print("\nSIL capacity: real time, 50 Hz, one agent process per vehicle (grid, 12 s)")
@@ -335,11 +335,7 @@ def bench_sil_capacity(out: dict[str, object], quick: bool) -> None:
             print(f"  {n:3d} vehicles: missed {r['missed_pct']} % of {r['steps']} steps, "
                   f"latency p50 {r['latency_p50_ms']} ms p99 {r['latency_p99_ms']} ms, "
                   f"failed safe {r.get('failsafe_vehicles')}, rc {r['rc']}")  # fmt: skip
-    ok = [
-        int(r["vehicles"])  # type: ignore[call-overload]
-        for r in runs
-        if r["rc"] == 0 and float(r["missed_pct"]) < 1.0 and not r.get("failsafe_vehicles")  # type: ignore[arg-type]
-    ]
+    ok = [int(str(r["vehicles"])) for r in runs if real_time_ok(r)]
     cap = max(ok, default=0)
     print(f"  capacity (largest size tried with < 1 % missed): {cap}")
     out["sil_capacity"] = {"vehicles": cap, "runs": runs}

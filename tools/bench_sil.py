@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
 import tempfile
 import threading
@@ -83,6 +84,10 @@ def _qp_stats(agent_dir: Path) -> dict[str, float]:
 
 
 STEP_S = 0.02  # the control step at 50 Hz
+# A run whose mission advances at less than half of real time over its first 20 s of flight is
+# stopped (the vehicles drop ticks: it is not a real-time run, and would take minutes).
+ABORT_AFTER_S = 20.0
+ABORT_BELOW_RTF = 0.5
 
 
 def _sim_summary(log: Path) -> dict[str, object]:
@@ -182,11 +187,21 @@ def fly(
     cpu: list[dict[str, float]] = []  # at mission t >= 1 s, and the last before the end
     threads: list[tuple[float, float, dict[str, dict[str, float]]]] = []  # the same two
     stop = threading.Event()
+    flight: list[tuple[float, float]] = []  # (wall s, mission t) at the first status of t >= 0
+    aborted: list[float] = []
 
     def sample() -> None:
         while not stop.wait(1.0):
             samples.append(rss_mib(str(out)))
             t = newest_mission_t(out)
+            if t >= 0.0 and not flight:
+                flight.append((time.monotonic(), t))
+            if flight and not aborted and t < seconds - 0.5:
+                wall_s = time.monotonic() - flight[0][0]
+                if wall_s > ABORT_AFTER_S and (t - flight[0][1]) < ABORT_BELOW_RTF * wall_s:
+                    # not real time: stop it as Ctrl-C does (agents hand back, then vehicles)
+                    aborted.append(round((t - flight[0][1]) / wall_s, 3))
+                    os.kill(os.getpid(), signal.SIGINT)
             if 1.0 <= t < seconds - 0.5:
                 c = _cpu_s(out)
                 th_cpu = (time.monotonic(), t, sample_threads(out))
@@ -253,12 +268,26 @@ def fly(
         "sim_vehicles": _sim_summary(out / "sim-vehicles.log"),
         "flight_real_time_factor": _flight_rtf(out / "tlog" / "vehicle_1.tlog"),
         "load_avg_1min": round(os.getloadavg()[0], 1),
+        "aborted_at_real_time_factor": aborted[0] if aborted else None,
         # vehicles that failed safe (setpoint stream lost > COM_OF_LOSS_T, 1 s): a missed
         # deadline the agents' own counters cannot see (the vehicle's STATUSTEXT, in its tlog)
         "failsafe_vehicles": sum(
             b"Failsafe" in f.read_bytes() for f in (out / "tlog").glob("*.tlog")
         ),
     }
+
+
+def real_time_ok(r: dict[str, object]) -> bool:
+    """The target's run: ended well, < 1 % of control steps missed, no vehicle failed safe, and
+    the vehicles kept real time (at most 1 % of their time dropped by a lagging loop)."""
+    rtf = r.get("flight_real_time_factor")
+    return (
+        r["rc"] == 0
+        and float(str(r["missed_pct"])) < 1.0
+        and not r.get("failsafe_vehicles")
+        and rtf is not None
+        and float(str(rtf)) >= 0.99
+    )
 
 
 def main() -> int:
@@ -307,15 +336,13 @@ def main() -> int:
                 f"missed {r['missed_pct']} % of {r['steps']} steps, "
                 f"latency p50 {r['latency_p50_ms']} ms p99 {r['latency_p99_ms']} ms, RSS max "
                 f"{r['rss_mib_max']} MiB, worst growth {worst} MiB, cores busy "
-                f"{r['cpu_cores_busy']}, qp {r['qp']} (rc {r['rc']})",
+                f"{r['cpu_cores_busy']}, qp {r['qp']}, vehicles' real-time factor "
+                f"{r['flight_real_time_factor']}, sim-vehicles {r['sim_vehicles']}, CPU "
+                f"{r['threads']} (rc {r['rc']}, load {r['load_avg_1min']})",
                 flush=True,
             )
     for kp in args.vehicles_per_process:
-        ok = [
-            r["vehicles"]
-            for r in results
-            if r["per_process"] == kp and r["rc"] == 0 and float(str(r["missed_pct"])) < 1.0
-        ]
+        ok = [r["vehicles"] for r in results if r["per_process"] == kp and real_time_ok(r)]
         print(f"capacity at {kp} per process (< 1 % missed at 50 Hz): {max(ok) if ok else 0}")
     Path(args.out).write_text(json.dumps(results, indent=2) + "\n")
     return 0

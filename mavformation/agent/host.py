@@ -4,11 +4,15 @@
 Each hosted agent is its own mission (mavformation/agent/mission.py) with its own MAVLink link, bus,
 telemetry CSV, status/``done``/``bus`` lines and exit status. What the host shares:
 
-- one Zenoh session (default): each agent's bus declares its own publisher, subscriber and
-  liveliness token on it; zenoh does not route a session's puts to its own (remote-only)
-  subscribers, so each bus's ``on_publish`` hands the put to the co-hosted buses' ``deliver``
-  (the same receive path). With one Zenoh config per agent (the secured mode's per-agent
-  certificates), every agent keeps a session of its own.
+- one Zenoh session (default): each agent's bus declares its own publisher and liveliness
+  token on it. The host holds the one state subscriber (remote origin) and decodes each sample
+  once for all its buses (``wire.decode_keyed``, then each bus's ``receive_state``; a sample
+  that does not decode goes to each bus's ``receive_sample``, which counts it). Zenoh does not
+  route a session's puts to its own remote-only subscribers, so each bus's ``on_publish``
+  hands the put to the host, which decodes it once for the co-hosted buses the same way. With
+  Zenoh faults, each bus keeps its own subscriber and ``deliver`` (faults are per receiver).
+  With one Zenoh config per agent (the secured mode's per-agent certificates), every agent
+  keeps a session of its own.
 - one flight loop (``drive="loop"``, mavformation/agent/mission_driver.py) serving every agent;
   ``drive="threads"``: one loop per agent, each in a thread of its own.
 Exit status: the highest of its agents' (mission_protocol.py), 1 if its shared session failed.
@@ -23,12 +27,13 @@ import threading
 import zenoh
 
 from mavformation.adapters.mavlink.session import LinkError
+from mavformation.adapters.zenoh import wire
 from mavformation.adapters.zenoh.bus import ZenohNeighbourBus
 from mavformation.adapters.zenoh.config import BusError, close_session, open_session
 from mavformation.agent.mission_driver import MissionDriver, Slot, read_starts, watch_parent
 from mavformation.agent.mission_protocol import EXIT_HOST, EXIT_VEHICLE
 from mavformation.agent.options import AgentOptions, HostOptions
-from mavformation.agent.ports import MissionBus
+from mavformation.agent.ports import MissionBus, NeighbourState
 from mavformation.agent.process import build_mission, open_bus, write_line
 
 
@@ -43,6 +48,11 @@ class AgentHost:
         self.opts = opts
         self.session: zenoh.Session | None = None
         self.siblings: list[ZenohNeighbourBus] = []  # the buses on the shared session
+        self._subscriber: zenoh.Subscriber[None] | None = None  # the host's (fan_out)
+        # One decode per state for all buses, unless a bus filters its samples through faults.
+        self.fan_out = opts.shared_session and not any(
+            a.zenoh_faults is not None and a.zenoh_faults.active for a in opts.agents
+        )
         self._lock = threading.Lock()
         n = 1 if opts.drive == "loop" else len(opts.agents)
         self.drivers = [MissionDriver() for _ in range(n)]
@@ -55,7 +65,12 @@ class AgentHost:
         if self.opts.shared_session:
             try:
                 self.session = open_session(self.opts.agents[0].zenoh)
-            except BusError as exc:
+                if self.fan_out:
+                    self._subscriber = self.session.declare_subscriber(
+                        wire.state_wildcard(self.opts.agents[0].swarm), self._on_sample,
+                        allowed_origin=zenoh.Locality.REMOTE,
+                    )  # fmt: skip
+            except (BusError, zenoh.ZError) as exc:
                 _say("err", f"agent host: {exc}")
                 return EXIT_HOST
         rcs: list[int] = []
@@ -102,7 +117,7 @@ class AgentHost:
 
         def make_bus() -> MissionBus:
             bus = open_bus(a, mission.clock, on_change, self.session,
-                           self._hand_over if shared else None)  # fmt: skip
+                           self._hand_over if shared else None, not self.fan_out)  # fmt: skip
             if shared:
                 with self._lock:
                     self.siblings.append(bus)
@@ -125,10 +140,34 @@ class AgentHost:
     def _hand_over(self, key: str, payload: bytes) -> None:
         """A co-hosted bus put a state: deliver it to the others on the shared session."""
         with self._lock:
-            buses = tuple(self.siblings)
-        for bus in buses:
-            if key != bus.own_key:
+            buses = tuple(b for b in self.siblings if b.own_key != key)
+        if not self.fan_out:
+            for bus in buses:
                 bus.deliver(key, payload)
+            return
+        got = wire.decode_keyed(key, payload, self.opts.agents[0].swarm)
+        for bus in buses:
+            if isinstance(got, tuple):
+                bus.deliver(key, payload)  # its own path counts the drop
+            else:
+                bus.receive_state(got)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        """The host's state subscriber (fan_out): one decode, every bus's receive path."""
+        with self._lock:
+            buses = tuple(self.siblings)
+        got: NeighbourState | tuple[str, str] | None = None
+        try:
+            if sample.kind == zenoh.SampleKind.PUT:
+                got = wire.decode_keyed(str(sample.key_expr), sample.payload.to_bytes(),
+                                        self.opts.agents[0].swarm)  # fmt: skip
+        except Exception:  # never into zenoh's thread: each bus's own path logs and counts
+            got = None
+        for bus in buses:
+            if got is None or isinstance(got, tuple):
+                bus.receive_sample(sample)
+            else:
+                bus.receive_state(got)
 
 
 def run_host(opts: HostOptions) -> int:

@@ -40,11 +40,14 @@ def open_bus(
     on_change: Callable[[], None],  # fmt: skip
     session: zenoh.Session | None = None,
     on_publish: Callable[[str, bytes], None] | None = None,
+    subscribe_states: bool = True,
 ) -> ZenohNeighbourBus:
-    """The agent's bus: its own session (``o.zenoh``), or ``session`` shared."""
+    """The agent's bus: its own session (``o.zenoh``), or ``session`` shared (without a state
+    subscriber of its own when the host fans its samples out: agent/host.py)."""
     return ZenohNeighbourBus(
         o.vehicle_id, o.swarm, o.zenoh, clock, faults=o.zenoh_faults, fault_seed=o.fault_seed,
         session=session, on_change=on_change, on_publish=on_publish, keep_steps=o.lockstep,
+        subscribe_states=subscribe_states,
     )  # fmt: skip
 
 

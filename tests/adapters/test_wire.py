@@ -188,3 +188,16 @@ def test_vehicle_id_from_key(key: str, expected: int | None) -> None:
 def test_wire_does_not_import_zenoh() -> None:
     code = "import sys, mavformation.adapters.zenoh.wire; sys.exit('zenoh' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
+
+
+def test_decode_keyed_is_the_bus_checks_in_order() -> None:
+    """A host decodes a sample once for its buses (agent/host.py): the state, or the reason the
+    bus itself would count (key, then payload, then sender against key)."""
+    payload, key = encode_state(make_state(vid=7)), wire.state_key("sw", 7)
+    got, want = wire.decode_keyed(key, payload, "sw"), decode_state(payload)
+    assert isinstance(got, NeighbourState) and encode_state(got) == encode_state(want)
+    assert (got.vehicle_id, got.seq, got.t_s) == (want.vehicle_id, want.seq, want.t_s)
+    assert wire.decode_keyed(wire.state_key("other", 7), payload, "sw")[0] == wire.BAD_KEY
+    assert wire.decode_keyed(key, payload[:5], "sw")[0] == PayloadReason.SHORT.value
+    assert wire.decode_keyed(wire.state_key("sw", 8), payload, "sw")[0] == wire.KEY_MISMATCH
+    assert wire.decode_keyed("junk", b"", "sw")[0] == wire.BAD_KEY  # the key first

@@ -32,8 +32,7 @@ from mavformation.launch.faults import FaultSpec
 log = logging.getLogger(__name__)
 
 # Drop reasons beyond the payload codec's own (wire.PayloadReason).
-BAD_KEY = "bad_key"  # key is not mavformation/<swarm>/vehicles/<id>/state
-KEY_MISMATCH = "key_mismatch"  # payload sender differs from the id in the key (spoofing)
+BAD_KEY, KEY_MISMATCH = wire.BAD_KEY, wire.KEY_MISMATCH  # decode_keyed's own
 OWN_ID = "own_id"  # a remote session publishes with our id: duplicate-id misconfiguration
 OUT_OF_ORDER = "out_of_order"  # seq <= last accepted seq from that sender, not a repeat of it
 DUPLICATE = "duplicate"  # the last accepted state again (a parked lockstep step's republish)
@@ -64,6 +63,7 @@ class ZenohNeighbourBus:
         on_change: Callable[[], None] | None = None,
         on_publish: Callable[[str, bytes], None] | None = None,
         keep_steps: bool = False,
+        subscribe_states: bool = True,
     ) -> None:
         """``faults``: applied to every received state sample before decoding (tests and
         ``mavformation agent --zenoh-loss ...``): drop, delay with jitter, reorder, duplicate,
@@ -78,7 +78,8 @@ class ZenohNeighbourBus:
         received state sample is accepted or dropped and every liveliness change, on Zenoh's
         thread; ``on_publish(key, payload)`` after each own put (the host hands it to the
         co-hosted buses' ``deliver``). Both must be quick and must not raise. ``keep_steps``:
-        lockstep's, see neighbour_table.NeighbourTable."""
+        lockstep's, see neighbour_table.NeighbourTable. ``subscribe_states=False``: no state
+        subscriber of its own (a host's one feeds ``receive_sample`` and ``receive_state``)."""
         if not 1 <= own_id <= wire.MAX_VEHICLE_ID:
             raise ValueError(f"own_id must be in 1..{wire.MAX_VEHICLE_ID}, got {own_id}")
         if not stale_after_s > 0.0:
@@ -108,11 +109,9 @@ class ZenohNeighbourBus:
                 wire.state_key(swarm, own_id), express=True,
                 congestion_control=cc.BLOCK if keep_steps else cc.DROP,
             )  # fmt: skip
-            self._subscriber: zenoh.Subscriber[None] = self._session.declare_subscriber(
-                wire.state_wildcard(swarm),
-                self._on_state_sample,
-                allowed_origin=zenoh.Locality.REMOTE,
-            )
+            self._subscriber: zenoh.Subscriber[None] | None = None if not subscribe_states else (
+                self._session.declare_subscriber(wire.state_wildcard(swarm), self.receive_sample,
+                                                 allowed_origin=zenoh.Locality.REMOTE))  # fmt: skip
             liveliness = self._session.liveliness()
             self._alive_subscriber: zenoh.Subscriber[None] = liveliness.declare_subscriber(
                 wire.alive_wildcard(swarm), self._on_alive_sample, history=True
@@ -255,7 +254,8 @@ class ZenohNeighbourBus:
 
     # --- receive path -------------------------------------------------------------------------
 
-    def _on_state_sample(self, sample: zenoh.Sample) -> None:
+    def receive_sample(self, sample: zenoh.Sample) -> None:
+        """A sample of the states' key space (this bus's subscriber, or a host's)."""
         try:
             if sample.kind != zenoh.SampleKind.PUT:
                 self._drop(DELETE, f"DELETE on {sample.key_expr}")
@@ -286,20 +286,23 @@ class ZenohNeighbourBus:
             if self._on_change is not None:
                 self._on_change()
 
-    def _accept(self, key: str, payload: bytes) -> None:
-        key_id = wire.vehicle_id_from_key(key, self._swarm, "state")
-        if key_id is None:
-            self._drop(BAD_KEY, f"unexpected key {key!r}")
-            return
+    def receive_state(self, state: NeighbourState) -> None:
+        """A state ``wire.decode_keyed`` accepted, decoded once for several buses (no faults):
+        the receive path from there on, then ``on_change``."""
         try:
-            state = wire.decode_state(payload)
-        except wire.PayloadError as exc:
-            self._drop(exc.reason.value, f"on {key}: {exc}")
-            return
-        if state.vehicle_id != key_id:
-            self._drop(KEY_MISMATCH, f"payload from {state.vehicle_id} published on {key}")
-            return
+            self._accept_state(state)
+        finally:
+            if self._on_change is not None:
+                self._on_change()
+
+    def _accept(self, key: str, payload: bytes) -> None:
+        got = wire.decode_keyed(key, payload, self._swarm)
+        self._drop(*got) if isinstance(got, tuple) else self._accept_state(got)
+
+    def _accept_state(self, state: NeighbourState) -> None:
+        key_id = state.vehicle_id
         if key_id == self._own_id:
+            key = wire.state_key(self._swarm, key_id)
             self._drop(OWN_ID, f"another session publishes as vehicle {key_id} on {key}")
             return
         rx_time_s = self._clock.now_s()
@@ -355,12 +358,8 @@ class ZenohNeighbourBus:
             if reason in self._logged:
                 return
             self._logged.add(reason)
-        log.warning(
-            "vehicle %d dropped a sample (%s): %s; further drops of this kind only counted",
-            self._own_id,
-            reason,
-            detail,
-        )
+        log.warning("vehicle %d dropped a sample (%s): %s; further drops of this kind only counted",
+                    self._own_id, reason, detail)  # fmt: skip
 
     def _neighbour_ids(self, ids: Iterable[int]) -> frozenset[int]:
         wanted = frozenset(ids)

@@ -187,6 +187,25 @@ def decode_state(buf: bytes) -> NeighbourState:
     return _state(sender, seq, t_s, (px, py, pz), (vx, vy, vz), leg_index, leg_flags)
 
 
+BAD_KEY = "bad_key"  # key is not mavformation/<swarm>/vehicles/<id>/state
+KEY_MISMATCH = "key_mismatch"  # payload sender differs from the id in the key (spoofing)
+
+
+def decode_keyed(key: str, payload: bytes, swarm: str) -> NeighbourState | tuple[str, str]:
+    """The state a sample on ``key`` carries, or (drop reason, detail): the bus's checks of key,
+    payload and sender, in its order (an agent host's fan-out decodes once for its buses)."""
+    key_id = vehicle_id_from_key(key, swarm, "state")
+    if key_id is None:
+        return BAD_KEY, f"unexpected key {key!r}"
+    try:
+        state = decode_state(payload)
+    except PayloadError as exc:
+        return exc.reason.value, f"on {key}: {exc}"
+    if state.vehicle_id != key_id:
+        return KEY_MISMATCH, f"payload from {state.vehicle_id} published on {key}"
+    return state
+
+
 def payload_size(version: int, plan_points: int = 0) -> int:
     """A valid payload's size in bytes (v3: with ``plan_points`` points)."""
     if version == VERSION:
