@@ -108,12 +108,17 @@ class AgentHost:
         return [rc for i in range(len(self.drivers)) for rc in out.get(i, [EXIT_HOST])]
 
     def _slot(self, a: AgentOptions, driver: MissionDriver) -> Slot:
-        mission = build_mission(a, driver.wake.set, self.opts.retry_connect)
+        slots: list[Slot] = []  # this agent's, once built
+        # A host's loop polls only the missions that something arrived for (its vehicle's state,
+        # its bus while the mission waits on it, a posted event) or that are due: polling all K
+        # on every one of the K states of a period was K^2 polls.
+        mission = build_mission(a, lambda: driver.nudge(slots[0]) if slots else driver.wake.set(),
+                                self.opts.retry_connect)  # fmt: skip
         shared = self.session is not None
 
         def on_change() -> None:  # a neighbour's state or token: wake only if it matters now
             if mission.waits_on_bus:
-                driver.wake.set()
+                driver.nudge(slots[0]) if slots else driver.wake.set()
 
         def make_bus() -> MissionBus:
             bus = open_bus(a, mission.clock, on_change, self.session,
@@ -129,7 +134,8 @@ class AgentHost:
             bus.close()
 
         path = None if a.out_dir is None else a.out_dir / f"agent_{a.vehicle_id}.csv"
-        slot = Slot(mission, make_bus, _say, path, close_bus)
+        slot = Slot(mission, make_bus, _say, path, close_bus, nudged=False)
+        slots.append(slot)
         if a.view_url is not None:
             from mavformation.view.live import agent_view
 

@@ -77,6 +77,9 @@ class Slot:
     view: Callable[[StepReport], None] | None = None  # mavformation/view/live.py (never blocks)
     close_view: Callable[[], None] | None = None
     leg_shown: int = 0  # the formation leg last announced (agent/legs_notice.py)
+    # None: polled on every wake of the loop. A bool: its wake sources call MissionDriver.nudge
+    # (an agent host's), and it is polled only when nudged, posted to, or due (wake_at_s).
+    nudged: bool | None = None
 
     @property
     def link(self) -> MissionLink:
@@ -119,6 +122,11 @@ class MissionDriver:
             slot.inbox.append(event)
         self.wake.set()
 
+    def nudge(self, slot: Slot) -> None:
+        """Something ``slot``'s mission waits on arrived (any thread): poll it, wake the loop."""
+        slot.nudged = True
+        self.wake.set()
+
     def request_stop(self) -> None:
         for s in self.slots:
             self.post(s, Stop())
@@ -129,8 +137,12 @@ class MissionDriver:
         turn = 0
         while live:
             turn = (turn + 1) % len(live)  # who goes first: in turn
+            now = self._clock()
             for s in live[turn:] + live[:turn]:
-                self._poll(s)
+                if s.nudged is None or s.nudged or s.inbox or now >= s.wake_at_s:
+                    if s.nudged:
+                        s.nudged = False  # before the poll: a nudge during it is kept
+                    self._poll(s)
             live = [s for s in live if s.rc is None]
             with self._lock:
                 ready = any(s.inbox for s in live)
