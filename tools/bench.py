@@ -321,23 +321,29 @@ def keep_sections(out: dict[str, object], earlier: dict[str, object]) -> None:
 
 def bench_sil_capacity(out: dict[str, object], quick: bool) -> None:
     """The real-time SIL swarm (separate processes, real MAVLink and Zenoh) at growing sizes:
-    the largest with < 1 % of control steps missed at 50 Hz (tools/bench_sil.py for more)."""
+    the largest where < 1 % of control steps were missed at 50 Hz, no vehicle failed safe and
+    the vehicles kept real time (tools/bench_sil.py for more); then 50 vehicles in two agent
+    hosts (25 agents each, DAQP) against one process per agent."""
     sys.path.insert(0, str(ROOT / "tools"))
     from bench_sil import fly, real_time_ok
 
-    sizes = (3, 10) if quick else (10, 20, 30, 50)
-    print("\nSIL capacity: real time, 50 Hz, one agent process per vehicle (grid, 12 s)")
+    points = [(3, 1, None), (10, 1, None)] if quick else [
+        (10, 1, None), (20, 1, None), (30, 1, None), (50, 1, None), (50, 25, "daqp"),
+    ]  # fmt: skip
+    print("\nSIL capacity: real time, 50 Hz, grid, 12 s (agents per process, solver)")
     runs = []
     with tempfile.TemporaryDirectory(prefix="bench_sil_") as tmp:
-        for n in sizes:
-            r = fly(n, 6.0 if quick else 12.0, 30000, Path(tmp))
+        for i, (n, k, solver) in enumerate(points):
+            port = 30000 + 1000 * (i % 2)  # two blocks in turn (bench_sil.main)
+            r = fly(n, 6.0 if quick else 12.0, port, Path(tmp), k, solver=solver)
             runs.append(r)
-            print(f"  {n:3d} vehicles: missed {r['missed_pct']} % of {r['steps']} steps, "
-                  f"latency p50 {r['latency_p50_ms']} ms p99 {r['latency_p99_ms']} ms, "
-                  f"failed safe {r.get('failsafe_vehicles')}, rc {r['rc']}")  # fmt: skip
+            print(f"  {n:3d} vehicles, {k} per process, {r['solver']}: missed {r['missed_pct']} % "
+                  f"of {r['steps']} steps, failed safe {r.get('failsafe_vehicles')}, vehicles at "
+                  f"{r['flight_real_time_factor']}x real time, sim-vehicles {r['sim_vehicles']}, "
+                  f"CPU {r['threads']}, rc {r['rc']}, load {r['load_avg_1min']}")  # fmt: skip
     ok = [int(str(r["vehicles"])) for r in runs if real_time_ok(r)]
     cap = max(ok, default=0)
-    print(f"  capacity (largest size tried with < 1 % missed): {cap}")
+    print(f"  capacity (largest size tried that met all three): {cap}")
     out["sil_capacity"] = {"vehicles": cap, "runs": runs}
 
 

@@ -205,6 +205,8 @@ def fly(
             if 1.0 <= t < seconds - 0.5:
                 c = _cpu_s(out)
                 th_cpu = (time.monotonic(), t, sample_threads(out))
+                if aborted or (threads and len(th_cpu[2]) < len(threads[0][2])):
+                    continue  # stopping, or a process gone: the window ends at the last full one
                 if cpu and len(cpu) == 2:
                     cpu[1] = c
                     threads[1] = th_cpu
@@ -252,6 +254,7 @@ def fly(
         "vehicles": n,
         "per_process": per_process,
         "drive": drive,
+        "solver": solver or "osqp",
         "processes": -(-n // per_process),
         "rc": rc,
         "wall_s": round(wall, 1),

@@ -181,7 +181,8 @@ def targets_table(b: dict[str, Any]) -> str:
     rows.append(("paper Fig 9(b), `scenario run` end to end, plots included", "< 1.5 s", ours,
                  PEERS["e2e"], _met(ok)))  # fmt: skip
     sil = _get(b, "sil_capacity")
-    ours = "—" if sil is None else f"largest with < 1 % missed: {sil['vehicles']} vehicles"
+    ours = "—" if sil is None else (f"largest with < 1 % missed, none failed safe, vehicles in "
+                                    f"real time: {sil['vehicles']} vehicles")  # fmt: skip
     ok = None if sil is None else sil["vehicles"] >= 50
     rows.append(("real-time SIL", "50 vehicles < 1 % missed steps, none failed safe", ours,
                  PEERS["sil"], _met(ok)))  # fmt: skip
@@ -214,6 +215,32 @@ def targets_table(b: dict[str, Any]) -> str:
     return "\n".join(lines) + f"\n\nMachine: {b.get('machine', '?')}; {load}.\n"
 
 
+def _sil_rows(sil: Any) -> list[str]:
+    """The real-time SIL runs (tools/bench_sil.py): the target's three conditions, and the CPU
+    per vehicle-step of the vehicles' process (its whole run) and of the agents' threads (the
+    mission's steady part): Python ("main": the missions' loop; "python threads": MAVLink
+    receive, Zenoh callbacks) and Zenoh's runtime (rx, tx, net, acc)."""
+    if not isinstance(sil, dict) or not sil.get("runs"):
+        return []
+    out = ["", "| real-time SIL (tools/bench_sil.py, grid, 50 Hz) | agents per process | solver "
+           "| missed steps | failed safe | vehicles' real-time factor | sim-vehicles CPU us per "
+           "vehicle-step | agents' CPU us per vehicle-step: main, Python threads, Zenoh | load |",
+           "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]  # fmt: skip
+    for r in sil["runs"]:
+        sv, th = r.get("sim_vehicles") or {}, (r.get("threads") or {}).get("us_per_vehicle_step")
+        sim = "—" if not sv.get("ticks") else round(1e6 * sv["cpu_s"] / sv["ticks"] / r["vehicles"])
+        ag = (th or {}).get("agent", {})
+        zen = sum(v for k, v in ag.items() if k not in ("main", "python threads"))
+        cpu = "—" if not ag else (f"{ag.get('main', 0):.0f}, {ag.get('python threads', 0):.0f}, "
+                                  f"{zen:.0f}")  # fmt: skip
+        stop = r.get("aborted_at_real_time_factor")
+        rtf = f"{r.get('flight_real_time_factor')}x" + ("" if stop is None else " (stopped)")
+        out.append(f"| {r['vehicles']} vehicles | {r['per_process']} | {r.get('solver') or 'osqp'} "
+                   f"| {r['missed_pct']} % | {r.get('failsafe_vehicles')} | {rtf} | {sim} | {cpu} "
+                   f"| {r.get('load_avg_1min', '—')} |")  # fmt: skip
+    return out
+
+
 def speed_table(b: dict[str, Any]) -> str:
     """Markdown for docs/speed.md: the step's figures, its instruction count and the large swarms
     of one bench.json, with the run's load (``make docs-tables`` writes it)."""
@@ -244,6 +271,7 @@ def speed_table(b: dict[str, Any]) -> str:
                          f"{v.get('flight_rtf', '—')}x | {v.get('report_s', '—')} | "
                          f"{cpu or '—'} | {per_cpu} | {v['max_rss_mib']} |")  # fmt: skip
     lines += _lockstep_swarm_rows(_get(b, "lockstep_swarm"))
+    lines += _sil_rows(_get(b, "sil_capacity"))
     c = _get(b, "mavlink_codec_us_per_step")
     if isinstance(c, dict):
         lines += ["", "| MAVLink framing per step, CPU us (tools/bench_mavlink_codec.py) "
