@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
 import tempfile
 import threading
@@ -31,6 +32,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tools"))
 
+from bench_lockstep_swarm import sample_threads  # noqa: E402
 from make_formation import scenario_text  # noqa: E402
 
 from mavformation.launch.procstat import newest_mission_t, rss_mib  # noqa: E402
@@ -81,6 +83,81 @@ def _qp_stats(agent_dir: Path) -> dict[str, float]:
     }
 
 
+STEP_S = 0.02  # the control step at 50 Hz
+# A run whose mission advances at less than half of real time over its first 20 s of flight is
+# stopped (the vehicles drop ticks: it is not a real-time run, and would take minutes).
+ABORT_AFTER_S = 20.0
+ABORT_BELOW_RTF = 0.5
+
+
+def _sim_summary(log: Path) -> dict[str, object]:
+    """sim-vehicles' exit line (ticks, overruns: ticks dropped after a lag of > 5 steps, CPU
+    and wall s), or {} when it did not print one (killed)."""
+    try:
+        lines = log.read_text().splitlines()
+    except OSError:
+        return {}
+    for line in reversed(lines):
+        if line.startswith("SUMMARY "):
+            d = json.loads(line[len("SUMMARY ") :])
+            return {k: d[k] for k in ("ticks", "overruns", "cpu_s", "wall_s") if k in d}
+    return {}
+
+
+def _flight_rtf(tlog: Path) -> float | None:
+    """The vehicles' real-time factor over the flight (one vehicle's tlog, from its first
+    SET_ATTITUDE_TARGET to its last state): vehicle time (time_boot_ms) over wall time (the
+    tlog's stamps). Below 1: the vehicles' loop dropped ticks (a starved sim-vehicles)."""
+    from pymavlink import mavutil
+
+    m = mavutil.mavlink_connection(str(tlog))
+    first = last = None
+    flying = False
+    try:
+        while (msg := m.recv_match(type=["SET_ATTITUDE_TARGET", "LOCAL_POSITION_NED"])) is not None:
+            if msg.get_type() == "SET_ATTITUDE_TARGET":
+                flying = True
+            elif flying:
+                last = (msg._timestamp, msg.time_boot_ms / 1e3)
+                first = first or last
+    finally:
+        m.close()
+    if first is None or last is None or last[0] <= first[0]:
+        return None
+    return round((last[1] - first[1]) / (last[0] - first[0]), 3)
+
+
+def _thread_cpu(
+    a: tuple[float, float, dict[str, dict[str, float]]],
+    b: tuple[float, float, dict[str, dict[str, float]]],
+    n: int,
+) -> dict[str, object]:
+    """CPU between two samples (wall s, newest mission t, per-thread CPU s of every process), by
+    kind of process and thread: as cores busy, and as us per vehicle-step flown in between (n
+    vehicles; the mission times are the agents' 1 s status lines, so the window is +-1 s)."""
+    (w0, t0, c0), (w1, t1, c1) = a, b
+    if w1 <= w0 or t1 <= t0:
+        return {}
+    steps = n * (t1 - t0) / STEP_S
+    by: dict[str, dict[str, float]] = {}
+    for proc, threads in c1.items():
+        if proc not in c0:  # started or ended inside the window
+            continue
+        kind = proc.split()[0]
+        for name, cpu in threads.items():
+            k = by.setdefault(kind, {})
+            k[name] = k.get(name, 0.0) + cpu - c0[proc].get(name, 0.0)
+    return {
+        "window_wall_s": round(w1 - w0, 1),
+        "window_mission_s": round(t1 - t0, 1),
+        "cores": {k: round(sum(v.values()) / (w1 - w0), 2) for k, v in by.items()},
+        "us_per_vehicle_step": {
+            k: {th: round(1e6 * c / steps, 1) for th, c in sorted(v.items(), key=lambda x: -x[1])}
+            for k, v in by.items()
+        },
+    }
+
+
 def fly(
     n: int,
     seconds: float,
@@ -108,18 +185,34 @@ def fly(
     )  # fmt: skip
     samples: list[dict[int, float]] = []
     cpu: list[dict[str, float]] = []  # at mission t >= 1 s, and the last before the end
+    threads: list[tuple[float, float, dict[str, dict[str, float]]]] = []  # the same two
     stop = threading.Event()
+    flight: list[tuple[float, float]] = []  # (wall s, mission t) at the first status of t >= 0
+    aborted: list[float] = []
 
     def sample() -> None:
         while not stop.wait(1.0):
             samples.append(rss_mib(str(out)))
             t = newest_mission_t(out)
+            if t >= 0.0 and not flight:
+                flight.append((time.monotonic(), t))
+            if flight and not aborted and t < seconds - 0.5:
+                wall_s = time.monotonic() - flight[0][0]
+                if wall_s > ABORT_AFTER_S and (t - flight[0][1]) < ABORT_BELOW_RTF * wall_s:
+                    # not real time: stop it as Ctrl-C does (agents hand back, then vehicles)
+                    aborted.append(round((t - flight[0][1]) / wall_s, 3))
+                    os.kill(os.getpid(), signal.SIGINT)
             if 1.0 <= t < seconds - 0.5:
                 c = _cpu_s(out)
+                th_cpu = (time.monotonic(), t, sample_threads(out))
+                if aborted or (threads and len(th_cpu[2]) < len(threads[0][2])):
+                    continue  # stopping, or a process gone: the window ends at the last full one
                 if cpu and len(cpu) == 2:
                     cpu[1] = c
+                    threads[1] = th_cpu
                 else:
                     cpu.append(c)
+                    threads.append(th_cpu)
 
     th = threading.Thread(target=sample, daemon=True)
     th.start()
@@ -161,6 +254,7 @@ def fly(
         "vehicles": n,
         "per_process": per_process,
         "drive": drive,
+        "solver": solver or "osqp",
         "processes": -(-n // per_process),
         "rc": rc,
         "wall_s": round(wall, 1),
@@ -173,12 +267,30 @@ def fly(
         "rss_growth_mib_second_half": growth,
         "cpu_cores_busy": busy,
         "qp": _qp_stats(out / "agents"),
+        "threads": _thread_cpu(threads[0], threads[1], n) if len(threads) == 2 else {},
+        "sim_vehicles": _sim_summary(out / "sim-vehicles.log"),
+        "flight_real_time_factor": _flight_rtf(out / "tlog" / "vehicle_1.tlog"),
+        "load_avg_1min": round(os.getloadavg()[0], 1),
+        "aborted_at_real_time_factor": aborted[0] if aborted else None,
         # vehicles that failed safe (setpoint stream lost > COM_OF_LOSS_T, 1 s): a missed
         # deadline the agents' own counters cannot see (the vehicle's STATUSTEXT, in its tlog)
         "failsafe_vehicles": sum(
             b"Failsafe" in f.read_bytes() for f in (out / "tlog").glob("*.tlog")
         ),
     }
+
+
+def real_time_ok(r: dict[str, object]) -> bool:
+    """The target's run: ended well, < 1 % of control steps missed, no vehicle failed safe, and
+    the vehicles kept real time (at most 1 % of their time dropped by a lagging loop)."""
+    rtf = r.get("flight_real_time_factor")
+    return (
+        r["rc"] == 0
+        and float(str(r["missed_pct"])) < 1.0
+        and not r.get("failsafe_vehicles")
+        and rtf is not None
+        and float(str(rtf)) >= 0.99
+    )
 
 
 def main() -> int:
@@ -227,15 +339,13 @@ def main() -> int:
                 f"missed {r['missed_pct']} % of {r['steps']} steps, "
                 f"latency p50 {r['latency_p50_ms']} ms p99 {r['latency_p99_ms']} ms, RSS max "
                 f"{r['rss_mib_max']} MiB, worst growth {worst} MiB, cores busy "
-                f"{r['cpu_cores_busy']}, qp {r['qp']} (rc {r['rc']})",
+                f"{r['cpu_cores_busy']}, qp {r['qp']}, vehicles' real-time factor "
+                f"{r['flight_real_time_factor']}, sim-vehicles {r['sim_vehicles']}, CPU "
+                f"{r['threads']} (rc {r['rc']}, load {r['load_avg_1min']})",
                 flush=True,
             )
     for kp in args.vehicles_per_process:
-        ok = [
-            r["vehicles"]
-            for r in results
-            if r["per_process"] == kp and r["rc"] == 0 and float(str(r["missed_pct"])) < 1.0
-        ]
+        ok = [r["vehicles"] for r in results if r["per_process"] == kp and real_time_ok(r)]
         print(f"capacity at {kp} per process (< 1 % missed at 50 Hz): {max(ok) if ok else 0}")
     Path(args.out).write_text(json.dumps(results, indent=2) + "\n")
     return 0
