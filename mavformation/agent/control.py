@@ -345,7 +345,8 @@ class FormationAgent:
         if ok:
             du = res.delta_u
             if res.delta_u_violation_m_s2 > DELTA_U_TOL_M_S2:  # a stopped iterate: project it
-                du = np.clip(du, -cfg.delta_u_max_m_s2, cfg.delta_u_max_m_s2)
+                du_max = self.mpc.delta_u_max_now_m_s2  # this step's bound
+                du = np.clip(du, -du_max, du_max)
                 du_clipped = True
             step = du[:3].tolist()
             self._plan, self._plan_next = du, 1  # Delta u(k+1..k+M-1) remain

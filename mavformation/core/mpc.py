@@ -58,6 +58,8 @@ class FormationMpc:
                 steps,
                 cfg.slack_quad_weight,
                 slack_coefficients(steps, n, cfg.separation_slack_exponent),
+                cfg.delta_u_max_m_s2 if cfg.delta_u_max_m_s2 > 0 else np.inf,
+                cfg.separation_delta_u_max_m_s2,
             )
             P, self._A = self._sep.P, self._sep.A_csc
             P_dense, A_dense = self._sep.P_dense, self._sep.A_dense
@@ -95,6 +97,16 @@ class FormationMpc:
             )
         self._backend = self.backend  # (the name white-box tests reach the workspace by)
         self._one: LoneMpc | None = None  # this vehicle's lone step (made on first use)
+
+    @property
+    def delta_u_max_now_m_s2(self) -> float:
+        """The |Delta u| bound of the last step (0: none): delta_u_max_m_s2, or
+        separation_delta_u_max_m_s2 on a step whose half-space rows bound."""
+        sep = self._sep
+        if sep is None or sep.du_binding_m_s2 <= 0.0:
+            return self.cfg.delta_u_max_m_s2
+        du = float(sep.du_now[0])
+        return du if du < np.inf else 0.0
 
     @property
     def n_variables(self) -> int:

@@ -187,7 +187,9 @@ class MpcBatch:
                 rows = None if separation is None else separation[i]
                 rows = sep.idle_rows() if rows is None else rows
                 exact_free = self._exact_free[i]
-                data = sep.write(rows, F[i], l_i, q_i, cfg.slack_weight_per_m, csc=not exact_free)
+                data = sep.write(
+                    rows, F[i], l_i, q_i, cfg.slack_weight_per_m, csc=not exact_free, u=u_i
+                )
                 if isinstance(mp.backend, OsqpBackend):
                     mp.backend.update_a(data[sep.data_idx], sep.data_idx)
                 elif exact_free:
@@ -266,7 +268,7 @@ class MpcBatch:
     ) -> list[MpcStep]:
         """Delta U = W w, the predicted outputs Y_N (27) and the rows' violations by them."""
         b, n = self._b, self._n
-        qp, cfg = self._qp, self._cfg
+        qp = self._qp
         finite: list[bool] = np.asarray(np.isfinite(xw).all(axis=1), dtype=np.bool_).tolist()
         failed = no_x if all(finite) else [i for i in range(b) if i in no_x or not finite[i]]
         for i in failed:
@@ -283,7 +285,6 @@ class MpcBatch:
         y_lo = (lo - y).max(axis=1).tolist()
         y_hi = (y - hi).max(axis=1).tolist()
         u = u_prev + du[:, :3]
-        du_max = cfg.delta_u_max_m_s2
         y3 = y.reshape(b, n, 3)
         out = []
         for i, mp in enumerate(self.mpcs):
@@ -293,6 +294,7 @@ class MpcBatch:
                 rows = None if separation is None else separation[i]
                 rows = sep.idle_rows() if rows is None else rows
                 viol = max(viol, sep.violation_m(rows, y3[i]))
+            du_i = mp.delta_u_max_now_m_s2  # the step's bound (cfg's, or the binding rows')
             out.append(
                 MpcStep(
                     u[i],
@@ -303,7 +305,7 @@ class MpcBatch:
                     viol,
                     rescued[i],
                     max(thr_lo[i], thr_hi[i], 0.0),
-                    max(0.0, du_abs[i] - du_max) if du_max > 0 else 0.0,
+                    max(0.0, du_abs[i] - du_i) if du_i > 0 else 0.0,
                     y3[i],
                     du_abs[i] < math.inf,
                 )  # fmt: skip

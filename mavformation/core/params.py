@@ -70,6 +70,10 @@ class MpcConfig:
     # per neighbour, growing with the lookahead"): 2, a neighbour's unmodelled acceleration;
     # 0, every row by sigma_j alike (a far row that cannot be met then licenses violation now).
     separation_slack_exponent: float = 2.0
+    # The Delta u bound (m/s^2 per step) on steps where the vehicle's previous plan lies on one
+    # of its half-space rows (docs/mpc.md, "Reaction ramp while the rule binds"); 0 = off:
+    # delta_u_max_m_s2 on every step (the rows of 08917bc bit for bit).
+    separation_delta_u_max_m_s2: float = 0.0
     # Deadlock rule of "halfspace" (docs/mpc.md, "Deadlock"): while a neighbour's rows bind and
     # the vehicle has not come deadlock_progress_m closer to its slot for deadlock_after_s, its
     # reference horizon is turned deadlock_turn_deg to the right about the vehicle (the
@@ -146,6 +150,12 @@ class MpcConfig:
             raise ValueError(
                 "separation_slack_exponent: must be in [0, 4], "
                 f"got {self.separation_slack_exponent}"
+            )
+        _finite("separation_delta_u_max_m_s2", self.separation_delta_u_max_m_s2)
+        if self.separation_delta_u_max_m_s2 < 0:
+            raise ValueError(
+                "separation_delta_u_max_m_s2: must be >= 0 (0 = off), "
+                f"got {self.separation_delta_u_max_m_s2}"
             )
         for name in ("deadlock_after_s", "deadlock_progress_m", "deadlock_release_m"):
             v = getattr(self, name)

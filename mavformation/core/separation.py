@@ -149,6 +149,9 @@ class SeparationRows:
     # The slacks' weight this step, per m (the larger of it and slack_weight_per_m is used):
     # above the rows' multipliers, so the penalty is exact (docs/mpc.md, "Exact penalty").
     slack_weight_per_m: float = 0.0
+    # The previous plan lies on one of the active rows (within ``binding_tol_m``): the step may
+    # ramp its input at ``separation_delta_u_max_m_s2`` (docs/mpc.md, "Reaction ramp").
+    binding: bool = False
 
 
 @dataclass
@@ -308,7 +311,8 @@ class SeparationPlanner:
         err = _dist(own_pos_enu_m, slot_enu_m)
         self._monitor(t_s, own_pos_enu_m, err, ids, blocks, nu[:, 0, :], pull)
         weight = self.weight_per_m2 * self._tracking_error(own_pos_enu_m, slot_enu_m, err)
-        return SeparationRows(normal, rhs, active, weight)
+        binding = bool(margin.min() <= self.binding_tol_m)
+        return SeparationRows(normal, rhs, active, weight, binding)
 
     def _scale(self, d_m: F64) -> tuple[F64, NDArray[np.bool_]]:
         """``ellipsoid_scale(d_m)`` and whether each rule has a way round (two or more

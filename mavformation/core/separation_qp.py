@@ -13,7 +13,7 @@ normals), never its sparsity; an idle row has l = -inf.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
@@ -38,6 +38,11 @@ class SeparationBlock:
     A_dense: F64  # the same, dense, for DAQP (this vehicle's own copy)
     P: sp.csc_matrix
     P_dense: F64
+    # |Delta u| bound of the step (m/s^2): du_base on every step, du_binding (> 0) instead on a
+    # step whose rows bind (``SeparationRows.binding``); du_now[0] is the last step's.
+    du_base_m_s2: float = np.inf
+    du_binding_m_s2: float = 0.0
+    du_now: F64 = field(default_factory=lambda: np.full(1, np.inf))
 
     @property
     def n_rows(self) -> int:
@@ -66,10 +71,12 @@ class SeparationBlock:
         weight: float,
         *,
         csc: bool = True,
+        u: F64 | None = None,
     ) -> F64:
         """Write this step's coefficients into A (both copies; the dense one alone with ``csc``
-        False: a DAQP vehicle), the rows' lower bounds into l and the slacks' weights into q;
-        returns A_csc's values for OSQP."""
+        False: a DAQP vehicle), the rows' lower bounds into l and the slacks' weights into q,
+        and with ``du_binding_m_s2`` the step's |Delta u| bound into l and u; returns A_csc's
+        values for OSQP."""
         c = self.coefficients(rows)
         nu_dim = c.shape[1]
         r0, n = self.row0, self.n_rows
@@ -80,6 +87,12 @@ class SeparationBlock:
         f_s = F_enu_m.reshape(-1, 3)[self.steps - 1]  # (S, 3)
         nf = np.einsum("ksa,sa->ks", rows.normal_enu, f_s)
         l[r0 : r0 + n] = (rows.rhs_m - nf).ravel()  # -inf stays -inf
+        if self.du_binding_m_s2 > 0.0 and u is not None:  # the |Delta u| rows end at row0
+            du = self.du_binding_m_s2 if rows.binding else self.du_base_m_s2
+            nu_rows = self.gw.shape[2]
+            l[r0 - nu_rows : r0] = -du
+            u[r0 - nu_rows : r0] = du
+            self.du_now[0] = du
         w = max(weight, rows.slack_weight_per_m)  # exact: above the rows' multipliers
         q[self.slack0 : self.slack0 + self.k_max] = np.where(rows.active, w, 0.0)
         return data
@@ -102,9 +115,13 @@ def extend_qp(
     steps: NDArray[np.int64],
     slack_quad_weight: float,
     slack_coef: F64 | None = None,
+    du_base_m_s2: float = np.inf,
+    du_binding_m_s2: float = 0.0,
 ) -> SeparationBlock:
     """The extended (P, A) with the half-space block appended (rows at the end, sigma columns
-    after the existing variables); ``slack_coef`` (S,): c_s of each step's rows (None: 1)."""
+    after the existing variables); ``slack_coef`` (S,): c_s of each step's rows (None: 1);
+    ``du_base_m_s2`` / ``du_binding_m_s2``: the |Delta u| bound without and with binding rows
+    (A's last rows before the block; du_binding 0: never rewritten)."""
     nu = W.shape[0]
     n_row, n_var = A.shape
     n_s = int(steps.size)
@@ -160,6 +177,9 @@ def extend_qp(
         A_dense=np.ascontiguousarray(A_ext.toarray()),
         P=P_ext,
         P_dense=np.ascontiguousarray(P_ext.toarray()),
+        du_base_m_s2=du_base_m_s2,
+        du_binding_m_s2=du_binding_m_s2,
+        du_now=np.full(1, du_base_m_s2),
     )
 
 
