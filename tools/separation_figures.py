@@ -34,7 +34,44 @@ CASES: list[tuple[str, str, list[str], tuple[str, ...]]] = [
         ["controller.altitude_band_m=0.2", "controller.neighbour_prediction=constant_velocity"],
         ("10",),
     ),
-    ("half-space rule + altitude first (`*_halfspace.toml`)", "_halfspace", [], ("9b", "10", "11")),
+    (
+        "half-space rule + altitude first, no ramp (08917bc: "
+        "`controller.separation_delta_u_max_m_s2=0`)",
+        "_halfspace",
+        ["controller.separation_delta_u_max_m_s2=0"],
+        ("9b", "10", "11"),
+    ),
+    (
+        "half-space rule + altitude first (`*_halfspace.toml`: 9(b) and 10 ramp at 0.4 m/s^2 "
+        "while the rule binds, 11 does not)",
+        "_halfspace",
+        [],
+        ("9b", "10", "11"),
+    ),
+    (
+        "the same, ramp at 0.3 (`controller.separation_delta_u_max_m_s2=0.3`)",
+        "_halfspace",
+        ["controller.separation_delta_u_max_m_s2=0.3"],
+        ("9b", "10"),
+    ),
+    (
+        "the same, ramp at 0.4 on Fig 11 (`controller.separation_delta_u_max_m_s2=0.4`)",
+        "_halfspace",
+        ["controller.separation_delta_u_max_m_s2=0.4"],
+        ("11",),
+    ),
+    (
+        "the same + shared plans (`controller.neighbour_prediction=shared_plan`)",
+        "_halfspace",
+        ["controller.neighbour_prediction=shared_plan"],
+        ("10", "11"),
+    ),
+    (
+        "the same + `controller.neighbour_extrapolation_s=0.3`",
+        "_halfspace",
+        ["controller.neighbour_extrapolation_s=0.3"],
+        ("11",),
+    ),
     (
         "the same with OSQP (`controller.solver=osqp`)",
         "_halfspace",
