@@ -25,6 +25,16 @@ REPO = Path(__file__).resolve().parents[1]
 SC = REPO / "tools" / "scenarios"
 
 # (label, file stem suffix, --set items, figures)
+OLD = [  # the half-space files' controller as of 08917bc
+    "controller.separation_delta_u_max_m_s2=0",
+    "controller.neighbour_prediction=constant_velocity",
+    "controller.separation_approach_only=false",
+]
+ALL = [  # every one of the three on every figure
+    "controller.separation_delta_u_max_m_s2=0.4",
+    "controller.neighbour_prediction=shared_plan",
+    "controller.separation_approach_only=true",
+]
 CASES: list[tuple[str, str, list[str], tuple[str, ...]]] = [
     ("paper rule (the paper files as they are)", "", [], ("9b", "10", "11")),
     ("paper rule + altitude_band_m = 0.2", "", ["controller.altitude_band_m=0.2"], ("10",)),
@@ -35,45 +45,45 @@ CASES: list[tuple[str, str, list[str], tuple[str, ...]]] = [
         ("10",),
     ),
     (
-        "half-space rule + altitude first, no ramp (08917bc: "
-        "`controller.separation_delta_u_max_m_s2=0`)",
+        "half-space rule + altitude first as of 08917bc (constant velocity, no ramp)",
         "_halfspace",
-        ["controller.separation_delta_u_max_m_s2=0"],
+        OLD,
         ("9b", "10", "11"),
     ),
     (
-        "half-space rule + altitude first (`*_halfspace.toml`: 9(b) and 10 ramp at 0.4 m/s^2 "
-        "while the rule binds, 11 does not)",
+        "half-space rule + altitude first (`*_halfspace.toml`: 9(b), 10 ramp at 0.4 m/s^2 while "
+        "the rule binds; 11 shared plans + approach only)",
         "_halfspace",
         [],
         ("9b", "10", "11"),
     ),
     (
-        "the same, ramp at 0.3 (`controller.separation_delta_u_max_m_s2=0.3`)",
+        "the files, ramp at 0.3 (`controller.separation_delta_u_max_m_s2=0.3`)",
         "_halfspace",
         ["controller.separation_delta_u_max_m_s2=0.3"],
         ("9b", "10"),
     ),
     (
-        "the same, ramp at 0.4 on Fig 11 (`controller.separation_delta_u_max_m_s2=0.4`)",
+        "Fig 11 as of 08917bc + the ramp at 0.4",
         "_halfspace",
-        ["controller.separation_delta_u_max_m_s2=0.4"],
+        [*OLD, "controller.separation_delta_u_max_m_s2=0.4"],
         ("11",),
     ),
     (
-        "the same + shared plans (`controller.neighbour_prediction=shared_plan`)",
+        "Fig 11 as of 08917bc + shared plans",
         "_halfspace",
-        ["controller.neighbour_prediction=shared_plan"],
-        ("10", "11"),
-    ),
-    (
-        "the same + `controller.neighbour_extrapolation_s=0.3`",
-        "_halfspace",
-        ["controller.neighbour_extrapolation_s=0.3"],
+        [*OLD, "controller.neighbour_prediction=shared_plan"],
         ("11",),
     ),
     (
-        "the same with OSQP (`controller.solver=osqp`)",
+        "Fig 11 as of 08917bc + approach only",
+        "_halfspace",
+        [*OLD, "controller.separation_approach_only=true"],
+        ("11",),
+    ),
+    ("all three (ramp 0.4, shared plans, approach only)", "_halfspace", ALL, ("9b", "10", "11")),
+    (
+        "the files with OSQP (`controller.solver=osqp`)",
         "_halfspace",
         ["controller.solver=osqp"],
         ("10",),

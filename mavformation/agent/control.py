@@ -103,7 +103,7 @@ def _separation_planner(cfg: AgentConfig) -> SeparationPlanner | None:
         ids, mpc.horizon_n, mpc.ts_s, mpc.separation_rows_per_neighbour,
         mpc.deadlock_after_s, math.radians(mpc.deadlock_turn_deg), mpc.deadlock_progress_m,
         mpc.deadlock_release_m, exact_penalty_per_m2(mpc.eta, mpc.horizon_n),
-        mpc.neighbour_prediction == "shared_plan",
+        mpc.neighbour_prediction == "shared_plan", approach_only=mpc.separation_approach_only,
     )  # fmt: skip
 
 

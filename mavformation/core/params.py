@@ -74,6 +74,10 @@ class MpcConfig:
     # of its half-space rows (docs/mpc.md, "Reaction ramp while the rule binds"); 0 = off:
     # delta_u_max_m_s2 on every step (the rows of 08917bc bit for bit).
     separation_delta_u_max_m_s2: float = 0.0
+    # Half-space rule with "constant_velocity": a neighbour's velocity away from the vehicle
+    # (along the line between the pair) is not extrapolated, only its approach (docs/mpc.md,
+    # "Counting on a neighbour's retreat"); False: the whole velocity (08917bc).
+    separation_approach_only: bool = False
     # Deadlock rule of "halfspace" (docs/mpc.md, "Deadlock"): while a neighbour's rows bind and
     # the vehicle has not come deadlock_progress_m closer to its slot for deadlock_after_s, its
     # reference horizon is turned deadlock_turn_deg to the right about the vehicle (the

@@ -130,6 +130,19 @@ def _first_axis(scale: F64) -> F64:
     return out
 
 
+def approach_velocity(rel_enu_m: F64, vel_enu_m_s: F64, scale: F64) -> F64:
+    """(K, 3): the neighbours' velocities without their component away from the vehicle along
+    the line between the pair in the rule's axes (n = E rel / |E rel|, rel = own - neighbour):
+    v - min(0, v.n) n. A neighbour that retreats is predicted where it is along that line (its
+    retreat may stop: a vehicle back at its slot), one that comes on, at its velocity."""
+    n = rel_enu_m * scale
+    norm = _norm(n, 1)
+    n = np.where(norm > _TINY, n / np.maximum(norm, _TINY), 0.0)
+    away = np.minimum(np.add.reduce(vel_enu_m_s * n, axis=1, keepdims=True), 0.0)
+    out: F64 = vel_enu_m_s - away * n
+    return out
+
+
 def rotate_z(v: F64, angle_rad: F64) -> F64:
     """Rotate (..., 3) vectors about +z by angle (broadcast over the leading axes)."""
     c, s = np.cos(angle_rad), np.sin(angle_rad)
@@ -184,6 +197,9 @@ class SeparationPlanner:
     # "shared_plan": neighbours' shared plans predict them, and shared_plan() gives this one's.
     share_plans: bool = False
     binding_tol_m: float = 0.02
+    # ``separation_approach_only``: a neighbour's velocity is extrapolated only as far as it
+    # comes toward the vehicle (or across); its retreat is not counted on (docs/mpc.md).
+    approach_only: bool = False
     steps: NDArray[np.int64] = field(init=False)
     _prev_plan: F64 | None = field(init=False, default=None)
     _waypoint_enu_m: F64 | None = field(init=False, default=None)
@@ -282,6 +298,10 @@ class SeparationPlanner:
             weight = self.weight_per_m2 * self._tracking_error(own_pos_enu_m, slot_enu_m)
             return SeparationRows(normal, rhs, active, weight)
         t = np.minimum(np.maximum(age_s[:, None] + self._steps_s, 0.0), extrapolation_s)  # clip
+        if self.approach_only:
+            nb_vel_enu_m_s = approach_velocity(
+                own_pos_enu_m - nb_pos_enu_m, nb_vel_enu_m_s, self._scale(d_m)[0]
+            )
         p_j = nb_pos_enu_m[:, None, :] + nb_vel_enu_m_s[:, None, :] * t[:, :, None]
         for i, (dt_s, plan) in enumerate(plans if self.share_plans and plans else ()):
             if plan is not None:  # along the neighbour's own plan, from its state's time

@@ -1,5 +1,6 @@
-"""The reaction ramp while the half-space rows bind (``separation_delta_u_max_m_s2``,
-docs/mpc.md, "Reaction ramp while the rule binds")."""
+"""The reaction ramp while the half-space rows bind (``separation_delta_u_max_m_s2``) and the
+prediction that does not count on a neighbour's retreat (``separation_approach_only``);
+docs/mpc.md, "Reaction ramp while the rule binds", "Counting on a neighbour's retreat"."""
 
 from __future__ import annotations
 
@@ -52,3 +53,16 @@ def test_the_bound_is_raised_on_binding_steps_only() -> None:
     off = MpcConfig(separation_rule="halfspace", solver="daqp")
     du, bound = _solve(off, -1.0)
     assert bound == 0.2 and du <= 0.2 + 1e-9
+
+
+def test_a_retreating_neighbour_is_predicted_where_it_is_along_the_line() -> None:
+    """``separation_approach_only``: v - min(0, v.n) n, n from the neighbour to the vehicle."""
+    from mavformation.core.separation import approach_velocity, ellipsoid_scale
+
+    rel = np.array([[2.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, -3.0, 5.0]])  # own - neighbour
+    vel = np.array([[-0.5, 0.3, 0.1], [0.5, 0.3, 0.1], [0.2, 0.4, 0.0]])
+    scale = ellipsoid_scale(np.array([[1.0, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0]]))
+    out = approach_velocity(rel, vel, scale)
+    assert out[0].tolist() == [0.0, 0.3, 0.1]  # away (-x) dropped, across and up kept
+    assert out[1].tolist() == [0.5, 0.3, 0.1]  # toward the vehicle: kept whole
+    assert out[2].tolist() == [0.2, 0.0, 0.0]  # a slab's line is y alone: +y is away here
