@@ -42,6 +42,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from mavformation.core.separation_predict import approach_velocity as approach_velocity
+from mavformation.core.separation_predict import plan_positions as plan_positions
+
 F64 = NDArray[np.float64]
 _TINY = 1e-9
 # A vehicle held between two neighbours whose rows' normals lie +-theta off its pull carries
@@ -54,16 +57,6 @@ HELD_TOL = 1e-6  # the NNLS residual below which a unit pull lies in the rows' c
 
 
 PLAN_STRIDE_STEPS = 8  # a shared plan carries every 8th predicted position (N = 80: 9 points)
-
-
-def plan_positions(
-    pos_enu_m: F64, plan_dt_s: float, plan_enu_m: F64, t_s: NDArray[np.float64]
-) -> F64:
-    """(T, 3): a neighbour's shared plan at times t_s after its state (piecewise linear through
-    its position at 0 and the plan's points at j plan_dt_s, held after the last)."""
-    knots = np.arange(plan_enu_m.shape[0] + 1) * plan_dt_s
-    pts = np.vstack([pos_enu_m[None, :], plan_enu_m])
-    return np.stack([np.interp(t_s, knots, pts[:, a]) for a in range(3)], axis=1)
 
 
 def exact_penalty_per_m2(eta: float, horizon_n: int) -> float:
@@ -127,19 +120,6 @@ def _first_axis(scale: F64) -> F64:
     out = np.zeros_like(scale)
     a = np.argmax(scale > 0.0, axis=1)
     out[np.arange(scale.shape[0]), a] = 1.0
-    return out
-
-
-def approach_velocity(rel_enu_m: F64, vel_enu_m_s: F64, scale: F64) -> F64:
-    """(K, 3): the neighbours' velocities without their component away from the vehicle along
-    the line between the pair in the rule's axes (n = E rel / |E rel|, rel = own - neighbour):
-    v - min(0, v.n) n. A neighbour that retreats is predicted where it is along that line (its
-    retreat may stop: a vehicle back at its slot), one that comes on, at its velocity."""
-    n = rel_enu_m * scale
-    norm = _norm(n, 1)
-    n = np.where(norm > _TINY, n / np.maximum(norm, _TINY), 0.0)
-    away = np.minimum(np.add.reduce(vel_enu_m_s * n, axis=1, keepdims=True), 0.0)
-    out: F64 = vel_enu_m_s - away * n
     return out
 
 

@@ -57,7 +57,8 @@ def test_the_bound_is_raised_on_binding_steps_only() -> None:
 
 def test_a_retreating_neighbour_is_predicted_where_it_is_along_the_line() -> None:
     """``separation_approach_only``: v - min(0, v.n) n, n from the neighbour to the vehicle."""
-    from mavformation.core.separation import approach_velocity, ellipsoid_scale
+    from mavformation.core.separation import ellipsoid_scale
+    from mavformation.core.separation_predict import approach_velocity
 
     rel = np.array([[2.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, -3.0, 5.0]])  # own - neighbour
     vel = np.array([[-0.5, 0.3, 0.1], [0.5, 0.3, 0.1], [0.2, 0.4, 0.0]])
