@@ -81,6 +81,18 @@ CASES: list[tuple[str, str, list[str], tuple[str, ...]]] = [
         [*OLD, "controller.separation_approach_only=true"],
         ("11",),
     ),
+    (
+        "Fig 9(b) as of 08917bc, a row at every step (`separation_rows_per_neighbour=80`)",
+        "_halfspace",
+        [*OLD, "controller.separation_rows_per_neighbour=80"],
+        ("9b",),
+    ),
+    (
+        "Fig 9(b) as of 08917bc, the uniform slack (`separation_slack_exponent=0`)",
+        "_halfspace",
+        [*OLD, "controller.separation_slack_exponent=0"],
+        ("9b",),
+    ),
     ("all three (ramp 0.4, shared plans, approach only)", "_halfspace", ALL, ("9b", "10", "11")),
     (
         "the files with OSQP (`controller.solver=osqp`)",
@@ -99,6 +111,41 @@ def _ysep(a: Track, b: Track, t0: float) -> float:
     n = min(len(a.t_s), len(b.t_s))
     on = a.t_s[:n] >= t0
     return float(np.min(np.abs(a.pos[:n, 1] - b.pos[:n, 1])[on]))
+
+
+A_MAX_M_S2 = 9.81 * np.tan(np.radians(10.0)) * np.cos(np.pi / 8)  # lateral authority, 1 kg
+
+
+def ramp_travel_m(push_m_s2: float, du_m_s2: float, lag_s: float, ts_s: float = 0.02) -> float:
+    """How far a step push carries a double integrator toward the plane when its command is
+    seen one step late and ramps by du per step to the lateral authority (docs/mpc.md,
+    "Reaction ramp while the rule binds"); lag_s: a first-order lag on the command (0: none)."""
+    y = v = u = ua = 0.0
+    low = 0.0
+    for k in range(400):
+        if k >= 1:
+            u = min(u + du_m_s2, A_MAX_M_S2)
+        ua += (u - ua) * (ts_s / lag_s if lag_s > 0 else 1.0)
+        a = ua - push_m_s2
+        y += v * ts_s + 0.5 * a * ts_s * ts_s
+        v += a * ts_s
+        low = min(low, y)
+    return -low
+
+
+def ramp_table() -> list[str]:
+    dus = (0.2, 0.3, 0.4, 0.5)
+    out = [
+        "| push (m/s^2) | " + " | ".join(f"Δu {d}" for d in dus) + " |",
+        "| --- |" + " --- |" * len(dus),
+    ]
+    for push, what in ((1.4, "Fig 9(b)"), (1.5, "Fig 11's vehicle 3")):
+        cells = [
+            f"{100 * ramp_travel_m(push, d, 0.0):.1f} cm ({100 * ramp_travel_m(push, d, 0.03):.1f})"
+            for d in dus
+        ]
+        out.append(f"| {push} ({what}) | " + " | ".join(cells) + " |")
+    return out
 
 
 def measure(fig: str, tracks: dict[int, Track]) -> str:
@@ -161,6 +208,12 @@ def main(argv: list[str] | None = None) -> int:
             "| case | figure | solver | p50 (us) | p99 (us) |",
             "| --- | --- | --- | --- | --- |",
             *cost,
+            "",
+            "Travel toward the plane of a step push seen one step late, the counter-acceleration",
+            "ramping by Δu per step (m/s^2) to the lateral authority g tan(10 deg) cos(pi/8) (no",
+            "lag; in brackets a first-order 30 ms lag for the attitude loop), `ramp_travel_m`:",
+            "",
+            *ramp_table(),
             "",
         ]
     )
