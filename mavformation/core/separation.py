@@ -42,6 +42,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from mavformation.core.separation_predict import approach_velocity as approach_velocity
+from mavformation.core.separation_predict import plan_positions as plan_positions
+
 F64 = NDArray[np.float64]
 _TINY = 1e-9
 # A vehicle held between two neighbours whose rows' normals lie +-theta off its pull carries
@@ -54,16 +57,6 @@ HELD_TOL = 1e-6  # the NNLS residual below which a unit pull lies in the rows' c
 
 
 PLAN_STRIDE_STEPS = 8  # a shared plan carries every 8th predicted position (N = 80: 9 points)
-
-
-def plan_positions(
-    pos_enu_m: F64, plan_dt_s: float, plan_enu_m: F64, t_s: NDArray[np.float64]
-) -> F64:
-    """(T, 3): a neighbour's shared plan at times t_s after its state (piecewise linear through
-    its position at 0 and the plan's points at j plan_dt_s, held after the last)."""
-    knots = np.arange(plan_enu_m.shape[0] + 1) * plan_dt_s
-    pts = np.vstack([pos_enu_m[None, :], plan_enu_m])
-    return np.stack([np.interp(t_s, knots, pts[:, a]) for a in range(3)], axis=1)
 
 
 def exact_penalty_per_m2(eta: float, horizon_n: int) -> float:
@@ -149,6 +142,9 @@ class SeparationRows:
     # The slacks' weight this step, per m (the larger of it and slack_weight_per_m is used):
     # above the rows' multipliers, so the penalty is exact (docs/mpc.md, "Exact penalty").
     slack_weight_per_m: float = 0.0
+    # The previous plan lies on one of the active rows (within ``binding_tol_m``): the step may
+    # ramp its input at ``separation_delta_u_max_m_s2`` (docs/mpc.md, "Reaction ramp").
+    binding: bool = False
 
 
 @dataclass
@@ -181,6 +177,9 @@ class SeparationPlanner:
     # "shared_plan": neighbours' shared plans predict them, and shared_plan() gives this one's.
     share_plans: bool = False
     binding_tol_m: float = 0.02
+    # ``separation_approach_only``: a neighbour's velocity is extrapolated only as far as it
+    # comes toward the vehicle (or across); its retreat is not counted on (docs/mpc.md).
+    approach_only: bool = False
     steps: NDArray[np.int64] = field(init=False)
     _prev_plan: F64 | None = field(init=False, default=None)
     _waypoint_enu_m: F64 | None = field(init=False, default=None)
@@ -279,6 +278,10 @@ class SeparationPlanner:
             weight = self.weight_per_m2 * self._tracking_error(own_pos_enu_m, slot_enu_m)
             return SeparationRows(normal, rhs, active, weight)
         t = np.minimum(np.maximum(age_s[:, None] + self._steps_s, 0.0), extrapolation_s)  # clip
+        if self.approach_only:
+            nb_vel_enu_m_s = approach_velocity(
+                own_pos_enu_m - nb_pos_enu_m, nb_vel_enu_m_s, self._scale(d_m)[0]
+            )
         p_j = nb_pos_enu_m[:, None, :] + nb_vel_enu_m_s[:, None, :] * t[:, :, None]
         for i, (dt_s, plan) in enumerate(plans if self.share_plans and plans else ()):
             if plan is not None:  # along the neighbour's own plan, from its state's time
@@ -308,7 +311,8 @@ class SeparationPlanner:
         err = _dist(own_pos_enu_m, slot_enu_m)
         self._monitor(t_s, own_pos_enu_m, err, ids, blocks, nu[:, 0, :], pull)
         weight = self.weight_per_m2 * self._tracking_error(own_pos_enu_m, slot_enu_m, err)
-        return SeparationRows(normal, rhs, active, weight)
+        binding = bool(margin.min() <= self.binding_tol_m)
+        return SeparationRows(normal, rhs, active, weight, binding)
 
     def _scale(self, d_m: F64) -> tuple[F64, NDArray[np.bool_]]:
         """``ellipsoid_scale(d_m)`` and whether each rule has a way round (two or more
