@@ -320,10 +320,8 @@ def keep_sections(out: dict[str, object], earlier: dict[str, object]) -> None:
 
 
 def bench_sil_capacity(out: dict[str, object], quick: bool) -> None:
-    """The real-time SIL swarm (separate processes, real MAVLink and Zenoh) at growing sizes:
-    the largest where < 1 % of control steps were missed at 50 Hz, no vehicle failed safe and
-    the vehicles kept real time (tools/bench_sil.py for more); then 50 vehicles in two agent
-    hosts (25 agents each, DAQP) against one process per agent."""
+    """The real-time SIL swarm at growing sizes, the largest meeting bench_sil.real_time_ok;
+    then 50 vehicles in two agent hosts (25 agents each, DAQP) against one process per agent."""
     sys.path.insert(0, str(ROOT / "tools"))
     from bench_sil import fly, real_time_ok
 
@@ -343,7 +341,7 @@ def bench_sil_capacity(out: dict[str, object], quick: bool) -> None:
                   f"CPU {r['threads']}, rc {r['rc']}, load {r['load_avg_1min']}")  # fmt: skip
     ok = [int(str(r["vehicles"])) for r in runs if real_time_ok(r)]
     cap = max(ok, default=0)
-    print(f"  capacity (largest size tried that met all three): {cap}")
+    print(f"  capacity (largest size tried that met every condition): {cap}")
     out["sil_capacity"] = {"vehicles": cap, "runs": runs}
 
 
